@@ -1,0 +1,39 @@
+//! The `cpu` backend: rayon over rollouts, f64 dynamics, the closed-form QP (N ≤ 3).
+
+use super::{rayon_adapter, Backend, BackendError};
+use crate::dynamics::{simulate, RolloutSummary};
+use crate::qp::closed::{ClosedForm, MAX_AGENTS};
+use crate::scenario::Scenario;
+use rayon::prelude::*;
+use std::ops::Range;
+
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CpuBackend;
+
+impl Backend for CpuBackend {
+    fn name(&self) -> &'static str {
+        "cpu"
+    }
+
+    fn adapter(&self) -> String {
+        rayon_adapter()
+    }
+
+    fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
+        if sc.agents > MAX_AGENTS {
+            return Err(BackendError::Agents {
+                backend: "cpu",
+                agents: sc.agents,
+                min: 2,
+                max: MAX_AGENTS,
+                hint: " (closed-form QP); use --backend reference for more",
+            });
+        }
+        Ok(())
+    }
+
+    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
+        self.check(sc)?;
+        Ok(range.into_par_iter().map(|p| simulate(sc, p, &mut ClosedForm, None)).collect())
+    }
+}

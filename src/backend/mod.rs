@@ -1,0 +1,42 @@
+//! Backends compute `RolloutSummary` records for a range of global rollout indices. A rollout is
+//! a pure function of (scenario, index), so any split of the range gives the same records.
+
+pub mod cpu;
+pub mod reference;
+
+pub use cpu::CpuBackend;
+pub use reference::ReferenceBackend;
+
+use crate::dynamics::{simulate, RolloutSummary, StepView};
+use crate::qp::ClosedForm;
+use crate::scenario::Scenario;
+use std::ops::Range;
+
+/// Why a backend cannot run a scenario.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum BackendError {
+    #[error("agents = {agents}: the {backend} backend supports {min}..={max} agents{hint}")]
+    Agents { backend: &'static str, agents: usize, min: usize, max: usize, hint: &'static str },
+}
+
+/// A way to run rollouts.
+pub trait Backend: Sync {
+    /// The name used by `--backend` and recorded in certificates.
+    fn name(&self) -> &'static str;
+    /// What runs the rollouts (a device, or the CPU and its thread count).
+    fn adapter(&self) -> String;
+    /// Rejects scenarios this backend cannot run (before any work is done).
+    fn check(&self, sc: &Scenario) -> Result<(), BackendError>;
+    /// The summaries of rollouts `range`, in index order.
+    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError>;
+    /// Rollout `index` step by step, for `--trace`: the f64 loop with this backend's QP solver
+    /// (the closed form unless a backend says otherwise).
+    fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
+        simulate(sc, index, &mut ClosedForm, Some(observer))
+    }
+}
+
+/// The CPU description shared by the rayon backends.
+pub(crate) fn rayon_adapter() -> String {
+    format!("CPU (rayon, {} threads)", rayon::current_num_threads())
+}

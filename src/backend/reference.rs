@@ -1,0 +1,36 @@
+//! The `reference` backend: the same loop as `cpu` with Clarabel solving every step's QP; slow
+//! (tens of µs a step) but any N ≥ 2, and the referee the closed form is checked against.
+
+use super::{rayon_adapter, Backend, BackendError};
+use crate::dynamics::{simulate, RolloutSummary, StepView};
+use crate::qp::ClarabelQp;
+use crate::scenario::Scenario;
+use rayon::prelude::*;
+use std::ops::Range;
+
+#[derive(Clone, Debug, Default)]
+pub struct ReferenceBackend {
+    solver: ClarabelQp,
+}
+
+impl Backend for ReferenceBackend {
+    fn name(&self) -> &'static str {
+        "reference"
+    }
+
+    fn adapter(&self) -> String {
+        rayon_adapter()
+    }
+
+    fn check(&self, _sc: &Scenario) -> Result<(), BackendError> {
+        Ok(()) // every N that `Scenario::validate` accepts
+    }
+
+    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
+        Ok(range.into_par_iter().map_with(self.solver.clone(), |s, p| simulate(sc, p, s, None)).collect())
+    }
+
+    fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
+        simulate(sc, index, &mut self.solver.clone(), Some(observer))
+    }
+}

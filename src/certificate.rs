@@ -1,0 +1,385 @@
+//! A run of SPEC §5: calibration batch → normaliser, G groups → per-group bounds, reference batch
+//! → p_ref and satisfaction. Produces one `Certificate`, the record every exporter writes.
+
+use crate::backend::{Backend, BackendError};
+use crate::dynamics::RolloutSummary;
+use crate::scenario::{Event, NoiseForm, Normalizer, Scenario};
+use crate::stats;
+use serde::Serialize;
+
+/// First index of the calibration batch (SPEC §5): disjoint from every group.
+pub const CALIBRATION_BASE: u64 = 1 << 62;
+/// First index of the reference batch (SPEC §5).
+pub const REFERENCE_BASE: u64 = 1 << 63;
+/// Confidence of the two-sided interval reported for p_ref.
+pub const P_REF_CONFIDENCE: f64 = 0.95;
+
+/// Rollouts per backend call: bounds the memory of the large batches.
+const CHUNK: u64 = 1 << 16;
+
+/// Failures that a run counts instead of hiding.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Counts {
+    /// Rollouts simulated (groups, calibration and reference batches).
+    pub rollouts: u64,
+    /// QP steps not solved, summed over rollouts.
+    pub solver_failures: u64,
+    /// Rollouts with at least one failed QP step.
+    pub rollouts_with_solver_failures: u64,
+    /// Rollouts whose state became non-finite (scored as violating).
+    pub nonfinite: u64,
+    /// Rollouts whose initial configuration could not be drawn (scored as violating).
+    pub init_failed: u64,
+}
+
+impl Counts {
+    fn add(&mut self, s: &RolloutSummary) {
+        self.rollouts += 1;
+        self.solver_failures += u64::from(s.solver_failures);
+        self.rollouts_with_solver_failures += u64::from(s.solver_failures > 0);
+        self.nonfinite += u64::from(s.nonfinite);
+        self.init_failed += u64::from(s.init_failed);
+    }
+
+    fn merge(&mut self, o: &Counts) {
+        self.rollouts += o.rollouts;
+        self.solver_failures += o.solver_failures;
+        self.rollouts_with_solver_failures += o.rollouts_with_solver_failures;
+        self.nonfinite += o.nonfinite;
+        self.init_failed += o.init_failed;
+    }
+}
+
+/// One group's statistics: the rows behind Table I.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct GroupRow {
+    pub group: usize,
+    /// Events c_k among the group's P rollouts.
+    pub events: u64,
+    /// p̂_k = c_k / P.
+    pub p_hat: f64,
+    /// σ̂²_k, the pairwise empirical variance.
+    pub variance: f64,
+    /// Empirical Bernstein ε_B and bound B_k = p̂_k + ε_B.
+    pub eps_b: f64,
+    pub bound_b: f64,
+    /// Hoeffding ε_H and bound H_k = p̂_k + ε_H.
+    pub eps_h: f64,
+    pub bound_h: f64,
+    /// Support constraints d_k and the scenario bound S_k = ε_S.
+    pub support: usize,
+    pub eps_s: f64,
+    /// One-sided Clopper–Pearson upper bound.
+    pub cp: f64,
+    /// Theorem 2 with plug-in constants (bounds the violation event h̃ < 0).
+    pub plugin: f64,
+    /// Plug-in constants: h_min, σ², c.
+    pub plugin_h_min: f64,
+    pub plugin_sigma2: f64,
+    pub plugin_c: f64,
+    /// Each bound ≥ p_ref.
+    pub b_sat: bool,
+    pub h_sat: bool,
+    pub s_sat: bool,
+    pub cp_sat: bool,
+    /// Smallest Z_p of the group.
+    pub z_min: f64,
+    pub counts: Counts,
+}
+
+/// The reference batch: the event probability that the bounds are judged against.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Reference {
+    pub rollouts: u64,
+    pub events: u64,
+    pub p_ref: f64,
+    /// Two-sided Clopper–Pearson interval at `confidence`.
+    pub interval: (f64, f64),
+    pub confidence: f64,
+}
+
+/// Averages over groups and satisfaction fractions: one row of Table I.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    pub w_bar: f64,
+    pub p_hat: f64,
+    pub eps_b: f64,
+    pub eps_h: f64,
+    pub eps_s: f64,
+    pub cp: f64,
+    pub plugin: f64,
+    pub b_sat: f64,
+    pub h_sat: f64,
+    pub s_sat: f64,
+    pub cp_sat: f64,
+    /// Theorem 2's satisfaction; only meaningful for `event = "violation"`, else None.
+    pub plugin_sat: Option<f64>,
+    pub p_ref: f64,
+    pub p_ref_interval: (f64, f64),
+    /// Satisfaction that a valid bound reaches up to sampling error.
+    pub target_sat: f64,
+}
+
+/// Everything one run established, recorded with what made it.
+#[derive(Clone, Debug, Serialize)]
+pub struct Certificate {
+    pub psicert_version: &'static str,
+    pub backend: String,
+    pub adapter: String,
+    pub seed: u64,
+    pub config: Scenario,
+    /// Per-pair normaliser H_ij for the calibrated or fixed normaliser (empty otherwise).
+    pub normalizer_values: Vec<f64>,
+    pub summary: Summary,
+    pub reference: Reference,
+    pub groups: Vec<GroupRow>,
+    /// Totals over every rollout of the run.
+    pub counts: Counts,
+}
+
+/// Runs `range` in bounded chunks, handing each summary to `each`.
+pub fn for_each_rollout(
+    backend: &dyn Backend,
+    sc: &Scenario,
+    start: u64,
+    count: u64,
+    mut each: impl FnMut(&RolloutSummary),
+) -> Result<(), BackendError> {
+    let mut at = start;
+    let end = start + count;
+    while at < end {
+        let next = end.min(at.saturating_add(CHUNK));
+        for s in backend.run(sc, at..next)? {
+            each(&s);
+        }
+        at = next;
+    }
+    Ok(())
+}
+
+/// Scores rollouts: H_ij per the normaliser, then Z_p and X_p.
+pub struct Scorer<'a> {
+    sc: &'a Scenario,
+    /// H_ij, fixed before the groups for calibrated and fixed normalisers.
+    fixed: Option<Vec<f64>>,
+}
+
+impl<'a> Scorer<'a> {
+    /// For `calibrated`, runs the calibration batch (its summaries are counted into `counts`).
+    pub fn new(backend: &dyn Backend, sc: &'a Scenario, counts: &mut Counts) -> Result<Self, BackendError> {
+        let fixed = match sc.normalizer {
+            Normalizer::Calibrated => {
+                let mut h = vec![f64::NEG_INFINITY; sc.pairs()];
+                for_each_rollout(backend, sc, CALIBRATION_BASE, sc.calibration_rollouts as u64, |s| {
+                    counts.add(s);
+                    for (m, p) in h.iter_mut().zip(&s.pairs) {
+                        if p.hmax.is_finite() {
+                            *m = m.max(p.hmax);
+                        }
+                    }
+                })?;
+                Some(h)
+            }
+            Normalizer::Fixed(v) => Some(vec![v; sc.pairs()]),
+            Normalizer::Group | Normalizer::Rollout => None,
+        };
+        Ok(Self { sc, fixed })
+    }
+
+    /// A scorer with the normaliser values of an earlier run (no calibration batch is re-run).
+    pub fn with_values(sc: &'a Scenario, values: &[f64]) -> Self {
+        let fixed = matches!(sc.normalizer, Normalizer::Calibrated | Normalizer::Fixed(_)).then(|| values.to_vec());
+        Self { sc, fixed }
+    }
+
+    pub fn normalizer_values(&self) -> Vec<f64> {
+        self.fixed.clone().unwrap_or_default()
+    }
+
+    /// Z_p of each rollout of a batch scored together (a group, or the reference batch).
+    pub fn scores(&self, batch: &[RolloutSummary]) -> Vec<f64> {
+        let batch_max = || {
+            let mut h = vec![f64::NEG_INFINITY; self.sc.pairs()];
+            for s in batch {
+                for (m, p) in h.iter_mut().zip(&s.pairs) {
+                    if p.hmax.is_finite() {
+                        *m = m.max(p.hmax);
+                    }
+                }
+            }
+            h
+        };
+        let norm = match (&self.fixed, self.sc.normalizer) {
+            (Some(h), _) => Some(h.clone()),
+            (None, Normalizer::Group) => Some(batch_max()),
+            _ => None,
+        };
+        batch
+            .iter()
+            .map(|s| {
+                let hmin = s.pairs.iter().map(|p| p.hmin);
+                match &norm {
+                    Some(h) => stats::margin_score(s.violated, hmin, h.iter().copied()),
+                    None => stats::margin_score(s.violated, hmin, s.pairs.iter().map(|p| p.hmax)),
+                }
+            })
+            .collect()
+    }
+
+    /// X_p for one rollout with score z. Non-finite and init-failed rollouts count as events.
+    pub fn event(&self, s: &RolloutSummary, z: f64) -> bool {
+        let base = match self.sc.event {
+            Event::Margin => z < self.sc.theta,
+            Event::Violation => s.violated,
+            Event::Collision => s.collided,
+        };
+        base || s.nonfinite || s.init_failed
+    }
+}
+
+/// The plug-in constants of Theorem 2 over a batch: (h_min, σ², c).
+fn plugin_constants(sc: &Scenario, batch: &[RolloutSummary]) -> (f64, f64, f64) {
+    let ok = batch.iter().filter(|s| !s.init_failed);
+    let h_min = ok.clone().map(|s| s.h0_min).fold(f64::INFINITY, f64::min);
+    let max_r2 = ok.clone().map(|s| s.max_r2).fold(0.0, f64::max);
+    let c = ok.map(|s| s.max_step_change).fold(0.0, f64::max);
+    // σ² = 4 w̄² sup‖∇h‖² Δt² with ∇h = 2d, so sup‖∇h‖² = 4 max r² (eq. 18); the noise enters
+    // as Δt·w in the velocity form and as w in the displacement form.
+    let step = match sc.noise_form {
+        NoiseForm::Velocity => sc.dt,
+        NoiseForm::Displacement => 1.0,
+    };
+    let sigma2 = 4.0 * sc.w_bar * sc.w_bar * 4.0 * max_r2 * step * step;
+    (h_min, sigma2, c)
+}
+
+/// Runs the whole certificate of `sc` on `backend`.
+pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, BackendError> {
+    backend.check(sc)?;
+    let mut counts = Counts::default();
+    let scorer = Scorer::new(backend, sc, &mut counts)?;
+
+    // Reference batch first: satisfaction needs p_ref.
+    let mut ref_batch = Vec::with_capacity(sc.reference_rollouts.min(1 << 20));
+    let mut ref_events = 0u64;
+    let flush = |batch: &mut Vec<RolloutSummary>, events: &mut u64, counts: &mut Counts| {
+        let z = scorer.scores(batch);
+        for (s, z) in batch.iter().zip(z) {
+            counts.add(s);
+            *events += u64::from(scorer.event(s, z));
+        }
+        batch.clear();
+    };
+    if sc.normalizer == Normalizer::Group {
+        // The group normaliser of the reference batch is its own maximum: hold it all.
+        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| ref_batch.push(s.clone()))?;
+        flush(&mut ref_batch, &mut ref_events, &mut counts);
+    } else {
+        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| {
+            ref_batch.push(s.clone());
+            if ref_batch.len() as u64 >= CHUNK {
+                flush(&mut ref_batch, &mut ref_events, &mut counts);
+            }
+        })?;
+        flush(&mut ref_batch, &mut ref_events, &mut counts);
+    }
+    let n_ref = sc.reference_rollouts as u64;
+    let p_ref = ref_events as f64 / n_ref as f64;
+    let reference = Reference {
+        rollouts: n_ref,
+        events: ref_events,
+        p_ref,
+        interval: stats::clopper_pearson_interval(ref_events, n_ref, 1.0 - P_REF_CONFIDENCE),
+        confidence: P_REF_CONFIDENCE,
+    };
+
+    let p = sc.per_group as u64;
+    let mut groups = Vec::with_capacity(sc.groups);
+    for g in 0..sc.groups {
+        let batch = backend.run(sc, g as u64 * p..(g as u64 + 1) * p)?;
+        groups.push(group_row(sc, &scorer, g, &batch, p_ref));
+        counts.merge(&groups[g].counts);
+    }
+
+    let summary = summarize(sc, &groups, &reference);
+    Ok(Certificate {
+        psicert_version: env!("CARGO_PKG_VERSION"),
+        backend: backend.name().into(),
+        adapter: backend.adapter(),
+        seed: sc.seed,
+        config: sc.clone(),
+        normalizer_values: scorer.normalizer_values(),
+        summary,
+        reference,
+        groups,
+        counts,
+    })
+}
+
+/// Every statistic of one group (SPEC §5).
+pub fn group_row(sc: &Scenario, scorer: &Scorer, group: usize, batch: &[RolloutSummary], p_ref: f64) -> GroupRow {
+    let p = batch.len() as u64;
+    let z = scorer.scores(batch);
+    let mut counts = Counts::default();
+    let mut events = 0u64;
+    for (s, &zp) in batch.iter().zip(&z) {
+        counts.add(s);
+        events += u64::from(scorer.event(s, zp));
+    }
+    let p_hat = events as f64 / p as f64;
+    let variance = stats::pairwise_variance(events, p);
+    let eps_b = stats::bernstein_eps(variance, p, sc.delta);
+    let eps_h = stats::hoeffding_eps(p, sc.delta);
+    let support = stats::support_constraints(&z, sc.theta);
+    let eps_s = stats::scenario_eps(support, p, sc.delta);
+    let cp = stats::clopper_pearson_upper(events, p, sc.delta);
+    let (h_min, sigma2, c) = plugin_constants(sc, batch);
+    let plugin = stats::theorem2_bound(h_min, sigma2, c, sc.steps, sc.pairs());
+    GroupRow {
+        group,
+        events,
+        p_hat,
+        variance,
+        eps_b,
+        bound_b: p_hat + eps_b,
+        eps_h,
+        bound_h: p_hat + eps_h,
+        support,
+        eps_s,
+        cp,
+        plugin,
+        plugin_h_min: h_min,
+        plugin_sigma2: sigma2,
+        plugin_c: c,
+        b_sat: p_hat + eps_b >= p_ref,
+        h_sat: p_hat + eps_h >= p_ref,
+        s_sat: eps_s >= p_ref,
+        cp_sat: cp >= p_ref,
+        z_min: z.iter().copied().fold(f64::INFINITY, f64::min),
+        counts,
+    }
+}
+
+/// Averages and satisfaction fractions over the groups.
+pub fn summarize(sc: &Scenario, groups: &[GroupRow], reference: &Reference) -> Summary {
+    let g = groups.len() as f64;
+    let mean = |f: &dyn Fn(&GroupRow) -> f64| groups.iter().map(f).sum::<f64>() / g;
+    let frac = |f: &dyn Fn(&GroupRow) -> bool| groups.iter().filter(|r| f(r)).count() as f64 / g;
+    Summary {
+        w_bar: sc.w_bar,
+        p_hat: mean(&|r| r.p_hat),
+        eps_b: mean(&|r| r.eps_b),
+        eps_h: mean(&|r| r.eps_h),
+        eps_s: mean(&|r| r.eps_s),
+        cp: mean(&|r| r.cp),
+        plugin: mean(&|r| r.plugin),
+        b_sat: frac(&|r| r.b_sat),
+        h_sat: frac(&|r| r.h_sat),
+        s_sat: frac(&|r| r.s_sat),
+        cp_sat: frac(&|r| r.cp_sat),
+        plugin_sat: (sc.event == Event::Violation).then(|| frac(&|r| r.plugin >= reference.p_ref)),
+        p_ref: reference.p_ref,
+        p_ref_interval: reference.interval,
+        target_sat: 1.0 - sc.delta,
+    }
+}

@@ -1,0 +1,203 @@
+//! The command line: clap arguments → a validated `Scenario` → a backend → exporters.
+
+use crate::backend::{Backend, CpuBackend, ReferenceBackend};
+use crate::certificate::{certify, Scorer};
+use crate::report;
+use crate::scenario::{Scenario, KEYS};
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "psicert",
+    version,
+    about = "Monte Carlo PAC safety certificates for multi-agent systems under a ψ-weighted CBF safety filter"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run G groups of P rollouts and print the certificate in the paper's Table I layout.
+    Run(RunArgs),
+    /// List every config key with its default, allowed values and meaning.
+    Keys,
+    /// Print the resolved config (preset, file and --set applied) as TOML.
+    Config(ScenarioArgs),
+}
+
+/// Where the scenario comes from: a preset, then a file on top, then `--set` on top of both.
+#[derive(Args, Debug, Clone)]
+pub struct ScenarioArgs {
+    /// Built-in scenario to start from (default: paper).
+    #[arg(long, value_enum)]
+    pub preset: Option<Preset>,
+    /// TOML file of config keys, applied over the preset.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set w_bar=0.05` (repeatable; see `psicert keys`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+#[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
+pub enum Preset {
+    /// SPEC §6: box start, zero nominal control, the paper's Table I setting.
+    Paper,
+    /// Agents on a circle swap to antipodal goals: the CBF is active and ψ matters.
+    Crossing,
+}
+
+#[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// rayon over rollouts, f64, closed-form QP (N ≤ 3).
+    Cpu,
+    /// rayon over rollouts, f64, Clarabel QP per step (any N; slow).
+    Reference,
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Which engine runs the rollouts.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: BackendChoice,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+    /// Write the certificate (config, seed, backend, version, every bound) as JSON.
+    #[arg(long, value_name = "FILE.json")]
+    pub out: Option<PathBuf>,
+    /// Write one CSV row per rollout of the groups (SPEC §7).
+    #[arg(long, value_name = "FILE")]
+    pub rollouts_csv: Option<PathBuf>,
+    /// Write the trajectories of the first K rollouts of group 0 as CSV (SPEC §7).
+    #[arg(long, num_args = 2, value_names = ["K", "FILE"])]
+    pub trace: Option<Vec<String>>,
+    /// Print nothing on stderr but errors.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+impl ScenarioArgs {
+    /// The scenario these arguments describe, validated.
+    pub fn resolve(&self) -> Result<Scenario> {
+        let mut sc = match self.preset.unwrap_or(Preset::Paper) {
+            Preset::Paper => Scenario::preset("paper")?,
+            Preset::Crossing => Scenario::preset("crossing")?,
+        };
+        if let Some(path) = &self.config {
+            sc.apply_file(path)?;
+        }
+        for a in &self.set {
+            sc.apply_assignment(a)?;
+        }
+        sc.validate()?;
+        Ok(sc)
+    }
+}
+
+fn backend_for(choice: BackendChoice) -> Box<dyn Backend> {
+    match choice {
+        BackendChoice::Cpu => Box::new(CpuBackend),
+        BackendChoice::Reference => Box::new(ReferenceBackend::default()),
+    }
+}
+
+fn parse_trace(trace: &[String]) -> Result<(usize, PathBuf)> {
+    let k: usize = trace[0]
+        .parse()
+        .ok()
+        .filter(|&k| k >= 1)
+        .with_context(|| format!("--trace {}: K must be an integer ≥ 1", trace[0]))?;
+    Ok((k, PathBuf::from(&trace[1])))
+}
+
+fn run(args: &RunArgs) -> Result<ExitCode> {
+    let sc = args.scenario.resolve()?;
+    let trace = args.trace.as_deref().map(parse_trace).transpose()?;
+    if let Some((k, _)) = &trace {
+        if *k > sc.per_group {
+            bail!("--trace {k}: K must be in 1..=per_group = {}", sc.per_group);
+        }
+    }
+    if let Some(n) = args.threads {
+        if n == 0 {
+            bail!("--threads 0: must be ≥ 1");
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
+    }
+    let backend = backend_for(args.backend);
+    backend.check(&sc)?;
+    if !args.quiet {
+        eprintln!(
+            "psicert: {} rollouts on backend {} ({})",
+            sc.groups * sc.per_group
+                + sc.reference_rollouts
+                + if sc.normalizer == crate::scenario::Normalizer::Calibrated { sc.calibration_rollouts } else { 0 },
+            backend.name(),
+            backend.adapter()
+        );
+    }
+    let started = std::time::Instant::now();
+    let cert = certify(backend.as_ref(), &sc)?;
+    if !args.quiet {
+        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+    }
+
+    // Outputs are written only once everything is computed, each atomically.
+    if let Some(path) = &args.out {
+        report::write_atomic(path, report::certificate_json(&cert).as_bytes())
+            .with_context(|| format!("--out {}", path.display()))?;
+    }
+    if let Some(path) = &args.rollouts_csv {
+        let scorer = Scorer::with_values(&sc, &cert.normalizer_values);
+        let csv = report::rollouts_csv(backend.as_ref(), &sc, &scorer)?;
+        report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--rollouts-csv {}", path.display()))?;
+    }
+    if let Some((k, path)) = &trace {
+        let mut csv = report::trace_header(sc.dim);
+        for p in 0..*k as u64 {
+            backend.trace(&sc, p, &mut |view| report::trace_rows(&mut csv, p, sc.dim, &view));
+        }
+        report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--trace {}", path.display()))?;
+    }
+    use std::io::Write;
+    std::io::stdout().write_all(report::table(&cert).as_bytes())?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn keys() -> String {
+    let defaults = serde_json::to_value(Scenario::default()).expect("a scenario serialises");
+    let mut out = format!("{:<22} {:<12} {:<50} {}\n", "key", "default", "allowed", "meaning");
+    for k in KEYS {
+        let d = match &defaults[k.key] {
+            serde_json::Value::String(s) => format!("\"{s}\""),
+            v => v.to_string(),
+        };
+        out.push_str(&format!("{:<22} {:<12} {:<50} {}\n", k.key, d, k.allowed, k.meaning));
+    }
+    out
+}
+
+/// Parses the arguments and runs the command.
+pub fn main() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    use std::io::Write;
+    match &cli.command {
+        Command::Run(args) => run(args),
+        Command::Keys => {
+            std::io::stdout().write_all(keys().as_bytes())?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Config(args) => {
+            std::io::stdout().write_all(args.resolve()?.to_toml().as_bytes())?;
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -1,0 +1,205 @@
+//! One rollout of the closed loop (SPEC §1–3): nominal control, the ψ-CBF constraints, the QP,
+//! h̃, and the noisy state update, in f64. Generic over the QP solver, so the `cpu` (closed form)
+//! and `reference` (Clarabel) backends run the very same loop.
+
+use crate::qp::{dot, sub, PairConstraint, Qp, QpSolver, Vec3};
+use crate::rng::{sample_initial, InitShape, Stream};
+use crate::scenario::{Init, NoiseForm, Nominal, Scenario};
+use serde::Serialize;
+
+/// Extremes of h̃_ij(x_k, u_k) over k = 0 … K−1 for one pair.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PairExtremes {
+    pub hmin: f64,
+    pub hmax: f64,
+}
+
+/// What one rollout reports (SPEC §3), identical in meaning on every backend.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RolloutSummary {
+    /// Global rollout index p (SPEC §4).
+    pub index: u64,
+    /// Per pair, in the order (0,1), (0,2), …, (1,2), …
+    pub pairs: Vec<PairExtremes>,
+    /// Some h̃_ij < 0: the paper's event V^(p). Also set, conservatively, for a rollout whose
+    /// state became non-finite or whose initial configuration could not be drawn.
+    pub violated: bool,
+    /// Some ‖x_i − x_j‖ < d_s at k = 0 … K.
+    pub collided: bool,
+    /// min over k = 0 … K and pairs of ‖x_i − x_j‖.
+    pub min_distance: f64,
+    /// Steps whose QP was not solved (the control applied was the solver's best attempt).
+    pub solver_failures: u32,
+    /// A NaN or infinity appeared; the rollout stopped there.
+    pub nonfinite: bool,
+    /// No valid initial configuration within the sampler's attempts; nothing was simulated.
+    pub init_failed: bool,
+    /// min over pairs of h̃_ij(x_0, u_0): Theorem 2's h_min, for the plug-in bound.
+    pub h0_min: f64,
+    /// max over pairs and k = 0 … K of r² = ‖x_i − x_j‖²: sup ‖∇h‖² = 4 r² for the plug-in σ².
+    pub max_r2: f64,
+    /// max over pairs and steps of |h̃_ij(k+1) − h̃_ij(k)|: the plug-in increment bound c.
+    pub max_step_change: f64,
+}
+
+impl RolloutSummary {
+    /// min over pairs of hmin_ij.
+    pub fn hmin(&self) -> f64 {
+        self.pairs.iter().map(|p| p.hmin).fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// What an observer sees at each step k (for `--trace`); `u` and `u_nom` are None at k = K.
+pub struct StepView<'a> {
+    pub step: usize,
+    pub x: &'a [Vec3],
+    pub u: Option<&'a [Vec3]>,
+    pub u_nom: Option<&'a [Vec3]>,
+}
+
+/// The pairs (i, j), i < j, in SPEC §7 order.
+pub fn pair_list(agents: usize) -> Vec<(usize, usize)> {
+    (0..agents).flat_map(|i| (i + 1..agents).map(move |j| (i, j))).collect()
+}
+
+/// The init shape of a scenario, in the f32 the sampler uses.
+pub fn init_shape(sc: &Scenario) -> InitShape {
+    match sc.init {
+        Init::Box => InitShape::Box { lo: sc.box_lo as f32, hi: sc.box_hi as f32 },
+        Init::Circle => InitShape::Circle { radius: sc.radius as f32 },
+    }
+}
+
+fn widen(v: &[f32; 3]) -> Vec3 {
+    [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])]
+}
+
+/// u_nom,i = sat_vmax(k_p (g_i − x_i)) or 0 (SPEC §2).
+fn nominal(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
+    match sc.nominal {
+        Nominal::Zero => [0.0; 3],
+        Nominal::Goal => {
+            let mut u = sub(goal, x).map(|e| sc.kp * e);
+            let n = dot(&u, &u).sqrt();
+            if n > sc.v_max {
+                let s = sc.v_max / n;
+                u = u.map(|e| e * s);
+            }
+            u
+        }
+    }
+}
+
+/// Runs rollout `index` of `sc` with `solver`; `observer` sees every step (used by `--trace`).
+pub fn simulate<S: QpSolver + ?Sized>(
+    sc: &Scenario,
+    index: u64,
+    solver: &mut S,
+    mut observer: Option<&mut dyn FnMut(StepView)>,
+) -> RolloutSummary {
+    let n_agents = sc.agents;
+    let pairs = pair_list(n_agents);
+    let stream = Stream::new(sc.seed, index);
+    let init = sample_initial(&stream, n_agents, sc.dim, init_shape(sc), sc.min_separation as f32);
+
+    let mut out = RolloutSummary {
+        index,
+        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; pairs.len()],
+        violated: false,
+        collided: false,
+        min_distance: f64::INFINITY,
+        solver_failures: 0,
+        nonfinite: false,
+        init_failed: !init.ok,
+        h0_min: f64::INFINITY,
+        max_r2: 0.0,
+        max_step_change: 0.0,
+    };
+    if !init.ok {
+        out.violated = true;
+        return out;
+    }
+
+    let mut x: Vec<Vec3> = init.positions.iter().map(widen).collect();
+    let goals: Vec<Vec3> = init.goals.iter().map(widen).collect();
+    let mut u = vec![[0.0; 3]; n_agents];
+    let mut u_nom = vec![[0.0; 3]; n_agents];
+    let mut cons: Vec<PairConstraint> =
+        pairs.iter().map(|&(i, j)| PairConstraint { i, j, c: [0.0; 3], b: 0.0 }).collect();
+    let mut a_vec = vec![[0.0; 3]; pairs.len()];
+    let mut h = vec![0.0; pairs.len()];
+    let mut prev_ht = vec![0.0; pairs.len()];
+
+    let d_s2 = sc.d_safe * sc.d_safe;
+    let eps2 = sc.epsilon * sc.epsilon;
+    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
+    let w_bar = sc.w_bar as f32;
+    let mut min_r2 = f64::INFINITY;
+
+    for k in 0..=sc.steps {
+        // Distances at x_k (checked for k = 0 … K), then the constraints of step k.
+        for (p, &(i, j)) in pairs.iter().enumerate() {
+            let d = sub(&x[i], &x[j]);
+            let r2 = dot(&d, &d);
+            min_r2 = min_r2.min(r2);
+            out.max_r2 = out.max_r2.max(r2);
+            h[p] = r2 - d_s2;
+            // A_ij = d / sqrt(r² + ε²) · exp(−r²)  (paper eq. 3)
+            let s_a = (-r2).exp() / (r2 + eps2).sqrt();
+            a_vec[p] = d.map(|e| e * s_a);
+            // c = 2d + aψA (parallel to d), b = −a h + γ, γ = ρ·4 w̄ r  (SPEC §2)
+            let s_c = 2.0 + sc.alpha * sc.psi * s_a;
+            cons[p].c = d.map(|e| e * s_c);
+            cons[p].b = -sc.alpha * h[p] + rho * 4.0 * sc.w_bar * r2.sqrt();
+        }
+        if k == sc.steps {
+            if let Some(obs) = observer.as_mut() {
+                obs(StepView { step: k, x: &x, u: None, u_nom: None });
+            }
+            break;
+        }
+        for i in 0..n_agents {
+            u_nom[i] = nominal(sc, &x[i], &goals[i]);
+        }
+        let qp = Qp { dim: sc.dim, u_nom: &u_nom, constraints: &cons };
+        if !solver.solve(&qp, &mut u) {
+            out.solver_failures += 1;
+        }
+        for (p, c) in cons.iter().enumerate() {
+            // h̃_ij = h_ij + ψ A_ijᵀ (u_i − u_j)  (paper eq. 2)
+            let ht = h[p] + sc.psi * dot(&a_vec[p], &sub(&u[c.i], &u[c.j]));
+            let e = &mut out.pairs[p];
+            e.hmin = e.hmin.min(ht);
+            e.hmax = e.hmax.max(ht);
+            if k == 0 {
+                out.h0_min = out.h0_min.min(ht);
+            } else {
+                out.max_step_change = out.max_step_change.max((ht - prev_ht[p]).abs());
+            }
+            prev_ht[p] = ht;
+        }
+        if let Some(obs) = observer.as_mut() {
+            obs(StepView { step: k, x: &x, u: Some(&u), u_nom: Some(&u_nom) });
+        }
+        let mut finite = true;
+        for i in 0..n_agents {
+            let w = widen(&stream.noise(k as u32, i as u32, sc.dim, w_bar));
+            for d in 0..sc.dim {
+                x[i][d] += match sc.noise_form {
+                    NoiseForm::Velocity => sc.dt * (u[i][d] + w[d]),
+                    NoiseForm::Displacement => sc.dt * u[i][d] + w[d],
+                };
+                finite &= x[i][d].is_finite() && u[i][d].is_finite();
+            }
+        }
+        if !finite {
+            out.nonfinite = true;
+            break;
+        }
+    }
+
+    out.min_distance = min_r2.sqrt();
+    out.collided = min_r2 < d_s2;
+    out.violated |= out.nonfinite || out.pairs.iter().any(|p| p.hmin < 0.0 || p.hmin.is_nan());
+    out
+}

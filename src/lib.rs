@@ -1,0 +1,22 @@
+//! psicert: Monte Carlo PAC safety certificates for multi-agent systems under a ψ-weighted CBF
+//! safety filter (Margapuri, Kazanjian, Kosaraju), following `SPEC.md`.
+//!
+//! The pipeline: a [`Scenario`] fixes every parameter; a [`Backend`] turns ranges of global
+//! rollout indices into [`RolloutSummary`] records (each rollout a pure function of its index,
+//! drawn from one Philox stream); [`certify`] scores them and computes every bound of SPEC §5
+//! into a [`Certificate`]; `report` writes it out.
+
+pub mod backend;
+pub mod certificate;
+pub mod cli;
+pub mod dynamics;
+pub mod qp;
+pub mod report;
+pub mod rng;
+pub mod scenario;
+pub mod stats;
+
+pub use backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
+pub use certificate::{certify, Certificate};
+pub use dynamics::{simulate, RolloutSummary};
+pub use scenario::{Scenario, ScenarioError};

@@ -1,0 +1,71 @@
+//! The ψ-weighted CBF quadratic program of SPEC §2, one per step:
+//!
+//! ```text
+//! minimise   Σ_i ‖u_i − u_nom,i‖²
+//! subject to c_pᵀ (u_i − u_j) ≥ b_p      for every pair p = (i, j), i < j
+//! ```
+//!
+//! `closed` solves it exactly for N ≤ 3 by active-set enumeration (the hot path of the cpu
+//! backend and the twin of `shaders/qp.wgsl`); `reference` hands it to Clarabel for any N.
+
+pub mod closed;
+pub mod reference;
+
+pub use closed::ClosedForm;
+pub use reference::ClarabelQp;
+
+/// A vector of one agent; components at or beyond `dim` are zero.
+pub type Vec3 = [f64; 3];
+
+#[inline]
+pub fn dot(a: &Vec3, b: &Vec3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+#[inline]
+pub fn sub(a: &Vec3, b: &Vec3) -> Vec3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// One pair constraint c_pᵀ(u_i − u_j) ≥ b_p.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairConstraint {
+    pub i: usize,
+    pub j: usize,
+    pub c: Vec3,
+    pub b: f64,
+}
+
+impl PairConstraint {
+    /// c_pᵀ(u_i − u_j) − b_p: non-negative when the constraint holds.
+    #[inline]
+    pub fn slack(&self, u: &[Vec3]) -> f64 {
+        dot(&self.c, &sub(&u[self.i], &u[self.j])) - self.b
+    }
+}
+
+/// One instance of the QP.
+#[derive(Clone, Copy, Debug)]
+pub struct Qp<'a> {
+    pub dim: usize,
+    pub u_nom: &'a [Vec3],
+    pub constraints: &'a [PairConstraint],
+}
+
+impl Qp<'_> {
+    /// Σ_i ‖u_i − u_nom,i‖².
+    pub fn objective(&self, u: &[Vec3]) -> f64 {
+        self.u_nom.iter().zip(u).map(|(a, b)| dot(&sub(a, b), &sub(a, b))).sum()
+    }
+
+    /// The smallest slack over all constraints (negative when one is violated).
+    pub fn min_slack(&self, u: &[Vec3]) -> f64 {
+        self.constraints.iter().map(|c| c.slack(u)).fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// A QP solver. `solve` writes the solution into `u` (one entry per agent) and returns whether it
+/// solved the problem; on failure `u` still holds its best finite attempt, or `u_nom`.
+pub trait QpSolver {
+    fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool;
+}

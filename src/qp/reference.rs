@@ -1,0 +1,91 @@
+//! The reference QP solver: Clarabel (interior point, f64) on the same problem, for any N.
+//!
+//! Clarabel's form is min ½xᵀPx + qᵀx s.t. Ax + s = b, s ∈ K. With x the stacked controls,
+//! ‖x − u_nom‖² gives P = 2I, q = −2 u_nom; each constraint c_pᵀ(u_i − u_j) ≥ b_p becomes the row
+//! −C_p x ≤ −b_p of a non-negative cone.
+
+#![allow(non_snake_case)] // P, q, A, b: the solver's own names
+
+use super::{Qp, QpSolver, Vec3};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+
+/// Clarabel with tolerances tightened from its 1e-8 defaults, so that it can referee the closed
+/// form at the 1e-6 level the tests demand.
+#[derive(Clone, Debug)]
+pub struct ClarabelQp {
+    settings: DefaultSettings<f64>,
+}
+
+impl Default for ClarabelQp {
+    fn default() -> Self {
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .max_threads(1)
+            .tol_gap_abs(1e-10)
+            .tol_gap_rel(1e-10)
+            .tol_feas(1e-10)
+            .build()
+            .expect("valid Clarabel settings");
+        Self { settings }
+    }
+}
+
+impl ClarabelQp {
+    /// Solves `qp` and returns Clarabel's status with the solution written into `u`.
+    pub fn solve_status(&self, qp: &Qp, u: &mut [Vec3]) -> SolverStatus {
+        let (n_agents, dim, m) = (qp.u_nom.len(), qp.dim, qp.constraints.len());
+        let nv = n_agents * dim;
+        let P = CscMatrix::new(nv, nv, (0..=nv).collect(), (0..nv).collect(), vec![2.0; nv]);
+        let q: Vec<f64> = qp.u_nom.iter().flat_map(|v| v[..dim].iter().map(|x| -2.0 * x)).collect();
+
+        // A column by column: variable (agent a, component d) appears in every pair touching a.
+        let mut colptr = Vec::with_capacity(nv + 1);
+        let mut rowval = Vec::new();
+        let mut nzval = Vec::new();
+        colptr.push(0);
+        for a in 0..n_agents {
+            for d in 0..dim {
+                for (p, c) in qp.constraints.iter().enumerate() {
+                    let sign = if c.i == a {
+                        -1.0
+                    } else if c.j == a {
+                        1.0
+                    } else {
+                        continue;
+                    };
+                    if c.c[d] != 0.0 {
+                        rowval.push(p);
+                        nzval.push(sign * c.c[d]);
+                    }
+                }
+                colptr.push(rowval.len());
+            }
+        }
+        let A = CscMatrix::new(m, nv, colptr, rowval, nzval);
+        let b: Vec<f64> = qp.constraints.iter().map(|c| -c.b).collect();
+        let cones = [SupportedConeT::NonnegativeConeT(m)];
+
+        let Ok(mut solver) = DefaultSolver::new(&P, &q, &A, &b, &cones, self.settings.clone()) else {
+            u.copy_from_slice(qp.u_nom);
+            return SolverStatus::NumericalError;
+        };
+        solver.solve();
+        let x = &solver.solution.x;
+        if x.iter().all(|v| v.is_finite()) {
+            for a in 0..n_agents {
+                u[a] = [0.0; 3];
+                u[a][..dim].copy_from_slice(&x[a * dim..(a + 1) * dim]);
+            }
+        } else {
+            u.copy_from_slice(qp.u_nom);
+        }
+        solver.solution.status
+    }
+}
+
+impl QpSolver for ClarabelQp {
+    fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool {
+        self.solve_status(qp, u) == SolverStatus::Solved
+    }
+}

@@ -1,0 +1,162 @@
+//! Exporters: the Table I text table, the JSON certificate, per-rollout and trajectory CSV.
+//! Every file is written atomically (temp file in the same folder, fsync, rename), so an
+//! interrupted run leaves either the old file or the new one, never half of one.
+
+use crate::certificate::{Certificate, Scorer};
+use crate::dynamics::{pair_list, RolloutSummary, StepView};
+use crate::scenario::Scenario;
+use std::fmt::Write as _;
+use std::io::Write;
+use std::path::Path;
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// The certificate as pretty JSON.
+pub fn certificate_json(cert: &Certificate) -> String {
+    serde_json::to_string_pretty(cert).expect("a certificate serialises") + "\n"
+}
+
+/// The run's statistics in the paper's Table I layout, plus CP, CP_sat and p_ref.
+pub fn table(cert: &Certificate) -> String {
+    let s = &cert.summary;
+    let c = &cert.config;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "psicert {} · backend {} · {} · seed {}",
+        cert.psicert_version, cert.backend, cert.adapter, cert.seed
+    );
+    let _ = writeln!(
+        out,
+        "N = {}, n = {}, K = {}, dt = {}, psi = {}, G = {} groups × P = {}, theta = {}, delta = {}, event = {:?}, normalizer = {}",
+        c.agents, c.dim, c.steps, c.dt, c.psi, c.groups, c.per_group, c.theta, c.delta, c.event, c.normalizer
+    );
+    let _ = writeln!(
+        out,
+        "{:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>8}  p_ref {:.0}% CI",
+        "w̄", "p̂", "ε_B", "ε_H", "ε_S", "B_sat", "H_sat", "S_sat", "CP", "CP_sat", "p_ref",
+        cert.reference.confidence * 100.0
+    );
+    let _ = writeln!(
+        out,
+        "{:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.2} {:>6.2} {:>6.2} {:>7.4} {:>7.2} {:>8.5}  [{:.5}, {:.5}]",
+        s.w_bar, s.p_hat, s.eps_b, s.eps_h, s.eps_s, s.b_sat, s.h_sat, s.s_sat, s.cp, s.cp_sat, s.p_ref,
+        s.p_ref_interval.0, s.p_ref_interval.1
+    );
+    let _ = writeln!(
+        out,
+        "plug-in Theorem 2 bound (violation event h̃ < 0): mean {:.4}{}",
+        s.plugin,
+        s.plugin_sat.map(|v| format!(", sat {v:.2}")).unwrap_or_default()
+    );
+    let k = &cert.counts;
+    let _ = writeln!(
+        out,
+        "rollouts {} (groups {}, reference {}{}); solver failures {} steps in {} rollouts; non-finite {}; init failed {}",
+        k.rollouts,
+        c.groups * c.per_group,
+        cert.reference.rollouts,
+        if cert.normalizer_values.is_empty() || !matches!(c.normalizer, crate::scenario::Normalizer::Calibrated) {
+            String::new()
+        } else {
+            format!(", calibration {}", c.calibration_rollouts)
+        },
+        k.solver_failures,
+        k.rollouts_with_solver_failures,
+        k.nonfinite,
+        k.init_failed
+    );
+    out
+}
+
+/// The per-rollout CSV header (SPEC §7).
+pub fn rollouts_csv_header(agents: usize) -> String {
+    let mut h = String::from("rollout,group");
+    for (i, j) in pair_list(agents) {
+        let _ = write!(h, ",hmin_{i}_{j},hmax_{i}_{j}");
+    }
+    h.push_str(",min_distance,violated,collided,solver_failures,nonfinite,init_failed,z\n");
+    h
+}
+
+/// Appends one group's rows; floats use `{:?}`, which round-trips.
+pub fn rollouts_csv_rows(out: &mut String, group: usize, batch: &[RolloutSummary], z: &[f64]) {
+    for (s, z) in batch.iter().zip(z) {
+        let _ = write!(out, "{},{}", s.index, group);
+        for p in &s.pairs {
+            let _ = write!(out, ",{:?},{:?}", p.hmin, p.hmax);
+        }
+        let _ = writeln!(
+            out,
+            ",{:?},{},{},{},{},{},{:?}",
+            s.min_distance,
+            u8::from(s.violated),
+            u8::from(s.collided),
+            s.solver_failures,
+            u8::from(s.nonfinite),
+            u8::from(s.init_failed),
+            z
+        );
+    }
+}
+
+/// The whole per-rollout CSV of a run's groups (recomputed from the same indices: a rollout is a
+/// pure function of its index).
+pub fn rollouts_csv(
+    backend: &dyn crate::backend::Backend,
+    sc: &Scenario,
+    scorer: &Scorer,
+) -> Result<String, crate::backend::BackendError> {
+    let mut out = rollouts_csv_header(sc.agents);
+    let p = sc.per_group as u64;
+    for g in 0..sc.groups {
+        let batch = backend.run(sc, g as u64 * p..(g as u64 + 1) * p)?;
+        rollouts_csv_rows(&mut out, g, &batch, &scorer.scores(&batch));
+    }
+    Ok(out)
+}
+
+/// The trajectory CSV header (SPEC §7).
+pub fn trace_header(dim: usize) -> String {
+    let cols = |p: &str| (0..dim).map(|d| format!("{p}{d}")).collect::<Vec<_>>().join(",");
+    format!("rollout,step,agent,{},{},{}\n", cols("x"), cols("u"), cols("unom"))
+}
+
+/// Appends the rows of one step of rollout `rollout` (u empty at the final state).
+pub fn trace_rows(out: &mut String, rollout: u64, dim: usize, view: &StepView) {
+    for (i, x) in view.x.iter().enumerate() {
+        let _ = write!(out, "{rollout},{},{i}", view.step);
+        for v in &x[..dim] {
+            let _ = write!(out, ",{v:?}");
+        }
+        for vecs in [view.u, view.u_nom] {
+            for d in 0..dim {
+                match vecs {
+                    Some(u) => {
+                        let _ = write!(out, ",{:?}", u[i][d]);
+                    }
+                    None => out.push(','),
+                }
+            }
+        }
+        out.push('\n');
+    }
+}

@@ -1,0 +1,211 @@
+//! Philox4x32-10 and the samplers of SPEC §4.
+//!
+//! Every random number of a rollout is a pure function of `(seed, rollout index, purpose)`, so a
+//! rollout is the same on every backend, thread count, batch size and shard layout. All sampling
+//! arithmetic is f32 so that the WGSL twin (`shaders/philox.wgsl`) can reproduce it bit for bit.
+
+/// Philox4x32 multipliers and Weyl key increments (Salmon et al., SC'11; Random123).
+const M0: u32 = 0xD251_1F53;
+const M1: u32 = 0xCD9E_8D57;
+const W0: u32 = 0x9E37_79B9;
+const W1: u32 = 0xBB67_AE85;
+
+/// Most attempts at a valid initial configuration (SPEC §4).
+pub const MAX_INIT_ATTEMPTS: u32 = 1000;
+/// Most rejection-sampling attempts for one noise vector (SPEC §4).
+pub const MAX_NOISE_ATTEMPTS: u32 = 64;
+
+/// Purpose tags in the top bits of counter word 3 (SPEC §4).
+const TAG_POSITION: u32 = 0 << 28;
+const TAG_GOAL: u32 = 1 << 28;
+const TAG_NOISE: u32 = 2 << 28;
+
+/// Philox4x32 with `rounds` rounds; `philox4x32_10` is the one psicert uses.
+pub fn philox4x32(rounds: u32, ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
+    let mut c = ctr;
+    let mut k = key;
+    for r in 0..rounds {
+        if r > 0 {
+            k[0] = k[0].wrapping_add(W0);
+            k[1] = k[1].wrapping_add(W1);
+        }
+        let p0 = u64::from(M0) * u64::from(c[0]);
+        let p1 = u64::from(M1) * u64::from(c[2]);
+        let (hi0, lo0) = ((p0 >> 32) as u32, p0 as u32);
+        let (hi1, lo1) = ((p1 >> 32) as u32, p1 as u32);
+        c = [hi1 ^ c[1] ^ k[0], lo1, hi0 ^ c[3] ^ k[1], lo0];
+    }
+    c
+}
+
+/// The generator psicert uses everywhere: Philox4x32 with 10 rounds.
+#[inline]
+pub fn philox4x32_10(ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
+    philox4x32(10, ctr, key)
+}
+
+/// Uniform in [0, 1) from the top 24 bits: exact in f32 (SPEC §4).
+#[inline]
+pub fn u01(x: u32) -> f32 {
+    (x >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// The random stream of one rollout: key from the seed, counter words 0–1 from the rollout index.
+#[derive(Clone, Copy, Debug)]
+pub struct Stream {
+    key: [u32; 2],
+    p: [u32; 2],
+}
+
+impl Stream {
+    pub fn new(seed: u64, rollout: u64) -> Self {
+        Self {
+            key: [seed as u32, (seed >> 32) as u32],
+            p: [rollout as u32, (rollout >> 32) as u32],
+        }
+    }
+
+    /// Four uniforms in [0, 1) for counter words 2 and 3.
+    #[inline]
+    pub fn uniforms(&self, word2: u32, word3: u32) -> [f32; 4] {
+        let r = philox4x32_10([self.p[0], self.p[1], word2, word3], self.key);
+        [u01(r[0]), u01(r[1]), u01(r[2]), u01(r[3])]
+    }
+
+    /// Lanes for the initial position of agent `i` at attempt `attempt`.
+    #[inline]
+    pub fn position_lanes(&self, attempt: u32, agent: u32) -> [f32; 4] {
+        self.uniforms(attempt, TAG_POSITION | agent)
+    }
+
+    /// Lanes for the goal of agent `i` at attempt `attempt` (box init).
+    #[inline]
+    pub fn goal_lanes(&self, attempt: u32, agent: u32) -> [f32; 4] {
+        self.uniforms(attempt, TAG_GOAL | agent)
+    }
+
+    /// Noise of agent `agent` at step `step`: a uniform point in the unit ball of R^dim by
+    /// rejection (SPEC §4), scaled by `w_bar`. After `MAX_NOISE_ATTEMPTS` rejections (probability
+    /// below 1e-20) the last candidate is scaled onto the unit sphere, so the bound ‖w‖ ≤ w̄ holds.
+    pub fn noise(&self, step: u32, agent: u32, dim: usize, w_bar: f32) -> [f32; 3] {
+        let mut v = [0.0f32; 3];
+        let mut norm2 = 0.0f32;
+        for a in 0..MAX_NOISE_ATTEMPTS {
+            let lanes = self.uniforms(step, TAG_NOISE | (agent << 16) | a);
+            norm2 = 0.0;
+            for d in 0..dim {
+                v[d] = 2.0 * lanes[d] - 1.0;
+                norm2 += v[d] * v[d];
+            }
+            if norm2 <= 1.0 {
+                return [w_bar * v[0], w_bar * v[1], w_bar * v[2]];
+            }
+        }
+        let s = w_bar / norm2.sqrt();
+        [s * v[0], s * v[1], s * v[2]]
+    }
+}
+
+/// How initial positions (and goals) are drawn (SPEC §3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum InitShape {
+    /// Uniform in [lo, hi]^dim; goals likewise, independently.
+    Box { lo: f32, hi: f32 },
+    /// Uniform on the circle (dim 2) or sphere (dim 3) of this radius; goal = −start.
+    Circle { radius: f32 },
+}
+
+/// A sampled initial configuration, in f32 exactly as drawn.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InitialConfig {
+    pub positions: Vec<[f32; 3]>,
+    pub goals: Vec<[f32; 3]>,
+    /// False when no valid configuration was found within `MAX_INIT_ATTEMPTS`.
+    pub ok: bool,
+}
+
+fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+}
+
+fn separated(points: &[[f32; 3]], min_sep2: f32) -> bool {
+    (0..points.len()).all(|i| (i + 1..points.len()).all(|j| dist2(&points[i], &points[j]) >= min_sep2))
+}
+
+/// A point of the circle (dim 2) or sphere (dim 3) of radius `r` from uniform lanes (SPEC §4).
+pub fn sphere_point(lanes: [f32; 4], dim: usize, r: f32) -> [f32; 3] {
+    let tau = std::f32::consts::TAU;
+    if dim == 2 {
+        let phi = tau * lanes[0];
+        [r * phi.cos(), r * phi.sin(), 0.0]
+    } else {
+        let z = 2.0 * lanes[0] - 1.0;
+        let phi = tau * lanes[1];
+        let s = (1.0 - z * z).max(0.0).sqrt();
+        [r * s * phi.cos(), r * s * phi.sin(), r * z]
+    }
+}
+
+/// Draws the initial configuration of one rollout (SPEC §4). The whole configuration is redrawn
+/// at each attempt. Box init requires both the starts and the goals to be `min_separation` apart
+/// (agents parked on one goal would fight over it); circle goals are the antipodes of the starts,
+/// so they are separated whenever the starts are.
+pub fn sample_initial(
+    stream: &Stream,
+    agents: usize,
+    dim: usize,
+    shape: InitShape,
+    min_separation: f32,
+) -> InitialConfig {
+    let min_sep2 = min_separation * min_separation;
+    let mut positions = vec![[0.0f32; 3]; agents];
+    let mut goals = vec![[0.0f32; 3]; agents];
+    for attempt in 0..MAX_INIT_ATTEMPTS {
+        for i in 0..agents {
+            let lanes = stream.position_lanes(attempt, i as u32);
+            match shape {
+                InitShape::Box { lo, hi } => {
+                    let g = stream.goal_lanes(attempt, i as u32);
+                    for d in 0..dim {
+                        positions[i][d] = lo + (hi - lo) * lanes[d];
+                        goals[i][d] = lo + (hi - lo) * g[d];
+                    }
+                }
+                InitShape::Circle { radius } => {
+                    positions[i] = sphere_point(lanes, dim, radius);
+                    goals[i] = [-positions[i][0], -positions[i][1], -positions[i][2]];
+                }
+            }
+        }
+        let goals_ok = matches!(shape, InitShape::Circle { .. }) || separated(&goals, min_sep2);
+        if separated(&positions, min_sep2) && goals_ok {
+            return InitialConfig { positions, goals, ok: true };
+        }
+    }
+    InitialConfig { positions, goals, ok: false }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn u01_is_in_unit_interval() {
+        assert_eq!(u01(0), 0.0);
+        assert!(u01(u32::MAX) < 1.0);
+        assert_eq!(u01(u32::MAX), 16_777_215.0 / 16_777_216.0);
+    }
+
+    #[test]
+    fn noise_is_within_the_ball() {
+        let s = Stream::new(7, 11);
+        for k in 0..200 {
+            for dim in [2, 3] {
+                let w = s.noise(k, 1, dim, 0.05);
+                let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+                assert!(n <= 0.05 * (1.0 + 1e-6), "‖w‖ = {n}");
+            }
+        }
+    }
+}

@@ -1,0 +1,511 @@
+//! Every parameter of a run (SPEC §7), its default, its allowed range, and `validate()`.
+//!
+//! One flat set of keys serves the TOML file, `--set key=value`, and the config recorded in every
+//! output, so a certificate can be re-run from the config it carries.
+
+use serde::{Serialize, Serializer};
+use std::fmt;
+use std::path::Path;
+
+/// A rejected configuration: the message names the key, the value, and what is allowed.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ScenarioError {
+    #[error("unknown key `{key}`; known keys: {known}")]
+    UnknownKey { key: String, known: String },
+    #[error("{key} = {value}: must be {allowed}")]
+    OutOfRange { key: String, value: String, allowed: String },
+    #[error("{key} = {value}: expected {expected}")]
+    Type { key: String, value: String, expected: String },
+    #[error("unknown preset `{0}`; presets: paper, crossing")]
+    UnknownPreset(String),
+    #[error("config file {path}: {message}")]
+    File { path: String, message: String },
+    #[error("--set {0}: expected key=value")]
+    Assignment(String),
+}
+
+/// How the disturbance enters the discrete dynamics (SPEC §1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseForm {
+    /// x ← x + Δt (u + w): faithful to ẋ = u + w and to Theorem 2.
+    Velocity,
+    /// x ← x + Δt u + w.
+    Displacement,
+}
+
+/// The nominal controller the safety filter corrects (SPEC §2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Nominal {
+    /// u_nom,i = sat_vmax(k_p (g_i − x_i)).
+    Goal,
+    /// u_nom = 0: the paper's "minimises the instantaneous control effort".
+    Zero,
+}
+
+/// How starts and goals are drawn (SPEC §3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Init {
+    Box,
+    Circle,
+}
+
+/// Which per-rollout outcome is the Bernoulli event X_p (SPEC §5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Event {
+    /// X = 1[Z < θ], the paper's margin-aware event.
+    Margin,
+    /// X = 1[some h̃ < 0].
+    Violation,
+    /// X = 1[some ‖x_i − x_j‖ < d_s].
+    Collision,
+}
+
+/// The per-pair normaliser H_ij of Z_p (SPEC §5).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Normalizer {
+    /// Max of hmax_ij over an independent calibration batch: keeps the X_p i.i.d.
+    Calibrated,
+    /// The paper's literal choice: max over the group's own rollouts.
+    Group,
+    /// The rollout's own hmax_ij.
+    Rollout,
+    /// A fixed value for every pair.
+    Fixed(f64),
+}
+
+impl Serialize for Normalizer {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Normalizer::Calibrated => s.serialize_str("calibrated"),
+            Normalizer::Group => s.serialize_str("group"),
+            Normalizer::Rollout => s.serialize_str("rollout"),
+            Normalizer::Fixed(v) => s.serialize_f64(*v),
+        }
+    }
+}
+
+impl fmt::Display for Normalizer {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Normalizer::Calibrated => f.write_str("calibrated"),
+            Normalizer::Group => f.write_str("group"),
+            Normalizer::Rollout => f.write_str("rollout"),
+            Normalizer::Fixed(v) => write!(f, "{v}"),
+        }
+    }
+}
+
+/// Side of the `paper` preset's box: the mean distance of two uniform points in a square of side
+/// L is ≈ 0.5214 L, so L = 13.4 puts the 2-agent mean minimum distance near the paper's ≈ 7
+/// (Table II); with `nominal = "zero"` the agents barely move, so the minimum distance is close to
+/// the initial one.
+pub const PAPER_BOX_SIDE: f64 = 13.4;
+
+/// A complete, validated-on-demand parameter set. Field names are the config keys.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Scenario {
+    pub agents: usize,
+    pub dim: usize,
+    pub steps: usize,
+    pub dt: f64,
+    pub d_safe: f64,
+    pub w_bar: f64,
+    pub noise_form: NoiseForm,
+    pub psi: f64,
+    pub alpha: f64,
+    pub epsilon: f64,
+    pub robust_margin: bool,
+    pub nominal: Nominal,
+    pub kp: f64,
+    pub v_max: f64,
+    pub init: Init,
+    pub box_lo: f64,
+    pub box_hi: f64,
+    pub radius: f64,
+    pub min_separation: f64,
+    pub seed: u64,
+    pub groups: usize,
+    pub per_group: usize,
+    pub theta: f64,
+    pub delta: f64,
+    pub event: Event,
+    pub normalizer: Normalizer,
+    pub calibration_rollouts: usize,
+    pub reference_rollouts: usize,
+}
+
+/// One documented key: its name, default (as written in TOML), allowed values and meaning.
+pub struct KeyDoc {
+    pub key: &'static str,
+    pub allowed: &'static str,
+    pub meaning: &'static str,
+}
+
+/// The documentation of every key, in SPEC §7 order; `psicert keys` prints it with the defaults.
+pub const KEYS: &[KeyDoc] = &[
+    KeyDoc { key: "agents", allowed: "integer 2..=32 (cpu, gpu: 2..=3)", meaning: "number of agents N" },
+    KeyDoc { key: "dim", allowed: "2 or 3", meaning: "state dimension n of each agent" },
+    KeyDoc { key: "steps", allowed: "integer 1..=1000000", meaning: "horizon K (steps of dt)" },
+    KeyDoc { key: "dt", allowed: "0 < dt ≤ 10", meaning: "step Δt" },
+    KeyDoc { key: "d_safe", allowed: "> 0", meaning: "safety distance d_s in h = ‖x_i − x_j‖² − d_s²" },
+    KeyDoc { key: "w_bar", allowed: "≥ 0", meaning: "disturbance bound ‖w_i‖ ≤ w̄" },
+    KeyDoc { key: "noise_form", allowed: "\"velocity\" | \"displacement\"", meaning: "x += Δt(u + w), or x += Δt u + w" },
+    KeyDoc { key: "psi", allowed: "≥ 0", meaning: "ψ, weight of the propagation term in h̃ (eq. 2)" },
+    KeyDoc { key: "alpha", allowed: "0 < alpha ≤ 1/dt", meaning: "slope a of the linear class-K α(s) = a s" },
+    KeyDoc { key: "epsilon", allowed: "> 0", meaning: "ε in A_ij = d / sqrt(r² + ε²) · exp(−r²) (eq. 3)" },
+    KeyDoc { key: "robust_margin", allowed: "true | false", meaning: "add the disturbance margin γ_ij = 4 w̄ r (eq. 8)" },
+    KeyDoc { key: "nominal", allowed: "\"goal\" | \"zero\"", meaning: "nominal control: saturated P-control to the goal, or zero" },
+    KeyDoc { key: "kp", allowed: "≥ 0", meaning: "gain k_p of the goal controller" },
+    KeyDoc { key: "v_max", allowed: "> 0", meaning: "saturation norm of the goal controller" },
+    KeyDoc { key: "init", allowed: "\"box\" | \"circle\"", meaning: "initial configuration: uniform box, or circle/sphere with antipodal goals" },
+    KeyDoc { key: "box_lo", allowed: "finite, < box_hi", meaning: "lower corner of the box (every coordinate)" },
+    KeyDoc { key: "box_hi", allowed: "finite, > box_lo", meaning: "upper corner of the box (every coordinate)" },
+    KeyDoc { key: "radius", allowed: "> 0", meaning: "radius R of the circle (sphere for dim = 3)" },
+    KeyDoc { key: "min_separation", allowed: "≥ d_safe", meaning: "every pair of starts (and of box goals) at least this far apart" },
+    KeyDoc { key: "seed", allowed: "integer 0..=2^63−1", meaning: "Philox key; the same seed gives the same numbers everywhere" },
+    KeyDoc { key: "groups", allowed: "integer 1..=10^9", meaning: "G, number of groups" },
+    KeyDoc { key: "per_group", allowed: "integer 2..=10^9", meaning: "P, rollouts per group" },
+    KeyDoc { key: "theta", allowed: "0 < theta < 1", meaning: "threshold θ of the margin event Z < θ" },
+    KeyDoc { key: "delta", allowed: "0 < delta < 1", meaning: "confidence parameter δ of every bound" },
+    KeyDoc { key: "event", allowed: "\"margin\" | \"violation\" | \"collision\"", meaning: "which outcome is the event X_p" },
+    KeyDoc { key: "normalizer", allowed: "\"calibrated\" | \"group\" | \"rollout\" | number > 0", meaning: "per-pair normaliser H_ij of Z_p" },
+    KeyDoc { key: "calibration_rollouts", allowed: "integer 1..=10^9", meaning: "size of the calibration batch (normalizer = \"calibrated\")" },
+    KeyDoc { key: "reference_rollouts", allowed: "integer 1..=10^10", meaning: "P_ref, size of the reference batch that estimates p_ref" },
+];
+
+impl Default for Scenario {
+    /// The defaults are the `paper` preset.
+    fn default() -> Self {
+        Scenario {
+            agents: 2,
+            dim: 2,
+            steps: 50,
+            dt: 0.1,
+            d_safe: 1.0,
+            w_bar: 0.03,
+            noise_form: NoiseForm::Velocity,
+            psi: 1.0,
+            alpha: 1.0,
+            epsilon: 1e-3,
+            robust_margin: true,
+            nominal: Nominal::Zero,
+            kp: 1.0,
+            v_max: 1.0,
+            init: Init::Box,
+            box_lo: 0.0,
+            box_hi: PAPER_BOX_SIDE,
+            radius: 3.0,
+            min_separation: 1.0,
+            seed: 1,
+            groups: 100,
+            per_group: 50,
+            theta: 0.1,
+            delta: 0.1,
+            event: Event::Margin,
+            normalizer: Normalizer::Calibrated,
+            calibration_rollouts: 10_000,
+            reference_rollouts: 100_000,
+        }
+    }
+}
+
+/// Renders a TOML value for an error message, strings quoted as the user wrote them.
+fn show(v: &toml::Value) -> String {
+    v.to_string()
+}
+
+fn type_err(key: &str, v: &toml::Value, expected: &str) -> ScenarioError {
+    ScenarioError::Type { key: key.into(), value: show(v), expected: expected.into() }
+}
+
+fn as_f64(key: &str, v: &toml::Value) -> Result<f64, ScenarioError> {
+    match v {
+        toml::Value::Float(x) => Ok(*x),
+        toml::Value::Integer(i) => Ok(*i as f64),
+        _ => Err(type_err(key, v, "a number")),
+    }
+}
+
+fn as_count(key: &str, v: &toml::Value) -> Result<u64, ScenarioError> {
+    match v {
+        toml::Value::Integer(i) if *i >= 0 => Ok(*i as u64),
+        toml::Value::Integer(_) => Err(ScenarioError::OutOfRange {
+            key: key.into(),
+            value: show(v),
+            allowed: "a non-negative integer".into(),
+        }),
+        _ => Err(type_err(key, v, "an integer")),
+    }
+}
+
+fn as_usize(key: &str, v: &toml::Value) -> Result<usize, ScenarioError> {
+    as_count(key, v).map(|x| x as usize)
+}
+
+fn as_bool(key: &str, v: &toml::Value) -> Result<bool, ScenarioError> {
+    v.as_bool().ok_or_else(|| type_err(key, v, "true or false"))
+}
+
+fn as_choice<T: Copy>(key: &str, v: &toml::Value, choices: &[(&str, T)]) -> Result<T, ScenarioError> {
+    let names: Vec<String> = choices.iter().map(|(n, _)| format!("\"{n}\"")).collect();
+    let s = v.as_str().ok_or_else(|| type_err(key, v, &format!("one of {}", names.join(", "))))?;
+    choices
+        .iter()
+        .find(|(n, _)| *n == s)
+        .map(|(_, t)| *t)
+        .ok_or_else(|| type_err(key, v, &format!("one of {}", names.join(", "))))
+}
+
+/// Parses the right-hand side of `--set key=value`: a TOML value if it is one, else a bare string
+/// (so `--set nominal=goal` works without quotes).
+pub fn parse_cli_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match doc.parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.into())),
+        Err(_) => toml::Value::String(raw.into()),
+    }
+}
+
+impl Scenario {
+    /// A built-in preset (SPEC §6 and the README): `paper` or `crossing`.
+    pub fn preset(name: &str) -> Result<Self, ScenarioError> {
+        match name {
+            "paper" => Ok(Scenario::default()),
+            // Agents start on a circle and must reach the antipode: every path crosses the
+            // centre, so the CBF is active and ψ changes the outcome.
+            "crossing" => Ok(Scenario {
+                nominal: Nominal::Goal,
+                init: Init::Circle,
+                radius: 2.0,
+                kp: 1.0,
+                v_max: 1.0,
+                ..Scenario::default()
+            }),
+            other => Err(ScenarioError::UnknownPreset(other.into())),
+        }
+    }
+
+    /// Sets one key from a TOML value; unknown keys and wrong types are errors. Ranges are
+    /// checked by `validate()`, once every key is set, since some depend on others.
+    pub fn set(&mut self, key: &str, v: &toml::Value) -> Result<(), ScenarioError> {
+        match key {
+            "agents" => self.agents = as_usize(key, v)?,
+            "dim" => self.dim = as_usize(key, v)?,
+            "steps" => self.steps = as_usize(key, v)?,
+            "dt" => self.dt = as_f64(key, v)?,
+            "d_safe" => self.d_safe = as_f64(key, v)?,
+            "w_bar" => self.w_bar = as_f64(key, v)?,
+            "noise_form" => {
+                self.noise_form = as_choice(
+                    key,
+                    v,
+                    &[("velocity", NoiseForm::Velocity), ("displacement", NoiseForm::Displacement)],
+                )?
+            }
+            "psi" => self.psi = as_f64(key, v)?,
+            "alpha" => self.alpha = as_f64(key, v)?,
+            "epsilon" => self.epsilon = as_f64(key, v)?,
+            "robust_margin" => self.robust_margin = as_bool(key, v)?,
+            "nominal" => self.nominal = as_choice(key, v, &[("goal", Nominal::Goal), ("zero", Nominal::Zero)])?,
+            "kp" => self.kp = as_f64(key, v)?,
+            "v_max" => self.v_max = as_f64(key, v)?,
+            "init" => self.init = as_choice(key, v, &[("box", Init::Box), ("circle", Init::Circle)])?,
+            "box_lo" => self.box_lo = as_f64(key, v)?,
+            "box_hi" => self.box_hi = as_f64(key, v)?,
+            "radius" => self.radius = as_f64(key, v)?,
+            "min_separation" => self.min_separation = as_f64(key, v)?,
+            "seed" => self.seed = as_count(key, v)?,
+            "groups" => self.groups = as_usize(key, v)?,
+            "per_group" => self.per_group = as_usize(key, v)?,
+            "theta" => self.theta = as_f64(key, v)?,
+            "delta" => self.delta = as_f64(key, v)?,
+            "event" => {
+                self.event = as_choice(
+                    key,
+                    v,
+                    &[("margin", Event::Margin), ("violation", Event::Violation), ("collision", Event::Collision)],
+                )?
+            }
+            "normalizer" => {
+                self.normalizer = match v {
+                    toml::Value::Float(_) | toml::Value::Integer(_) => Normalizer::Fixed(as_f64(key, v)?),
+                    _ => as_choice(
+                        key,
+                        v,
+                        &[
+                            ("calibrated", Normalizer::Calibrated),
+                            ("group", Normalizer::Group),
+                            ("rollout", Normalizer::Rollout),
+                        ],
+                    )
+                    .map_err(|_| type_err(key, v, "\"calibrated\", \"group\", \"rollout\" or a number > 0"))?,
+                }
+            }
+            "calibration_rollouts" => self.calibration_rollouts = as_usize(key, v)?,
+            "reference_rollouts" => self.reference_rollouts = as_usize(key, v)?,
+            _ => {
+                let known: Vec<&str> = KEYS.iter().map(|k| k.key).collect();
+                return Err(ScenarioError::UnknownKey { key: key.into(), known: known.join(", ") });
+            }
+        }
+        Ok(())
+    }
+
+    /// Applies every key of a TOML table (a config file).
+    pub fn apply_table(&mut self, table: &toml::Table) -> Result<(), ScenarioError> {
+        for (k, v) in table {
+            self.set(k, v)?;
+        }
+        Ok(())
+    }
+
+    /// Applies a config file on top of `self`.
+    pub fn apply_file(&mut self, path: &Path) -> Result<(), ScenarioError> {
+        let file_err = |message: String| ScenarioError::File { path: path.display().to_string(), message };
+        let text = std::fs::read_to_string(path).map_err(|e| file_err(e.to_string()))?;
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| file_err(e.message().to_string()))?;
+        self.apply_table(&table)
+    }
+
+    /// Applies `key=value` (the `--set` syntax).
+    pub fn apply_assignment(&mut self, assignment: &str) -> Result<(), ScenarioError> {
+        let (k, v) = assignment
+            .split_once('=')
+            .ok_or_else(|| ScenarioError::Assignment(assignment.into()))?;
+        self.set(k.trim(), &parse_cli_value(v.trim()))
+    }
+
+    /// The config as a TOML table with every key, in SPEC §7 order.
+    pub fn to_toml(&self) -> String {
+        let value = serde_json::to_value(self).expect("a scenario serialises");
+        let mut out = String::new();
+        for doc in KEYS {
+            let v = &value[doc.key];
+            let rendered = match v {
+                serde_json::Value::String(s) => format!("\"{s}\""),
+                other => other.to_string(),
+            };
+            out.push_str(&format!("{} = {}\n", doc.key, rendered));
+        }
+        out
+    }
+
+    /// Number of agent pairs, N(N−1)/2.
+    pub fn pairs(&self) -> usize {
+        self.agents * (self.agents - 1) / 2
+    }
+
+    /// Checks every key against its allowed range (the table in `KEYS` and the README).
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        fn err(key: &str, value: impl fmt::Display, allowed: impl Into<String>) -> ScenarioError {
+            ScenarioError::OutOfRange { key: key.into(), value: value.to_string(), allowed: allowed.into() }
+        }
+        let finite = |key: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(err(key, v, "a finite number")) };
+        let positive = |key: &str, v: f64| {
+            finite(key, v)?;
+            if v > 0.0 {
+                Ok(())
+            } else {
+                Err(err(key, v, "> 0"))
+            }
+        };
+        let nonneg = |key: &str, v: f64| {
+            finite(key, v)?;
+            if v >= 0.0 {
+                Ok(())
+            } else {
+                Err(err(key, v, "≥ 0"))
+            }
+        };
+        let int_range = |key: &str, v: usize, lo: usize, hi: usize| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(err(key, v, format!("an integer in {lo}..={hi}")))
+            }
+        };
+        let open_unit = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 && v < 1.0 {
+                Ok(())
+            } else {
+                Err(err(key, v, "in the open interval (0, 1)"))
+            }
+        };
+
+        int_range("agents", self.agents, 2, 32)?;
+        int_range("dim", self.dim, 2, 3)?;
+        int_range("steps", self.steps, 1, 1_000_000)?;
+        positive("dt", self.dt)?;
+        if self.dt > 10.0 {
+            return Err(err("dt", self.dt, "0 < dt ≤ 10"));
+        }
+        positive("d_safe", self.d_safe)?;
+        nonneg("w_bar", self.w_bar)?;
+        nonneg("psi", self.psi)?;
+        positive("alpha", self.alpha)?;
+        // With a·Δt ≤ 1 the discrete closed loop keeps h ≥ 0 (README, "Choices"), so Theorem 1
+        // holds step by step and not only in continuous time.
+        if self.alpha * self.dt > 1.0 + 1e-12 {
+            return Err(err("alpha", self.alpha, format!("0 < alpha ≤ 1/dt = {}", 1.0 / self.dt)));
+        }
+        positive("epsilon", self.epsilon)?;
+        nonneg("kp", self.kp)?;
+        positive("v_max", self.v_max)?;
+        finite("box_lo", self.box_lo)?;
+        finite("box_hi", self.box_hi)?;
+        if self.box_hi <= self.box_lo {
+            return Err(err("box_hi", self.box_hi, format!("> box_lo = {}", self.box_lo)));
+        }
+        positive("radius", self.radius)?;
+        finite("min_separation", self.min_separation)?;
+        if self.min_separation < self.d_safe {
+            return Err(err(
+                "min_separation",
+                self.min_separation,
+                format!("≥ d_safe = {} so that every rollout starts safe", self.d_safe),
+            ));
+        }
+        if self.seed > i64::MAX as u64 {
+            return Err(err("seed", self.seed, "an integer in 0..=2^63−1"));
+        }
+        int_range("groups", self.groups, 1, 1_000_000_000)?;
+        int_range("per_group", self.per_group, 2, 1_000_000_000)?;
+        open_unit("theta", self.theta)?;
+        open_unit("delta", self.delta)?;
+        if let Normalizer::Fixed(v) = self.normalizer {
+            positive("normalizer", v)?;
+        }
+        int_range("calibration_rollouts", self.calibration_rollouts, 1, 1_000_000_000)?;
+        int_range("reference_rollouts", self.reference_rollouts, 1, 10_000_000_000)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_key_is_documented_and_settable() {
+        let value = serde_json::to_value(Scenario::default()).unwrap();
+        let fields = value.as_object().unwrap();
+        assert_eq!(fields.len(), KEYS.len());
+        for doc in KEYS {
+            assert!(fields.contains_key(doc.key), "{} is documented but not a field", doc.key);
+        }
+    }
+
+    #[test]
+    fn toml_round_trip() {
+        let mut s = Scenario::preset("crossing").unwrap();
+        s.normalizer = Normalizer::Fixed(2.5);
+        s.seed = 12345;
+        let mut back = Scenario::default();
+        back.apply_table(&s.to_toml().parse().unwrap()).unwrap();
+        assert_eq!(back, s);
+    }
+}
