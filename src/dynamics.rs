@@ -90,6 +90,42 @@ fn nominal(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
     }
 }
 
+/// The per-pair terms at state `x` (SPEC §1–2): h_ij into `h`, A_ij into `a_vec`, and the QP
+/// constraint c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r into `cons` (whose i, j are set).
+/// Returns the smallest and largest r² over the pairs.
+pub fn pair_terms(
+    sc: &Scenario,
+    x: &[Vec3],
+    cons: &mut [PairConstraint],
+    a_vec: &mut [Vec3],
+    h: &mut [f64],
+) -> (f64, f64) {
+    let d_s2 = sc.d_safe * sc.d_safe;
+    let eps2 = sc.epsilon * sc.epsilon;
+    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for (p, c) in cons.iter_mut().enumerate() {
+        let d = sub(&x[c.i], &x[c.j]);
+        let r2 = dot(&d, &d);
+        lo = lo.min(r2);
+        hi = hi.max(r2);
+        h[p] = r2 - d_s2;
+        // A_ij = d / sqrt(r² + ε²) · exp(−r²)  (paper eq. 3)
+        let s_a = (-r2).exp() / (r2 + eps2).sqrt();
+        a_vec[p] = d.map(|e| e * s_a);
+        // c = 2d + aψA is a positive multiple of d, so the QP stays feasible (Prop. 1).
+        let s_c = 2.0 + sc.alpha * sc.psi * s_a;
+        c.c = d.map(|e| e * s_c);
+        c.b = -sc.alpha * h[p] + rho * 4.0 * sc.w_bar * r2.sqrt();
+    }
+    (lo, hi)
+}
+
+/// Empty constraints for every pair of `agents`, in SPEC §7 order.
+pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
+    pair_list(agents).into_iter().map(|(i, j)| PairConstraint { i, j, c: [0.0; 3], b: 0.0 }).collect()
+}
+
 /// Runs rollout `index` of `sc` with `solver`; `observer` sees every step (used by `--trace`).
 pub fn simulate<S: QpSolver + ?Sized>(
     sc: &Scenario,
@@ -98,13 +134,12 @@ pub fn simulate<S: QpSolver + ?Sized>(
     mut observer: Option<&mut dyn FnMut(StepView)>,
 ) -> RolloutSummary {
     let n_agents = sc.agents;
-    let pairs = pair_list(n_agents);
     let stream = Stream::new(sc.seed, index);
     let init = sample_initial(&stream, n_agents, sc.dim, init_shape(sc), sc.min_separation as f32);
 
     let mut out = RolloutSummary {
         index,
-        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; pairs.len()],
+        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; sc.pairs()],
         violated: false,
         collided: false,
         min_distance: f64::INFINITY,
@@ -124,34 +159,20 @@ pub fn simulate<S: QpSolver + ?Sized>(
     let goals: Vec<Vec3> = init.goals.iter().map(widen).collect();
     let mut u = vec![[0.0; 3]; n_agents];
     let mut u_nom = vec![[0.0; 3]; n_agents];
-    let mut cons: Vec<PairConstraint> =
-        pairs.iter().map(|&(i, j)| PairConstraint { i, j, c: [0.0; 3], b: 0.0 }).collect();
-    let mut a_vec = vec![[0.0; 3]; pairs.len()];
-    let mut h = vec![0.0; pairs.len()];
-    let mut prev_ht = vec![0.0; pairs.len()];
+    let mut cons = pair_constraints(n_agents);
+    let mut a_vec = vec![[0.0; 3]; cons.len()];
+    let mut h = vec![0.0; cons.len()];
+    let mut prev_ht = vec![0.0; cons.len()];
 
     let d_s2 = sc.d_safe * sc.d_safe;
-    let eps2 = sc.epsilon * sc.epsilon;
-    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
     let w_bar = sc.w_bar as f32;
     let mut min_r2 = f64::INFINITY;
 
     for k in 0..=sc.steps {
         // Distances at x_k (checked for k = 0 … K), then the constraints of step k.
-        for (p, &(i, j)) in pairs.iter().enumerate() {
-            let d = sub(&x[i], &x[j]);
-            let r2 = dot(&d, &d);
-            min_r2 = min_r2.min(r2);
-            out.max_r2 = out.max_r2.max(r2);
-            h[p] = r2 - d_s2;
-            // A_ij = d / sqrt(r² + ε²) · exp(−r²)  (paper eq. 3)
-            let s_a = (-r2).exp() / (r2 + eps2).sqrt();
-            a_vec[p] = d.map(|e| e * s_a);
-            // c = 2d + aψA (parallel to d), b = −a h + γ, γ = ρ·4 w̄ r  (SPEC §2)
-            let s_c = 2.0 + sc.alpha * sc.psi * s_a;
-            cons[p].c = d.map(|e| e * s_c);
-            cons[p].b = -sc.alpha * h[p] + rho * 4.0 * sc.w_bar * r2.sqrt();
-        }
+        let (lo, hi) = pair_terms(sc, &x, &mut cons, &mut a_vec, &mut h);
+        min_r2 = min_r2.min(lo);
+        out.max_r2 = out.max_r2.max(hi);
         if k == sc.steps {
             if let Some(obs) = observer.as_mut() {
                 obs(StepView { step: k, x: &x, u: None, u_nom: None });

@@ -1,0 +1,177 @@
+//! The closed-form QP against Clarabel (SPEC §2): random instances per (N, n), including
+//! near-collinear and near-coincident agents, and instances taken from real rollout states.
+
+use psicert::dynamics::{pair_constraints, pair_terms, simulate};
+use psicert::qp::{ClarabelQp, ClosedForm, PairConstraint, Qp, Vec3};
+use psicert::scenario::Scenario;
+use rand::prelude::*;
+use rand::rngs::StdRng;
+
+/// Instances per (N, n), as the issue asks.
+const INSTANCES: usize = 10_000;
+
+fn norm(u: &[Vec3]) -> f64 {
+    u.iter().flat_map(|v| v.iter()).map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// Checks one instance; returns a description of the first failed property.
+fn check(qp: &Qp) -> Result<(), String> {
+    let n = qp.u_nom.len();
+    let mut cf = vec![[0.0; 3]; n];
+    let mut cl = vec![[0.0; 3]; n];
+    if !ClosedForm.solve_into(qp, &mut cf) {
+        return Err("closed form reported failure".into());
+    }
+    let status = ClarabelQp::default().solve_status(qp, &mut cl);
+    if status != psicert::qp::reference::SolverStatus::Solved {
+        return Err(format!("Clarabel status {status:?}"));
+    }
+    // Every constraint holds to 1e-9, relative to the constraint's own scale.
+    for c in qp.constraints {
+        let scale = 1.0 + c.b.abs() + (c.c.iter().map(|x| x * x).sum::<f64>()).sqrt() * norm(&cf);
+        if c.slack(&cf) < -1e-9 * scale {
+            return Err(format!("constraint {}-{} violated by {:e}", c.i, c.j, c.slack(&cf)));
+        }
+    }
+    let diff: Vec<Vec3> = cf.iter().zip(&cl).map(|(a, b)| [a[0] - b[0], a[1] - b[1], a[2] - b[2]]).collect();
+    if norm(&diff) > 1e-6 * (1.0 + norm(&cf)) {
+        return Err(format!("‖u_cf − u_clarabel‖ = {:e}, ‖u‖ = {:e}", norm(&diff), norm(&cf)));
+    }
+    let (f_cf, f_cl) = (qp.objective(&cf), qp.objective(&cl));
+    if f_cf > f_cl + 1e-9 * (1.0 + f_cl) {
+        return Err(format!("objective {f_cf:e} above Clarabel's {f_cl:e}"));
+    }
+    Ok(())
+}
+
+/// Random positions: uniform, near-collinear, exactly collinear, or with a near-coincident pair.
+fn positions(rng: &mut StdRng, n_agents: usize, dim: usize) -> Vec<Vec3> {
+    let mut x = vec![[0.0; 3]; n_agents];
+    let uniform = |rng: &mut StdRng| -> Vec3 {
+        let mut v = [0.0; 3];
+        for e in v.iter_mut().take(dim) {
+            *e = rng.random_range(-3.0..3.0);
+        }
+        v
+    };
+    match rng.random_range(0..4) {
+        0 => x.iter_mut().for_each(|v| *v = uniform(rng)),
+        1 | 2 => {
+            // On a line through a random point, plus a perturbation of 0 (exactly collinear) or
+            // of size 10^-9 … 10^-3.
+            let (a, dir) = (uniform(rng), uniform(rng));
+            let size = if rng.random_range(0..4) == 0 { 0.0 } else { 10f64.powf(rng.random_range(-9.0..-3.0)) };
+            for v in x.iter_mut() {
+                let t: f64 = rng.random_range(-1.0..1.0);
+                for d in 0..dim {
+                    v[d] = a[d] + t * dir[d] + size * rng.random_range(-1.0..1.0);
+                }
+            }
+        }
+        _ => {
+            x.iter_mut().for_each(|v| *v = uniform(rng));
+            let gap = 10f64.powf(rng.random_range(-4.0..-1.0));
+            let off = uniform(rng);
+            for d in 0..dim {
+                x[1][d] = x[0][d] + gap * off[d] / 3.0;
+            }
+        }
+    }
+    x
+}
+
+fn random_instances(n_agents: usize, dim: usize, seed: u64) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut failures = Vec::new();
+    let mut active = 0;
+    for k in 0..INSTANCES {
+        let sc = Scenario {
+            agents: n_agents,
+            dim,
+            psi: rng.random_range(0.0..10.0),
+            alpha: rng.random_range(0.05..10.0),
+            w_bar: rng.random_range(0.0..0.1),
+            ..Scenario::default()
+        };
+        let x = positions(&mut rng, n_agents, dim);
+        let mut cons = pair_constraints(n_agents);
+        let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+        pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+        let mut u_nom = vec![[0.0; 3]; n_agents];
+        for v in u_nom.iter_mut() {
+            for e in v.iter_mut().take(dim) {
+                *e = rng.random_range(-2.0..2.0);
+            }
+        }
+        let qp = Qp { dim, u_nom: &u_nom, constraints: &cons };
+        active += usize::from(qp.min_slack(&u_nom) < 0.0);
+        if let Err(e) = check(&qp) {
+            failures.push(format!("instance {k}: {e}; x = {x:?}, u_nom = {u_nom:?}"));
+        }
+    }
+    // The instances must exercise the active-set search, not only the fast path.
+    assert!(active > INSTANCES / 10, "only {active} instances had an active constraint");
+    assert!(failures.is_empty(), "{} of {INSTANCES} failed; first: {}", failures.len(), failures[0]);
+}
+
+#[test]
+fn random_n2_dim2() {
+    random_instances(2, 2, 1);
+}
+#[test]
+fn random_n2_dim3() {
+    random_instances(2, 3, 2);
+}
+#[test]
+fn random_n3_dim2() {
+    random_instances(3, 2, 3);
+}
+#[test]
+fn random_n3_dim3() {
+    random_instances(3, 3, 4);
+}
+
+/// Rank deficiency: three exactly collinear agents squeezed together make the Gram matrix of
+/// the full active set singular; the closed form must still find the optimum.
+#[test]
+fn collinear_squeeze() {
+    let sc = Scenario { agents: 3, psi: 0.0, alpha: 1.0, w_bar: 0.0, ..Scenario::default() };
+    let x = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
+    let mut cons = pair_constraints(3);
+    let (mut a, mut h) = ([[0.0; 3]; 3], [0.0; 3]);
+    pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+    let u_nom = [[5.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-5.0, 0.0, 0.0]];
+    let qp = Qp { dim: 2, u_nom: &u_nom, constraints: &cons };
+    check(&qp).unwrap();
+}
+
+/// States visited by real rollouts of both presets, N = 2 and 3.
+#[test]
+fn instances_from_rollouts() {
+    let mut checked = 0;
+    let mut active = 0;
+    for preset in ["paper", "crossing"] {
+        for n_agents in [2, 3] {
+            let sc = Scenario { agents: n_agents, ..Scenario::preset(preset).unwrap() };
+            for p in 0..20 {
+                let mut states: Vec<(Vec<Vec3>, Vec<Vec3>)> = Vec::new();
+                simulate(&sc, p, &mut ClosedForm, Some(&mut |v| {
+                    if let Some(u_nom) = v.u_nom {
+                        states.push((v.x.to_vec(), u_nom.to_vec()));
+                    }
+                }));
+                for (x, u_nom) in &states {
+                    let mut cons: Vec<PairConstraint> = pair_constraints(n_agents);
+                    let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+                    pair_terms(&sc, x, &mut cons, &mut a, &mut h);
+                    let qp = Qp { dim: sc.dim, u_nom, constraints: &cons };
+                    active += usize::from(qp.min_slack(u_nom) < 0.0);
+                    check(&qp).unwrap_or_else(|e| panic!("{preset} N={n_agents} rollout {p}: {e}"));
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(checked, 2 * 2 * 20 * 50);
+    assert!(active > 100, "only {active} rollout states had an active constraint");
+}
