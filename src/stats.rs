@@ -79,10 +79,33 @@ fn bisect(f: impl Fn(f64) -> f64, increasing: bool, keep_upper: bool) -> f64 {
     }
 }
 
-/// One-sided Clopper–Pearson upper bound: the p at which P[Bin(n, p) ≤ c] = δ; 1 when c = n.
-/// P[Bin(n, p) ≤ c] is the survival function of Beta(c + 1, n − c) at p. Solved by bisection on
-/// that forward function (statrs' inverse is anti-conservative for large n: ../shared/DEPS.md),
-/// with the closed form 1 − δ^(1/n) at c = 0.
+/// P[Bin(n, p) ≤ k]. Where n·p is moderate the pmf is summed by its recurrence from
+/// (1 − p)^n, accurate to ~k ulps; elsewhere it is the survival function of Beta(k + 1, n − k)
+/// at p, whose relative error reaches ~1e-10 at n = 10⁶ (enough to be anti-conservative in the
+/// tenth digit, hence the direct sum where it is feasible).
+pub fn binomial_cdf(k: u64, n: u64, p: f64) -> f64 {
+    if k >= n || p <= 0.0 {
+        return 1.0;
+    }
+    if p >= 1.0 {
+        return 0.0;
+    }
+    let (nf, ratio) = (n as f64, p / (1.0 - p));
+    if nf * p < 600.0 && k < 100_000 {
+        let mut term = (nf * (-p).ln_1p()).exp();
+        let mut sum = term;
+        for i in 0..k {
+            term *= (nf - i as f64) / (i as f64 + 1.0) * ratio;
+            sum += term;
+        }
+        return sum.min(1.0);
+    }
+    Beta::new((k + 1) as f64, (n - k) as f64).expect("valid Beta parameters").sf(p)
+}
+
+/// One-sided Clopper–Pearson upper bound: the p at which P[Bin(n, p) ≤ c] = δ; 1 when c = n;
+/// the closed form 1 − δ^(1/n) at c = 0. Solved by bisection on the forward CDF (statrs'
+/// inverse Beta is anti-conservative for large n: ../shared/DEPS.md), keeping the upper end.
 pub fn clopper_pearson_upper(c: u64, n: u64, delta: f64) -> f64 {
     if c >= n {
         return 1.0;
@@ -90,12 +113,10 @@ pub fn clopper_pearson_upper(c: u64, n: u64, delta: f64) -> f64 {
     if c == 0 {
         return 1.0 - delta.powf(1.0 / n as f64);
     }
-    let beta = Beta::new((c + 1) as f64, (n - c) as f64).expect("valid Beta parameters");
-    bisect(|p| beta.sf(p) - delta, false, true)
+    bisect(|p| binomial_cdf(c, n, p) - delta, false, true)
 }
 
 /// One-sided Clopper–Pearson lower bound: the p at which P[Bin(n, p) ≥ c] = δ; 0 when c = 0.
-/// P[Bin(n, p) ≥ c] is the CDF of Beta(c, n − c + 1) at p.
 pub fn clopper_pearson_lower(c: u64, n: u64, delta: f64) -> f64 {
     if c == 0 {
         return 0.0;
@@ -103,8 +124,7 @@ pub fn clopper_pearson_lower(c: u64, n: u64, delta: f64) -> f64 {
     if c >= n {
         return delta.powf(1.0 / n as f64);
     }
-    let beta = Beta::new(c as f64, (n - c + 1) as f64).expect("valid Beta parameters");
-    bisect(|p| beta.cdf(p) - delta, true, false)
+    bisect(|p| (1.0 - binomial_cdf(c - 1, n, p)) - delta, true, false)
 }
 
 /// Two-sided Clopper–Pearson interval of confidence 1 − δ (δ/2 in each tail).

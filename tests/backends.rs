@@ -1,0 +1,137 @@
+//! The backends against each other and against the paper's claims: cpu (closed form) vs
+//! reference (Clarabel), Theorem 1 forward invariance, the classical-barrier special case, and
+//! failure counting.
+
+use psicert::backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
+use psicert::dynamics::{pair_constraints, pair_terms, simulate, RolloutSummary};
+use psicert::qp::{Qp, QpSolver, Vec3};
+use psicert::scenario::Scenario;
+
+fn preset(name: &str, agents: usize) -> Scenario {
+    Scenario { agents, ..Scenario::preset(name).unwrap() }
+}
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-6 * (1.0 + a.abs().max(b.abs()))
+}
+
+fn assert_same_outcome(a: &RolloutSummary, b: &RolloutSummary, what: &str) {
+    assert_eq!(a.index, b.index);
+    let ctx = format!("{what}, rollout {}", a.index);
+    assert_eq!(a.violated, b.violated, "{ctx}: violated");
+    assert_eq!(a.collided, b.collided, "{ctx}: collided");
+    assert_eq!(a.nonfinite, b.nonfinite, "{ctx}: nonfinite");
+    assert_eq!(a.init_failed, b.init_failed, "{ctx}: init_failed");
+    assert_eq!(a.solver_failures, 0, "{ctx}: cpu solver failures");
+    assert_eq!(b.solver_failures, 0, "{ctx}: reference solver failures");
+    for (p, q) in a.pairs.iter().zip(&b.pairs) {
+        assert!(close(p.hmin, q.hmin), "{ctx}: hmin {} vs {}", p.hmin, q.hmin);
+        assert!(close(p.hmax, q.hmax), "{ctx}: hmax {} vs {}", p.hmax, q.hmax);
+    }
+    assert!(close(a.min_distance, b.min_distance), "{ctx}: min distance");
+}
+
+#[test]
+fn cpu_matches_reference() {
+    for name in ["paper", "crossing"] {
+        for agents in [2, 3] {
+            let sc = preset(name, agents);
+            let cpu = CpuBackend.run(&sc, 0..200).unwrap();
+            let reference = ReferenceBackend::default().run(&sc, 0..200).unwrap();
+            assert_eq!(cpu.len(), 200);
+            for (a, b) in cpu.iter().zip(&reference) {
+                assert_same_outcome(a, b, &format!("{name} N={agents}"));
+            }
+        }
+    }
+}
+
+/// Theorem 1: with w̄ = 0 and every pair starting safe, h̃ never goes negative.
+#[test]
+fn forward_invariance_without_noise() {
+    for name in ["paper", "crossing"] {
+        for agents in [2, 3] {
+            let sc = Scenario { w_bar: 0.0, ..preset(name, agents) };
+            let out = CpuBackend.run(&sc, 0..10_000).unwrap();
+            let worst = out.iter().map(|s| s.hmin()).fold(f64::INFINITY, f64::min);
+            let violated = out.iter().filter(|s| s.violated).count();
+            assert_eq!(violated, 0, "{name} N={agents}: {violated} rollouts with h̃ < 0 (worst {worst:e})");
+            assert!(out.iter().all(|s| s.solver_failures == 0 && !s.init_failed));
+        }
+    }
+    // And on the reference backend beyond the closed form's reach.
+    let sc = Scenario { w_bar: 0.0, agents: 5, ..preset("crossing", 2) };
+    let out = ReferenceBackend::default().run(&sc, 0..20).unwrap();
+    assert!(out.iter().all(|s| !s.violated && s.solver_failures == 0));
+}
+
+/// The crossing preset really exercises the filter: without it agents would collide.
+#[test]
+fn crossing_activates_the_filter() {
+    let sc = preset("crossing", 2);
+    let out = CpuBackend.run(&sc, 0..200).unwrap();
+    let close_calls = out.iter().filter(|s| s.min_distance < 1.5).count();
+    assert!(close_calls > 100, "only {close_calls} of 200 rollouts came near d_s");
+    assert!(out.iter().all(|s| !s.collided || s.violated));
+}
+
+/// With ψ = 0 and ρ = 0 the constraint is the classical barrier 2 dᵀ(u_i − u_j) ≥ −a h.
+#[test]
+fn classical_barrier_special_case() {
+    let sc = Scenario { agents: 3, psi: 0.0, robust_margin: false, alpha: 0.7, ..Scenario::default() };
+    let x: Vec<Vec3> = vec![[0.3, -1.0, 0.0], [1.1, 0.4, 0.0], [-0.8, 2.0, 0.0]];
+    let mut cons = pair_constraints(3);
+    let (mut a, mut h) = (vec![[0.0; 3]; 3], vec![0.0; 3]);
+    pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+    for (p, c) in cons.iter().enumerate() {
+        let d: Vec<f64> = (0..3).map(|k| x[c.i][k] - x[c.j][k]).collect();
+        let r2: f64 = d.iter().map(|v| v * v).sum();
+        assert_eq!(h[p], r2 - 1.0);
+        for k in 0..3 {
+            assert_eq!(c.c[k], 2.0 * d[k]);
+        }
+        assert_eq!(c.b, -0.7 * h[p]);
+    }
+    // And h̃ = h along a rollout: hmin is the smallest h.
+    let sc = Scenario { psi: 0.0, robust_margin: false, ..preset("crossing", 2) };
+    let s = simulate(&sc, 3, &mut psicert::qp::ClosedForm, None);
+    let mut min_h = f64::INFINITY;
+    let mut steps = 0;
+    simulate(&sc, 3, &mut psicert::qp::ClosedForm, Some(&mut |v| {
+        if v.u.is_some() {
+            let d: f64 = (0..3).map(|k| (v.x[0][k] - v.x[1][k]).powi(2)).sum();
+            min_h = min_h.min(d - 1.0);
+            steps += 1;
+        }
+    }));
+    assert_eq!(steps, sc.steps);
+    assert_eq!(s.pairs[0].hmin, min_h);
+}
+
+struct Failing(f64);
+impl QpSolver for Failing {
+    fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool {
+        u.iter_mut().zip(qp.u_nom).for_each(|(a, b)| *a = b.map(|v| v + self.0));
+        false
+    }
+}
+
+#[test]
+fn failures_are_counted() {
+    let sc = preset("crossing", 2);
+    let s = simulate(&sc, 0, &mut Failing(0.0), None);
+    assert_eq!(s.solver_failures as usize, sc.steps);
+    assert!(!s.nonfinite);
+    let s = simulate(&sc, 0, &mut Failing(f64::NAN), None);
+    assert!(s.nonfinite && s.violated);
+    assert_eq!(s.solver_failures, 1, "the rollout stops at the first non-finite state");
+}
+
+#[test]
+fn cpu_rejects_more_than_three_agents() {
+    let sc = Scenario { agents: 4, ..Scenario::default() };
+    let err = CpuBackend.run(&sc, 0..1).unwrap_err();
+    assert!(matches!(err, BackendError::Agents { agents: 4, max: 3, .. }));
+    assert!(err.to_string().contains("agents = 4"), "{err}");
+    assert!(ReferenceBackend::default().check(&sc).is_ok());
+}
