@@ -52,14 +52,35 @@ pub fn table(cert: &Certificate) -> String {
     let _ = writeln!(
         out,
         "{:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>8}  p_ref {:.0}% CI",
-        "w̄", "p̂", "ε_B", "ε_H", "ε_S", "B_sat", "H_sat", "S_sat", "CP", "CP_sat", "p_ref",
+        "w̄",
+        "p̂",
+        "ε_B",
+        "ε_H",
+        "ε_S",
+        "B_sat",
+        "H_sat",
+        "S_sat",
+        "CP",
+        "CP_sat",
+        "p_ref",
         cert.reference.confidence * 100.0
     );
     let _ = writeln!(
         out,
         "{:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.2} {:>6.2} {:>6.2} {:>7.4} {:>7.2} {:>8.5}  [{:.5}, {:.5}]",
-        s.w_bar, s.p_hat, s.eps_b, s.eps_h, s.eps_s, s.b_sat, s.h_sat, s.s_sat, s.cp, s.cp_sat, s.p_ref,
-        s.p_ref_interval.0, s.p_ref_interval.1
+        s.w_bar,
+        s.p_hat,
+        s.eps_b,
+        s.eps_h,
+        s.eps_s,
+        s.b_sat,
+        s.h_sat,
+        s.s_sat,
+        s.cp,
+        s.cp_sat,
+        s.p_ref,
+        s.p_ref_interval.0,
+        s.p_ref_interval.1
     );
     let _ = writeln!(
         out,

@@ -59,10 +59,7 @@ pub struct Stream {
 
 impl Stream {
     pub fn new(seed: u64, rollout: u64) -> Self {
-        Self {
-            key: [seed as u32, (seed >> 32) as u32],
-            p: [rollout as u32, (rollout >> 32) as u32],
-        }
+        Self { key: [seed as u32, (seed >> 32) as u32], p: [rollout as u32, (rollout >> 32) as u32] }
     }
 
     /// Four uniforms in [0, 1) for counter words 2 and 3.

@@ -153,28 +153,68 @@ pub const KEYS: &[KeyDoc] = &[
     KeyDoc { key: "dt", allowed: "0 < dt ≤ 10", meaning: "step Δt" },
     KeyDoc { key: "d_safe", allowed: "> 0", meaning: "safety distance d_s in h = ‖x_i − x_j‖² − d_s²" },
     KeyDoc { key: "w_bar", allowed: "≥ 0", meaning: "disturbance bound ‖w_i‖ ≤ w̄" },
-    KeyDoc { key: "noise_form", allowed: "\"velocity\" | \"displacement\"", meaning: "x += Δt(u + w), or x += Δt u + w" },
+    KeyDoc {
+        key: "noise_form",
+        allowed: "\"velocity\" | \"displacement\"",
+        meaning: "x += Δt(u + w), or x += Δt u + w",
+    },
     KeyDoc { key: "psi", allowed: "≥ 0", meaning: "ψ, weight of the propagation term in h̃ (eq. 2)" },
     KeyDoc { key: "alpha", allowed: "0 < alpha ≤ 1/dt", meaning: "slope a of the linear class-K α(s) = a s" },
     KeyDoc { key: "epsilon", allowed: "> 0", meaning: "ε in A_ij = d / sqrt(r² + ε²) · exp(−r²) (eq. 3)" },
-    KeyDoc { key: "robust_margin", allowed: "true | false", meaning: "add the disturbance margin γ_ij = 4 w̄ r (eq. 8)" },
-    KeyDoc { key: "nominal", allowed: "\"goal\" | \"zero\"", meaning: "nominal control: saturated P-control to the goal, or zero" },
+    KeyDoc {
+        key: "robust_margin",
+        allowed: "true | false",
+        meaning: "add the disturbance margin γ_ij = 4 w̄ r (eq. 8)",
+    },
+    KeyDoc {
+        key: "nominal",
+        allowed: "\"goal\" | \"zero\"",
+        meaning: "nominal control: saturated P-control to the goal, or zero",
+    },
     KeyDoc { key: "kp", allowed: "≥ 0", meaning: "gain k_p of the goal controller" },
     KeyDoc { key: "v_max", allowed: "> 0", meaning: "saturation norm of the goal controller" },
-    KeyDoc { key: "init", allowed: "\"box\" | \"circle\"", meaning: "initial configuration: uniform box, or circle/sphere with antipodal goals" },
+    KeyDoc {
+        key: "init",
+        allowed: "\"box\" | \"circle\"",
+        meaning: "initial configuration: uniform box, or circle/sphere with antipodal goals",
+    },
     KeyDoc { key: "box_lo", allowed: "finite, < box_hi", meaning: "lower corner of the box (every coordinate)" },
     KeyDoc { key: "box_hi", allowed: "finite, > box_lo", meaning: "upper corner of the box (every coordinate)" },
     KeyDoc { key: "radius", allowed: "> 0", meaning: "radius R of the circle (sphere for dim = 3)" },
-    KeyDoc { key: "min_separation", allowed: "≥ d_safe", meaning: "every pair of starts (and of box goals) at least this far apart" },
-    KeyDoc { key: "seed", allowed: "integer 0..=2^63−1", meaning: "Philox key; the same seed gives the same numbers everywhere" },
+    KeyDoc {
+        key: "min_separation",
+        allowed: "≥ d_safe",
+        meaning: "every pair of starts (and of box goals) at least this far apart",
+    },
+    KeyDoc {
+        key: "seed",
+        allowed: "integer 0..=2^63−1",
+        meaning: "Philox key; the same seed gives the same numbers everywhere",
+    },
     KeyDoc { key: "groups", allowed: "integer 1..=10^9", meaning: "G, number of groups" },
     KeyDoc { key: "per_group", allowed: "integer 2..=10^9", meaning: "P, rollouts per group" },
     KeyDoc { key: "theta", allowed: "0 < theta < 1", meaning: "threshold θ of the margin event Z < θ" },
     KeyDoc { key: "delta", allowed: "0 < delta < 1", meaning: "confidence parameter δ of every bound" },
-    KeyDoc { key: "event", allowed: "\"margin\" | \"violation\" | \"collision\"", meaning: "which outcome is the event X_p" },
-    KeyDoc { key: "normalizer", allowed: "\"calibrated\" | \"group\" | \"rollout\" | number > 0", meaning: "per-pair normaliser H_ij of Z_p" },
-    KeyDoc { key: "calibration_rollouts", allowed: "integer 1..=10^9", meaning: "size of the calibration batch (normalizer = \"calibrated\")" },
-    KeyDoc { key: "reference_rollouts", allowed: "integer 1..=10^10", meaning: "P_ref, size of the reference batch that estimates p_ref" },
+    KeyDoc {
+        key: "event",
+        allowed: "\"margin\" | \"violation\" | \"collision\"",
+        meaning: "which outcome is the event X_p",
+    },
+    KeyDoc {
+        key: "normalizer",
+        allowed: "\"calibrated\" | \"group\" | \"rollout\" | number > 0",
+        meaning: "per-pair normaliser H_ij of Z_p",
+    },
+    KeyDoc {
+        key: "calibration_rollouts",
+        allowed: "integer 1..=10^9",
+        meaning: "size of the calibration batch (normalizer = \"calibrated\")",
+    },
+    KeyDoc {
+        key: "reference_rollouts",
+        allowed: "integer 1..=10^10",
+        meaning: "P_ref, size of the reference batch that estimates p_ref",
+    },
 ];
 
 impl Default for Scenario {
@@ -198,7 +238,7 @@ impl Default for Scenario {
             init: Init::Box,
             box_lo: 0.0,
             box_hi: PAPER_BOX_SIDE,
-            radius: 3.0,
+            radius: 2.0,
             min_separation: 1.0,
             seed: 1,
             groups: 100,
@@ -233,11 +273,9 @@ fn as_f64(key: &str, v: &toml::Value) -> Result<f64, ScenarioError> {
 fn as_count(key: &str, v: &toml::Value) -> Result<u64, ScenarioError> {
     match v {
         toml::Value::Integer(i) if *i >= 0 => Ok(*i as u64),
-        toml::Value::Integer(_) => Err(ScenarioError::OutOfRange {
-            key: key.into(),
-            value: show(v),
-            allowed: "a non-negative integer".into(),
-        }),
+        toml::Value::Integer(_) => {
+            Err(ScenarioError::OutOfRange { key: key.into(), value: show(v), allowed: "a non-negative integer".into() })
+        }
         _ => Err(type_err(key, v, "an integer")),
     }
 }
@@ -277,14 +315,7 @@ impl Scenario {
             "paper" => Ok(Scenario::default()),
             // Agents start on a circle and must reach the antipode: every path crosses the
             // centre, so the CBF is active and ψ changes the outcome.
-            "crossing" => Ok(Scenario {
-                nominal: Nominal::Goal,
-                init: Init::Circle,
-                radius: 2.0,
-                kp: 1.0,
-                v_max: 1.0,
-                ..Scenario::default()
-            }),
+            "crossing" => Ok(Scenario { nominal: Nominal::Goal, init: Init::Circle, ..Scenario::default() }),
             other => Err(ScenarioError::UnknownPreset(other.into())),
         }
     }
@@ -300,11 +331,8 @@ impl Scenario {
             "d_safe" => self.d_safe = as_f64(key, v)?,
             "w_bar" => self.w_bar = as_f64(key, v)?,
             "noise_form" => {
-                self.noise_form = as_choice(
-                    key,
-                    v,
-                    &[("velocity", NoiseForm::Velocity), ("displacement", NoiseForm::Displacement)],
-                )?
+                self.noise_form =
+                    as_choice(key, v, &[("velocity", NoiseForm::Velocity), ("displacement", NoiseForm::Displacement)])?
             }
             "psi" => self.psi = as_f64(key, v)?,
             "alpha" => self.alpha = as_f64(key, v)?,
@@ -373,9 +401,7 @@ impl Scenario {
 
     /// Applies `key=value` (the `--set` syntax).
     pub fn apply_assignment(&mut self, assignment: &str) -> Result<(), ScenarioError> {
-        let (k, v) = assignment
-            .split_once('=')
-            .ok_or_else(|| ScenarioError::Assignment(assignment.into()))?;
+        let (k, v) = assignment.split_once('=').ok_or_else(|| ScenarioError::Assignment(assignment.into()))?;
         self.set(k.trim(), &parse_cli_value(v.trim()))
     }
 

@@ -11,11 +11,7 @@ pub fn margin_score(violated: bool, hmin: impl IntoIterator<Item = f64>, norm: i
     if violated {
         return 0.0;
     }
-    let z = hmin
-        .into_iter()
-        .zip(norm)
-        .map(|(h, n)| h / n.max(EPS_N))
-        .fold(f64::INFINITY, f64::min);
+    let z = hmin.into_iter().zip(norm).map(|(h, n)| h / n.max(EPS_N)).fold(f64::INFINITY, f64::min);
     if z.is_nan() {
         0.0
     } else {

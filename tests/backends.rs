@@ -97,13 +97,18 @@ fn classical_barrier_special_case() {
     let s = simulate(&sc, 3, &mut psicert::qp::ClosedForm, None);
     let mut min_h = f64::INFINITY;
     let mut steps = 0;
-    simulate(&sc, 3, &mut psicert::qp::ClosedForm, Some(&mut |v| {
-        if v.u.is_some() {
-            let d: f64 = (0..3).map(|k| (v.x[0][k] - v.x[1][k]).powi(2)).sum();
-            min_h = min_h.min(d - 1.0);
-            steps += 1;
-        }
-    }));
+    simulate(
+        &sc,
+        3,
+        &mut psicert::qp::ClosedForm,
+        Some(&mut |v| {
+            if v.u.is_some() {
+                let d: f64 = (0..3).map(|k| (v.x[0][k] - v.x[1][k]).powi(2)).sum();
+                min_h = min_h.min(d - 1.0);
+                steps += 1;
+            }
+        }),
+    );
     assert_eq!(steps, sc.steps);
     assert_eq!(s.pairs[0].hmin, min_h);
 }
@@ -134,4 +139,13 @@ fn cpu_rejects_more_than_three_agents() {
     assert!(matches!(err, BackendError::Agents { agents: 4, max: 3, .. }));
     assert!(err.to_string().contains("agents = 4"), "{err}");
     assert!(ReferenceBackend::default().check(&sc).is_ok());
+}
+
+/// The `paper` preset's box is sized so that the 2-agent mean minimum distance is near the
+/// paper's Table II value of about 7 (README, "Presets").
+#[test]
+fn paper_preset_matches_table2_distance() {
+    let out = CpuBackend.run(&preset("paper", 2), 0..5000).unwrap();
+    let mean = out.iter().map(|s| s.min_distance).sum::<f64>() / out.len() as f64;
+    assert!((6.5..7.5).contains(&mean), "mean min distance {mean}");
 }

@@ -155,11 +155,16 @@ fn instances_from_rollouts() {
             let sc = Scenario { agents: n_agents, ..Scenario::preset(preset).unwrap() };
             for p in 0..20 {
                 let mut states: Vec<(Vec<Vec3>, Vec<Vec3>)> = Vec::new();
-                simulate(&sc, p, &mut ClosedForm, Some(&mut |v| {
-                    if let Some(u_nom) = v.u_nom {
-                        states.push((v.x.to_vec(), u_nom.to_vec()));
-                    }
-                }));
+                simulate(
+                    &sc,
+                    p,
+                    &mut ClosedForm,
+                    Some(&mut |v| {
+                        if let Some(u_nom) = v.u_nom {
+                            states.push((v.x.to_vec(), u_nom.to_vec()));
+                        }
+                    }),
+                );
                 for (x, u_nom) in &states {
                     let mut cons: Vec<PairConstraint> = pair_constraints(n_agents);
                     let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);

@@ -49,7 +49,8 @@ fn sampler_values_are_stable() {
     assert_eq!(c.goals, vec![[11.686842, 12.459021, 0.0], [4.508195, 0.8530739, 0.0], [1.0423559, 8.748001, 0.0]]);
     // The circle uses cos/sin, which may differ by an ulp between platforms (SPEC §4).
     let c = sample_initial(&s, 3, 3, InitShape::Circle { radius: 2.0 }, 1.0);
-    let expected = [[-1.6070051, 1.0471613, -0.5665581], [0.7102115, -1.236349, 1.4025123], [1.7451121, -0.95553803, -0.2037909]];
+    let expected =
+        [[-1.6070051, 1.0471613, -0.5665581], [0.7102115, -1.236349, 1.4025123], [1.7451121, -0.95553803, -0.2037909]];
     for (p, e) in c.positions.iter().zip(expected) {
         for d in 0..3 {
             assert!((p[d] - e[d]).abs() < 1e-6, "{p:?} vs {e:?}");

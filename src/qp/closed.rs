@@ -153,9 +153,8 @@ impl ClosedForm {
                     cand[c.j][d] -= lam[a] * c.c[d];
                 }
             }
-            let worst = (0..m)
-                .map(|p| qp.constraints[p].slack(&cand[..n_agents]) / scale[p])
-                .fold(f64::INFINITY, f64::min);
+            let worst =
+                (0..m).map(|p| qp.constraints[p].slack(&cand[..n_agents]) / scale[p]).fold(f64::INFINITY, f64::min);
             let feasible = worst >= -FEAS_TOL;
             let dual_ok = (0..k).all(|a| lam[a] * gram[idx[a]][idx[a]] >= -FEAS_TOL * scale[idx[a]]);
             if feasible && dual_ok {

@@ -8,8 +8,8 @@
 
 use super::{Qp, QpSolver, Vec3};
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 pub use clarabel::solver::SolverStatus;
+use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 
 /// Clarabel with tolerances tightened from its 1e-8 defaults, so that it can referee the closed
 /// form at the 1e-6 level the tests demand.

@@ -1,0 +1,136 @@
+//! The `psicert` binary end to end: outputs and their contracts (SPEC §7), and bad input.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn psicert(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_psicert")).args(args).output().expect("run psicert")
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("psicert-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+const SMALL: [&str; 6] = ["--set", "groups=5", "--set", "reference_rollouts=2000", "--set", "calibration_rollouts=500"];
+
+#[test]
+fn run_writes_every_output() {
+    let dir = tmpdir("run");
+    let (json, csv, trace) = (dir.join("cert.json"), dir.join("r.csv"), dir.join("t.csv"));
+    let mut args = vec!["run", "--preset", "crossing", "--set", "agents=3", "-q"];
+    args.extend(SMALL);
+    let paths = [json.to_str().unwrap(), csv.to_str().unwrap(), trace.to_str().unwrap()];
+    args.extend(["--out", paths[0], "--rollouts-csv", paths[1], "--trace", "2", paths[2]]);
+    let out = psicert(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    for col in ["w̄", "p̂", "ε_B", "ε_H", "ε_S", "B_sat", "H_sat", "S_sat", "CP", "CP_sat", "p_ref"] {
+        assert!(stdout.contains(col), "table lacks {col}:\n{stdout}");
+    }
+
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(cert["psicert_version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(cert["backend"], "cpu");
+    assert!(cert["adapter"].as_str().unwrap().contains("CPU"));
+    assert_eq!(cert["seed"], 1);
+    assert_eq!(cert["config"]["agents"], 3);
+    assert_eq!(cert["config"]["init"], "circle");
+    assert_eq!(cert["config"].as_object().unwrap().len(), psicert::scenario::KEYS.len());
+    assert_eq!(cert["groups"].as_array().unwrap().len(), 5);
+    for key in ["p_hat", "eps_b", "eps_h", "eps_s", "cp", "plugin", "b_sat", "h_sat", "s_sat", "cp_sat", "p_ref"] {
+        assert!(cert["summary"][key].is_number(), "summary.{key}");
+    }
+    for key in ["solver_failures", "nonfinite", "init_failed"] {
+        assert!(cert["counts"][key].is_number(), "counts.{key}");
+    }
+    assert_eq!(cert["counts"]["rollouts"], 5 * 50 + 2000 + 500);
+    assert_eq!(cert["normalizer_values"].as_array().unwrap().len(), 3);
+
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = rows.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "rollout,group,hmin_0_1,hmax_0_1,hmin_0_2,hmax_0_2,hmin_1_2,hmax_1_2,min_distance,violated,collided,solver_failures,nonfinite,init_failed,z"
+    );
+    let body: Vec<&str> = lines.collect();
+    assert_eq!(body.len(), 250);
+    assert!(body[249].starts_with("249,4,"));
+    // Floats round-trip and the events in the CSV reproduce the certificate's counts.
+    let z_col = 14;
+    let events: usize = body.iter().filter(|l| l.split(',').nth(z_col).unwrap().parse::<f64>().unwrap() < 0.1).count();
+    let cert_events: u64 = cert["groups"].as_array().unwrap().iter().map(|g| g["events"].as_u64().unwrap()).sum();
+    assert_eq!(events as u64, cert_events);
+
+    let tr = std::fs::read_to_string(&trace).unwrap();
+    let tl: Vec<&str> = tr.lines().collect();
+    assert_eq!(tl[0], "rollout,step,agent,x0,x1,u0,u1,unom0,unom1");
+    assert_eq!(tl.len(), 1 + 2 * 51 * 3);
+    assert!(tl.last().unwrap().starts_with("1,50,2,") && tl.last().unwrap().ends_with(",,,,"));
+
+    // Atomic writes leave no temp files behind.
+    let leftovers: Vec<_> = std::fs::read_dir(&dir).unwrap().filter_map(|e| e.ok()).map(|e| e.file_name()).collect();
+    assert_eq!(leftovers.len(), 3, "{leftovers:?}");
+}
+
+fn assert_fails(args: &[&str], needles: &[&str]) {
+    let out = psicert(args);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: stderr lacks {n:?}:\n{err}");
+    }
+}
+
+#[test]
+fn bad_input_is_rejected_clearly() {
+    let dir = tmpdir("bad");
+    let out = dir.join("never.json");
+    let o = out.to_str().unwrap();
+    assert_fails(&["run", "--set", "w_bar=-0.1", "--out", o], &["w_bar = -0.1", "≥ 0"]);
+    assert_fails(&["run", "--set", "wbar=0.1"], &["unknown key `wbar`", "w_bar"]);
+    assert_fails(&["run", "--set", "dt=nan"], &["dt = NaN", "finite"]);
+    assert_fails(&["run", "--set", "theta=1.5"], &["theta = 1.5", "(0, 1)"]);
+    assert_fails(&["run", "--set", "agents=1"], &["agents = 1", "2..=32"]);
+    assert_fails(&["run", "--set", "agents=4", "--out", o], &["agents = 4", "cpu backend", "reference"]);
+    assert_fails(&["run", "--set", "nominal=fast"], &["nominal", "\"goal\", \"zero\""]);
+    assert_fails(&["run", "--set", "alpha=20"], &["alpha = 20", "1/dt"]);
+    assert_fails(&["run", "--set", "groups"], &["--set groups", "key=value"]);
+    assert_fails(&["run", "--config", "/nonexistent/psicert.toml"], &["/nonexistent/psicert.toml"]);
+    assert_fails(&["run", "--trace", "0", o], &["--trace 0"]);
+    assert_fails(&["run", "--preset", "nope"], &["nope"]);
+    let bad_toml = dir.join("bad.toml");
+    std::fs::write(&bad_toml, "w_bar = 0.01\nsteps = -3\n").unwrap();
+    assert_fails(&["run", "--config", bad_toml.to_str().unwrap()], &["steps = -3"]);
+    assert!(!out.exists(), "a failed run left an output file");
+}
+
+#[test]
+fn config_round_trips_and_keys_are_listed() {
+    let dir = tmpdir("config");
+    let out = psicert(&["config", "--preset", "crossing", "--set", "psi=4"]);
+    assert!(out.status.success());
+    let toml = String::from_utf8(out.stdout).unwrap();
+    assert!(toml.contains("psi = 4.0") && toml.contains("init = \"circle\""), "{toml}");
+    let file = dir.join("c.toml");
+    std::fs::write(&file, &toml).unwrap();
+    let again = psicert(&["config", "--config", file.to_str().unwrap()]);
+    assert_eq!(String::from_utf8(again.stdout).unwrap(), toml);
+
+    let keys = String::from_utf8(psicert(&["keys"]).stdout).unwrap();
+    for k in psicert::scenario::KEYS {
+        assert!(keys.contains(k.key), "keys lacks {}", k.key);
+    }
+}
+
+#[test]
+fn help_documents_every_flag() {
+    let help = String::from_utf8(psicert(&["run", "--help"]).stdout).unwrap();
+    for flag in
+        ["--preset", "--config", "--set", "--backend", "--threads", "--out", "--rollouts-csv", "--trace", "--quiet"]
+    {
+        assert!(help.contains(flag), "run --help lacks {flag}");
+    }
+}
