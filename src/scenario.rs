@@ -314,8 +314,12 @@ impl Scenario {
         match name {
             "paper" => Ok(Scenario::default()),
             // Agents start on a circle and must reach the antipode: every path crosses the
-            // centre, so the CBF is active and ψ changes the outcome.
-            "crossing" => Ok(Scenario { nominal: Nominal::Goal, init: Init::Circle, ..Scenario::default() }),
+            // centre, so the CBF is active and ψ changes the outcome. H ≈ 15 (the h of two
+            // antipodal starts), so θ = 0.1 would flag every rollout (r < 1.58 is reached by
+            // all); θ = 0.01 (r < 1.07) separates the close calls.
+            "crossing" => {
+                Ok(Scenario { nominal: Nominal::Goal, init: Init::Circle, theta: 0.01, ..Scenario::default() })
+            }
             other => Err(ScenarioError::UnknownPreset(other.into())),
         }
     }

@@ -60,7 +60,9 @@ fn run_writes_every_output() {
     assert!(body[249].starts_with("249,4,"));
     // Floats round-trip and the events in the CSV reproduce the certificate's counts.
     let z_col = 14;
-    let events: usize = body.iter().filter(|l| l.split(',').nth(z_col).unwrap().parse::<f64>().unwrap() < 0.1).count();
+    let theta = cert["config"]["theta"].as_f64().unwrap();
+    let events: usize =
+        body.iter().filter(|l| l.split(',').nth(z_col).unwrap().parse::<f64>().unwrap() < theta).count();
     let cert_events: u64 = cert["groups"].as_array().unwrap().iter().map(|g| g["events"].as_u64().unwrap()).sum();
     assert_eq!(events as u64, cert_events);
 
