@@ -86,21 +86,33 @@ impl Stream {
     /// below 1e-20) the last candidate is scaled onto the unit sphere, so the bound ‖w‖ ≤ w̄ holds.
     pub fn noise(&self, step: u32, agent: u32, dim: usize, w_bar: f32) -> [f32; 3] {
         let mut v = [0.0f32; 3];
-        let mut norm2 = 0.0f32;
         for a in 0..MAX_NOISE_ATTEMPTS {
-            let lanes = self.uniforms(step, TAG_NOISE | (agent << 16) | a);
-            norm2 = 0.0;
+            let r = philox4x32_10([self.p[0], self.p[1], step, TAG_NOISE | (agent << 16) | a], self.key);
+            let mut m = [0i32; 3];
             for d in 0..dim {
-                v[d] = 2.0 * lanes[d] - 1.0;
-                norm2 += v[d] * v[d];
+                m[d] = ball_coordinate(r[d]);
+                v[d] = m[d] as f32 * (1.0 / 8_388_608.0);
             }
-            if norm2 <= 1.0 {
+            if inside_unit_ball(&m) {
                 return [w_bar * v[0], w_bar * v[1], w_bar * v[2]];
             }
         }
-        let s = w_bar / norm2.sqrt();
+        let s = w_bar / (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
         [s * v[0], s * v[1], s * v[2]]
     }
+}
+
+/// v = 2 u01(x) − 1 is exactly m / 2²³ with m = (x >> 8) − 2²³: the integer behind a noise lane.
+#[inline]
+pub fn ball_coordinate(x: u32) -> i32 {
+    (x >> 8) as i32 - (1 << 23)
+}
+
+/// ‖v‖² ≤ 1 decided exactly (Σ m_d² ≤ 2⁴⁶) rather than in rounded f32 arithmetic, so that no
+/// compiler's fused multiply-add can flip an acceptance between CPU and GPU.
+#[inline]
+pub fn inside_unit_ball(m: &[i32; 3]) -> bool {
+    m.iter().map(|&x| i64::from(x) * i64::from(x)).sum::<i64>() <= 1 << 46
 }
 
 /// How initial positions (and goals) are drawn (SPEC §3).

@@ -2,9 +2,11 @@
 //! a pure function of (scenario, index), so any split of the range gives the same records.
 
 pub mod cpu;
+pub mod gpu;
 pub mod reference;
 
 pub use cpu::CpuBackend;
+pub use gpu::GpuBackend;
 pub use reference::ReferenceBackend;
 
 use crate::dynamics::{simulate, RolloutSummary, StepView};
@@ -17,6 +19,10 @@ use std::ops::Range;
 pub enum BackendError {
     #[error("agents = {agents}: the {backend} backend supports {min}..={max} agents{hint}")]
     Agents { backend: &'static str, agents: usize, min: usize, max: usize, hint: &'static str },
+    #[error("--backend gpu: no wgpu adapter found (install a Vulkan driver; `mesa-vulkan-drivers` gives the software adapter lavapipe); `psicert adapters` lists what wgpu sees")]
+    NoAdapter,
+    #[error("gpu: {0}")]
+    Gpu(String),
 }
 
 /// A way to run rollouts.

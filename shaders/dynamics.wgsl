@@ -1,0 +1,174 @@
+// The rollout kernel: one invocation per rollout, the whole horizon in registers (SPEC §1–3).
+// CPU twin: src/dynamics.rs (`simulate`), which runs the same loop in f64.
+// Layouts mirrored by `GpuParams` and `GpuSummary` in src/backend/gpu/layout.rs.
+
+struct Params {
+    agents: u32,
+    dim: u32,
+    steps: u32,
+    count: u32,
+    base_lo: u32,
+    base_hi: u32,
+    seed_lo: u32,
+    seed_hi: u32,
+    nominal: u32,
+    init: u32,
+    noise_form: u32,
+    row_stride: u32,
+    dt: f32,
+    d_safe2: f32,
+    w_bar: f32,
+    psi: f32,
+    alpha: f32,
+    eps2: f32,
+    rho: f32,
+    kp: f32,
+    v_max: f32,
+    box_lo: f32,
+    box_hi: f32,
+    radius: f32,
+    min_separation: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+struct Summary {
+    hmin: array<f32, MAX_PAIRS>,
+    hmax: array<f32, MAX_PAIRS>,
+    min_r2: f32,
+    h0_min: f32,
+    max_r2: f32,
+    max_step_change: f32,
+    solver_failures: u32,
+    flags: u32,
+}
+
+const NOMINAL_GOAL: u32 = 0u;
+const NOISE_VELOCITY: u32 = 0u;
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read_write> summaries: array<Summary>;
+
+fn is_finite3(v: vec3<f32>) -> bool {
+    let e = bitcast<vec3<u32>>(v) & vec3<u32>(0x7f800000u);
+    return all(e != vec3<u32>(0x7f800000u));
+}
+
+fn nominal_control(x: vec3<f32>, goal: vec3<f32>) -> vec3<f32> {
+    if (params.nominal != NOMINAL_GOAL) {
+        return vec3<f32>(0.0);
+    }
+    var u = params.kp * (goal - x);
+    let n = length(u);
+    if (n > params.v_max) {
+        u = u * (params.v_max / n);
+    }
+    return u;
+}
+
+fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
+    let n = params.agents;
+    let m = n * (n - 1u) / 2u;
+    let dim = params.dim;
+    let stream = Stream(vec2<u32>(params.seed_lo, params.seed_hi), vec2<u32>(index_lo, index_hi));
+    let init = sample_initial(stream, n, dim, params.init, params.box_lo, params.box_hi, params.radius, params.min_separation);
+
+    var out: Summary;
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        out.hmin[p] = 3.0e38;
+        out.hmax[p] = -3.0e38;
+    }
+    out.min_r2 = 3.0e38;
+    out.h0_min = 3.0e38;
+    out.max_r2 = 0.0;
+    out.max_step_change = 0.0;
+    out.solver_failures = 0u;
+    out.flags = 0u;
+    if (!init.ok) {
+        out.flags = FLAG_INIT_FAILED | FLAG_VIOLATED;
+        return out;
+    }
+
+    var x = init.positions;
+    let goals = init.goals;
+    var qp: Qp;
+    qp.n = n;
+    qp.m = m;
+    var a_vec: array<vec3<f32>, MAX_PAIRS>;
+    var h: array<f32, MAX_PAIRS>;
+    var prev_ht: array<f32, MAX_PAIRS>;
+    var nonfinite = false;
+
+    for (var k = 0u; k <= params.steps; k = k + 1u) {
+        // Distances at x_k, then the constraints of step k (twin: pair_terms).
+        for (var p = 0u; p < m; p = p + 1u) {
+            let d = x[pair_i(p)] - x[pair_j(p)];
+            let r2 = dot(d, d);
+            out.min_r2 = min(out.min_r2, r2);
+            out.max_r2 = max(out.max_r2, r2);
+            h[p] = r2 - params.d_safe2;
+            let s_a = exp(-r2) / sqrt(r2 + params.eps2);
+            a_vec[p] = s_a * d;
+            qp.c[p] = (2.0 + params.alpha * params.psi * s_a) * d;
+            qp.b[p] = -params.alpha * h[p] + params.rho * 4.0 * params.w_bar * sqrt(r2);
+        }
+        if (k == params.steps) {
+            break;
+        }
+        for (var i = 0u; i < n; i = i + 1u) {
+            qp.unom[i] = nominal_control(x[i], goals[i]);
+        }
+        let sol = qp_solve(qp);
+        var u = sol.u;
+        if (!sol.ok) {
+            out.solver_failures = out.solver_failures + 1u;
+        }
+        for (var p = 0u; p < m; p = p + 1u) {
+            let ht = h[p] + params.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
+            out.hmin[p] = min(out.hmin[p], ht);
+            out.hmax[p] = max(out.hmax[p], ht);
+            if (k == 0u) {
+                out.h0_min = min(out.h0_min, ht);
+            } else {
+                out.max_step_change = max(out.max_step_change, abs(ht - prev_ht[p]));
+            }
+            prev_ht[p] = ht;
+        }
+        var finite = true;
+        for (var i = 0u; i < n; i = i + 1u) {
+            let w = stream_noise(stream, k, i, dim, params.w_bar);
+            if (params.noise_form == NOISE_VELOCITY) {
+                x[i] = x[i] + params.dt * (u[i] + w);
+            } else {
+                x[i] = x[i] + params.dt * u[i] + w;
+            }
+            finite = finite && is_finite3(x[i]) && is_finite3(u[i]);
+        }
+        if (!finite) {
+            nonfinite = true;
+            break;
+        }
+    }
+
+    var violated = nonfinite;
+    for (var p = 0u; p < m; p = p + 1u) {
+        violated = violated || out.hmin[p] < 0.0;
+    }
+    out.flags = select(0u, FLAG_VIOLATED, violated)
+        | select(0u, FLAG_COLLIDED, out.min_r2 < params.d_safe2)
+        | select(0u, FLAG_NONFINITE, nonfinite);
+    return out;
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
+    // A 2-D grid when one dimension of workgroups is not enough; row_stride = invocations a row.
+    let i = gid.x + gid.y * params.row_stride;
+    if (i >= params.count) {
+        return;
+    }
+    let lo = params.base_lo + i;
+    let hi = params.base_hi + select(0u, 1u, lo < i);
+    summaries[i] = run_rollout(lo, hi);
+}

@@ -1,0 +1,155 @@
+// Philox4x32-10 and the samplers of SPEC §4. CPU twin: src/rng.rs (bit-identical).
+// Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS.
+
+const PHILOX_M0: u32 = 0xD2511F53u;
+const PHILOX_M1: u32 = 0xCD9E8D57u;
+const PHILOX_W0: u32 = 0x9E3779B9u;
+const PHILOX_W1: u32 = 0xBB67AE85u;
+const TAG_POSITION: u32 = 0x00000000u;
+const TAG_GOAL: u32 = 0x10000000u;
+const TAG_NOISE: u32 = 0x20000000u;
+
+// The 64-bit product a·b as (hi, lo): WGSL has no u64, so four 16×16-bit products.
+fn mulhilo(a: u32, b: u32) -> vec2<u32> {
+    let a_lo = a & 0xffffu;
+    let a_hi = a >> 16u;
+    let b_lo = b & 0xffffu;
+    let b_hi = b >> 16u;
+    let ll = a_lo * b_lo;
+    let lh = a_lo * b_hi;
+    let hl = a_hi * b_lo;
+    let hh = a_hi * b_hi;
+    let mid = (ll >> 16u) + (lh & 0xffffu) + (hl & 0xffffu);
+    let lo = (ll & 0xffffu) | (mid << 16u);
+    let hi = hh + (lh >> 16u) + (hl >> 16u) + (mid >> 16u);
+    return vec2<u32>(hi, lo);
+}
+
+fn philox4x32_10(ctr: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
+    var c = ctr;
+    var k = key;
+    for (var r = 0u; r < 10u; r = r + 1u) {
+        if (r > 0u) {
+            k = k + vec2<u32>(PHILOX_W0, PHILOX_W1);
+        }
+        let p0 = mulhilo(PHILOX_M0, c.x);
+        let p1 = mulhilo(PHILOX_M1, c.z);
+        c = vec4<u32>(p1.x ^ c.y ^ k.x, p1.y, p0.x ^ c.w ^ k.y, p0.y);
+    }
+    return c;
+}
+
+// Uniform in [0, 1) from the top 24 bits: exact in f32.
+fn u01(x: u32) -> f32 {
+    return f32(x >> 8u) * (1.0 / 16777216.0);
+}
+
+// The stream of one rollout: key from the seed, counter words 0-1 from the rollout index.
+struct Stream {
+    key: vec2<u32>,
+    p: vec2<u32>,
+}
+
+fn stream_uniforms(s: Stream, word2: u32, word3: u32) -> vec4<f32> {
+    let r = philox4x32_10(vec4<u32>(s.p.x, s.p.y, word2, word3), s.key);
+    return vec4<f32>(u01(r.x), u01(r.y), u01(r.z), u01(r.w));
+}
+
+// Σ m_d² ≤ 2⁴⁶ decided exactly, with m_d² as (hi, lo) words (CPU twin: inside_unit_ball).
+fn inside_unit_ball(m: vec3<i32>) -> bool {
+    var hi = 0u;
+    var lo = 0u;
+    for (var d = 0u; d < 3u; d = d + 1u) {
+        let a = u32(abs(m[d]));
+        let sq = mulhilo(a, a);
+        let new_lo = lo + sq.y;
+        hi = hi + sq.x + select(0u, 1u, new_lo < lo);
+        lo = new_lo;
+    }
+    return hi < 0x4000u || (hi == 0x4000u && lo == 0u);
+}
+
+// Noise of `agent` at `step`: uniform in the ball of radius w_bar (CPU twin: Stream::noise).
+fn stream_noise(s: Stream, step: u32, agent: u32, dim: u32, w_bar: f32) -> vec3<f32> {
+    var v = vec3<f32>(0.0);
+    for (var a = 0u; a < MAX_NOISE_ATTEMPTS; a = a + 1u) {
+        let r = philox4x32_10(vec4<u32>(s.p.x, s.p.y, step, TAG_NOISE | (agent << 16u) | a), s.key);
+        var m = vec3<i32>(i32(r.x >> 8u) - 0x800000, i32(r.y >> 8u) - 0x800000, i32(r.z >> 8u) - 0x800000);
+        if (dim < 3u) {
+            m.z = 0;
+        }
+        v = vec3<f32>(m) * (1.0 / 8388608.0);
+        if (inside_unit_ball(m)) {
+            return w_bar * v;
+        }
+    }
+    return (w_bar / sqrt(dot(v, v))) * v;
+}
+
+const INIT_BOX: u32 = 0u;
+const INIT_CIRCLE: u32 = 1u;
+
+struct InitialConfig {
+    positions: array<vec3<f32>, MAX_AGENTS>,
+    goals: array<vec3<f32>, MAX_AGENTS>,
+    ok: bool,
+}
+
+// A point of the circle (dim 2) or sphere (dim 3) of radius r (CPU twin: sphere_point).
+fn sphere_point(lanes: vec4<f32>, dim: u32, r: f32) -> vec3<f32> {
+    let tau = 6.28318530717958647692;
+    if (dim == 2u) {
+        let phi = tau * lanes.x;
+        return vec3<f32>(r * cos(phi), r * sin(phi), 0.0);
+    }
+    let z = 2.0 * lanes.x - 1.0;
+    let phi = tau * lanes.y;
+    let s = sqrt(max(1.0 - z * z, 0.0));
+    return vec3<f32>(r * s * cos(phi), r * s * sin(phi), r * z);
+}
+
+fn dist2(a: vec3<f32>, b: vec3<f32>) -> f32 {
+    let d = a - b;
+    return d.x * d.x + d.y * d.y + d.z * d.z;
+}
+
+// The initial configuration (CPU twin: sample_initial): redrawn whole at each attempt; box
+// goals must be separated too, circle goals are the antipodes.
+fn sample_initial(s: Stream, agents: u32, dim: u32, init: u32, lo: f32, hi: f32, radius: f32, min_sep: f32) -> InitialConfig {
+    var cfg: InitialConfig;
+    let min_sep2 = min_sep * min_sep;
+    for (var attempt = 0u; attempt < MAX_INIT_ATTEMPTS; attempt = attempt + 1u) {
+        for (var i = 0u; i < agents; i = i + 1u) {
+            let lanes = stream_uniforms(s, attempt, TAG_POSITION | i);
+            if (init == INIT_BOX) {
+                let g = stream_uniforms(s, attempt, TAG_GOAL | i);
+                var x = vec3<f32>(0.0);
+                var y = vec3<f32>(0.0);
+                for (var d = 0u; d < dim; d = d + 1u) {
+                    x[d] = lo + (hi - lo) * lanes[d];
+                    y[d] = lo + (hi - lo) * g[d];
+                }
+                cfg.positions[i] = x;
+                cfg.goals[i] = y;
+            } else {
+                cfg.positions[i] = sphere_point(lanes, dim, radius);
+                cfg.goals[i] = -cfg.positions[i];
+            }
+        }
+        var ok = true;
+        for (var i = 0u; i < agents; i = i + 1u) {
+            for (var j = i + 1u; j < agents; j = j + 1u) {
+                ok = ok && dist2(cfg.positions[i], cfg.positions[j]) >= min_sep2;
+                if (init == INIT_BOX) {
+                    ok = ok && dist2(cfg.goals[i], cfg.goals[j]) >= min_sep2;
+                }
+            }
+        }
+        if (ok) {
+            cfg.ok = true;
+            return cfg;
+        }
+    }
+    cfg.ok = false;
+    return cfg;
+}

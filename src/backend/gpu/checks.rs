@@ -1,0 +1,95 @@
+//! Runs the test entry points of shaders/checks.wgsl on a device: the WGSL Philox and QP on
+//! host-supplied inputs, so tests (and `psicert adapters --check`) can compare them with their
+//! CPU twins on the adapter itself.
+
+use super::engine::{compute_pipeline, grid, watch_errors};
+use super::layout::{checks_module, GpuKatCase, GpuQpAnswer, GpuQpCase};
+use crate::backend::BackendError;
+use bytemuck::Pod;
+
+const WORKGROUP: u32 = 64;
+
+/// Runs `entry` (bindings `bind_in`, `bind_in + 1`) on `input`, returning one `O` per input.
+fn run_entry<I: Pod, O: Pod>(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    entry: &str,
+    bind_in: u32,
+    input: &[I],
+) -> Result<Vec<O>, BackendError> {
+    let errors = watch_errors(device);
+    let (pipeline, bgl) = compute_pipeline(
+        device,
+        &checks_module(),
+        entry,
+        &[
+            (bind_in, wgpu::BufferBindingType::Storage { read_only: true }),
+            (bind_in + 1, wgpu::BufferBindingType::Storage { read_only: false }),
+        ],
+        WORKGROUP,
+    )?;
+    let in_bytes = std::mem::size_of_val(input) as u64;
+    let out_bytes = (input.len() * std::mem::size_of::<O>()) as u64;
+    let buf = |label: &str, size: u64, usage: wgpu::BufferUsages| {
+        device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
+    };
+    let src = buf("check in", in_bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST);
+    let dst = buf("check out", out_bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
+    let read = buf("check read", out_bytes, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+    queue.write_buffer(&src, 0, bytemuck::cast_slice(input));
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some(entry),
+        layout: &bgl,
+        entries: &[
+            wgpu::BindGroupEntry { binding: bind_in, resource: src.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: bind_in + 1, resource: dst.as_entire_binding() },
+        ],
+    });
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(entry) });
+    {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(entry), timestamp_writes: None });
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind, &[]);
+        let (gx, _, _) = grid(input.len() as u32, WORKGROUP, u32::MAX);
+        pass.dispatch_workgroups(gx, 1, 1);
+    }
+    enc.copy_buffer_to_buffer(&dst, 0, &read, 0, out_bytes);
+    queue.submit([enc.finish()]);
+    let (tx, rx) = std::sync::mpsc::channel();
+    read.map_async(wgpu::MapMode::Read, .., move |r| {
+        let _ = tx.send(r);
+    });
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
+    rx.recv()
+        .map_err(|_| BackendError::Gpu("map callback never ran".into()))?
+        .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
+    let out = {
+        let view = read.get_mapped_range(..).map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
+        bytemuck::cast_slice::<u8, O>(&view).to_vec()
+    };
+    read.unmap();
+    if let Some(e) = errors.lock().ok().and_then(|mut e| e.take()) {
+        return Err(BackendError::Gpu(e));
+    }
+    Ok(out)
+}
+
+/// Philox4x32-10 of each (counter, key) computed by the WGSL twin.
+pub fn philox_kat(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    cases: &[GpuKatCase],
+) -> Result<Vec<[u32; 4]>, BackendError> {
+    run_entry(device, queue, "philox_kat", 0, cases)
+}
+
+/// The in-shader closed-form QP on each instance.
+pub fn qp_batch(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    cases: &[GpuQpCase],
+) -> Result<Vec<GpuQpAnswer>, BackendError> {
+    run_entry(device, queue, "qp_batch", 2, cases)
+}

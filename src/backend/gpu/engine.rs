@@ -1,0 +1,282 @@
+//! The rollout engine: pipeline and double-buffered batch buffers built once, then any number
+//! of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
+//! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
+
+use super::layout::{rollout_module, GpuParams, GpuSummary};
+use crate::backend::BackendError;
+use crate::scenario::Scenario;
+use std::collections::VecDeque;
+use std::ops::Range;
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+
+/// Tunables of the engine.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Rollouts per batch (capped by the adapter's buffer limits).
+    pub batch: u32,
+    /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
+    pub workgroup: u32,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        Self { batch: 1 << 16, workgroup: 64 }
+    }
+}
+
+/// Errors raised by the device outside any error scope (validation, out of memory, device
+/// lost) are recorded here instead of panicking, and turned into a `BackendError`.
+type ErrorSlot = Arc<Mutex<Option<String>>>;
+
+fn take_error(slot: &ErrorSlot) -> Result<(), BackendError> {
+    match slot.lock().ok().and_then(|mut e| e.take()) {
+        Some(msg) => Err(BackendError::Gpu(msg)),
+        None => Ok(()),
+    }
+}
+
+/// Installs error and device-lost handlers that record into a fresh slot.
+pub(crate) fn watch_errors(device: &wgpu::Device) -> ErrorSlot {
+    let slot: ErrorSlot = Arc::new(Mutex::new(None));
+    let s = slot.clone();
+    device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+        if let Ok(mut g) = s.lock() {
+            g.get_or_insert_with(|| e.to_string());
+        }
+    }));
+    let s = slot.clone();
+    device.set_device_lost_callback(move |reason, msg| {
+        if let Ok(mut g) = s.lock() {
+            g.get_or_insert_with(|| format!("device lost ({reason:?}): {msg}"));
+        }
+    });
+    slot
+}
+
+/// A compute pipeline for `entry` of WGSL `source` with storage/uniform `bindings`; shader and
+/// pipeline errors are caught in an error scope and returned, not panicked on.
+pub(crate) fn compute_pipeline(
+    device: &wgpu::Device,
+    source: &str,
+    entry: &str,
+    bindings: &[(u32, wgpu::BufferBindingType)],
+    workgroup: u32,
+) -> Result<(wgpu::ComputePipeline, wgpu::BindGroupLayout), BackendError> {
+    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(entry),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    });
+    let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
+        .iter()
+        .map(|&(binding, ty)| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        })
+        .collect();
+    let bgl = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(entry), entries: &entries });
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(entry),
+        bind_group_layouts: &[Some(&bgl)],
+        immediate_size: 0,
+    });
+    let constants = [("WORKGROUP_SIZE", f64::from(workgroup))];
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(entry),
+        layout: Some(&layout),
+        module: &module,
+        entry_point: Some(entry),
+        compilation_options: wgpu::PipelineCompilationOptions {
+            constants: &constants,
+            zero_initialize_workgroup_memory: false,
+        },
+        cache: None,
+    });
+    if let Some(e) = pollster::block_on(scope.pop()) {
+        return Err(BackendError::Gpu(format!("shader `{entry}` failed to compile: {e}")));
+    }
+    Ok((pipeline, bgl))
+}
+
+/// Workgroup grid for `count` invocations: (x, y) and the invocations per row of the grid.
+pub(crate) fn grid(count: u32, workgroup: u32, max_per_dim: u32) -> (u32, u32, u32) {
+    let groups = count.div_ceil(workgroup);
+    if groups <= max_per_dim {
+        (groups.max(1), 1, groups.max(1) * workgroup)
+    } else {
+        (max_per_dim, groups.div_ceil(max_per_dim), max_per_dim * workgroup)
+    }
+}
+
+struct Slot {
+    params: wgpu::Buffer,
+    out: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
+struct InFlight {
+    slot: usize,
+    first: u64,
+    count: u32,
+    submission: wgpu::SubmissionIndex,
+    mapped: mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>,
+}
+
+/// Pipeline, layouts and two sets of batch buffers, built once on a caller's device.
+pub struct GpuEngine {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::ComputePipeline,
+    slots: Vec<Slot>,
+    capacity: u32,
+    workgroup: u32,
+    max_groups: u32,
+    errors: ErrorSlot,
+}
+
+const SUMMARY: u64 = std::mem::size_of::<GpuSummary>() as u64;
+
+impl GpuEngine {
+    pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, opts: GpuOptions) -> Result<Self, BackendError> {
+        let limits = device.limits();
+        if opts.workgroup == 0 || opts.workgroup > limits.max_compute_invocations_per_workgroup {
+            return Err(BackendError::Gpu(format!(
+                "workgroup size {}: must be in 1..={} on this adapter",
+                opts.workgroup, limits.max_compute_invocations_per_workgroup
+            )));
+        }
+        let by_binding = u64::from(limits.max_storage_buffer_binding_size) / SUMMARY;
+        let by_buffer = limits.max_buffer_size / SUMMARY;
+        let capacity = u64::from(opts.batch.max(1)).min(by_binding).min(by_buffer) as u32;
+        let errors = watch_errors(device);
+        let (pipeline, bgl) = compute_pipeline(
+            device,
+            &rollout_module(),
+            "rollout",
+            &[(0, wgpu::BufferBindingType::Uniform), (1, wgpu::BufferBindingType::Storage { read_only: false })],
+            opts.workgroup,
+        )?;
+        let bytes = u64::from(capacity) * SUMMARY;
+        let slots = (0..2)
+            .map(|k| {
+                let params = device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(&format!("params {k}")),
+                    size: std::mem::size_of::<GpuParams>() as u64,
+                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                let out = device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(&format!("summaries {k}")),
+                    size: bytes,
+                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                });
+                let staging = device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(&format!("readback {k}")),
+                    size: bytes,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some(&format!("bind {k}")),
+                    layout: &bgl,
+                    entries: &[
+                        wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
+                        wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
+                    ],
+                });
+                Slot { params, out, staging, bind }
+            })
+            .collect();
+        take_error(&errors)?;
+        Ok(Self {
+            device: device.clone(),
+            queue: queue.clone(),
+            pipeline,
+            slots,
+            capacity,
+            workgroup: opts.workgroup,
+            max_groups: limits.max_compute_workgroups_per_dimension,
+            errors,
+        })
+    }
+
+    /// Rollouts per batch after the adapter's limits.
+    pub fn capacity(&self) -> u32 {
+        self.capacity
+    }
+
+    /// Runs rollouts `range`, handing each batch (first index, summaries) to `each` in order.
+    pub fn run(
+        &mut self,
+        sc: &Scenario,
+        range: Range<u64>,
+        each: &mut dyn FnMut(u64, &[GpuSummary]),
+    ) -> Result<(), BackendError> {
+        let mut next = range.start;
+        let mut slot = 0;
+        let mut in_flight: VecDeque<InFlight> = VecDeque::new();
+        while next < range.end || !in_flight.is_empty() {
+            if next < range.end && in_flight.len() < self.slots.len() {
+                let count = (range.end - next).min(u64::from(self.capacity)) as u32;
+                in_flight.push_back(self.submit(slot, sc, next, count)?);
+                next += u64::from(count);
+                slot = (slot + 1) % self.slots.len();
+            } else if let Some(job) = in_flight.pop_front() {
+                self.finish(job, each)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn submit(&self, slot: usize, sc: &Scenario, first: u64, count: u32) -> Result<InFlight, BackendError> {
+        let s = &self.slots[slot];
+        let (gx, gy, row_stride) = grid(count, self.workgroup, self.max_groups);
+        let params = GpuParams::new(sc, first, count, row_stride);
+        self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rollouts") });
+        {
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("rollouts"), timestamp_writes: None });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &s.bind, &[]);
+            pass.dispatch_workgroups(gx, gy, 1);
+        }
+        let bytes = u64::from(count) * SUMMARY;
+        enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
+        let submission = self.queue.submit([enc.finish()]);
+        let (tx, rx) = mpsc::channel();
+        s.staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
+            let _ = tx.send(r);
+        });
+        take_error(&self.errors)?;
+        Ok(InFlight { slot, first, count, submission, mapped: rx })
+    }
+
+    fn finish(&self, job: InFlight, each: &mut dyn FnMut(u64, &[GpuSummary])) -> Result<(), BackendError> {
+        let s = &self.slots[job.slot];
+        self.device
+            .poll(wgpu::PollType::Wait { submission_index: Some(job.submission), timeout: None })
+            .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
+        take_error(&self.errors)?;
+        match job.mapped.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(BackendError::Gpu(format!("reading results back: {e}"))),
+            Err(_) => return Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
+        }
+        let bytes = u64::from(job.count) * SUMMARY;
+        {
+            let view = s
+                .staging
+                .get_mapped_range(..bytes)
+                .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
+            each(job.first, bytemuck::cast_slice(&view));
+        }
+        s.staging.unmap();
+        Ok(())
+    }
+}

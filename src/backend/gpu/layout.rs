@@ -1,0 +1,212 @@
+//! One source of truth for what the WGSL sees: the buffer layouts (mirrored `#[repr(C)]`
+//! structs with compile-time size checks; a naga test compares them with the WGSL structs) and
+//! the constants, which reach WGSL through a generated header or as `override` constants.
+
+use crate::dynamics::RolloutSummary;
+use crate::qp::closed::{MAX_AGENTS, MAX_PAIRS};
+use crate::rng::{MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS};
+use crate::scenario::{Init, NoiseForm, Nominal, Scenario};
+use bytemuck::{Pod, Zeroable};
+
+/// `Summary.flags` bits.
+pub const FLAG_VIOLATED: u32 = 1;
+pub const FLAG_COLLIDED: u32 = 2;
+pub const FLAG_NONFINITE: u32 = 4;
+pub const FLAG_INIT_FAILED: u32 = 8;
+
+/// f32 tolerances of the in-shader QP (the f64 twin uses 1e-12): relative Gram determinant
+/// below which an active set counts as singular, and relative round-off allowed on a
+/// constraint or a multiplier sign.
+pub const QP_SINGULAR_F32: f32 = 1e-5;
+pub const QP_FEAS_TOL_F32: f32 = 1e-5;
+
+/// Stand-in for ±∞ in the shader (WGSL has no infinity literal); mapped back on readback.
+const BIG: f32 = 3.0e38;
+
+/// Mirrors `struct Params` of shaders/dynamics.wgsl (a uniform: 16-byte multiple).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
+pub struct GpuParams {
+    pub agents: u32,
+    pub dim: u32,
+    pub steps: u32,
+    pub count: u32,
+    pub base_lo: u32,
+    pub base_hi: u32,
+    pub seed_lo: u32,
+    pub seed_hi: u32,
+    pub nominal: u32,
+    pub init: u32,
+    pub noise_form: u32,
+    pub row_stride: u32,
+    pub dt: f32,
+    pub d_safe2: f32,
+    pub w_bar: f32,
+    pub psi: f32,
+    pub alpha: f32,
+    pub eps2: f32,
+    pub rho: f32,
+    pub kp: f32,
+    pub v_max: f32,
+    pub box_lo: f32,
+    pub box_hi: f32,
+    pub radius: f32,
+    pub min_separation: f32,
+    pub _pad: [u32; 3],
+}
+const _: () = assert!(std::mem::size_of::<GpuParams>() == 112);
+
+/// Mirrors `struct Summary` of shaders/dynamics.wgsl: one per rollout.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
+pub struct GpuSummary {
+    pub hmin: [f32; MAX_PAIRS],
+    pub hmax: [f32; MAX_PAIRS],
+    pub min_r2: f32,
+    pub h0_min: f32,
+    pub max_r2: f32,
+    pub max_step_change: f32,
+    pub solver_failures: u32,
+    pub flags: u32,
+}
+const _: () = assert!(std::mem::size_of::<GpuSummary>() == 48);
+
+impl GpuParams {
+    /// The parameters of `sc` in f32, for rollouts `base .. base + count`.
+    pub fn new(sc: &Scenario, base: u64, count: u32, row_stride: u32) -> Self {
+        GpuParams {
+            agents: sc.agents as u32,
+            dim: sc.dim as u32,
+            steps: sc.steps as u32,
+            count,
+            base_lo: base as u32,
+            base_hi: (base >> 32) as u32,
+            seed_lo: sc.seed as u32,
+            seed_hi: (sc.seed >> 32) as u32,
+            nominal: match sc.nominal {
+                Nominal::Goal => 0,
+                Nominal::Zero => 1,
+            },
+            init: match sc.init {
+                Init::Box => 0,
+                Init::Circle => 1,
+            },
+            noise_form: match sc.noise_form {
+                NoiseForm::Velocity => 0,
+                NoiseForm::Displacement => 1,
+            },
+            row_stride,
+            dt: sc.dt as f32,
+            d_safe2: (sc.d_safe * sc.d_safe) as f32,
+            w_bar: sc.w_bar as f32,
+            psi: sc.psi as f32,
+            alpha: sc.alpha as f32,
+            eps2: (sc.epsilon * sc.epsilon) as f32,
+            rho: if sc.robust_margin { 1.0 } else { 0.0 },
+            kp: sc.kp as f32,
+            v_max: sc.v_max as f32,
+            box_lo: sc.box_lo as f32,
+            box_hi: sc.box_hi as f32,
+            radius: sc.radius as f32,
+            min_separation: sc.min_separation as f32,
+            _pad: [0; 3],
+        }
+    }
+}
+
+fn widen(v: f32) -> f64 {
+    if v >= BIG {
+        f64::INFINITY
+    } else if v <= -BIG {
+        f64::NEG_INFINITY
+    } else {
+        f64::from(v)
+    }
+}
+
+impl GpuSummary {
+    /// The backend-independent record of rollout `index` with `pairs` pairs.
+    pub fn to_summary(&self, index: u64, pairs: usize) -> RolloutSummary {
+        RolloutSummary {
+            index,
+            pairs: (0..pairs)
+                .map(|p| crate::dynamics::PairExtremes { hmin: widen(self.hmin[p]), hmax: widen(self.hmax[p]) })
+                .collect(),
+            violated: self.flags & FLAG_VIOLATED != 0,
+            collided: self.flags & FLAG_COLLIDED != 0,
+            min_distance: widen(self.min_r2).sqrt(),
+            solver_failures: self.solver_failures,
+            nonfinite: self.flags & FLAG_NONFINITE != 0,
+            init_failed: self.flags & FLAG_INIT_FAILED != 0,
+            h0_min: widen(self.h0_min),
+            max_r2: widen(self.max_r2),
+            max_step_change: widen(self.max_step_change),
+        }
+    }
+}
+
+/// The constants every shader module starts with, generated from the Rust ones.
+pub fn header() -> String {
+    format!(
+        "// Generated by psicert (src/backend/gpu/layout.rs): do not edit.\n\
+         const MAX_AGENTS: u32 = {MAX_AGENTS}u;\n\
+         const MAX_PAIRS: u32 = {MAX_PAIRS}u;\n\
+         const MAX_INIT_ATTEMPTS: u32 = {MAX_INIT_ATTEMPTS}u;\n\
+         const MAX_NOISE_ATTEMPTS: u32 = {MAX_NOISE_ATTEMPTS}u;\n\
+         const FLAG_VIOLATED: u32 = {FLAG_VIOLATED}u;\n\
+         const FLAG_COLLIDED: u32 = {FLAG_COLLIDED}u;\n\
+         const FLAG_NONFINITE: u32 = {FLAG_NONFINITE}u;\n\
+         const FLAG_INIT_FAILED: u32 = {FLAG_INIT_FAILED}u;\n\
+         const QP_SINGULAR: f32 = {QP_SINGULAR_F32:e};\n\
+         const QP_FEAS_TOL: f32 = {QP_FEAS_TOL_F32:e};\n\
+         override WORKGROUP_SIZE: u32;\n"
+    )
+}
+
+pub const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
+pub const QP_WGSL: &str = include_str!("../../../shaders/qp.wgsl");
+pub const DYNAMICS_WGSL: &str = include_str!("../../../shaders/dynamics.wgsl");
+pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
+
+/// The rollout module: header, Philox and samplers, QP, and the kernel (entry point `rollout`).
+pub fn rollout_module() -> String {
+    [header().as_str(), RNG_WGSL, QP_WGSL, DYNAMICS_WGSL].join("\n")
+}
+
+/// Test entry points (`philox_kat`, `qp_batch`) over the same rng and QP code.
+pub fn checks_module() -> String {
+    [header().as_str(), RNG_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
+}
+
+/// Mirrors `struct KatCase` of shaders/checks.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
+pub struct GpuKatCase {
+    pub ctr: [u32; 4],
+    pub key: [u32; 2],
+    pub _pad: [u32; 2],
+}
+const _: () = assert!(std::mem::size_of::<GpuKatCase>() == 32);
+
+/// Mirrors `struct QpCase` of shaders/checks.wgsl (vectors padded to vec4).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
+pub struct GpuQpCase {
+    pub n: u32,
+    pub m: u32,
+    pub _pad: [u32; 2],
+    pub unom: [[f32; 4]; MAX_AGENTS],
+    pub c: [[f32; 4]; MAX_PAIRS],
+    pub b: [f32; 4],
+}
+const _: () = assert!(std::mem::size_of::<GpuQpCase>() == 128);
+
+/// Mirrors `struct QpAnswer` of shaders/checks.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
+pub struct GpuQpAnswer {
+    pub u: [[f32; 4]; MAX_AGENTS],
+    pub ok: u32,
+    pub _pad: [u32; 3],
+}
+const _: () = assert!(std::mem::size_of::<GpuQpAnswer>() == 64);

@@ -1,0 +1,151 @@
+//! The `gpu` backend: WGSL rollout kernel (f32) with the closed-form QP in-shader, streamed
+//! through fixed-size batches on any wgpu adapter — a real GPU, or the software Vulkan adapter
+//! (lavapipe) that CI and GPU-less machines use.
+
+pub mod checks;
+mod engine;
+pub mod layout;
+
+pub use engine::{GpuEngine, GpuOptions};
+
+use super::{Backend, BackendError};
+use crate::dynamics::RolloutSummary;
+use crate::qp::closed::MAX_AGENTS;
+use crate::scenario::Scenario;
+use std::ops::Range;
+use std::sync::Mutex;
+
+/// A wgpu instance over every backend compiled in (Vulkan).
+pub fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    // Validation layers are a development aid; certificates need none of their noise.
+    desc.flags = wgpu::InstanceFlags::empty();
+    wgpu::Instance::new(desc)
+}
+
+/// Every adapter wgpu sees, best first: hardware GPUs, then software adapters.
+pub fn adapters(instance: &wgpu::Instance) -> Vec<wgpu::Adapter> {
+    let mut list = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    list.sort_by_key(|a| rank(&a.get_info()));
+    list
+}
+
+fn rank(info: &wgpu::AdapterInfo) -> u8 {
+    match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+/// True for a software adapter (lavapipe, SwiftShader, WARP).
+pub fn is_software(info: &wgpu::AdapterInfo) -> bool {
+    info.device_type == wgpu::DeviceType::Cpu
+}
+
+/// One line naming an adapter, as certificates and `psicert adapters` print it.
+pub fn describe(info: &wgpu::AdapterInfo) -> String {
+    let mut s = format!("{} ({:?}, {:?}", info.name, info.backend, info.device_type);
+    if !info.driver.is_empty() {
+        s.push_str(&format!(", {} {}", info.driver, info.driver_info));
+    }
+    s.push(')');
+    s
+}
+
+/// A device on the best adapter, with that adapter's own limits (large batches need them).
+pub fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), BackendError> {
+    let instance = instance();
+    let adapter = adapters(&instance).into_iter().next().ok_or(BackendError::NoAdapter)?;
+    let info = adapter.get_info();
+    let desc = wgpu::DeviceDescriptor {
+        label: Some("psicert"),
+        required_features: wgpu::Features::empty(),
+        required_limits: adapter.limits(),
+        memory_hints: wgpu::MemoryHints::Performance,
+        ..Default::default()
+    };
+    let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+        .map_err(|e| BackendError::Gpu(format!("request_device on {}: {e}", describe(&info))))?;
+    Ok((device, queue, info))
+}
+
+/// The gpu backend: one engine (pipeline and buffers built once), shared behind a lock.
+pub struct GpuBackend {
+    engine: Mutex<GpuEngine>,
+    adapter: String,
+    software: bool,
+}
+
+impl GpuBackend {
+    /// Opens the best adapter and builds the engine.
+    pub fn new(opts: GpuOptions) -> Result<Self, BackendError> {
+        let (device, queue, info) = open_device()?;
+        Self::with_device(&device, &queue, &info, opts)
+    }
+
+    /// Builds the engine on a device the caller owns (tests and benches inject their own).
+    pub fn with_device(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        info: &wgpu::AdapterInfo,
+        opts: GpuOptions,
+    ) -> Result<Self, BackendError> {
+        let engine = GpuEngine::new(device, queue, opts)?;
+        Ok(Self { engine: Mutex::new(engine), adapter: describe(info), software: is_software(info) })
+    }
+
+    /// Whether the adapter is a software one (lavapipe).
+    pub fn is_software(&self) -> bool {
+        self.software
+    }
+
+    /// Streams the summaries of `range` to `each` in index order, batch by batch, holding
+    /// O(batch) memory.
+    pub fn for_each(
+        &self,
+        sc: &Scenario,
+        range: Range<u64>,
+        each: &mut dyn FnMut(RolloutSummary),
+    ) -> Result<(), BackendError> {
+        self.check(sc)?;
+        let pairs = sc.pairs();
+        let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
+        engine.run(sc, range, &mut |first, batch| {
+            for (k, s) in batch.iter().enumerate() {
+                each(s.to_summary(first + k as u64, pairs));
+            }
+        })
+    }
+}
+
+impl Backend for GpuBackend {
+    fn name(&self) -> &'static str {
+        "gpu"
+    }
+
+    fn adapter(&self) -> String {
+        self.adapter.clone()
+    }
+
+    fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
+        if sc.agents > MAX_AGENTS {
+            return Err(BackendError::Agents {
+                backend: "gpu",
+                agents: sc.agents,
+                min: 2,
+                max: MAX_AGENTS,
+                hint: " (in-shader closed-form QP); use --backend reference for more",
+            });
+        }
+        Ok(())
+    }
+
+    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
+        let mut out = Vec::with_capacity((range.end - range.start) as usize);
+        self.for_each(sc, range, &mut |s| out.push(s))?;
+        Ok(out)
+    }
+}

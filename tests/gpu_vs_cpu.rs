@@ -1,0 +1,230 @@
+//! The gpu backend against its CPU twins, on whatever adapter wgpu finds (lavapipe in CI).
+//! Without an adapter these tests say so and pass, unless PSICERT_REQUIRE_GPU=1 (CI sets it),
+//! where they fail.
+
+use psicert::backend::gpu::layout::{GpuKatCase, GpuQpCase};
+use psicert::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions};
+use psicert::backend::{Backend, CpuBackend};
+use psicert::dynamics::{pair_constraints, pair_terms};
+use psicert::qp::{ClosedForm, Qp, Vec3};
+use psicert::rng::philox4x32_10;
+use psicert::scenario::Scenario;
+use psicert::RolloutSummary;
+use rand::prelude::*;
+use rand::rngs::StdRng;
+use std::sync::OnceLock;
+
+type Gpu = (wgpu::Device, wgpu::Queue, wgpu::AdapterInfo);
+
+/// The shared device, or None (loudly) when there is no adapter and none is required.
+fn gpu() -> Option<&'static Gpu> {
+    static DEVICE: OnceLock<Option<Gpu>> = OnceLock::new();
+    let d = DEVICE.get_or_init(|| match open_device() {
+        Ok(d) => {
+            eprintln!("gpu tests on adapter: {}", describe(&d.2));
+            Some(d)
+        }
+        Err(e) => {
+            if std::env::var("PSICERT_REQUIRE_GPU").as_deref() == Ok("1") {
+                panic!("PSICERT_REQUIRE_GPU=1 but no adapter: {e}");
+            }
+            None
+        }
+    });
+    if d.is_none() {
+        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
+    }
+    d.as_ref()
+}
+
+fn backend(batch: u32) -> Option<GpuBackend> {
+    let (device, queue, info) = gpu()?;
+    Some(GpuBackend::with_device(device, queue, info, GpuOptions { batch, ..GpuOptions::default() }).unwrap())
+}
+
+#[test]
+fn philox_known_answers_on_the_adapter() {
+    let Some((device, queue, _)) = gpu() else { return };
+    let mut cases: Vec<GpuKatCase> = Vec::new();
+    for line in include_str!("fixtures/philox4x32_10_kat.txt").lines().filter(|l| !l.starts_with('#')) {
+        let f: Vec<u32> = line.split_whitespace().skip(2).map(|h| u32::from_str_radix(h, 16).unwrap()).collect();
+        cases.push(GpuKatCase { ctr: [f[0], f[1], f[2], f[3]], key: [f[4], f[5]], _pad: [0; 2] });
+    }
+    let expected_kat: Vec<[u32; 4]> = include_str!("fixtures/philox4x32_10_kat.txt")
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            let f: Vec<u32> = l.split_whitespace().skip(8).map(|h| u32::from_str_radix(h, 16).unwrap()).collect();
+            [f[0], f[1], f[2], f[3]]
+        })
+        .collect();
+    let mut rng = StdRng::seed_from_u64(1);
+    for _ in 0..4093 {
+        cases.push(GpuKatCase { ctr: rng.random(), key: rng.random(), _pad: [0; 2] });
+    }
+    let got = checks::philox_kat(device, queue, &cases).unwrap();
+    assert_eq!(&got[..3], &expected_kat[..]);
+    for (c, g) in cases.iter().zip(&got) {
+        assert_eq!(*g, philox4x32_10(c.ctr, c.key), "{c:?}");
+    }
+}
+
+/// f32 (GPU) vs f64 (CPU): |h_gpu − h_cpu| ≤ PARITY_TOL · (1 + |h_cpu|) for hmin and hmax of
+/// every pair (measured worst on lavapipe: 1.2e-5). Stated in the README.
+const PARITY_TOL: f64 = 1e-4;
+
+fn within(x: f64, y: f64) -> bool {
+    (x - y).abs() <= PARITY_TOL * (1.0 + y.abs())
+}
+
+/// Compares summaries; returns the number of rollouts inside the tolerance band of a threshold
+/// (where a flag may legitimately differ), failing on any disagreement outside it.
+fn compare(name: &str, sc: &Scenario, g: &[RolloutSummary], c: &[RolloutSummary]) -> usize {
+    let mut band = 0;
+    for (a, b) in g.iter().zip(c) {
+        let ctx = format!("{name} N={}: rollout {}", sc.agents, b.index);
+        assert_eq!((a.index, a.init_failed, a.nonfinite), (b.index, b.init_failed, b.nonfinite), "{ctx}");
+        assert_eq!(a.solver_failures, 0, "{ctx}: gpu solver failures");
+        for (p, q) in a.pairs.iter().zip(&b.pairs) {
+            assert!(within(p.hmin, q.hmin), "{ctx}: hmin {} vs {}", p.hmin, q.hmin);
+            assert!(within(p.hmax, q.hmax), "{ctx}: hmax {} vs {}", p.hmax, q.hmax);
+        }
+        let d2 = sc.d_safe * sc.d_safe;
+        let in_band = within(b.hmin(), 0.0) || within(b.min_distance * b.min_distance - d2, 0.0);
+        band += usize::from(in_band);
+        if !in_band {
+            assert_eq!(a.violated, b.violated, "{ctx}: violated");
+            assert_eq!(a.collided, b.collided, "{ctx}: collided");
+        }
+    }
+    band
+}
+
+#[test]
+fn rollouts_match_the_cpu_backend() {
+    let Some(gpu) = backend(4096) else { return };
+    for name in ["paper", "crossing"] {
+        for agents in [2, 3] {
+            let sc = Scenario { agents, ..Scenario::preset(name).unwrap() };
+            let g = gpu.run(&sc, 0..10_000).unwrap();
+            let c = CpuBackend.run(&sc, 0..10_000).unwrap();
+            let band = compare(name, &sc, &g, &c);
+            eprintln!("{name} N={agents}: {band} of 10000 rollouts inside the tolerance band");
+            assert!(band < 10, "{name} N={agents}: {band} rollouts in the band (must be < 0.1%)");
+        }
+    }
+}
+
+#[test]
+fn table1_statistics_match_the_cpu_backend() {
+    let Some(gpu) = backend(1 << 14) else { return };
+    for (name, agents) in [("paper", 2), ("crossing", 3)] {
+        let sc = Scenario {
+            agents,
+            groups: 20,
+            calibration_rollouts: 2000,
+            reference_rollouts: 10_000,
+            ..Scenario::preset(name).unwrap()
+        };
+        let g = psicert::certify(&gpu, &sc).unwrap();
+        let c = psicert::certify(&CpuBackend, &sc).unwrap();
+        let (a, b) = (&g.summary, &c.summary);
+        let ctx = format!("{name} N={agents}");
+        // A group's p̂ moves by 1/P per flipped rollout; allow one flip per group and a few in p_ref.
+        for (what, x, y, slack) in [
+            ("p̂", a.p_hat, b.p_hat, 1.0 / 50.0),
+            ("ε_B", a.eps_b, b.eps_b, 0.01),
+            ("CP", a.cp, b.cp, 0.02),
+            ("p_ref", a.p_ref, b.p_ref, 5e-4),
+            ("B_sat", a.b_sat, b.b_sat, 0.05),
+            ("CP_sat", a.cp_sat, b.cp_sat, 0.05),
+        ] {
+            assert!((x - y).abs() <= slack, "{ctx}: {what} gpu {x} vs cpu {y}");
+        }
+        assert_eq!(a.eps_h, b.eps_h);
+        for (x, y) in g.normalizer_values.iter().zip(&c.normalizer_values) {
+            assert!(within(*x, *y), "{ctx}: normaliser {x} vs {y}");
+        }
+        assert_eq!(g.backend, "gpu");
+    }
+}
+
+#[test]
+fn batch_size_does_not_change_results() {
+    let (Some(small), Some(large)) = (backend(777), backend(1 << 16)) else { return };
+    for name in ["paper", "crossing"] {
+        let sc = Scenario { agents: 3, ..Scenario::preset(name).unwrap() };
+        let a = small.run(&sc, 0..5000).unwrap();
+        let b = large.run(&sc, 0..5000).unwrap();
+        assert_eq!(format!("{a:?}"), format!("{b:?}"), "{name}");
+        // And a window far into the index space (the reference batch starts at 2^63).
+        let hi = 1u64 << 63;
+        let w = small.run(&sc, hi + 100..hi + 900).unwrap();
+        let v = large.run(&sc, hi..hi + 900).unwrap();
+        assert_eq!(format!("{w:?}"), format!("{:?}", &v[100..]));
+    }
+}
+
+/// Random QP instances from rollout-like states, solved by the WGSL closed form and by the f64
+/// closed form (itself checked against Clarabel in qp_vs_clarabel.rs).
+#[test]
+fn in_shader_qp_matches_the_closed_form() {
+    let Some((device, queue, _)) = gpu() else { return };
+    let mut rng = StdRng::seed_from_u64(3);
+    let (mut cases, mut qps): (Vec<GpuQpCase>, Vec<(Vec<Vec3>, Vec<psicert::qp::PairConstraint>)>) = (vec![], vec![]);
+    for k in 0..8192 {
+        let (agents, dim) = (2 + k % 2, 2 + (k / 2) % 2);
+        let sc = Scenario { agents, dim, psi: rng.random_range(0.0..10.0), ..Scenario::default() };
+        let mut x = vec![[0.0; 3]; agents];
+        let mut u_nom = vec![[0.0; 3]; agents];
+        for i in 0..agents {
+            for d in 0..dim {
+                x[i][d] = rng.random_range(-2.0f32..2.0) as f64;
+                u_nom[i][d] = rng.random_range(-1.0f32..1.0) as f64;
+            }
+        }
+        let mut cons = pair_constraints(agents);
+        let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+        pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+        let mut case = GpuQpCase { n: agents as u32, m: cons.len() as u32, ..Default::default() };
+        for i in 0..agents {
+            case.unom[i] = [u_nom[i][0] as f32, u_nom[i][1] as f32, u_nom[i][2] as f32, 0.0];
+        }
+        for (p, c) in cons.iter_mut().enumerate() {
+            // Round the instance to f32 so both solvers see the same problem.
+            c.c = c.c.map(|v| v as f32 as f64);
+            c.b = c.b as f32 as f64;
+            case.c[p] = [c.c[0] as f32, c.c[1] as f32, c.c[2] as f32, 0.0];
+            case.b[p] = c.b as f32;
+        }
+        cases.push(case);
+        qps.push((u_nom, cons));
+    }
+    let answers = checks::qp_batch(device, queue, &cases).unwrap();
+    let mut active = 0;
+    for (k, ((u_nom, cons), ans)) in qps.iter().zip(&answers).enumerate() {
+        let qp = Qp { dim: 3, u_nom, constraints: cons };
+        let mut u = vec![[0.0; 3]; u_nom.len()];
+        assert!(ClosedForm.solve_into(&qp, &mut u));
+        active += usize::from(qp.min_slack(u_nom) < 0.0);
+        assert_eq!(ans.ok, 1, "instance {k}: shader QP failed");
+        let norm: f64 = u.iter().flatten().map(|v| v * v).sum::<f64>().sqrt();
+        let diff: f64 = u
+            .iter()
+            .zip(&ans.u)
+            .flat_map(|(a, b)| (0..3).map(move |d| a[d] - f64::from(b[d])))
+            .map(|v| v * v)
+            .sum::<f64>()
+            .sqrt();
+        assert!(diff <= 1e-4 * (1.0 + norm), "instance {k}: ‖Δu‖ = {diff:e}, ‖u‖ = {norm}");
+    }
+    assert!(active > 1000, "only {active} instances had an active constraint");
+}
+
+#[test]
+fn more_than_three_agents_is_a_clear_error() {
+    let Some(gpu) = backend(1024) else { return };
+    let sc = Scenario { agents: 4, ..Scenario::default() };
+    let err = gpu.run(&sc, 0..10).unwrap_err().to_string();
+    assert!(err.contains("agents = 4") && err.contains("gpu backend"), "{err}");
+}
