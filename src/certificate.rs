@@ -143,18 +143,35 @@ pub fn for_each_rollout(
     sc: &Scenario,
     start: u64,
     count: u64,
-    mut each: impl FnMut(&RolloutSummary),
+    mut each: impl FnMut(RolloutSummary),
 ) -> Result<(), BackendError> {
     let mut at = start;
     let end = start + count;
     while at < end {
         let next = end.min(at.saturating_add(CHUNK));
-        for s in backend.run(sc, at..next)? {
-            each(&s);
-        }
+        backend.run(sc, at..next)?.into_iter().for_each(&mut each);
         at = next;
     }
     Ok(())
+}
+
+/// Runs the G groups of `sc` (rollouts 0 … G·P − 1) in large chunks, handing each complete group
+/// to `each` in order.
+pub fn for_each_group(
+    backend: &dyn Backend,
+    sc: &Scenario,
+    mut each: impl FnMut(usize, &[RolloutSummary]),
+) -> Result<(), BackendError> {
+    let mut group = Vec::with_capacity(sc.per_group);
+    let mut g = 0;
+    for_each_rollout(backend, sc, 0, (sc.groups * sc.per_group) as u64, |s| {
+        group.push(s);
+        if group.len() == sc.per_group {
+            each(g, &group);
+            group.clear();
+            g += 1;
+        }
+    })
 }
 
 /// Scores rollouts: H_ij per the normaliser, then Z_p and X_p.
@@ -171,7 +188,7 @@ impl<'a> Scorer<'a> {
             Normalizer::Calibrated => {
                 let mut h = vec![f64::NEG_INFINITY; sc.pairs()];
                 for_each_rollout(backend, sc, CALIBRATION_BASE, sc.calibration_rollouts as u64, |s| {
-                    counts.add(s);
+                    counts.add(&s);
                     for (m, p) in h.iter_mut().zip(&s.pairs) {
                         if p.hmax.is_finite() {
                             *m = m.max(p.hmax);
@@ -272,11 +289,11 @@ pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Back
     };
     if sc.normalizer == Normalizer::Group {
         // The group normaliser of the reference batch is its own maximum: hold it all.
-        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| ref_batch.push(s.clone()))?;
+        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| ref_batch.push(s))?;
         flush(&mut ref_batch, &mut ref_events, &mut counts);
     } else {
         for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| {
-            ref_batch.push(s.clone());
+            ref_batch.push(s);
             if ref_batch.len() as u64 >= CHUNK {
                 flush(&mut ref_batch, &mut ref_events, &mut counts);
             }
@@ -293,13 +310,12 @@ pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Back
         confidence: P_REF_CONFIDENCE,
     };
 
-    let p = sc.per_group as u64;
     let mut groups = Vec::with_capacity(sc.groups);
-    for g in 0..sc.groups {
-        let batch = backend.run(sc, g as u64 * p..(g as u64 + 1) * p)?;
-        groups.push(group_row(sc, &scorer, g, &batch, p_ref));
-        counts.merge(&groups[g].counts);
-    }
+    for_each_group(backend, sc, |g, batch| {
+        let row = group_row(sc, &scorer, g, batch, p_ref);
+        counts.merge(&row.counts);
+        groups.push(row);
+    })?;
 
     let summary = summarize(sc, &groups, &reference);
     Ok(Certificate {

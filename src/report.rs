@@ -147,11 +147,9 @@ pub fn rollouts_csv(
     scorer: &Scorer,
 ) -> Result<String, crate::backend::BackendError> {
     let mut out = rollouts_csv_header(sc.agents);
-    let p = sc.per_group as u64;
-    for g in 0..sc.groups {
-        let batch = backend.run(sc, g as u64 * p..(g as u64 + 1) * p)?;
-        rollouts_csv_rows(&mut out, g, &batch, &scorer.scores(&batch));
-    }
+    crate::certificate::for_each_group(backend, sc, |g, batch| {
+        rollouts_csv_rows(&mut out, g, batch, &scorer.scores(batch))
+    })?;
     Ok(out)
 }
 

@@ -15,6 +15,18 @@ pub const MAX_INIT_ATTEMPTS: u32 = 1000;
 /// Most rejection-sampling attempts for one noise vector (SPEC §4).
 pub const MAX_NOISE_ATTEMPTS: u32 = 64;
 
+/// Random123's known-answer vectors for Philox4x32-10 (counter, key, expected output), also in
+/// tests/fixtures/philox4x32_10_kat.txt; `psicert adapters --check` runs them on each adapter.
+pub const KAT_VECTORS: [([u32; 4], [u32; 2], [u32; 4]); 3] = [
+    ([0, 0, 0, 0], [0, 0], [0x6627e8d5, 0xe169c58d, 0xbc57ac4c, 0x9b00dbd8]),
+    ([u32::MAX; 4], [u32::MAX; 2], [0x408f276d, 0x41c83b0e, 0xa20bc7c6, 0x6d5451fd]),
+    (
+        [0x243f6a88, 0x85a308d3, 0x13198a2e, 0x03707344],
+        [0xa4093822, 0x299f31d0],
+        [0xd16cfe09, 0x94fdcceb, 0x5001e420, 0x24126ea1],
+    ),
+];
+
 /// Purpose tags in the top bits of counter word 3 (SPEC §4).
 const TAG_POSITION: u32 = 0 << 28;
 const TAG_GOAL: u32 = 1 << 28;

@@ -7,6 +7,16 @@ fn psicert(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_psicert")).args(args).output().expect("run psicert")
 }
 
+/// psicert on a machine where the Vulkan loader finds no driver.
+fn psicert_without_adapter(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_psicert"))
+        .args(args)
+        .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
+        .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
+        .output()
+        .expect("run psicert")
+}
+
 fn tmpdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("psicert-cli-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -20,7 +30,7 @@ const SMALL: [&str; 6] = ["--set", "groups=5", "--set", "reference_rollouts=2000
 fn run_writes_every_output() {
     let dir = tmpdir("run");
     let (json, csv, trace) = (dir.join("cert.json"), dir.join("r.csv"), dir.join("t.csv"));
-    let mut args = vec!["run", "--preset", "crossing", "--set", "agents=3", "-q"];
+    let mut args = vec!["run", "--backend", "cpu", "--preset", "crossing", "--set", "agents=3", "-q"];
     args.extend(SMALL);
     let paths = [json.to_str().unwrap(), csv.to_str().unwrap(), trace.to_str().unwrap()];
     args.extend(["--out", paths[0], "--rollouts-csv", paths[1], "--trace", "2", paths[2]]);
@@ -96,7 +106,10 @@ fn bad_input_is_rejected_clearly() {
     assert_fails(&["run", "--set", "dt=nan"], &["dt = NaN", "finite"]);
     assert_fails(&["run", "--set", "theta=1.5"], &["theta = 1.5", "(0, 1)"]);
     assert_fails(&["run", "--set", "agents=1"], &["agents = 1", "2..=32"]);
-    assert_fails(&["run", "--set", "agents=4", "--out", o], &["agents = 4", "cpu backend", "reference"]);
+    assert_fails(
+        &["run", "--backend", "cpu", "--set", "agents=4", "--out", o],
+        &["agents = 4", "cpu backend", "reference"],
+    );
     assert_fails(&["run", "--set", "nominal=fast"], &["nominal", "\"goal\", \"zero\""]);
     assert_fails(&["run", "--set", "alpha=20"], &["alpha = 20", "1/dt"]);
     assert_fails(&["run", "--set", "groups"], &["--set groups", "key=value"]);
@@ -135,4 +148,51 @@ fn help_documents_every_flag() {
     {
         assert!(help.contains(flag), "run --help lacks {flag}");
     }
+}
+
+#[test]
+fn without_an_adapter_gpu_fails_and_auto_falls_back() {
+    let dir = tmpdir("noadapter");
+    let out = dir.join("never.json");
+    let mut args = vec!["run", "--backend", "gpu", "--out", out.to_str().unwrap()];
+    args.extend(SMALL);
+    let o = psicert_without_adapter(&args);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no wgpu adapter"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.exists(), "a failed run left an output file");
+
+    let mut args = vec!["run", "--backend", "auto", "--out", out.to_str().unwrap()];
+    args.extend(SMALL);
+    let o = psicert_without_adapter(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--backend auto: cpu backend"));
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(cert["backend"], "cpu");
+
+    let o = psicert_without_adapter(&["adapters"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("no wgpu adapter found"));
+}
+
+#[test]
+fn gpu_run_records_its_adapter() {
+    let listing = String::from_utf8(psicert(&["adapters", "--check"]).stdout).unwrap();
+    if listing.contains("no wgpu adapter") {
+        assert_ne!(std::env::var("PSICERT_REQUIRE_GPU").as_deref(), Ok("1"), "PSICERT_REQUIRE_GPU=1 but no adapter");
+        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
+        return;
+    }
+    assert!(listing.contains("known answers: ok"), "{listing}");
+    let dir = tmpdir("gpu");
+    let out = dir.join("cert.json");
+    let mut args = vec!["run", "--backend", "gpu", "-q", "--out", out.to_str().unwrap()];
+    args.extend(SMALL);
+    let o = psicert(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(cert["backend"], "gpu");
+    let adapter = cert["adapter"].as_str().unwrap();
+    assert!(listing.lines().next().unwrap().contains(adapter), "{adapter} not in {listing}");
+    let o = psicert(&["run", "--backend", "gpu", "--set", "agents=4", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("agents = 4"));
 }

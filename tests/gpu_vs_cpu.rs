@@ -171,7 +171,8 @@ fn batch_size_does_not_change_results() {
 fn in_shader_qp_matches_the_closed_form() {
     let Some((device, queue, _)) = gpu() else { return };
     let mut rng = StdRng::seed_from_u64(3);
-    let (mut cases, mut qps): (Vec<GpuQpCase>, Vec<(Vec<Vec3>, Vec<psicert::qp::PairConstraint>)>) = (vec![], vec![]);
+    let mut cases: Vec<GpuQpCase> = vec![];
+    let mut qps: Vec<(Vec<Vec3>, Vec<psicert::qp::PairConstraint>)> = vec![];
     for k in 0..8192 {
         let (agents, dim) = (2 + k % 2, 2 + (k / 2) % 2);
         let sc = Scenario { agents, dim, psi: rng.random_range(0.0..10.0), ..Scenario::default() };
@@ -227,4 +228,25 @@ fn more_than_three_agents_is_a_clear_error() {
     let sc = Scenario { agents: 4, ..Scenario::default() };
     let err = gpu.run(&sc, 0..10).unwrap_err().to_string();
     assert!(err.contains("agents = 4") && err.contains("gpu backend"), "{err}");
+}
+
+#[test]
+fn a_shader_that_fails_to_compile_is_an_error() {
+    let Some((device, _, _)) = gpu() else { return };
+    let broken = psicert::backend::gpu::layout::rollout_module().replace("fn run_rollout(", "fn run_rollout((");
+    let err = psicert::backend::gpu::compute_pipeline(device, &broken, "rollout", &[], 64).unwrap_err().to_string();
+    assert!(err.contains("failed to compile"), "{err}");
+}
+
+#[test]
+fn a_lost_device_is_an_error_not_a_panic() {
+    if gpu().is_none() {
+        return;
+    }
+    // A device of its own, destroyed under the engine.
+    let (device, queue, info) = open_device().unwrap();
+    let gpu = GpuBackend::with_device(&device, &queue, &info, GpuOptions::default()).unwrap();
+    device.destroy();
+    let err = gpu.run(&Scenario::default(), 0..100).unwrap_err().to_string();
+    assert!(err.starts_with("gpu: "), "{err}");
 }

@@ -105,3 +105,16 @@ fn noise_is_uniform_in_the_ball() {
         }
     }
 }
+
+#[test]
+fn built_in_known_answers_match_the_fixture() {
+    let text = include_str!("fixtures/philox4x32_10_kat.txt");
+    let rows: Vec<Vec<u32>> =
+        text.lines().filter(|l| !l.starts_with('#')).map(|l| l.split_whitespace().skip(2).map(hex).collect()).collect();
+    assert_eq!(rows.len(), KAT_VECTORS.len());
+    for (r, (ctr, key, out)) in rows.iter().zip(KAT_VECTORS) {
+        assert_eq!(&r[..4], &ctr);
+        assert_eq!(&r[4..6], &key);
+        assert_eq!(&r[6..10], &out);
+    }
+}

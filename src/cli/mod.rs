@@ -1,7 +1,9 @@
 //! The command line: clap arguments → a validated `Scenario` → a backend → exporters.
 
+use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::certificate::{certify, Scorer};
+use crate::qp::closed::MAX_AGENTS;
 use crate::report;
 use crate::scenario::{Scenario, KEYS};
 use anyhow::{bail, Context, Result};
@@ -28,6 +30,12 @@ pub enum Command {
     Keys,
     /// Print the resolved config (preset, file and --set applied) as TOML.
     Config(ScenarioArgs),
+    /// List the wgpu adapters this machine has, best first (the one `--backend gpu` takes).
+    Adapters {
+        /// Also run the Philox known-answer vectors on each adapter.
+        #[arg(long)]
+        check: bool,
+    },
 }
 
 /// Where the scenario comes from: a preset, then a file on top, then `--set` on top of both.
@@ -54,6 +62,10 @@ pub enum Preset {
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub enum BackendChoice {
+    /// A hardware GPU if there is one, else the software adapter, else cpu (reference for N > 3).
+    Auto,
+    /// WGSL kernel on a wgpu adapter, f32, closed-form QP in-shader (N ≤ 3).
+    Gpu,
     /// rayon over rollouts, f64, closed-form QP (N ≤ 3).
     Cpu,
     /// rayon over rollouts, f64, Clarabel QP per step (any N; slow).
@@ -65,8 +77,10 @@ pub struct RunArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
     /// Which engine runs the rollouts.
-    #[arg(long, value_enum, default_value = "cpu")]
+    #[arg(long, value_enum, default_value = "auto")]
     pub backend: BackendChoice,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
@@ -82,6 +96,23 @@ pub struct RunArgs {
     /// Print nothing on stderr but errors.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// Tunables of the gpu backend.
+#[derive(Args, Debug, Clone, Copy)]
+pub struct GpuArgs {
+    /// Rollouts per GPU batch (memory is O(batch); capped by the adapter's limits).
+    #[arg(long, value_name = "N", default_value_t = GpuOptions::default().batch)]
+    pub gpu_batch: u32,
+    /// Invocations per workgroup of the rollout kernel.
+    #[arg(long, value_name = "N", default_value_t = GpuOptions::default().workgroup)]
+    pub workgroup: u32,
+}
+
+impl GpuArgs {
+    fn options(&self) -> GpuOptions {
+        GpuOptions { batch: self.gpu_batch, workgroup: self.workgroup }
+    }
 }
 
 impl ScenarioArgs {
@@ -102,11 +133,33 @@ impl ScenarioArgs {
     }
 }
 
-fn backend_for(choice: BackendChoice) -> Box<dyn Backend> {
-    match choice {
+/// The backend a choice names; `auto` explains on stderr what it took and why.
+pub fn backend_for(choice: BackendChoice, sc: &Scenario, gpu: &GpuArgs, quiet: bool) -> Result<Box<dyn Backend>> {
+    let note = |msg: String| {
+        if !quiet {
+            eprintln!("psicert: --backend auto: {msg}");
+        }
+    };
+    Ok(match choice {
         BackendChoice::Cpu => Box::new(CpuBackend),
         BackendChoice::Reference => Box::new(ReferenceBackend::default()),
-    }
+        BackendChoice::Gpu => Box::new(GpuBackend::new(gpu.options())?),
+        BackendChoice::Auto if sc.agents > MAX_AGENTS => {
+            note(format!("agents = {} > {MAX_AGENTS}, so the reference backend (Clarabel)", sc.agents));
+            Box::new(ReferenceBackend::default())
+        }
+        BackendChoice::Auto => match GpuBackend::new(gpu.options()) {
+            Ok(g) => {
+                let kind = if g.is_software() { "software adapter" } else { "hardware adapter" };
+                note(format!("gpu on the {kind} {}", g.adapter()));
+                Box::new(g)
+            }
+            Err(e) => {
+                note(format!("cpu backend ({e})"));
+                Box::new(CpuBackend)
+            }
+        },
+    })
 }
 
 fn parse_trace(trace: &[String]) -> Result<(usize, PathBuf)> {
@@ -132,7 +185,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         }
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
     }
-    let backend = backend_for(args.backend);
+    let backend = backend_for(args.backend, &sc, &args.gpu, args.quiet)?;
     backend.check(&sc)?;
     if !args.quiet {
         eprintln!(
@@ -185,6 +238,40 @@ fn keys() -> String {
     out
 }
 
+fn adapters(check: bool) -> Result<String> {
+    let instance = gpu::instance();
+    let list = gpu::adapters(&instance);
+    if list.is_empty() {
+        return Ok(
+            "no wgpu adapter found (install a Vulkan driver; Debian's mesa-vulkan-drivers gives lavapipe)\n".into()
+        );
+    }
+    let mut out = String::new();
+    for (k, a) in list.iter().enumerate() {
+        let (info, lim) = (a.get_info(), a.limits());
+        out.push_str(&format!(
+            "{k}: {}{}\n   max workgroups/dim {}, max invocations/workgroup {}, max storage binding {} MiB\n",
+            gpu::describe(&info),
+            if k == 0 { "  <- used by --backend gpu" } else { "" },
+            lim.max_compute_workgroups_per_dimension,
+            lim.max_compute_invocations_per_workgroup,
+            lim.max_storage_buffer_binding_size >> 20
+        ));
+        if check {
+            let (device, queue) = pollster::block_on(a.request_device(&Default::default()))?;
+            let cases = crate::rng::KAT_VECTORS.map(|(ctr, key, _)| gpu::layout::GpuKatCase { ctr, key, _pad: [0; 2] });
+            let got = gpu::checks::philox_kat(&device, &queue, &cases)?;
+            let ok = got.iter().zip(crate::rng::KAT_VECTORS).all(|(g, (_, _, e))| *g == e);
+            out.push_str(if ok {
+                "   Philox4x32-10 known answers: ok\n"
+            } else {
+                "   Philox4x32-10 known answers: WRONG\n"
+            });
+        }
+    }
+    Ok(out)
+}
+
 /// Parses the arguments and runs the command.
 pub fn main() -> Result<ExitCode> {
     let cli = Cli::parse();
@@ -193,6 +280,10 @@ pub fn main() -> Result<ExitCode> {
         Command::Run(args) => run(args),
         Command::Keys => {
             std::io::stdout().write_all(keys().as_bytes())?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Adapters { check } => {
+            std::io::stdout().write_all(adapters(*check)?.as_bytes())?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Config(args) => {

@@ -56,7 +56,7 @@ pub(crate) fn watch_errors(device: &wgpu::Device) -> ErrorSlot {
 
 /// A compute pipeline for `entry` of WGSL `source` with storage/uniform `bindings`; shader and
 /// pipeline errors are caught in an error scope and returned, not panicked on.
-pub(crate) fn compute_pipeline(
+pub fn compute_pipeline(
     device: &wgpu::Device,
     source: &str,
     entry: &str,
@@ -77,7 +77,8 @@ pub(crate) fn compute_pipeline(
             count: None,
         })
         .collect();
-    let bgl = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(entry), entries: &entries });
+    let bgl =
+        device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(entry), entries: &entries });
     let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
         label: Some(entry),
         bind_group_layouts: &[Some(&bgl)],
@@ -149,7 +150,7 @@ impl GpuEngine {
                 opts.workgroup, limits.max_compute_invocations_per_workgroup
             )));
         }
-        let by_binding = u64::from(limits.max_storage_buffer_binding_size) / SUMMARY;
+        let by_binding = limits.max_storage_buffer_binding_size / SUMMARY;
         let by_buffer = limits.max_buffer_size / SUMMARY;
         let capacity = u64::from(opts.batch.max(1)).min(by_binding).min(by_buffer) as u32;
         let errors = watch_errors(device);
@@ -240,8 +241,8 @@ impl GpuEngine {
         self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rollouts") });
         {
-            let mut pass =
-                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("rollouts"), timestamp_writes: None });
+            let mut pass = enc
+                .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("rollouts"), timestamp_writes: None });
             pass.set_pipeline(&self.pipeline);
             pass.set_bind_group(0, &s.bind, &[]);
             pass.dispatch_workgroups(gx, gy, 1);

@@ -6,7 +6,7 @@ pub mod checks;
 mod engine;
 pub mod layout;
 
-pub use engine::{GpuEngine, GpuOptions};
+pub use engine::{compute_pipeline, GpuEngine, GpuOptions};
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
