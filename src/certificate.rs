@@ -14,7 +14,7 @@ pub const REFERENCE_BASE: u64 = 1 << 63;
 /// Confidence of the two-sided interval reported for p_ref.
 pub const P_REF_CONFIDENCE: f64 = 0.95;
 
-/// Rollouts per backend call: bounds the memory of the large batches.
+/// Reference rollouts scored together (the normaliser is fixed, so any chunking is exact).
 const CHUNK: u64 = 1 << 16;
 
 /// Failures that a run counts instead of hiding.
@@ -137,7 +137,7 @@ pub struct Certificate {
     pub counts: Counts,
 }
 
-/// Runs `range` in bounded chunks, handing each summary to `each`.
+/// Streams rollouts `start .. start + count` through the backend, handing each to `each`.
 pub fn for_each_rollout(
     backend: &dyn Backend,
     sc: &Scenario,
@@ -145,14 +145,7 @@ pub fn for_each_rollout(
     count: u64,
     mut each: impl FnMut(RolloutSummary),
 ) -> Result<(), BackendError> {
-    let mut at = start;
-    let end = start + count;
-    while at < end {
-        let next = end.min(at.saturating_add(CHUNK));
-        backend.run(sc, at..next)?.into_iter().for_each(&mut each);
-        at = next;
-    }
-    Ok(())
+    backend.stream(sc, start..start + count, &mut each)
 }
 
 /// Runs the G groups of `sc` (rollouts 0 … G·P − 1) in large chunks, handing each complete group

@@ -14,6 +14,9 @@ use crate::qp::ClosedForm;
 use crate::scenario::Scenario;
 use std::ops::Range;
 
+/// Rollouts per `run` call when a CPU backend streams a large range.
+pub const STREAM_CHUNK: u64 = 1 << 16;
+
 /// Why a backend cannot run a scenario.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum BackendError {
@@ -35,6 +38,22 @@ pub trait Backend: Sync {
     fn check(&self, sc: &Scenario) -> Result<(), BackendError>;
     /// The summaries of rollouts `range`, in index order.
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError>;
+    /// Hands the summaries of `range` to `each` in index order, holding O(batch) of them: the
+    /// way large runs consume a backend. By default `run` over chunks of `STREAM_CHUNK`.
+    fn stream(
+        &self,
+        sc: &Scenario,
+        range: Range<u64>,
+        each: &mut dyn FnMut(RolloutSummary),
+    ) -> Result<(), BackendError> {
+        let mut at = range.start;
+        while at < range.end {
+            let next = range.end.min(at.saturating_add(STREAM_CHUNK));
+            self.run(sc, at..next)?.into_iter().for_each(&mut *each);
+            at = next;
+        }
+        Ok(())
+    }
     /// Rollout `index` step by step, for `--trace`: the f64 loop with this backend's QP solver
     /// (the closed form unless a backend says otherwise).
     fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {

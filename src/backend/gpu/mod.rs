@@ -101,24 +101,6 @@ impl GpuBackend {
     pub fn is_software(&self) -> bool {
         self.software
     }
-
-    /// Streams the summaries of `range` to `each` in index order, batch by batch, holding
-    /// O(batch) memory.
-    pub fn for_each(
-        &self,
-        sc: &Scenario,
-        range: Range<u64>,
-        each: &mut dyn FnMut(RolloutSummary),
-    ) -> Result<(), BackendError> {
-        self.check(sc)?;
-        let pairs = sc.pairs();
-        let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
-        engine.run(sc, range, &mut |first, batch| {
-            for (k, s) in batch.iter().enumerate() {
-                each(s.to_summary(first + k as u64, pairs));
-            }
-        })
-    }
 }
 
 impl Backend for GpuBackend {
@@ -145,7 +127,24 @@ impl Backend for GpuBackend {
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         let mut out = Vec::with_capacity((range.end - range.start) as usize);
-        self.for_each(sc, range, &mut |s| out.push(s))?;
+        self.stream(sc, range, &mut |s| out.push(s))?;
         Ok(out)
+    }
+
+    /// Batch by batch through the engine, the readback of one overlapping the next's compute.
+    fn stream(
+        &self,
+        sc: &Scenario,
+        range: Range<u64>,
+        each: &mut dyn FnMut(RolloutSummary),
+    ) -> Result<(), BackendError> {
+        self.check(sc)?;
+        let pairs = sc.pairs();
+        let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
+        engine.run(sc, range, &mut |first, batch| {
+            for (k, s) in batch.iter().enumerate() {
+                each(s.to_summary(first + k as u64, pairs));
+            }
+        })
     }
 }
