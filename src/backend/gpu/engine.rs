@@ -281,3 +281,28 @@ impl GpuEngine {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::grid;
+
+    /// Every index 0..count is covered exactly once by i = gid.x + gid.y · row_stride (the
+    /// kernel's mapping), including grids that spill into the second dimension.
+    #[test]
+    fn grid_covers_every_rollout_once() {
+        for (count, wg, max) in [(1, 64, 65535), (64, 64, 65535), (1000, 64, 3), (4097, 32, 7), (100, 1, 9)] {
+            let (gx, gy, stride) = grid(count, wg, max);
+            assert!(gx <= max && stride == gx * wg);
+            let mut seen = vec![0u8; count as usize];
+            for y in 0..gy {
+                for x in 0..gx * wg {
+                    let i = x + y * stride;
+                    if i < count {
+                        seen[i as usize] += 1;
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&c| c == 1), "count {count}, wg {wg}, max {max}");
+        }
+    }
+}
