@@ -33,7 +33,7 @@ pub struct Counts {
 }
 
 impl Counts {
-    fn add(&mut self, s: &RolloutSummary) {
+    pub fn add(&mut self, s: &RolloutSummary) {
         self.rollouts += 1;
         self.solver_failures += u64::from(s.solver_failures);
         self.rollouts_with_solver_failures += u64::from(s.solver_failures > 0);
@@ -263,11 +263,28 @@ fn plugin_constants(sc: &Scenario, batch: &[RolloutSummary]) -> (f64, f64, f64) 
     (h_min, sigma2, c)
 }
 
+/// Rollouts a certificate of `sc` simulates (calibration, reference and groups): the total of
+/// what `certify_with` reports to its progress callback.
+pub fn rollouts_needed(sc: &Scenario) -> u64 {
+    let cal = if sc.normalizer == Normalizer::Calibrated { sc.calibration_rollouts } else { 0 };
+    (cal + sc.reference_rollouts + sc.groups * sc.per_group) as u64
+}
+
 /// Runs the whole certificate of `sc` on `backend`.
 pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, BackendError> {
+    certify_with(backend, sc, &mut |_| {})
+}
+
+/// `certify`, calling `progress(n)` as each n further rollouts are done.
+pub fn certify_with(
+    backend: &dyn Backend,
+    sc: &Scenario,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Certificate, BackendError> {
     backend.check(sc)?;
     let mut counts = Counts::default();
     let scorer = Scorer::new(backend, sc, &mut counts)?;
+    progress(counts.rollouts);
 
     // Reference batch first: satisfaction needs p_ref.
     let mut ref_batch = Vec::with_capacity(sc.reference_rollouts.min(1 << 20));
@@ -282,15 +299,20 @@ pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Back
     };
     if sc.normalizer == Normalizer::Group {
         // The group normaliser of the reference batch is its own maximum: hold it all.
-        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| ref_batch.push(s))?;
+        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| {
+            ref_batch.push(s);
+            progress(1);
+        })?;
         flush(&mut ref_batch, &mut ref_events, &mut counts);
     } else {
         for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| {
             ref_batch.push(s);
             if ref_batch.len() as u64 >= CHUNK {
                 flush(&mut ref_batch, &mut ref_events, &mut counts);
+                progress(CHUNK);
             }
         })?;
+        progress(ref_batch.len() as u64);
         flush(&mut ref_batch, &mut ref_events, &mut counts);
     }
     let n_ref = sc.reference_rollouts as u64;
@@ -307,6 +329,7 @@ pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Back
     for_each_group(backend, sc, |g, batch| {
         let row = group_row(sc, &scorer, g, batch, p_ref);
         counts.merge(&row.counts);
+        progress(batch.len() as u64);
         groups.push(row);
     })?;
 

@@ -10,6 +10,7 @@ pub mod backend;
 pub mod certificate;
 pub mod cli;
 pub mod dynamics;
+pub mod experiment;
 pub mod qp;
 pub mod report;
 pub mod rng;

@@ -60,7 +60,8 @@ fn run_writes_every_output() {
     assert_eq!(cert["normalizer_values"].as_array().unwrap().len(), 3);
 
     let rows = std::fs::read_to_string(&csv).unwrap();
-    let mut lines = rows.lines();
+    assert!(rows.starts_with("# psicert "), "provenance line");
+    let mut lines = rows.lines().filter(|l| !l.starts_with('#'));
     assert_eq!(
         lines.next().unwrap(),
         "rollout,group,hmin_0_1,hmax_0_1,hmin_0_2,hmax_0_2,hmin_1_2,hmax_1_2,min_distance,violated,collided,solver_failures,nonfinite,init_failed,z"
@@ -77,7 +78,7 @@ fn run_writes_every_output() {
     assert_eq!(events as u64, cert_events);
 
     let tr = std::fs::read_to_string(&trace).unwrap();
-    let tl: Vec<&str> = tr.lines().collect();
+    let tl: Vec<&str> = tr.lines().filter(|l| !l.starts_with('#')).collect();
     assert_eq!(tl[0], "rollout,step,agent,x0,x1,u0,u1,unom0,unom1");
     assert_eq!(tl.len(), 1 + 2 * 51 * 3);
     assert!(tl.last().unwrap().starts_with("1,50,2,") && tl.last().unwrap().ends_with(",,,,"));

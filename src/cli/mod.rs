@@ -2,7 +2,7 @@
 
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
-use crate::certificate::{certify, Scorer};
+use crate::certificate::{certify_with, rollouts_needed, Scorer};
 use crate::qp::closed::MAX_AGENTS;
 use crate::report;
 use crate::scenario::{Scenario, KEYS};
@@ -10,6 +10,11 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+mod progress;
+mod reproduce;
+
+pub use progress::Progress;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -26,6 +31,10 @@ pub struct Cli {
 pub enum Command {
     /// Run G groups of P rollouts and print the certificate in the paper's Table I layout.
     Run(RunArgs),
+    /// Reproduce the paper's Table I and II, with intervals, figures and every file.
+    Reproduce(reproduce::ReproduceArgs),
+    /// Draw the trajectories of a `--trace` CSV as a PNG (paths, starts, safety discs).
+    PlotTrace(reproduce::PlotTraceArgs),
     /// List every config key with its default, allowed values and meaning.
     Keys,
     /// Print the resolved config (preset, file and --set applied) as TOML.
@@ -72,18 +81,43 @@ pub enum BackendChoice {
     Reference,
 }
 
-#[derive(Args, Debug)]
-pub struct RunArgs {
-    #[command(flatten)]
-    pub scenario: ScenarioArgs,
+/// What runs the rollouts, shared by every command that runs any.
+#[derive(Args, Debug, Clone, Copy)]
+pub struct EngineArgs {
     /// Which engine runs the rollouts.
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: BackendChoice,
     #[command(flatten)]
     pub gpu: GpuArgs,
-    /// Worker threads (default: one per core).
+    /// Worker threads of the CPU backends (default: one per core).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// Print nothing on stderr but errors (no notes, no progress bar).
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+impl EngineArgs {
+    /// Sets the thread count and opens the backend for `sc` (checked against it).
+    pub fn open(&self, sc: &Scenario) -> Result<Box<dyn Backend>> {
+        if let Some(n) = self.threads {
+            if n == 0 {
+                bail!("--threads 0: must be ≥ 1");
+            }
+            rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
+        }
+        let backend = backend_for(self.backend, sc, &self.gpu, self.quiet)?;
+        backend.check(sc)?;
+        Ok(backend)
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    #[command(flatten)]
+    pub engine: EngineArgs,
     /// Write the certificate (config, seed, backend, version, every bound) as JSON.
     #[arg(long, value_name = "FILE.json")]
     pub out: Option<PathBuf>,
@@ -93,9 +127,6 @@ pub struct RunArgs {
     /// Write the trajectories of the first K rollouts of group 0 as CSV (SPEC §7).
     #[arg(long, num_args = 2, value_names = ["K", "FILE"])]
     pub trace: Option<Vec<String>>,
-    /// Print nothing on stderr but errors.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
 /// Tunables of the gpu backend.
@@ -179,27 +210,17 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             bail!("--trace {k}: K must be in 1..=per_group = {}", sc.per_group);
         }
     }
-    if let Some(n) = args.threads {
-        if n == 0 {
-            bail!("--threads 0: must be ≥ 1");
-        }
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
-    }
-    let backend = backend_for(args.backend, &sc, &args.gpu, args.quiet)?;
-    backend.check(&sc)?;
-    if !args.quiet {
-        eprintln!(
-            "psicert: {} rollouts on backend {} ({})",
-            sc.groups * sc.per_group
-                + sc.reference_rollouts
-                + if sc.normalizer == crate::scenario::Normalizer::Calibrated { sc.calibration_rollouts } else { 0 },
-            backend.name(),
-            backend.adapter()
-        );
+    let quiet = args.engine.quiet;
+    let backend = args.engine.open(&sc)?;
+    let total = rollouts_needed(&sc);
+    if !quiet {
+        eprintln!("psicert: {total} rollouts on backend {} ({})", backend.name(), backend.adapter());
     }
     let started = std::time::Instant::now();
-    let cert = certify(backend.as_ref(), &sc)?;
-    if !args.quiet {
+    let mut bar = Progress::new(total, "certify", quiet);
+    let cert = certify_with(backend.as_ref(), &sc, &mut |n| bar.inc(n))?;
+    drop(bar);
+    if !quiet {
         eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
     }
 
@@ -214,7 +235,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--rollouts-csv {}", path.display()))?;
     }
     if let Some((k, path)) = &trace {
-        let mut csv = report::trace_header(sc.dim);
+        let mut csv = report::Provenance::new(backend.as_ref(), &sc).csv_comment() + &report::trace_header(sc.dim);
         for p in 0..*k as u64 {
             backend.trace(&sc, p, &mut |view| report::trace_rows(&mut csv, p, sc.dim, &view));
         }
@@ -278,6 +299,8 @@ pub fn main() -> Result<ExitCode> {
     use std::io::Write;
     match &cli.command {
         Command::Run(args) => run(args),
+        Command::Reproduce(args) => reproduce::reproduce(args),
+        Command::PlotTrace(args) => reproduce::plot_trace(args),
         Command::Keys => {
             std::io::stdout().write_all(keys().as_bytes())?;
             Ok(ExitCode::SUCCESS)

@@ -1,6 +1,10 @@
-//! Exporters: the Table I text table, the JSON certificate, per-rollout and trajectory CSV.
+//! Exporters: the Table I text table, the JSON certificate, per-rollout and trajectory CSV;
+//! `tables` for the paper's Tables I and II, `plot` for the figures.
 //! Every file is written atomically (temp file in the same folder, fsync, rename), so an
 //! interrupted run leaves either the old file or the new one, never half of one.
+
+pub mod plot;
+pub mod tables;
 
 use crate::certificate::{Certificate, Scorer};
 use crate::dynamics::{pair_list, RolloutSummary, StepView};
@@ -8,6 +12,50 @@ use crate::scenario::Scenario;
 use std::fmt::Write as _;
 use std::io::Write;
 use std::path::Path;
+
+/// What made an output: recorded in every file psicert writes (JSON fields, `#` lines at the
+/// top of CSV files, a paragraph in Markdown, a text chunk in PNG).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Provenance {
+    pub version: &'static str,
+    pub backend: String,
+    pub adapter: String,
+    pub seed: u64,
+    /// Every config key, `key = value; …`.
+    pub config: String,
+}
+
+impl Provenance {
+    pub fn new(backend: &dyn crate::backend::Backend, sc: &Scenario) -> Self {
+        Self {
+            version: env!("CARGO_PKG_VERSION"),
+            backend: backend.name().into(),
+            adapter: backend.adapter(),
+            seed: sc.seed,
+            config: sc.to_toml().lines().collect::<Vec<_>>().join("; "),
+        }
+    }
+
+    /// One line: version, backend, adapter, seed.
+    pub fn line(&self) -> String {
+        format!("psicert {} · backend {} · adapter {} · seed {}", self.version, self.backend, self.adapter, self.seed)
+    }
+
+    /// Two `#` lines for the top of a CSV file (read with e.g. pandas' `comment='#'`).
+    pub fn csv_comment(&self) -> String {
+        format!(
+            "# {}
+# config: {}
+",
+            self.line(),
+            self.config
+        )
+    }
+
+    pub fn markdown(&self) -> String {
+        format!("_Made by {}._ Config: `{}`\n", self.line(), self.config)
+    }
+}
 
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
@@ -146,7 +194,7 @@ pub fn rollouts_csv(
     sc: &Scenario,
     scorer: &Scorer,
 ) -> Result<String, crate::backend::BackendError> {
-    let mut out = rollouts_csv_header(sc.agents);
+    let mut out = Provenance::new(backend, sc).csv_comment() + &rollouts_csv_header(sc.agents);
     crate::certificate::for_each_group(backend, sc, |g, batch| {
         rollouts_csv_rows(&mut out, g, batch, &scorer.scores(batch))
     })?;

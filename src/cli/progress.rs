@@ -1,0 +1,44 @@
+//! A progress bar on stderr (rollouts done, rate, ETA) that appears only once a run has taken
+//! about two seconds, and never when stderr is not a terminal or with `--quiet`.
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
+
+/// How long a run goes before its bar appears.
+const SHOW_AFTER: Duration = Duration::from_secs(2);
+
+pub struct Progress {
+    bar: ProgressBar,
+    enabled: bool,
+    shown: bool,
+    started: Instant,
+}
+
+impl Progress {
+    /// A bar over `total` rollouts labelled `what`.
+    pub fn new(total: u64, what: &str, quiet: bool) -> Self {
+        let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden());
+        bar.set_style(
+            ProgressStyle::with_template("{msg:>14} [{bar:30}] {human_pos}/{human_len} rollouts  {per_sec}  ETA {eta}")
+                .expect("a valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_message(what.to_string());
+        Self { bar, enabled: !quiet && std::io::stderr().is_terminal(), shown: false, started: Instant::now() }
+    }
+
+    pub fn inc(&mut self, n: u64) {
+        if self.enabled && !self.shown && self.started.elapsed() >= SHOW_AFTER {
+            self.bar.set_draw_target(ProgressDrawTarget::stderr_with_hz(4));
+            self.shown = true;
+        }
+        self.bar.inc(n);
+    }
+}
+
+impl Drop for Progress {
+    fn drop(&mut self) {
+        self.bar.finish_and_clear();
+    }
+}

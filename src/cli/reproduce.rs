@@ -1,0 +1,242 @@
+//! `psicert reproduce` (the paper's tables, figures and files) and `psicert plot-trace`.
+
+use super::{EngineArgs, Progress, ScenarioArgs};
+use crate::backend::Backend;
+use crate::experiment::{self, Table1, Table2Row, TABLE2_ROLLOUTS};
+use crate::report::plot::{self, Panel, Series, PALETTE};
+use crate::report::{self, tables, Provenance};
+use crate::scenario::Scenario;
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
+pub enum Which {
+    Table1,
+    Table2,
+    All,
+}
+
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    /// Which experiment.
+    #[arg(value_enum, default_value = "all")]
+    pub which: Which,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    #[command(flatten)]
+    pub engine: EngineArgs,
+    /// Folder for every table, figure and JSON file (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "reproduce")]
+    pub out_dir: PathBuf,
+    /// Rollouts per ψ in Table II (the paper: 100).
+    #[arg(long, value_name = "N", default_value_t = TABLE2_ROLLOUTS)]
+    pub rollouts: usize,
+}
+
+#[derive(Args, Debug)]
+pub struct PlotTraceArgs {
+    /// A trace CSV written by `psicert run --trace K FILE`.
+    pub trace: PathBuf,
+    /// The PNG to write (default: the trace's name with .png).
+    #[arg(long, value_name = "FILE.png")]
+    pub out: Option<PathBuf>,
+    /// Safety distance d_s: discs of this diameter are drawn at the closest approach.
+    #[arg(long, value_name = "D", default_value_t = 1.0)]
+    pub d_safe: f64,
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8], written: &mut Vec<PathBuf>) -> Result<()> {
+    let path = dir.join(name);
+    report::write_atomic(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+    written.push(path);
+    Ok(())
+}
+
+fn table1_figures(
+    t: &Table1,
+    backend: &dyn Backend,
+    prov: &Provenance,
+    dir: &Path,
+    written: &mut Vec<PathBuf>,
+) -> Result<()> {
+    let mut panels = Vec::new();
+    let mut z_series = Vec::new();
+    let mut theta = 0.0;
+    for (k, &agents) in experiment::TABLE1_AGENTS.iter().enumerate() {
+        let rows: Vec<_> = t.rows.iter().filter(|r| r.agents == agents).collect();
+        let series = |label: &str, f: &dyn Fn(&crate::certificate::Summary) -> f64, c: usize| {
+            Series::new(label, rows.iter().map(|r| (r.w_bar, f(&r.summary))).collect(), PALETTE[c])
+        };
+        let mut p_ref = series("p_ref (95% CI)", &|s| s.p_ref, 5);
+        p_ref.bars = rows.iter().map(|r| (r.w_bar, r.summary.p_ref_interval.0, r.summary.p_ref_interval.1)).collect();
+        p_ref.dashed = true;
+        panels.push(Panel {
+            title: format!("N = {agents}: mean over groups"),
+            x_label: "disturbance bound w_bar".into(),
+            y_label: "probability".into(),
+            series: vec![
+                series("p_hat", &|s| s.p_hat, 0),
+                series("Bernstein p_hat + ε_B", &|s| s.p_hat + s.eps_b, 1),
+                series("Hoeffding p_hat + ε_H", &|s| s.p_hat + s.eps_h, 2),
+                series("scenario ε_S", &|s| s.eps_s, 3),
+                series("Clopper–Pearson", &|s| s.cp, 4),
+                p_ref,
+            ],
+            ..Panel::default()
+        });
+        // The distribution of Z at w̄ = 0.03 (the middle row).
+        if let Some(cert) = t.certificates.iter().find(|c| c.config.agents == agents && c.config.w_bar == 0.03) {
+            let mut z = experiment::group_scores(backend, cert)?;
+            z.sort_by(f64::total_cmp);
+            let n = z.len() as f64;
+            theta = cert.config.theta;
+            let pts = z.iter().enumerate().map(|(i, &v)| (v, (i + 1) as f64 / n)).collect();
+            z_series.push(Series::new(format!("N = {agents} ({} rollouts)", z.len()), pts, PALETTE[k]));
+        }
+    }
+    let path = dir.join("fig_table1_bounds.png");
+    plot::write_figure(&path, "Table I: bounds against w_bar, with the reference rate p_ref", &panels, &prov.line())?;
+    written.push(path);
+    if !z_series.is_empty() {
+        let panel = Panel {
+            title: "empirical CDF of Z_p over the groups, w_bar = 0.03".into(),
+            x_label: "margin-aware score Z".into(),
+            y_label: "fraction of rollouts ≤ Z".into(),
+            series: z_series,
+            vlines: vec![(theta, format!("θ = {theta}"))],
+            steps: true,
+        };
+        let path = dir.join("fig_z_distribution.png");
+        plot::write_figure(&path, "Distribution of the margin-aware score", &[panel], &prov.line())?;
+        written.push(path);
+    }
+    Ok(())
+}
+
+fn table2_figure(rows: &[Table2Row], prov: &Provenance, dir: &Path, written: &mut Vec<PathBuf>) -> Result<()> {
+    let mut rate = Vec::new();
+    let mut dist = Vec::new();
+    for (k, &agents) in experiment::TABLE2_AGENTS.iter().enumerate() {
+        let rs: Vec<_> = rows.iter().filter(|r| r.agents == agents).collect();
+        let mut s = Series::new(format!("N = {agents}"), rs.iter().map(|r| (r.psi, r.rate)).collect(), PALETTE[k]);
+        s.bars = rs.iter().map(|r| (r.psi, r.rate_ci.lo, r.rate_ci.hi)).collect();
+        rate.push(s);
+        let mut s =
+            Series::new(format!("N = {agents}"), rs.iter().map(|r| (r.psi, r.mean_min_distance)).collect(), PALETTE[k]);
+        s.bars = rs.iter().map(|r| (r.psi, r.mean_min_distance_ci.lo, r.mean_min_distance_ci.hi)).collect();
+        dist.push(s);
+    }
+    let n = rows.first().map_or(0, |r| r.rollouts);
+    let panels = [
+        Panel {
+            title: "event rate p_v (95% Clopper–Pearson)".into(),
+            x_label: "ψ".into(),
+            y_label: "p_v".into(),
+            series: rate,
+            ..Panel::default()
+        },
+        Panel {
+            title: "mean minimum distance (95% t-interval)".into(),
+            x_label: "ψ".into(),
+            y_label: "min distance".into(),
+            series: dist,
+            ..Panel::default()
+        },
+    ];
+    let path = dir.join("fig_psi_sensitivity.png");
+    let title = format!("Table II: ψ-sensitivity, w_bar = 0.03, {n} rollouts per ψ (common random numbers)");
+    plot::write_figure(&path, &title, &panels, &prov.line())?;
+    written.push(path);
+    Ok(())
+}
+
+pub fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
+    let base = args.scenario.resolve()?;
+    if args.rollouts < 2 {
+        bail!("--rollouts {}: must be ≥ 2", args.rollouts);
+    }
+    let quiet = args.engine.quiet;
+    // Open (and check) the backend for the largest N of the grids.
+    let backend = args.engine.open(&Scenario { agents: 3, ..base.clone() })?;
+    let prov = Provenance::new(backend.as_ref(), &base);
+    std::fs::create_dir_all(&args.out_dir).with_context(|| format!("--out-dir {}", args.out_dir.display()))?;
+    let dir = args.out_dir.as_path();
+    let mut written = Vec::new();
+    let mut stdout = std::io::stdout();
+    writeln!(stdout, "{}", prov.line())?;
+
+    if matches!(args.which, Which::Table1 | Which::All) {
+        let mut bar = Progress::new(experiment::table1_rollouts(&base), "Table I", quiet);
+        let t = experiment::table1(backend.as_ref(), &base, &mut |n| bar.inc(n))?;
+        drop(bar);
+        let c = &base;
+        let head = format!(
+            "Table I — bound satisfaction: G = {} groups × P = {}, K = {}, θ = {}, δ = {}, ψ = {}, event = {:?}, normalizer = {}, p_ref from {} rollouts\n",
+            c.groups, c.per_group, c.steps, c.theta, c.delta, c.psi, c.event, c.normalizer, c.reference_rollouts
+        );
+        let text = head.clone() + &tables::table1_text(&t);
+        write!(stdout, "\n{text}")?;
+        write(dir, "table1.txt", format!("{}\n{text}", prov.line()).as_bytes(), &mut written)?;
+        let md = format!("### {}\n{}\n{}", head.trim(), prov.markdown(), tables::table1_markdown(&t));
+        write(dir, "table1.md", md.as_bytes(), &mut written)?;
+        write(dir, "table1.csv", (prov.csv_comment() + &tables::table1_csv(&t)).as_bytes(), &mut written)?;
+        let json = serde_json::json!({
+            "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": prov.seed,
+            "config": base, "rows": t.rows, "certificates": t.certificates,
+        });
+        write(dir, "table1.json", (serde_json::to_string_pretty(&json)? + "\n").as_bytes(), &mut written)?;
+        table1_figures(&t, backend.as_ref(), &prov, dir, &mut written)?;
+    }
+
+    if matches!(args.which, Which::Table2 | Which::All) {
+        let mut bar = Progress::new(experiment::table2_rollouts(&base, args.rollouts), "Table II", quiet);
+        let rows = experiment::table2(backend.as_ref(), &base, args.rollouts, &mut |n| bar.inc(n))?;
+        drop(bar);
+        let head = format!(
+            "Table II — ψ-sensitivity: w̄ = {}, {} rollouts per ψ (indices 0…{}, the same for every ψ), θ = {}, event = {:?}\n",
+            experiment::TABLE2_W_BAR,
+            args.rollouts,
+            args.rollouts - 1,
+            base.theta,
+            base.event
+        );
+        let text = head.clone() + &tables::table2_text(&rows);
+        write!(stdout, "\n{text}")?;
+        write(dir, "table2.txt", format!("{}\n{text}", prov.line()).as_bytes(), &mut written)?;
+        let md = format!("### {}\n{}\n{}", head.trim(), prov.markdown(), tables::table2_markdown(&rows));
+        write(dir, "table2.md", md.as_bytes(), &mut written)?;
+        write(dir, "table2.csv", (prov.csv_comment() + &tables::table2_csv(&rows)).as_bytes(), &mut written)?;
+        let json = serde_json::json!({
+            "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": prov.seed,
+            "config": base, "w_bar": experiment::TABLE2_W_BAR, "rollouts_per_psi": args.rollouts,
+            "confidence": experiment::CONFIDENCE, "rows": rows,
+        });
+        write(dir, "table2.json", (serde_json::to_string_pretty(&json)? + "\n").as_bytes(), &mut written)?;
+        table2_figure(&rows, &prov, dir, &mut written)?;
+    }
+
+    writeln!(stdout, "\nwrote:")?;
+    for p in &written {
+        writeln!(stdout, "  {}", p.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn plot_trace(args: &PlotTraceArgs) -> Result<ExitCode> {
+    if !(args.d_safe.is_finite() && args.d_safe > 0.0) {
+        bail!("--d-safe {}: must be > 0", args.d_safe);
+    }
+    let text = std::fs::read_to_string(&args.trace).with_context(|| format!("reading {}", args.trace.display()))?;
+    let rollouts = plot::parse_trace(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.trace.display()))?;
+    let provenance: Vec<&str> =
+        text.lines().take_while(|l| l.starts_with('#')).map(|l| l.trim_start_matches("# ")).collect();
+    let title = format!("{} rollout(s) from {}", rollouts.len().min(6), args.trace.display());
+    let png = plot::trace_png(&rollouts, args.d_safe, &title, &provenance.join("\n"))?;
+    let out = args.out.clone().unwrap_or_else(|| args.trace.with_extension("png"));
+    report::write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}

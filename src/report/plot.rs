@@ -1,0 +1,318 @@
+//! Figures as PNG, headless: plotters draws into an RGB buffer with the embedded DejaVu font
+//! (no system fonts needed), and `png` encodes it. Labels avoid combining accents (p̂, w̄),
+//! which the rasteriser places badly: figures say p_hat and w_bar.
+
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+/// Size of every figure, in pixels.
+pub const FIG_SIZE: (u32, u32) = (1200, 560);
+/// Size of the trace figure.
+pub const TRACE_SIZE: (u32, u32) = (1200, 800);
+
+/// Series colours, in order.
+pub const PALETTE: [RGBColor; 7] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(23, 190, 207),
+];
+
+fn fonts() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // Registering embedded bytes cannot fail for a valid TTF; a failure would show as
+        // FontUnavailable at the first text, which `render` reports.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Bold, dejavu::sans::bold());
+    });
+}
+
+/// One line of a panel, with optional vertical interval bars (x, lo, hi).
+#[derive(Clone, Debug)]
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+    pub bars: Vec<(f64, f64, f64)>,
+    pub color: RGBColor,
+    pub dashed: bool,
+}
+
+impl Series {
+    pub fn new(label: impl Into<String>, points: Vec<(f64, f64)>, color: RGBColor) -> Self {
+        Self { label: label.into(), points, bars: Vec::new(), color, dashed: false }
+    }
+}
+
+/// One chart: axes, series, and labelled vertical marker lines.
+#[derive(Clone, Debug, Default)]
+pub struct Panel {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+    pub vlines: Vec<(f64, String)>,
+    /// Step charts (an empirical CDF) instead of straight segments.
+    pub steps: bool,
+}
+
+fn err(e: impl std::fmt::Display) -> std::io::Error {
+    std::io::Error::other(format!("drawing a figure: {e}"))
+}
+
+fn range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-12 {
+        return (lo - 0.5, hi + 0.5);
+    }
+    let p = (hi - lo) * pad;
+    (lo - p, hi + p)
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    panel: &Panel,
+) -> std::io::Result<()> {
+    let (x0, x1) = range(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)), 0.04);
+    let (y0, y1) = range(
+        panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1).chain(s.bars.iter().flat_map(|b| [b.1, b.2]))),
+        0.08,
+    );
+    // Headroom above the data for the legend (upper left), one line per series.
+    let rows = (panel.series.len() + panel.vlines.len()) as f64;
+    let y1 = y1 + (y1 - y0) * (0.06 * rows + 0.04);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(48)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc(panel.x_label.as_str())
+        .y_desc(panel.y_label.as_str())
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 17))
+        .light_line_style(RGBColor(246, 246, 246))
+        .draw()
+        .map_err(err)?;
+    for (x, label) in &panel.vlines {
+        chart
+            .draw_series(DashedLineSeries::new(vec![(*x, y0), (*x, y1)], 6, 4, BLACK.stroke_width(1)))
+            .map_err(err)?
+            .label(label.as_str())
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], BLACK));
+    }
+    for s in &panel.series {
+        let color = s.color;
+        let style = color.stroke_width(2);
+        let pts: Vec<(f64, f64)> = if panel.steps {
+            s.points.windows(2).flat_map(|w| [w[0], (w[1].0, w[0].1)]).chain(s.points.last().copied()).collect()
+        } else {
+            s.points.clone()
+        };
+        let anno = if s.dashed {
+            chart.draw_series(DashedLineSeries::new(pts, 8, 5, style)).map_err(err)?
+        } else {
+            chart.draw_series(LineSeries::new(pts, style)).map_err(err)?
+        };
+        anno.label(s.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2)));
+        if !panel.steps {
+            chart.draw_series(s.points.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(err)?;
+        }
+        chart
+            .draw_series(
+                s.bars.iter().map(|&(x, lo, hi)| ErrorBar::new_vertical(x, lo, (lo + hi) / 2.0, hi, color, 10)),
+            )
+            .map_err(err)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font(("sans-serif", 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(err)?;
+    Ok(())
+}
+
+/// PNG bytes of an RGB buffer, with the provenance in a `Description` text chunk.
+fn encode(buf: &[u8], (w, h): (u32, u32), provenance: &str) -> std::io::Result<Vec<u8>> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.add_text_chunk("Software".into(), format!("psicert {}", env!("CARGO_PKG_VERSION"))).map_err(err)?;
+        enc.add_text_chunk("Description".into(), provenance.into()).map_err(err)?;
+        let mut writer = enc.write_header().map_err(err)?;
+        writer.write_image_data(buf).map_err(err)?;
+    }
+    Ok(out)
+}
+
+/// Renders panels side by side under a title into PNG bytes.
+pub fn render(title: &str, panels: &[Panel], size: (u32, u32), provenance: &str) -> std::io::Result<Vec<u8>> {
+    fonts();
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let root = root.titled(title, ("sans-serif", 26)).map_err(err)?;
+        for (area, panel) in root.split_evenly((1, panels.len().max(1))).iter().zip(panels) {
+            draw_panel(area, panel)?;
+        }
+        root.present().map_err(err)?;
+    }
+    encode(&buf, size, provenance)
+}
+
+/// Renders and writes a figure atomically.
+pub fn write_figure(path: &Path, title: &str, panels: &[Panel], provenance: &str) -> std::io::Result<()> {
+    super::write_atomic(path, &render(title, panels, FIG_SIZE, provenance)?)
+}
+
+/// One rollout of a trace CSV: per agent, its (x0, x1) path.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TraceRollout {
+    pub rollout: u64,
+    pub paths: Vec<Vec<(f64, f64)>>,
+}
+
+/// Parses the `--trace` CSV (SPEC §7); 3-D traces are projected on (x0, x1).
+pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, String> {
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let header = lines.next().ok_or("empty trace file")?;
+    if !header.starts_with("rollout,step,agent,x0,x1") {
+        return Err(format!("not a psicert trace (header `{header}`)"));
+    }
+    let mut out: Vec<TraceRollout> = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let bad = || format!("line {}: `{line}`", n + 2);
+        if f.len() < 5 {
+            return Err(bad());
+        }
+        let rollout: u64 = f[0].parse().map_err(|_| bad())?;
+        let agent: usize = f[2].parse().map_err(|_| bad())?;
+        let p: (f64, f64) = (f[3].parse().map_err(|_| bad())?, f[4].parse().map_err(|_| bad())?);
+        if out.last().is_none_or(|r| r.rollout != rollout) {
+            out.push(TraceRollout { rollout, paths: Vec::new() });
+        }
+        let r = out.last_mut().expect("just pushed");
+        if r.paths.len() <= agent {
+            r.paths.resize(agent + 1, Vec::new());
+        }
+        r.paths[agent].push(p);
+    }
+    if out.is_empty() {
+        return Err("the trace has no rows".into());
+    }
+    Ok(out)
+}
+
+/// Trajectories of up to six rollouts, one panel each: paths, start (○) and goal-side end (■),
+/// and safety discs of diameter d_s around the agents at the step of closest approach (two
+/// discs overlap exactly when the pair is closer than d_s).
+pub fn trace_png(rollouts: &[TraceRollout], d_safe: f64, title: &str, provenance: &str) -> std::io::Result<Vec<u8>> {
+    fonts();
+    let size = TRACE_SIZE;
+    let shown = &rollouts[..rollouts.len().min(6)];
+    let cols = shown.len().min(3);
+    let rows = shown.len().div_ceil(3);
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let root = root.titled(title, ("sans-serif", 24)).map_err(err)?;
+        for (area, r) in root.split_evenly((rows, cols)).iter().zip(shown) {
+            let all = || r.paths.iter().flatten();
+            let (x0, x1) = range(all().map(|p| p.0), 0.0);
+            let (y0, y1) = range(all().map(|p| p.1), 0.0);
+            // Equal scales: a square window around the data, padded by a disc radius.
+            let half = ((x1 - x0).max(y1 - y0) / 2.0 + d_safe) * 1.05;
+            let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("rollout {}", r.rollout), ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(36)
+                .y_label_area_size(46)
+                .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("x0")
+                .y_desc("x1")
+                .label_style(("sans-serif", 13))
+                .light_line_style(RGBColor(238, 238, 238))
+                .draw()
+                .map_err(err)?;
+            let steps = r.paths.iter().map(|p| p.len()).min().unwrap_or(0);
+            let closest = (0..steps)
+                .min_by(|&a, &b| {
+                    let d = |k: usize| {
+                        let mut m = f64::INFINITY;
+                        for i in 0..r.paths.len() {
+                            for j in i + 1..r.paths.len() {
+                                let (p, q) = (r.paths[i][k], r.paths[j][k]);
+                                m = m.min((p.0 - q.0).hypot(p.1 - q.1));
+                            }
+                        }
+                        m
+                    };
+                    d(a).total_cmp(&d(b))
+                })
+                .unwrap_or(0);
+            for (i, path) in r.paths.iter().enumerate() {
+                let color = PALETTE[i % PALETTE.len()];
+                if let Some(&c) = path.get(closest) {
+                    let disc: Vec<(f64, f64)> = (0..48)
+                        .map(|k| {
+                            let t = k as f64 / 48.0 * std::f64::consts::TAU;
+                            (c.0 + d_safe / 2.0 * t.cos(), c.1 + d_safe / 2.0 * t.sin())
+                        })
+                        .collect();
+                    chart.draw_series(std::iter::once(Polygon::new(disc, color.mix(0.25).filled()))).map_err(err)?;
+                }
+                chart
+                    .draw_series(LineSeries::new(path.iter().copied(), color.stroke_width(2)))
+                    .map_err(err)?
+                    .label(format!("agent {i}"))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+                if let (Some(&a), Some(&b)) = (path.first(), path.last()) {
+                    chart.draw_series(std::iter::once(Circle::new(a, 5, color.stroke_width(2)))).map_err(err)?;
+                    chart
+                        .draw_series(std::iter::once(Rectangle::new(
+                            [(b.0 - half * 0.012, b.1 - half * 0.012), (b.0 + half * 0.012, b.1 + half * 0.012)],
+                            color.filled(),
+                        )))
+                        .map_err(err)?;
+                }
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .label_font(("sans-serif", 13))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    encode(&buf, size, provenance)
+}
