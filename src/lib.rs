@@ -7,6 +7,7 @@
 //! into a [`Certificate`]; `report` writes it out.
 
 pub mod backend;
+pub mod bench;
 pub mod certificate;
 pub mod cli;
 pub mod dynamics;

@@ -35,6 +35,8 @@ pub enum Command {
     Reproduce(reproduce::ReproduceArgs),
     /// Draw the trajectories of a `--trace` CSV as a PNG (paths, starts, safety discs).
     PlotTrace(reproduce::PlotTraceArgs),
+    /// Time every available backend on the same rollouts and print rollouts/s side by side.
+    Bench(BenchArgs),
     /// List every config key with its default, allowed values and meaning.
     Keys,
     /// Print the resolved config (preset, file and --set applied) as TOML.
@@ -246,6 +248,94 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Rollouts per repetition (K = 50 steps each unless --set steps=…).
+    #[arg(long, value_name = "P", default_value_t = 1 << 17)]
+    pub rollouts: u64,
+    /// Agents (repeatable; default 2 and 3).
+    #[arg(long, value_name = "N")]
+    pub agents: Vec<usize>,
+    /// Presets to time (repeatable; default both).
+    #[arg(long, value_enum)]
+    pub preset: Vec<Preset>,
+    /// Timed repetitions after the warm-up; the median is reported.
+    #[arg(long, value_name = "R", default_value_t = 5)]
+    pub reps: usize,
+    /// Also time the reference backend (Clarabel), on at most 2 000 rollouts and one repetition.
+    #[arg(long)]
+    pub reference: bool,
+    /// Override config keys of every timed scenario.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
+    /// Worker threads of the CPU backends (default: one per core).
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+}
+
+fn bench(args: &BenchArgs) -> Result<ExitCode> {
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global().context("--threads")?;
+    }
+    if args.rollouts == 0 {
+        bail!("--rollouts 0: must be ≥ 1");
+    }
+    let agents = if args.agents.is_empty() { vec![2, 3] } else { args.agents.clone() };
+    let presets = if args.preset.is_empty() { vec![Preset::Paper, Preset::Crossing] } else { args.preset.clone() };
+    let gpu_backend = match GpuBackend::new(args.gpu.options()) {
+        Ok(g) => Some(g),
+        Err(e) => {
+            eprintln!("psicert bench: no gpu backend ({e})");
+            None
+        }
+    };
+    let mut rows = Vec::new();
+    for &preset in &presets {
+        let name = match preset {
+            Preset::Paper => "paper",
+            Preset::Crossing => "crossing",
+        };
+        for &n in &agents {
+            let mut sc = Scenario { agents: n, ..Scenario::preset(name)? };
+            for a in &args.set {
+                sc.apply_assignment(a)?;
+            }
+            sc.validate()?;
+            let mut backends: Vec<(&dyn Backend, u64, usize)> = Vec::new();
+            let reference = ReferenceBackend::default();
+            if n <= MAX_AGENTS {
+                backends.push((&CpuBackend, args.rollouts, args.reps));
+                if let Some(g) = &gpu_backend {
+                    backends.push((g, args.rollouts, args.reps));
+                }
+            }
+            if args.reference || n > MAX_AGENTS {
+                backends.push((&reference, args.rollouts.min(2000), 1));
+            }
+            for (b, p, reps) in backends {
+                eprintln!("psicert bench: {} {name} N = {n}, {p} rollouts × {reps}", b.name());
+                rows.push(crate::bench::time_backend(b, &sc, name, p, reps)?);
+            }
+        }
+    }
+    crate::bench::add_ratios(&mut rows);
+    use std::io::Write;
+    let out = if args.json {
+        serde_json::to_string_pretty(&serde_json::json!({
+            "psicert_version": env!("CARGO_PKG_VERSION"), "threads": rayon::current_num_threads(), "rows": rows,
+        }))? + "\n"
+    } else {
+        crate::bench::table(&rows)
+    };
+    std::io::stdout().write_all(out.as_bytes())?;
+    Ok(ExitCode::SUCCESS)
+}
+
 fn keys() -> String {
     let defaults = serde_json::to_value(Scenario::default()).expect("a scenario serialises");
     let mut out = format!("{:<22} {:<12} {:<50} {}\n", "key", "default", "allowed", "meaning");
@@ -299,6 +389,7 @@ pub fn main() -> Result<ExitCode> {
     use std::io::Write;
     match &cli.command {
         Command::Run(args) => run(args),
+        Command::Bench(args) => bench(args),
         Command::Reproduce(args) => reproduce::reproduce(args),
         Command::PlotTrace(args) => reproduce::plot_trace(args),
         Command::Keys => {

@@ -1,0 +1,118 @@
+//! Timing backends on the same rollouts (`psicert bench`): warm-up, then the median of several
+//! repetitions, each streaming every summary through the backend (GPU timings therefore
+//! include submit, wait-until-done and readback), with the peak resident memory of each.
+
+use crate::backend::{Backend, BackendError};
+use crate::scenario::Scenario;
+use serde::Serialize;
+use std::time::Instant;
+
+/// One backend's figures in one run of `psicert bench`.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchRow {
+    pub backend: String,
+    pub adapter: String,
+    pub preset: String,
+    pub agents: usize,
+    /// Rollouts per repetition.
+    pub rollouts: u64,
+    pub steps: usize,
+    pub repetitions: usize,
+    /// Median wall time of a repetition, seconds.
+    pub seconds: f64,
+    pub rollouts_per_s: f64,
+    pub rollout_steps_per_s: f64,
+    /// Peak resident set size during this backend's repetitions, MiB (Linux; None elsewhere).
+    pub peak_mib: Option<f64>,
+    /// rollouts/s of this backend over that of the cpu backend in the same run.
+    pub vs_cpu: Option<f64>,
+}
+
+/// Resets the kernel's peak-RSS mark of this process (Linux `clear_refs` 5), so that the next
+/// reading is the peak of what follows.
+fn reset_peak() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// Peak resident set size since the last reset, MiB (VmHWM of /proc/self/status).
+fn peak_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Streams `rollouts` rollouts through `backend` once; returns the seconds taken and a checksum
+/// of the summaries (so the work cannot be skipped, and runs can be compared).
+pub fn time_once(backend: &dyn Backend, sc: &Scenario, rollouts: u64) -> Result<(f64, u64), BackendError> {
+    let start = Instant::now();
+    let mut events = 0u64;
+    backend.stream(sc, 0..rollouts, &mut |s| events += u64::from(s.violated) + u64::from(s.min_distance < 1.5))?;
+    Ok((start.elapsed().as_secs_f64(), events))
+}
+
+/// Times `backend` on rollouts 0 … `rollouts` − 1 of `sc`: one warm-up (which also builds GPU
+/// pipelines), then the median of `reps` repetitions.
+pub fn time_backend(
+    backend: &dyn Backend,
+    sc: &Scenario,
+    preset: &str,
+    rollouts: u64,
+    reps: usize,
+) -> Result<BenchRow, BackendError> {
+    time_once(backend, sc, rollouts.min(4096))?;
+    reset_peak();
+    let mut times = Vec::with_capacity(reps);
+    for _ in 0..reps.max(1) {
+        times.push(time_once(backend, sc, rollouts)?.0);
+    }
+    times.sort_by(f64::total_cmp);
+    let seconds = times[times.len() / 2];
+    let rate = rollouts as f64 / seconds;
+    Ok(BenchRow {
+        backend: backend.name().into(),
+        adapter: backend.adapter(),
+        preset: preset.into(),
+        agents: sc.agents,
+        rollouts,
+        steps: sc.steps,
+        repetitions: times.len(),
+        seconds,
+        rollouts_per_s: rate,
+        rollout_steps_per_s: rate * sc.steps as f64,
+        peak_mib: peak_mib(),
+        vs_cpu: None,
+    })
+}
+
+/// Fills `vs_cpu` from the cpu rows of the same (preset, N).
+pub fn add_ratios(rows: &mut [BenchRow]) {
+    let cpu: Vec<(String, usize, f64)> =
+        rows.iter().filter(|r| r.backend == "cpu").map(|r| (r.preset.clone(), r.agents, r.rollouts_per_s)).collect();
+    for r in rows.iter_mut() {
+        r.vs_cpu = cpu.iter().find(|c| c.0 == r.preset && c.1 == r.agents).map(|c| r.rollouts_per_s / c.2);
+    }
+}
+
+/// The table `psicert bench` prints.
+pub fn table(rows: &[BenchRow]) -> String {
+    let mut out = format!(
+        "{:<10} {:<9} {:>2} {:>9} {:>14} {:>16} {:>9} {:>7}  adapter\n",
+        "backend", "preset", "N", "P", "rollouts/s", "rollout-steps/s", "peak MiB", "vs cpu"
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "{:<10} {:<9} {:>2} {:>9} {:>14.0} {:>16.3e} {:>9} {:>7}  {}\n",
+            r.backend,
+            r.preset,
+            r.agents,
+            r.rollouts,
+            r.rollouts_per_s,
+            r.rollout_steps_per_s,
+            r.peak_mib.map_or("-".into(), |m| format!("{m:.0}")),
+            r.vs_cpu.map_or("-".into(), |v| format!("{v:.2}×")),
+            r.adapter
+        ));
+    }
+    out
+}
