@@ -3,7 +3,7 @@
 //! and `reference` (Clarabel) backends run the very same loop.
 
 use crate::qp::{dot, sub, PairConstraint, Qp, QpSolver, Vec3};
-use crate::rng::{sample_initial, InitShape, Stream};
+use crate::rng::{sample_initial_into, InitShape, Stream};
 use crate::scenario::{Init, NoiseForm, Nominal, Scenario};
 use serde::Serialize;
 
@@ -126,43 +126,87 @@ pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
     pair_list(agents).into_iter().map(|(i, j)| PairConstraint { i, j, c: [0.0; 3], b: 0.0 }).collect()
 }
 
+/// Most agents of any backend (`Scenario::validate` caps `agents` here).
+pub const MAX_AGENTS: usize = 32;
+const MAX_PAIRS: usize = MAX_AGENTS * (MAX_AGENTS - 1) / 2;
+
 /// Runs rollout `index` of `sc` with `solver`; `observer` sees every step (used by `--trace`).
 pub fn simulate<S: QpSolver + ?Sized>(
+    sc: &Scenario,
+    index: u64,
+    solver: &mut S,
+    observer: Option<&mut dyn FnMut(StepView)>,
+) -> RolloutSummary {
+    // The state lives in fixed-size arrays (no allocation in the loop); small N gets small ones.
+    if sc.agents <= 3 {
+        simulate_in::<S, 3, 3>(sc, index, solver, observer)
+    } else {
+        simulate_in::<S, MAX_AGENTS, MAX_PAIRS>(sc, index, solver, observer)
+    }
+}
+
+fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
     sc: &Scenario,
     index: u64,
     solver: &mut S,
     mut observer: Option<&mut dyn FnMut(StepView)>,
 ) -> RolloutSummary {
     let n_agents = sc.agents;
+    let n_pairs = sc.pairs();
     let stream = Stream::new(sc.seed, index);
-    let init = sample_initial(&stream, n_agents, sc.dim, init_shape(sc), sc.min_separation as f32);
+    let mut start = [[0.0f32; 3]; A];
+    let mut goal32 = [[0.0f32; 3]; A];
+    let ok = sample_initial_into(
+        &stream,
+        sc.dim,
+        init_shape(sc),
+        sc.min_separation as f32,
+        &mut start[..n_agents],
+        &mut goal32[..n_agents],
+    );
 
     let mut out = RolloutSummary {
         index,
-        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; sc.pairs()],
+        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; n_pairs],
         violated: false,
         collided: false,
         min_distance: f64::INFINITY,
         solver_failures: 0,
         nonfinite: false,
-        init_failed: !init.ok,
+        init_failed: !ok,
         h0_min: f64::INFINITY,
         max_r2: 0.0,
         max_step_change: 0.0,
     };
-    if !init.ok {
+    if !ok {
         out.violated = true;
         return out;
     }
 
-    let mut x: Vec<Vec3> = init.positions.iter().map(widen).collect();
-    let goals: Vec<Vec3> = init.goals.iter().map(widen).collect();
-    let mut u = vec![[0.0; 3]; n_agents];
-    let mut u_nom = vec![[0.0; 3]; n_agents];
-    let mut cons = pair_constraints(n_agents);
-    let mut a_vec = vec![[0.0; 3]; cons.len()];
-    let mut h = vec![0.0; cons.len()];
-    let mut prev_ht = vec![0.0; cons.len()];
+    let mut x = [[0.0; 3]; A];
+    let mut goals = [[0.0; 3]; A];
+    for i in 0..n_agents {
+        x[i] = widen(&start[i]);
+        goals[i] = widen(&goal32[i]);
+    }
+    let (x, goals) = (&mut x[..n_agents], &goals[..n_agents]);
+    let mut u = [[0.0; 3]; A];
+    let mut u_nom = [[0.0; 3]; A];
+    let (u, u_nom) = (&mut u[..n_agents], &mut u_nom[..n_agents]);
+    let mut cons = [PairConstraint { i: 0, j: 0, c: [0.0; 3], b: 0.0 }; P];
+    let mut p = 0;
+    for i in 0..n_agents {
+        for j in i + 1..n_agents {
+            cons[p].i = i;
+            cons[p].j = j;
+            p += 1;
+        }
+    }
+    let cons = &mut cons[..n_pairs];
+    let mut a_vec = [[0.0; 3]; P];
+    let mut h = [0.0; P];
+    let mut prev_ht = [0.0; P];
+    let (a_vec, h, prev_ht) = (&mut a_vec[..n_pairs], &mut h[..n_pairs], &mut prev_ht[..n_pairs]);
 
     let d_s2 = sc.d_safe * sc.d_safe;
     let w_bar = sc.w_bar as f32;
@@ -170,20 +214,20 @@ pub fn simulate<S: QpSolver + ?Sized>(
 
     for k in 0..=sc.steps {
         // Distances at x_k (checked for k = 0 … K), then the constraints of step k.
-        let (lo, hi) = pair_terms(sc, &x, &mut cons, &mut a_vec, &mut h);
+        let (lo, hi) = pair_terms(sc, x, cons, a_vec, h);
         min_r2 = min_r2.min(lo);
         out.max_r2 = out.max_r2.max(hi);
         if k == sc.steps {
             if let Some(obs) = observer.as_mut() {
-                obs(StepView { step: k, x: &x, u: None, u_nom: None });
+                obs(StepView { step: k, x, u: None, u_nom: None });
             }
             break;
         }
         for i in 0..n_agents {
             u_nom[i] = nominal(sc, &x[i], &goals[i]);
         }
-        let qp = Qp { dim: sc.dim, u_nom: &u_nom, constraints: &cons };
-        if !solver.solve(&qp, &mut u) {
+        let qp = Qp { dim: sc.dim, u_nom, constraints: cons };
+        if !solver.solve(&qp, u) {
             out.solver_failures += 1;
         }
         for (p, c) in cons.iter().enumerate() {
@@ -200,7 +244,7 @@ pub fn simulate<S: QpSolver + ?Sized>(
             prev_ht[p] = ht;
         }
         if let Some(obs) = observer.as_mut() {
-            obs(StepView { step: k, x: &x, u: Some(&u), u_nom: Some(&u_nom) });
+            obs(StepView { step: k, x, u: Some(u), u_nom: Some(u_nom) });
         }
         let mut finite = true;
         for i in 0..n_agents {

@@ -179,11 +179,25 @@ pub fn sample_initial(
     shape: InitShape,
     min_separation: f32,
 ) -> InitialConfig {
-    let min_sep2 = min_separation * min_separation;
     let mut positions = vec![[0.0f32; 3]; agents];
     let mut goals = vec![[0.0f32; 3]; agents];
+    let ok = sample_initial_into(stream, dim, shape, min_separation, &mut positions, &mut goals);
+    InitialConfig { positions, goals, ok }
+}
+
+/// `sample_initial` into caller-owned slices (one entry per agent); false when no valid
+/// configuration was found within `MAX_INIT_ATTEMPTS`.
+pub fn sample_initial_into(
+    stream: &Stream,
+    dim: usize,
+    shape: InitShape,
+    min_separation: f32,
+    positions: &mut [[f32; 3]],
+    goals: &mut [[f32; 3]],
+) -> bool {
+    let min_sep2 = min_separation * min_separation;
     for attempt in 0..MAX_INIT_ATTEMPTS {
-        for i in 0..agents {
+        for i in 0..positions.len() {
             let lanes = stream.position_lanes(attempt, i as u32);
             match shape {
                 InitShape::Box { lo, hi } => {
@@ -199,12 +213,12 @@ pub fn sample_initial(
                 }
             }
         }
-        let goals_ok = matches!(shape, InitShape::Circle { .. }) || separated(&goals, min_sep2);
-        if separated(&positions, min_sep2) && goals_ok {
-            return InitialConfig { positions, goals, ok: true };
+        let goals_ok = matches!(shape, InitShape::Circle { .. }) || separated(goals, min_sep2);
+        if separated(positions, min_sep2) && goals_ok {
+            return true;
         }
     }
-    InitialConfig { positions, goals, ok: false }
+    false
 }
 
 #[cfg(test)]

@@ -466,7 +466,7 @@ impl Scenario {
             }
         };
 
-        int_range("agents", self.agents, 2, 32)?;
+        int_range("agents", self.agents, 2, crate::dynamics::MAX_AGENTS)?;
         int_range("dim", self.dim, 2, 3)?;
         int_range("steps", self.steps, 1, 1_000_000)?;
         positive("dt", self.dt)?;
