@@ -32,28 +32,37 @@ const TAG_POSITION: u32 = 0 << 28;
 const TAG_GOAL: u32 = 1 << 28;
 const TAG_NOISE: u32 = 2 << 28;
 
-/// Philox4x32 with `rounds` rounds; `philox4x32_10` is the one psicert uses.
+/// One Philox4x32 round (Salmon et al., SC'11): two 32×32→64 products and a Feistel-like mix.
+#[inline(always)]
+fn round(c: [u32; 4], k: [u32; 2]) -> [u32; 4] {
+    let p0 = u64::from(M0) * u64::from(c[0]);
+    let p1 = u64::from(M1) * u64::from(c[2]);
+    [(p1 >> 32) as u32 ^ c[1] ^ k[0], p1 as u32, (p0 >> 32) as u32 ^ c[3] ^ k[1], p0 as u32]
+}
+
+/// Philox4x32 with `rounds` rounds (any count, for the known-answer tests).
 pub fn philox4x32(rounds: u32, ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
     let mut c = ctr;
     let mut k = key;
     for r in 0..rounds {
         if r > 0 {
-            k[0] = k[0].wrapping_add(W0);
-            k[1] = k[1].wrapping_add(W1);
+            k = [k[0].wrapping_add(W0), k[1].wrapping_add(W1)];
         }
-        let p0 = u64::from(M0) * u64::from(c[0]);
-        let p1 = u64::from(M1) * u64::from(c[2]);
-        let (hi0, lo0) = ((p0 >> 32) as u32, p0 as u32);
-        let (hi1, lo1) = ((p1 >> 32) as u32, p1 as u32);
-        c = [hi1 ^ c[1] ^ k[0], lo1, hi0 ^ c[3] ^ k[1], lo0];
+        c = round(c, k);
     }
     c
 }
 
-/// The generator psicert uses everywhere: Philox4x32 with 10 rounds.
-#[inline]
+/// The generator psicert uses everywhere: Philox4x32 with 10 rounds, unrolled.
+#[inline(always)]
 pub fn philox4x32_10(ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
-    philox4x32(10, ctr, key)
+    let mut c = round(ctr, key);
+    let mut k = key;
+    for _ in 1..10 {
+        k = [k[0].wrapping_add(W0), k[1].wrapping_add(W1)];
+        c = round(c, k);
+    }
+    c
 }
 
 /// Uniform in [0, 1) from the top 24 bits: exact in f32 (SPEC §4).
