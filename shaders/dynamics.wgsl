@@ -102,7 +102,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
 
     for (var k = 0u; k <= params.steps; k = k + 1u) {
         // Distances at x_k, then the constraints of step k (twin: pair_terms).
-        for (var p = 0u; p < m; p = p + 1u) {
+        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+            if (p >= m) { break; }
             let d = x[pair_i(p)] - x[pair_j(p)];
             let r2 = dot(d, d);
             out.min_r2 = min(out.min_r2, r2);
@@ -116,7 +117,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
         if (k == params.steps) {
             break;
         }
-        for (var i = 0u; i < n; i = i + 1u) {
+        for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
+            if (i >= n) { break; }
             qp.unom[i] = nominal_control(x[i], goals[i]);
         }
         let sol = qp_solve(qp);
@@ -124,7 +126,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
         if (!sol.ok) {
             out.solver_failures = out.solver_failures + 1u;
         }
-        for (var p = 0u; p < m; p = p + 1u) {
+        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+            if (p >= m) { break; }
             let ht = h[p] + params.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
             out.hmin[p] = min(out.hmin[p], ht);
             out.hmax[p] = max(out.hmax[p], ht);
@@ -136,7 +139,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             prev_ht[p] = ht;
         }
         var finite = true;
-        for (var i = 0u; i < n; i = i + 1u) {
+        for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
+            if (i >= n) { break; }
             let w = stream_noise(stream, k, i, dim, params.w_bar);
             if (params.noise_form == NOISE_VELOCITY) {
                 x[i] = x[i] + params.dt * (u[i] + w);
@@ -152,7 +156,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     }
 
     var violated = nonfinite;
-    for (var p = 0u; p < m; p = p + 1u) {
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+            if (p >= m) { break; }
         violated = violated || out.hmin[p] < 0.0;
     }
     out.flags = select(0u, FLAG_VIOLATED, violated)

@@ -194,7 +194,8 @@ impl ClosedForm {
                 worst = worst.min(scaled);
             }
             let feasible = worst >= -FEAS_TOL;
-            let dual_ok = (0..k).all(|a| lam_s[a] >= 0.0 || lam_s[a] * gram[idx[a]][idx[a]] >= -FEAS_TOL * scale_of(idx[a]));
+            let dual_ok =
+                (0..k).all(|a| lam_s[a] >= 0.0 || lam_s[a] * gram[idx[a]][idx[a]] >= -FEAS_TOL * scale_of(idx[a]));
             if feasible && dual_ok {
                 winner = Some(lam);
                 break;

@@ -19,6 +19,8 @@ pub const FLAG_INIT_FAILED: u32 = 8;
 /// constraint or a multiplier sign.
 pub const QP_SINGULAR_F32: f32 = 1e-5;
 pub const QP_FEAS_TOL_F32: f32 = 1e-5;
+/// Below this relative determinant an f32 solve gets one step of iterative refinement.
+pub const QP_REFINE_BELOW_F32: f32 = 1e-2;
 
 /// Stand-in for ±∞ in the shader (WGSL has no infinity literal); mapped back on readback.
 const BIG: f32 = 3.0e38;
@@ -159,6 +161,7 @@ pub fn header() -> String {
          const FLAG_INIT_FAILED: u32 = {FLAG_INIT_FAILED}u;\n\
          const QP_SINGULAR: f32 = {QP_SINGULAR_F32:e};\n\
          const QP_FEAS_TOL: f32 = {QP_FEAS_TOL_F32:e};\n\
+         const QP_REFINE_BELOW: f32 = {QP_REFINE_BELOW_F32:e};\n\
          override WORKGROUP_SIZE: u32;\n"
     )
 }

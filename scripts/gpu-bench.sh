@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# GPU figures for BENCHMARKS.md on a machine lent with a real GPU (see the device tool's README).
+#
+#   scripts/gpu-bench.sh prepare   # here: build the binaries, fetch the Vulkan loader packages
+#   scripts/gpu-bench.sh run       # there (carry .gl and .devbin): parity test, bench, table
+#
+# `run` writes bench.json, parity.log and table.txt under $OUT (or ./gpu-bench-out).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+case "${1:-}" in
+prepare)
+    grep -qx '/.gl/' .git/info/exclude 2>/dev/null || echo /.gl/ >> .git/info/exclude
+    grep -qx '/.devbin/' .git/info/exclude 2>/dev/null || echo /.devbin/ >> .git/info/exclude
+    cargo build --release --locked
+    cargo test --release --locked --no-run --test gpu_vs_cpu 2>&1 | tee /tmp/psicert-testbuild.log
+    mkdir -p .devbin
+    cp target/release/psicert .devbin/
+    test_bin=$(grep -o 'target/release/deps/gpu_vs_cpu-[0-9a-f]*' /tmp/psicert-testbuild.log | tail -n 1)
+    cp "$test_bin" .devbin/gpu_vs_cpu
+    mkdir -p .gl /tmp/amd64/partial
+    o='-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64'
+    # shellcheck disable=SC2086
+    apt-get $o update -qq
+    # shellcheck disable=SC2086
+    (cd .gl && apt-get $o download libvulkan1 libegl1 libglvnd0 libopengl0 libgl1 libglx0 libgles2)
+    du -sh .devbin .gl
+    echo "now: run 'scripts/gpu-bench.sh run' on the device with carry [.gl, .devbin]"
+    ;;
+run)
+    out="${OUT:-gpu-bench-out}"
+    mkdir -p "$out"
+    for f in .gl/*.deb; do dpkg -x "$f" /; done
+    ldconfig
+    if [ -f /usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json ]; then
+        export VK_DRIVER_FILES=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+    fi
+    export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}" PSICERT_REQUIRE_GPU=1
+    nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader || true
+    .devbin/psicert adapters --check | tee "$out/adapters.txt"
+    # Parity: the GPU against the f64 cpu backend (tests/gpu_vs_cpu.rs), on this adapter.
+    (cd "$(pwd)" && .devbin/gpu_vs_cpu --test-threads 1 --nocapture) 2>&1 | tee "$out/parity.log" | tail -n 15
+    # Throughput: every backend on the same rollouts; the GPU at several sizes and batches.
+    for p in 131072 1048576 8388608; do
+        .devbin/psicert bench --rollouts "$p" --reps 3 --gpu-batch 1048576 --json > "$out/bench-$p.json"
+    done
+    .devbin/psicert bench --rollouts 8388608 --reps 3 --gpu-batch 1048576 | tee "$out/table.txt"
+    ;;
+*)
+    echo "usage: scripts/gpu-bench.sh prepare|run" >&2
+    exit 2
+    ;;
+esac
