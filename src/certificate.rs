@@ -5,7 +5,7 @@ use crate::backend::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
 use crate::scenario::{Event, NoiseForm, Normalizer, Scenario};
 use crate::stats;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// First index of the calibration batch (SPEC §5): disjoint from every group.
 pub const CALIBRATION_BASE: u64 = 1 << 62;
@@ -14,11 +14,8 @@ pub const REFERENCE_BASE: u64 = 1 << 63;
 /// Confidence of the two-sided interval reported for p_ref.
 pub const P_REF_CONFIDENCE: f64 = 0.95;
 
-/// Reference rollouts scored together (the normaliser is fixed, so any chunking is exact).
-const CHUNK: u64 = 1 << 16;
-
 /// Failures that a run counts instead of hiding.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Counts {
     /// Rollouts simulated (groups, calibration and reference batches).
     pub rollouts: u64,
@@ -41,7 +38,7 @@ impl Counts {
         self.init_failed += u64::from(s.init_failed);
     }
 
-    fn merge(&mut self, o: &Counts) {
+    pub fn merge(&mut self, o: &Counts) {
         self.rollouts += o.rollouts;
         self.solver_failures += o.solver_failures;
         self.rollouts_with_solver_failures += o.rollouts_with_solver_failures;
@@ -51,7 +48,7 @@ impl Counts {
 }
 
 /// One group's statistics: the rows behind Table I.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GroupRow {
     pub group: usize,
     /// Events c_k among the group's P rollouts.
@@ -281,75 +278,21 @@ pub fn certify_with(
     sc: &Scenario,
     progress: &mut dyn FnMut(u64),
 ) -> Result<Certificate, BackendError> {
-    backend.check(sc)?;
-    let mut counts = Counts::default();
-    let scorer = Scorer::new(backend, sc, &mut counts)?;
-    progress(counts.rollouts);
-
-    // Reference batch first: satisfaction needs p_ref.
-    let mut ref_batch = Vec::with_capacity(sc.reference_rollouts.min(1 << 20));
-    let mut ref_events = 0u64;
-    let flush = |batch: &mut Vec<RolloutSummary>, events: &mut u64, counts: &mut Counts| {
-        let z = scorer.scores(batch);
-        for (s, z) in batch.iter().zip(z) {
-            counts.add(s);
-            *events += u64::from(scorer.event(s, z));
-        }
-        batch.clear();
-    };
-    if sc.normalizer == Normalizer::Group {
-        // The group normaliser of the reference batch is its own maximum: hold it all.
-        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| {
-            ref_batch.push(s);
-            progress(1);
-        })?;
-        flush(&mut ref_batch, &mut ref_events, &mut counts);
-    } else {
-        for_each_rollout(backend, sc, REFERENCE_BASE, sc.reference_rollouts as u64, |s| {
-            ref_batch.push(s);
-            if ref_batch.len() as u64 >= CHUNK {
-                flush(&mut ref_batch, &mut ref_events, &mut counts);
-                progress(CHUNK);
-            }
-        })?;
-        progress(ref_batch.len() as u64);
-        flush(&mut ref_batch, &mut ref_events, &mut counts);
-    }
-    let n_ref = sc.reference_rollouts as u64;
-    let p_ref = ref_events as f64 / n_ref as f64;
-    let reference = Reference {
-        rollouts: n_ref,
-        events: ref_events,
-        p_ref,
-        interval: stats::clopper_pearson_interval(ref_events, n_ref, 1.0 - P_REF_CONFIDENCE),
-        confidence: P_REF_CONFIDENCE,
-    };
-
-    let mut groups = Vec::with_capacity(sc.groups);
-    for_each_group(backend, sc, |g, batch| {
-        let row = group_row(sc, &scorer, g, batch, p_ref);
-        counts.merge(&row.counts);
-        progress(batch.len() as u64);
-        groups.push(row);
-    })?;
-
-    let summary = summarize(sc, &groups, &reference);
-    Ok(Certificate {
-        psicert_version: env!("CARGO_PKG_VERSION"),
-        backend: backend.name().into(),
-        adapter: backend.adapter(),
-        seed: sc.seed,
-        config: sc.clone(),
-        normalizer_values: scorer.normalizer_values(),
-        summary,
-        reference,
-        groups,
-        counts,
-    })
+    let state = crate::state::run(
+        backend,
+        sc,
+        crate::state::Shard::WHOLE,
+        None,
+        crate::state::DEFAULT_STEP,
+        &mut |_| Ok(()),
+        progress,
+    )?;
+    Ok(crate::state::finalize(&[state]).expect("a whole run finalises"))
 }
 
 /// Every statistic of one group (SPEC §5).
-pub fn group_row(sc: &Scenario, scorer: &Scorer, group: usize, batch: &[RolloutSummary], p_ref: f64) -> GroupRow {
+/// The satisfaction flags are set by `set_satisfaction` once p_ref is known.
+pub fn group_row(sc: &Scenario, scorer: &Scorer, group: usize, batch: &[RolloutSummary]) -> GroupRow {
     let p = batch.len() as u64;
     let z = scorer.scores(batch);
     let mut counts = Counts::default();
@@ -383,12 +326,22 @@ pub fn group_row(sc: &Scenario, scorer: &Scorer, group: usize, batch: &[RolloutS
         plugin_h_min: h_min,
         plugin_sigma2: sigma2,
         plugin_c: c,
-        b_sat: p_hat + eps_b >= p_ref,
-        h_sat: p_hat + eps_h >= p_ref,
-        s_sat: eps_s >= p_ref,
-        cp_sat: cp >= p_ref,
+        b_sat: false,
+        h_sat: false,
+        s_sat: false,
+        cp_sat: false,
         z_min: z.iter().copied().fold(f64::INFINITY, f64::min),
         counts,
+    }
+}
+
+impl GroupRow {
+    /// A bound is satisfied when it is ≥ p_ref (SPEC §5).
+    pub fn set_satisfaction(&mut self, p_ref: f64) {
+        self.b_sat = self.bound_b >= p_ref;
+        self.h_sat = self.bound_h >= p_ref;
+        self.s_sat = self.eps_s >= p_ref;
+        self.cp_sat = self.cp >= p_ref;
     }
 }
 

@@ -16,6 +16,8 @@ pub mod qp;
 pub mod report;
 pub mod rng;
 pub mod scenario;
+pub mod sequential;
+pub mod state;
 pub mod stats;
 
 pub use backend::{Backend, BackendError, CpuBackend, ReferenceBackend};

@@ -2,10 +2,11 @@
 
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
-use crate::certificate::{certify_with, rollouts_needed, Scorer};
+use crate::certificate::{rollouts_needed, Scorer};
 use crate::qp::closed::MAX_AGENTS;
 use crate::report;
 use crate::scenario::{Scenario, KEYS};
+use crate::state::{self, Shard};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -35,6 +36,12 @@ pub enum Command {
     Reproduce(reproduce::ReproduceArgs),
     /// Draw the trajectories of a `--trace` CSV as a PNG (paths, starts, safety discs).
     PlotTrace(reproduce::PlotTraceArgs),
+    /// Certify P[event] < TARGET sequentially: stop as soon as the data decide (anytime-valid).
+    Certify(CertifyArgs),
+    /// Rollouts needed to certify a target with at most K events, per bound.
+    Plan(PlanArgs),
+    /// Combine the shard states of one run into its certificate.
+    Merge(MergeArgs),
     /// Time every available backend on the same rollouts and print rollouts/s side by side.
     Bench(BenchArgs),
     /// List every config key with its default, allowed values and meaning.
@@ -129,6 +136,29 @@ pub struct RunArgs {
     /// Write the trajectories of the first K rollouts of group 0 as CSV (SPEC §7).
     #[arg(long, num_args = 2, value_names = ["K", "FILE"])]
     pub trace: Option<Vec<String>>,
+    /// Run only shard I of N (1-based: groups and reference rollouts split into N disjoint
+    /// ranges); --out then gets the shard's state, for `psicert merge`.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
+    /// Write the run's state to FILE atomically every --checkpoint-every rollouts.
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: Option<PathBuf>,
+    /// Continue the run whose checkpoint is FILE (and keep checkpointing to it).
+    #[arg(long, value_name = "FILE")]
+    pub resume: Option<PathBuf>,
+    /// Rollouts between checkpoints.
+    #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
+    pub checkpoint_every: u64,
+}
+
+#[derive(Args, Debug)]
+pub struct MergeArgs {
+    /// Shard states written by `psicert run --shard I/N --out PART`, in any order.
+    #[arg(required = true, value_name = "PARTS")]
+    pub parts: Vec<PathBuf>,
+    /// Write the merged certificate as JSON.
+    #[arg(long, value_name = "FILE.json")]
+    pub out: Option<PathBuf>,
 }
 
 /// Tunables of the gpu backend.
@@ -212,19 +242,82 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             bail!("--trace {k}: K must be in 1..=per_group = {}", sc.per_group);
         }
     }
+    let shard =
+        args.shard.as_deref().map(Shard::parse).transpose().map_err(anyhow::Error::msg)?.unwrap_or(Shard::WHOLE);
+    let split = shard != Shard::WHOLE || args.checkpoint.is_some() || args.resume.is_some();
+    if split {
+        state::check_splittable(&sc).map_err(anyhow::Error::msg)?;
+        if args.rollouts_csv.is_some() || args.trace.is_some() {
+            bail!("--rollouts-csv and --trace go with whole runs, not with --shard, --checkpoint or --resume");
+        }
+    }
+    if shard != Shard::WHOLE && args.out.is_none() {
+        bail!("--shard {}: give --out PART.json for the shard's state", args.shard.as_deref().unwrap_or_default());
+    }
+    if args.checkpoint_every == 0 {
+        bail!("--checkpoint-every 0: must be ≥ 1");
+    }
     let quiet = args.engine.quiet;
     let backend = args.engine.open(&sc)?;
+    let resume = match &args.resume {
+        Some(path) => {
+            let st = state::read(path).map_err(anyhow::Error::msg)?;
+            if st.config != sc.to_toml() {
+                bail!("--resume {}: the checkpoint's config differs from this run's (give the same --preset, --config and --set)", path.display());
+            }
+            if st.shard != shard {
+                bail!("--resume {}: the checkpoint is shard {}/{}", path.display(), st.shard.index + 1, st.shard.count);
+            }
+            if st.backend != backend.name() {
+                bail!(
+                    "--resume {}: the checkpoint was made by backend {}, not {}",
+                    path.display(),
+                    st.backend,
+                    backend.name()
+                );
+            }
+            Some(st)
+        }
+        None => None,
+    };
     let total = rollouts_needed(&sc);
     if !quiet {
         eprintln!("psicert: {total} rollouts on backend {} ({})", backend.name(), backend.adapter());
     }
     let started = std::time::Instant::now();
     let mut bar = Progress::new(total, "certify", quiet);
-    let cert = certify_with(backend.as_ref(), &sc, &mut |n| bar.inc(n))?;
+    let checkpoint_path = args.checkpoint.clone().or_else(|| args.resume.clone());
+    let st = state::run(
+        backend.as_ref(),
+        &sc,
+        shard,
+        resume,
+        args.checkpoint_every,
+        &mut |st| match &checkpoint_path {
+            Some(p) => report::write_atomic(p, state::to_json(st).as_bytes()),
+            None => Ok(()),
+        },
+        &mut |n| bar.inc(n),
+    )?;
     drop(bar);
     if !quiet {
         eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
     }
+    if shard != Shard::WHOLE {
+        let path = args.out.as_ref().expect("checked above");
+        report::write_atomic(path, state::to_json(&st).as_bytes())
+            .with_context(|| format!("--out {}", path.display()))?;
+        println!(
+            "shard {}/{}: {} groups, {} reference rollouts → {} (combine all shards with `psicert merge`)",
+            shard.index + 1,
+            shard.count,
+            st.rows.len(),
+            st.reference.end - st.reference.start,
+            path.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let cert = state::finalize(&[st])?;
 
     // Outputs are written only once everything is computed, each atomically.
     if let Some(path) = &args.out {
@@ -242,6 +335,133 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             backend.trace(&sc, p, &mut |view| report::trace_rows(&mut csv, p, sc.dim, &view));
         }
         report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--trace {}", path.display()))?;
+    }
+    use std::io::Write;
+    std::io::stdout().write_all(report::table(&cert).as_bytes())?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn check_target(target: f64, delta: f64) -> Result<()> {
+    if !(target.is_finite() && target > 0.0 && target < 1.0) {
+        bail!("--target {target}: must be in the open interval (0, 1)");
+    }
+    if !(delta.is_finite() && delta > 0.0 && delta < 1.0) {
+        bail!("--delta {delta}: must be in the open interval (0, 1)");
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct PlanArgs {
+    /// The probability ε to certify P[event] below.
+    #[arg(long, value_name = "EPS")]
+    pub target: f64,
+    /// Confidence parameter δ (the certificate holds with probability 1 − δ).
+    #[arg(long, value_name = "D")]
+    pub delta: f64,
+    /// Events allowed among the rollouts.
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub allow: u64,
+}
+
+fn plan(args: &PlanArgs) -> Result<ExitCode> {
+    check_target(args.target, args.delta)?;
+    let show = |n: Option<u64>| n.map_or("> 10^15".to_string(), |n| n.to_string());
+    let (k, e, d) = (args.allow, args.target, args.delta);
+    println!("rollouts needed to certify P[event] < {e} with confidence {} and at most {k} event(s):", 1.0 - d);
+    println!("  {:<34} {:>16}", "Clopper-Pearson (exact)", show(crate::sequential::n_clopper_pearson(k, e, d)));
+    println!("  {:<34} {:>16}", "empirical Bernstein (Theorem 3)", show(crate::sequential::n_bernstein(k, e, d)));
+    println!("  {:<34} {:>16}", "Hoeffding", show(crate::sequential::n_hoeffding(k, e, d)));
+    println!("  {:<34} {:>16}", "sequential certify, first look", crate::sequential::first_look(e, d));
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct CertifyArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    #[command(flatten)]
+    pub engine: EngineArgs,
+    /// The probability ε to certify P[event] below.
+    #[arg(long, value_name = "EPS")]
+    pub target: f64,
+    /// Confidence parameter δ, spent across the checkpoints.
+    #[arg(long, value_name = "D")]
+    pub delta: f64,
+    /// Budget of rollouts.
+    #[arg(long, value_name = "M", default_value_t = 100_000_000)]
+    pub max_rollouts: u64,
+    /// Write the sequential certificate as JSON.
+    #[arg(long, value_name = "FILE.json")]
+    pub out: Option<PathBuf>,
+}
+
+fn certify_cmd(args: &CertifyArgs) -> Result<ExitCode> {
+    check_target(args.target, args.delta)?;
+    if args.max_rollouts == 0 {
+        bail!("--max-rollouts 0: must be ≥ 1");
+    }
+    let sc = args.scenario.resolve()?;
+    state::check_splittable(&sc).map_err(anyhow::Error::msg)?;
+    let backend = args.engine.open(&sc)?;
+    let quiet = args.engine.quiet;
+    let mut counts = crate::certificate::Counts::default();
+    let scorer = Scorer::new(backend.as_ref(), &sc, &mut counts)?;
+    let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
+    let seq = crate::sequential::certify(args.target, args.delta, args.max_rollouts, |from, to| {
+        let mut batch = Vec::new();
+        let mut events = 0;
+        crate::certificate::for_each_rollout(backend.as_ref(), &sc, from, to - from, |s| {
+            batch.push(s);
+            if batch.len() >= 1 << 16 {
+                let z = scorer.scores(&batch);
+                events += batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
+                batch.iter().for_each(|s| counts.add(s));
+                batch.clear();
+            }
+        })?;
+        let z = scorer.scores(&batch);
+        events += batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
+        batch.iter().for_each(|s| counts.add(s));
+        bar.inc(to - from);
+        Ok::<u64, crate::backend::BackendError>(events)
+    })?;
+    drop(bar);
+    let prov = report::Provenance::new(backend.as_ref(), &sc);
+    let json = serde_json::json!({
+        "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": sc.seed,
+        "config": sc, "normalizer_values": scorer.normalizer_values(), "event": sc.event,
+        "sequential": seq, "counts": counts,
+    });
+    if let Some(path) = &args.out {
+        report::write_atomic(path, (serde_json::to_string_pretty(&json)? + "\n").as_bytes())
+            .with_context(|| format!("--out {}", path.display()))?;
+    }
+    println!("{}", prov.line());
+    println!(
+        "target: P[{:?} event] < {} with confidence {}; budget {} rollouts",
+        sc.event,
+        seq.target,
+        1.0 - seq.delta,
+        seq.max_rollouts
+    );
+    println!("{:>12} {:>10} {:>12} {:>12} {:>12}", "rollouts", "events", "delta spent", "lower", "upper");
+    for l in &seq.looks {
+        println!("{:>12} {:>10} {:>12.3e} {:>12.4e} {:>12.4e}", l.rollouts, l.events, l.delta, l.lower, l.upper);
+    }
+    println!(
+        "decision: {:?} after {} rollouts ({} events); solver failures {}, non-finite {}, init failed {}",
+        seq.decision, seq.rollouts_used, seq.events, counts.solver_failures, counts.nonfinite, counts.init_failed
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn merge(args: &MergeArgs) -> Result<ExitCode> {
+    let parts = args.parts.iter().map(|p| state::read(p)).collect::<Result<Vec<_>, _>>().map_err(anyhow::Error::msg)?;
+    let cert = state::finalize(&parts)?;
+    if let Some(path) = &args.out {
+        report::write_atomic(path, report::certificate_json(&cert).as_bytes())
+            .with_context(|| format!("--out {}", path.display()))?;
     }
     use std::io::Write;
     std::io::stdout().write_all(report::table(&cert).as_bytes())?;
@@ -390,6 +610,9 @@ pub fn main() -> Result<ExitCode> {
     match &cli.command {
         Command::Run(args) => run(args),
         Command::Bench(args) => bench(args),
+        Command::Merge(args) => merge(args),
+        Command::Certify(args) => certify_cmd(args),
+        Command::Plan(args) => plan(args),
         Command::Reproduce(args) => reproduce::reproduce(args),
         Command::PlotTrace(args) => reproduce::plot_trace(args),
         Command::Keys => {

@@ -1,0 +1,141 @@
+//! Sequential certification to a target (`psicert certify`) and sample-size planning
+//! (`psicert plan`).
+//!
+//! The sequential procedure looks at the data only at geometric checkpoints n_j = n_0·2^j and
+//! spends δ_j = δ / 2^(j+1) at checkpoint j (Σ_j δ_j < δ), split evenly between a one-sided
+//! Clopper–Pearson upper and lower bound. It stops with "certified" as soon as the upper bound
+//! is below the target ε, with "refuted" as soon as the lower bound is above it. By the union
+//! bound over checkpoints and sides, the probability that it ever states a wrong decision is
+//! at most δ, however early it stops — which a fixed-n bound re-checked after every batch would
+//! not be.
+
+use crate::stats;
+use serde::Serialize;
+
+/// What the procedure concluded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Decision {
+    /// The upper bound fell below the target: P[event] < ε with confidence 1 − δ.
+    Certified,
+    /// The lower bound rose above the target: P[event] > ε with confidence 1 − δ.
+    Refuted,
+    /// The budget ran out first.
+    Inconclusive,
+}
+
+/// One look at the data.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Look {
+    pub rollouts: u64,
+    pub events: u64,
+    /// δ spent at this look (both sides together).
+    pub delta: f64,
+    pub lower: f64,
+    pub upper: f64,
+}
+
+/// The whole record of a sequential run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Sequential {
+    pub procedure: &'static str,
+    pub target: f64,
+    pub delta: f64,
+    pub max_rollouts: u64,
+    pub looks: Vec<Look>,
+    pub decision: Decision,
+    pub rollouts_used: u64,
+    pub events: u64,
+}
+
+pub const PROCEDURE: &str = "Clopper-Pearson at geometric checkpoints n_j = n_0 2^j, delta_j = delta / 2^(j+1), \
+                             split evenly between the upper and the lower one-sided bound (union bound)";
+
+/// The first checkpoint: the smallest n at which zero events could already certify at δ_0/2.
+pub fn first_look(target: f64, delta: f64) -> u64 {
+    n_clopper_pearson(0, target, delta / 4.0).unwrap_or(1).max(1)
+}
+
+/// Runs the procedure. `events(from, to)` must return the number of events among rollouts
+/// `from .. to` (each rollout seen once, in order).
+pub fn certify<E>(
+    target: f64,
+    delta: f64,
+    max_rollouts: u64,
+    mut events: impl FnMut(u64, u64) -> Result<u64, E>,
+) -> Result<Sequential, E> {
+    let mut looks = Vec::new();
+    let (mut n, mut c) = (0u64, 0u64);
+    let mut next = first_look(target, delta).min(max_rollouts);
+    let mut j = 0;
+    loop {
+        c += events(n, next)?;
+        n = next;
+        let d = delta / 2f64.powi(j + 1);
+        let (lower, upper) = (stats::clopper_pearson_lower(c, n, d / 2.0), stats::clopper_pearson_upper(c, n, d / 2.0));
+        looks.push(Look { rollouts: n, events: c, delta: d, lower, upper });
+        let decision = if upper < target {
+            Some(Decision::Certified)
+        } else if lower > target {
+            Some(Decision::Refuted)
+        } else if n >= max_rollouts {
+            Some(Decision::Inconclusive)
+        } else {
+            None
+        };
+        if let Some(decision) = decision {
+            return Ok(Sequential {
+                procedure: PROCEDURE,
+                target,
+                delta,
+                max_rollouts,
+                looks,
+                decision,
+                rollouts_used: n,
+                events: c,
+            });
+        }
+        next = n.saturating_mul(2).min(max_rollouts);
+        j += 1;
+    }
+}
+
+/// The smallest n for which `bound(n) < target`, by doubling then bisection; `bound` must be
+/// non-increasing in n beyond `k`. None beyond 10¹⁵ rollouts.
+fn smallest_n(k: u64, target: f64, bound: impl Fn(u64) -> f64) -> Option<u64> {
+    let mut hi = (k + 1).max(2);
+    while bound(hi) >= target {
+        hi = hi.checked_mul(2)?;
+        if hi > 1_000_000_000_000_000 {
+            return None;
+        }
+    }
+    let mut lo = (hi / 2).max(k + 1);
+    if bound(lo) < target {
+        return Some(lo);
+    }
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if bound(mid) < target {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(hi)
+}
+
+/// Rollouts needed so that at most `k` events certify P < ε: Clopper–Pearson (exact).
+pub fn n_clopper_pearson(k: u64, target: f64, delta: f64) -> Option<u64> {
+    smallest_n(k, target, |n| stats::clopper_pearson_upper(k, n, delta))
+}
+
+/// … with the empirical Bernstein bound of the paper's Theorem 3.
+pub fn n_bernstein(k: u64, target: f64, delta: f64) -> Option<u64> {
+    smallest_n(k, target, |n| k as f64 / n as f64 + stats::bernstein_eps(stats::pairwise_variance(k, n), n, delta))
+}
+
+/// … with the Hoeffding bound as the paper prints it.
+pub fn n_hoeffding(k: u64, target: f64, delta: f64) -> Option<u64> {
+    smallest_n(k, target, |n| k as f64 / n as f64 + stats::hoeffding_eps(n, delta))
+}
