@@ -38,6 +38,8 @@ pub enum Command {
     PlotTrace(reproduce::PlotTraceArgs),
     /// Certify P[event] < TARGET sequentially: stop as soon as the data decide (anytime-valid).
     Certify(CertifyArgs),
+    /// Replay one rollout (any index) step by step, with the first step and pair of each event.
+    Replay(ReplayArgs),
     /// Rollouts needed to certify a target with at most K events, per bound.
     Plan(PlanArgs),
     /// Combine the shard states of one run into its certificate.
@@ -341,6 +343,116 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// The global rollout index p (groups start at 0; the reference batch at 2^63).
+    #[arg(long, value_name = "P")]
+    pub rollout: u64,
+    /// f64 engine for the replay: the closed form (cpu) or Clarabel (reference; default for N > 3).
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendChoice>,
+    /// Also write the trajectory CSV (the --trace format) to FILE.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+}
+
+fn replay(args: &ReplayArgs) -> Result<ExitCode> {
+    use crate::dynamics::{pair_constraints, pair_list, pair_terms};
+    let sc = args.scenario.resolve()?;
+    let backend: Box<dyn Backend> = match args.backend {
+        Some(BackendChoice::Reference) => Box::new(ReferenceBackend::default()),
+        Some(BackendChoice::Cpu) | None if sc.agents <= MAX_AGENTS => Box::new(CpuBackend),
+        None => Box::new(ReferenceBackend::default()),
+        Some(other) => bail!("--backend {other:?}: replay runs in f64, on cpu or reference"),
+    };
+    backend.check(&sc)?;
+    // The normaliser this rollout is scored with in a run.
+    let mut counts = crate::certificate::Counts::default();
+    let norm: Option<Vec<f64>> = match sc.normalizer {
+        crate::scenario::Normalizer::Group => {
+            let p = sc.per_group as u64;
+            let g = args.rollout / p;
+            let batch = backend.run(&sc, g * p..(g + 1) * p)?;
+            Some(
+                (0..sc.pairs())
+                    .map(|k| batch.iter().map(|s| s.pairs[k].hmax).fold(f64::NEG_INFINITY, f64::max))
+                    .collect(),
+            )
+        }
+        crate::scenario::Normalizer::Rollout => None,
+        _ => Some(Scorer::new(backend.as_ref(), &sc, &mut counts)?.normalizer_values()),
+    };
+    let pairs = pair_list(sc.agents);
+    let mut cons = pair_constraints(sc.agents);
+    let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+    let mut csv = report::Provenance::new(backend.as_ref(), &sc).csv_comment() + &report::trace_header(sc.dim);
+    // Per step: (k, min distance and its pair, h̃ per pair).
+    let mut steps: Vec<(usize, f64, usize, Vec<f64>)> = Vec::new();
+    let summary = backend.trace(&sc, args.rollout, &mut |v| {
+        report::trace_rows(&mut csv, args.rollout, sc.dim, &v);
+        pair_terms(&sc, v.x, &mut cons, &mut a, &mut h);
+        // h = r² − d_s², so the distance of each pair is sqrt(h + d_s²).
+        let dist: Vec<f64> = h.iter().map(|&hp| (hp + sc.d_safe * sc.d_safe).sqrt()).collect();
+        let (dp, dmin) =
+            dist.iter().enumerate().fold((0, f64::INFINITY), |m, (p, &d)| if d < m.1 { (p, d) } else { m });
+        let ht: Vec<f64> = match v.u {
+            Some(u) => cons
+                .iter()
+                .enumerate()
+                .map(|(p, c)| h[p] + sc.psi * crate::qp::dot(&a[p], &crate::qp::sub(&u[c.i], &u[c.j])))
+                .collect(),
+            None => Vec::new(),
+        };
+        steps.push((v.step, dmin, dp, ht));
+    });
+    let norm = norm.unwrap_or_else(|| summary.pairs.iter().map(|p| p.hmax).collect());
+    let name = |p: usize| format!("{}-{}", pairs[p].0, pairs[p].1);
+    let first = |f: &dyn Fn(usize, &[f64], f64, usize) -> Option<usize>| {
+        steps.iter().find_map(|(k, d, dp, ht)| f(*k, ht, *d, *dp).map(|p| (*k, p)))
+    };
+    let violation = first(&|_, ht, _, _| ht.iter().position(|&v| v < 0.0));
+    let collision = first(&|_, _, d, dp| (d < sc.d_safe).then_some(dp));
+    let margin =
+        first(&|_, ht, _, _| ht.iter().zip(&norm).position(|(&v, &n)| v / n.max(crate::stats::EPS_N) < sc.theta));
+    let z = crate::stats::margin_score(summary.violated, summary.pairs.iter().map(|p| p.hmin), norm.iter().copied());
+    if let Some(path) = &args.csv {
+        report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--csv {}", path.display()))?;
+    }
+    println!(
+        "rollout {} (group {} of P = {}), seed {}, backend {}",
+        args.rollout,
+        args.rollout / sc.per_group as u64,
+        sc.per_group,
+        sc.seed,
+        backend.name()
+    );
+    let mut head = format!("{:>5} {:>10} {:>5}", "step", "min dist", "pair");
+    for p in 0..pairs.len() {
+        head.push_str(&format!(" {:>12}", format!("h̃_{}", name(p))));
+    }
+    println!("{head}");
+    for (k, d, dp, ht) in &steps {
+        let mut line = format!("{k:>5} {d:>10.5} {:>5}", name(*dp));
+        for v in ht {
+            line.push_str(&format!(" {v:>12.5}"));
+        }
+        println!("{line}");
+    }
+    let show = |e: Option<(usize, usize)>| {
+        e.map_or("never".to_string(), |(k, p)| format!("first at step {k}, pair {}", name(p)))
+    };
+    println!("violation (h̃ < 0):           {}", show(violation));
+    println!("collision (distance < {}):   {}", sc.d_safe, show(collision));
+    println!("margin event (h̃/H < θ = {}): {}", sc.theta, show(margin));
+    println!(
+        "Z = {z:.6}; min distance {:.6}; solver failures {}; non-finite {}; init failed {}",
+        summary.min_distance, summary.solver_failures, summary.nonfinite, summary.init_failed
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 fn check_target(target: f64, delta: f64) -> Result<()> {
     if !(target.is_finite() && target > 0.0 && target < 1.0) {
         bail!("--target {target}: must be in the open interval (0, 1)");
@@ -613,6 +725,7 @@ pub fn main() -> Result<ExitCode> {
         Command::Merge(args) => merge(args),
         Command::Certify(args) => certify_cmd(args),
         Command::Plan(args) => plan(args),
+        Command::Replay(args) => replay(args),
         Command::Reproduce(args) => reproduce::reproduce(args),
         Command::PlotTrace(args) => reproduce::plot_trace(args),
         Command::Keys => {
