@@ -1,0 +1,260 @@
+//! Large-P work: sequential `certify`, `plan`, `merge` of shard states, and `replay` of one
+//! rollout.
+
+use super::{BackendChoice, EngineArgs, Progress, ScenarioArgs};
+use crate::backend::{Backend, CpuBackend, ReferenceBackend};
+use crate::certificate::Scorer;
+use crate::qp::closed::MAX_AGENTS;
+use crate::report;
+use crate::state;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// A test on one step of a replay: (h̃ per pair, min distance, its pair) → the pair it flags.
+type StepTest<'a> = &'a dyn Fn(&[f64], f64, usize) -> Option<usize>;
+
+#[derive(Args, Debug)]
+pub struct MergeArgs {
+    /// Shard states written by `psicert run --shard I/N --out PART`, in any order.
+    #[arg(required = true, value_name = "PARTS")]
+    pub parts: Vec<PathBuf>,
+    /// Write the merged certificate as JSON.
+    #[arg(long, value_name = "FILE.json")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// The global rollout index p (groups start at 0; the reference batch at 2^63).
+    #[arg(long, value_name = "P")]
+    pub rollout: u64,
+    /// f64 engine for the replay: the closed form (cpu) or Clarabel (reference; default for N > 3).
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendChoice>,
+    /// Also write the trajectory CSV (the --trace format) to FILE.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+}
+
+pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
+    use crate::dynamics::{pair_constraints, pair_list, pair_terms};
+    let sc = args.scenario.resolve()?;
+    let backend: Box<dyn Backend> = match args.backend {
+        Some(BackendChoice::Reference) => Box::new(ReferenceBackend::default()),
+        Some(BackendChoice::Cpu) | None if sc.agents <= MAX_AGENTS => Box::new(CpuBackend),
+        None => Box::new(ReferenceBackend::default()),
+        Some(other) => bail!("--backend {other:?}: replay runs in f64, on cpu or reference"),
+    };
+    backend.check(&sc)?;
+    // The normaliser this rollout is scored with in a run.
+    let mut counts = crate::certificate::Counts::default();
+    let norm: Option<Vec<f64>> = match sc.normalizer {
+        crate::scenario::Normalizer::Group => {
+            let p = sc.per_group as u64;
+            let g = args.rollout / p;
+            let batch = backend.run(&sc, g * p..(g + 1) * p)?;
+            Some(
+                (0..sc.pairs())
+                    .map(|k| batch.iter().map(|s| s.pairs[k].hmax).fold(f64::NEG_INFINITY, f64::max))
+                    .collect(),
+            )
+        }
+        crate::scenario::Normalizer::Rollout => None,
+        _ => Some(Scorer::new(backend.as_ref(), &sc, &mut counts)?.normalizer_values()),
+    };
+    let pairs = pair_list(sc.agents);
+    let mut cons = pair_constraints(sc.agents);
+    let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+    let mut csv = report::Provenance::new(backend.as_ref(), &sc).csv_comment() + &report::trace_header(sc.dim);
+    // Per step: (k, min distance and its pair, h̃ per pair).
+    let mut steps: Vec<(usize, f64, usize, Vec<f64>)> = Vec::new();
+    let summary = backend.trace(&sc, args.rollout, &mut |v| {
+        report::trace_rows(&mut csv, args.rollout, sc.dim, &v);
+        pair_terms(&sc, v.x, &mut cons, &mut a, &mut h);
+        // h = r² − d_s², so the distance of each pair is sqrt(h + d_s²).
+        let dist: Vec<f64> = h.iter().map(|&hp| (hp + sc.d_safe * sc.d_safe).sqrt()).collect();
+        let (dp, dmin) =
+            dist.iter().enumerate().fold((0, f64::INFINITY), |m, (p, &d)| if d < m.1 { (p, d) } else { m });
+        let ht: Vec<f64> = match v.u {
+            Some(u) => cons
+                .iter()
+                .enumerate()
+                .map(|(p, c)| h[p] + sc.psi * crate::qp::dot(&a[p], &crate::qp::sub(&u[c.i], &u[c.j])))
+                .collect(),
+            None => Vec::new(),
+        };
+        steps.push((v.step, dmin, dp, ht));
+    });
+    let norm = norm.unwrap_or_else(|| summary.pairs.iter().map(|p| p.hmax).collect());
+    let name = |p: usize| format!("{}-{}", pairs[p].0, pairs[p].1);
+    let first = |f: StepTest| steps.iter().find_map(|(k, d, dp, ht)| f(ht, *d, *dp).map(|p| (*k, p)));
+    let violation = first(&|ht, _, _| ht.iter().position(|&v| v < 0.0));
+    let collision = first(&|_, d, dp| (d < sc.d_safe).then_some(dp));
+    let margin = first(&|ht, _, _| ht.iter().zip(&norm).position(|(&v, &n)| v / n.max(crate::stats::EPS_N) < sc.theta));
+    let z = crate::stats::margin_score(summary.violated, summary.pairs.iter().map(|p| p.hmin), norm.iter().copied());
+    if let Some(path) = &args.csv {
+        report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--csv {}", path.display()))?;
+    }
+    println!(
+        "rollout {} (group {} of P = {}), seed {}, backend {}",
+        args.rollout,
+        args.rollout / sc.per_group as u64,
+        sc.per_group,
+        sc.seed,
+        backend.name()
+    );
+    let mut head = format!("{:>5} {:>10} {:>5}", "step", "min dist", "pair");
+    for p in 0..pairs.len() {
+        head.push_str(&format!(" {:>12}", format!("h̃_{}", name(p))));
+    }
+    println!("{head}");
+    for (k, d, dp, ht) in &steps {
+        let mut line = format!("{k:>5} {d:>10.5} {:>5}", name(*dp));
+        for v in ht {
+            line.push_str(&format!(" {v:>12.5}"));
+        }
+        println!("{line}");
+    }
+    let show = |e: Option<(usize, usize)>| {
+        e.map_or("never".to_string(), |(k, p)| format!("first at step {k}, pair {}", name(p)))
+    };
+    println!("violation (h̃ < 0):           {}", show(violation));
+    println!("collision (distance < {}):   {}", sc.d_safe, show(collision));
+    println!("margin event (h̃/H < θ = {}): {}", sc.theta, show(margin));
+    println!(
+        "Z = {z:.6}; min distance {:.6}; solver failures {}; non-finite {}; init failed {}",
+        summary.min_distance, summary.solver_failures, summary.nonfinite, summary.init_failed
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn check_target(target: f64, delta: f64) -> Result<()> {
+    if !(target.is_finite() && target > 0.0 && target < 1.0) {
+        bail!("--target {target}: must be in the open interval (0, 1)");
+    }
+    if !(delta.is_finite() && delta > 0.0 && delta < 1.0) {
+        bail!("--delta {delta}: must be in the open interval (0, 1)");
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct PlanArgs {
+    /// The probability ε to certify P[event] below.
+    #[arg(long, value_name = "EPS")]
+    pub target: f64,
+    /// Confidence parameter δ (the certificate holds with probability 1 − δ).
+    #[arg(long, value_name = "D")]
+    pub delta: f64,
+    /// Events allowed among the rollouts.
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub allow: u64,
+}
+
+pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
+    check_target(args.target, args.delta)?;
+    let show = |n: Option<u64>| n.map_or("> 10^15".to_string(), |n| n.to_string());
+    let (k, e, d) = (args.allow, args.target, args.delta);
+    println!("rollouts needed to certify P[event] < {e} with confidence {} and at most {k} event(s):", 1.0 - d);
+    println!("  {:<34} {:>16}", "Clopper-Pearson (exact)", show(crate::sequential::n_clopper_pearson(k, e, d)));
+    println!("  {:<34} {:>16}", "empirical Bernstein (Theorem 3)", show(crate::sequential::n_bernstein(k, e, d)));
+    println!("  {:<34} {:>16}", "Hoeffding", show(crate::sequential::n_hoeffding(k, e, d)));
+    println!("  {:<34} {:>16}", "sequential certify, first look", crate::sequential::first_look(e, d));
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct CertifyArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    #[command(flatten)]
+    pub engine: EngineArgs,
+    /// The probability ε to certify P[event] below.
+    #[arg(long, value_name = "EPS")]
+    pub target: f64,
+    /// Confidence parameter δ, spent across the checkpoints.
+    #[arg(long, value_name = "D")]
+    pub delta: f64,
+    /// Budget of rollouts.
+    #[arg(long, value_name = "M", default_value_t = 100_000_000)]
+    pub max_rollouts: u64,
+    /// Write the sequential certificate as JSON.
+    #[arg(long, value_name = "FILE.json")]
+    pub out: Option<PathBuf>,
+}
+
+pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
+    check_target(args.target, args.delta)?;
+    if args.max_rollouts == 0 {
+        bail!("--max-rollouts 0: must be ≥ 1");
+    }
+    let sc = args.scenario.resolve()?;
+    state::check_splittable(&sc).map_err(anyhow::Error::msg)?;
+    let backend = args.engine.open(&sc)?;
+    let quiet = args.engine.quiet;
+    let mut counts = crate::certificate::Counts::default();
+    let scorer = Scorer::new(backend.as_ref(), &sc, &mut counts)?;
+    let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
+    let seq = crate::sequential::certify(args.target, args.delta, args.max_rollouts, |from, to| {
+        let mut batch = Vec::new();
+        let mut events = 0;
+        crate::certificate::for_each_rollout(backend.as_ref(), &sc, from, to - from, |s| {
+            batch.push(s);
+            if batch.len() >= 1 << 16 {
+                let z = scorer.scores(&batch);
+                events += batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
+                batch.iter().for_each(|s| counts.add(s));
+                batch.clear();
+            }
+        })?;
+        let z = scorer.scores(&batch);
+        events += batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
+        batch.iter().for_each(|s| counts.add(s));
+        bar.inc(to - from);
+        Ok::<u64, crate::backend::BackendError>(events)
+    })?;
+    drop(bar);
+    let prov = report::Provenance::new(backend.as_ref(), &sc);
+    let json = serde_json::json!({
+        "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": sc.seed,
+        "config": sc, "normalizer_values": scorer.normalizer_values(), "event": sc.event,
+        "sequential": seq, "counts": counts,
+    });
+    if let Some(path) = &args.out {
+        report::write_atomic(path, (serde_json::to_string_pretty(&json)? + "\n").as_bytes())
+            .with_context(|| format!("--out {}", path.display()))?;
+    }
+    println!("{}", prov.line());
+    println!(
+        "target: P[{:?} event] < {} with confidence {}; budget {} rollouts",
+        sc.event,
+        seq.target,
+        1.0 - seq.delta,
+        seq.max_rollouts
+    );
+    println!("{:>12} {:>10} {:>12} {:>12} {:>12}", "rollouts", "events", "delta spent", "lower", "upper");
+    for l in &seq.looks {
+        println!("{:>12} {:>10} {:>12.3e} {:>12.4e} {:>12.4e}", l.rollouts, l.events, l.delta, l.lower, l.upper);
+    }
+    println!(
+        "decision: {:?} after {} rollouts ({} events); solver failures {}, non-finite {}, init failed {}",
+        seq.decision, seq.rollouts_used, seq.events, counts.solver_failures, counts.nonfinite, counts.init_failed
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn merge(args: &MergeArgs) -> Result<ExitCode> {
+    let parts = args.parts.iter().map(|p| state::read(p)).collect::<Result<Vec<_>, _>>().map_err(anyhow::Error::msg)?;
+    let cert = state::finalize(&parts)?;
+    if let Some(path) = &args.out {
+        report::write_atomic(path, report::certificate_json(&cert).as_bytes())
+            .with_context(|| format!("--out {}", path.display()))?;
+    }
+    use std::io::Write;
+    std::io::stdout().write_all(report::table(&cert).as_bytes())?;
+    Ok(ExitCode::SUCCESS)
+}

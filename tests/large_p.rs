@@ -1,0 +1,278 @@
+//! Large-P certification: shard/merge, checkpoint and resume across a real kill -9, the
+//! sequential procedure's error rate and early stopping, `plan`, and `replay`.
+
+use psicert::sequential::{self, Decision};
+use psicert::state::Shard;
+use rand::prelude::*;
+use rand::rngs::StdRng;
+use std::path::PathBuf;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_psicert"))
+}
+
+fn psicert(args: &[&str]) -> Output {
+    bin().args(args).output().expect("run psicert")
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("psicert-largep-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn ok(o: &Output) {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn shard_parts_tile_the_range() {
+    for (total, n) in [(10u64, 3u64), (2000, 3), (7, 7), (5, 8), (1 << 40, 13)] {
+        let mut next = 0;
+        for i in 0..n {
+            let r = Shard { index: i, count: n }.part(total);
+            assert_eq!(r.start, next);
+            next = r.end;
+        }
+        assert_eq!(next, total);
+    }
+    assert_eq!(Shard::parse("3/8"), Ok(Shard { index: 2, count: 8 }));
+    for bad in ["0/3", "4/3", "3", "a/b", "1/0"] {
+        assert!(Shard::parse(bad).is_err(), "{bad}");
+    }
+}
+
+const RUN: [&str; 12] = [
+    "--backend",
+    "cpu",
+    "-q",
+    "--preset",
+    "crossing",
+    "--set",
+    "groups=10",
+    "--set",
+    "reference_rollouts=2000",
+    "--set",
+    "calibration_rollouts=300",
+    "--set",
+];
+
+#[test]
+fn merged_shards_are_byte_identical_to_the_whole_run() {
+    let dir = tmpdir("shards");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let mut args: Vec<&str> = vec!["run"];
+    args.extend(RUN);
+    args.push("agents=3");
+    let whole = p("whole.json");
+    let mut w = args.clone();
+    w.extend(["--out", &whole]);
+    ok(&psicert(&w));
+    // Three shards (3 divides neither 10 groups nor 2000 reference rollouts), as separate processes.
+    let parts: Vec<String> = (1..=3).map(|i| p(&format!("part{i}.json"))).collect();
+    let children: Vec<_> = (1..=3)
+        .map(|i| {
+            let shard = format!("{i}/3");
+            let mut a = args.clone();
+            a.extend(["--shard", &shard, "--out", &parts[i - 1]]);
+            bin().args(&a).stdout(Stdio::null()).spawn().unwrap()
+        })
+        .collect();
+    for mut c in children {
+        assert!(c.wait().unwrap().success());
+    }
+    let merged = p("merged.json");
+    ok(&psicert(&["merge", &parts[2], &parts[0], &parts[1], "--out", &merged]));
+    assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&merged).unwrap(), "merged certificate differs");
+
+    // Incomplete or inconsistent sets are refused with a reason.
+    let o = psicert(&["merge", &parts[0], &parts[1]]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("shard 3/3 is missing"));
+    let o = psicert(&["merge", &parts[0], &parts[0], &parts[1], &parts[2]]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("appears twice"));
+    let other = p("other.json");
+    let mut a = args.clone();
+    a.pop();
+    a.extend(["agents=2", "--shard", "1/3", "--out", &other]);
+    ok(&psicert(&a));
+    let o = psicert(&["merge", &other, &parts[1], &parts[2]]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("config differs"));
+    // The group normaliser cannot be split.
+    let mut a = args.clone();
+    a.extend(["--set", "normalizer=group", "--shard", "1/2", "--out", &other]);
+    let o = psicert(&a);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("normalizer = \"group\""));
+}
+
+/// Waits until `path` holds a checkpoint, then kills the child with SIGKILL mid-run.
+fn kill_at_checkpoint(mut child: std::process::Child, path: &std::path::Path, after: Duration) {
+    let start = Instant::now();
+    while !path.exists() {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before its first checkpoint");
+        assert!(start.elapsed() < Duration::from_secs(120));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(after);
+    child.kill().unwrap(); // SIGKILL on Unix: no chance to clean up
+    child.wait().unwrap();
+}
+
+#[test]
+fn resume_after_kill_equals_the_uninterrupted_run() {
+    let dir = tmpdir("resume");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let (whole, cp, resumed) = (p("whole.json"), p("cp.json"), p("resumed.json"));
+    let run: Vec<&str> =
+        vec!["run", "--backend", "cpu", "-q", "--set", "groups=300", "--set", "reference_rollouts=400000"];
+    let mut w = run.clone();
+    w.extend(["--out", &whole]);
+    ok(&psicert(&w));
+
+    let mut a = run.clone();
+    a.extend(["--checkpoint", &cp, "--checkpoint-every", "4000", "--out", &resumed]);
+    kill_at_checkpoint(bin().args(&a).stdout(Stdio::null()).spawn().unwrap(), cp.as_ref(), Duration::ZERO);
+    let st = psicert::state::read(cp.as_ref()).unwrap();
+    assert!(!st.complete(), "killed too late to test anything");
+    assert!(!std::path::Path::new(&resumed).exists());
+    // Resume, and kill that one too, later on.
+    let mut r = run.clone();
+    r.extend(["--resume", &cp, "--checkpoint-every", "4000", "--out", &resumed]);
+    let before = std::fs::read_to_string(&cp).unwrap();
+    let child = bin().args(&r).stdout(Stdio::null()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    kill_at_checkpoint(child, cp.as_ref(), Duration::from_millis(50));
+    assert_ne!(std::fs::read_to_string(&cp).unwrap(), before, "the resumed run made no progress");
+    ok(&psicert(&r));
+    assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&resumed).unwrap(), "resumed certificate differs");
+
+    // A checkpoint only resumes the run it belongs to.
+    let mut bad = run.clone();
+    bad.extend(["--set", "seed=2", "--resume", &cp, "--out", &resumed]);
+    let o = psicert(&bad);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("config differs"));
+}
+
+/// Bernoulli(p) event counts over index ranges, reproducibly.
+fn bernoulli(p: f64, seed: u64) -> impl FnMut(u64, u64) -> Result<u64, ()> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    move |from, to| Ok((from..to).filter(|_| rng.random::<f64>() < p).count() as u64)
+}
+
+#[test]
+fn sequential_errors_stay_below_delta() {
+    let (target, delta, trials) = (0.02, 0.1, 1500);
+    // At p = target exactly "certified" is an error; just above, "certified" is too; below it,
+    // "refuted" is. Allow three standard errors of the observed rate.
+    for (p, wrong) in [(0.02, Decision::Certified), (0.025, Decision::Certified), (0.015, Decision::Refuted)] {
+        let errors = (0..trials)
+            .filter(|&t| sequential::certify(target, delta, 200_000, bernoulli(p, t)).unwrap().decision == wrong)
+            .count();
+        let rate = errors as f64 / trials as f64;
+        let slack = 3.0 * (delta * (1.0 - delta) / trials as f64).sqrt();
+        assert!(rate <= delta + slack, "p = {p}: error rate {rate}");
+    }
+}
+
+#[test]
+fn sequential_stops_early_when_p_is_far_from_the_target() {
+    let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.0001, 1)).unwrap();
+    assert_eq!(r.decision, Decision::Certified);
+    assert!(r.rollouts_used <= 4 * sequential::first_look(0.01, 0.001), "{}", r.rollouts_used);
+    let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.2, 2)).unwrap();
+    assert_eq!(r.decision, Decision::Refuted);
+    assert!(r.rollouts_used <= sequential::first_look(0.01, 0.001));
+    // The δ spent over all looks stays below δ.
+    let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.0099, 3)).unwrap();
+    assert!(r.looks.iter().map(|l| l.delta).sum::<f64>() < 0.001);
+    assert!(r.looks.windows(2).all(|w| w[1].rollouts == 2 * w[0].rollouts || w[1].rollouts == 10_000_000));
+}
+
+#[test]
+fn certify_command_records_its_looks() {
+    let dir = tmpdir("certify");
+    let out = dir.join("seq.json");
+    let o = psicert(&[
+        "certify",
+        "--backend",
+        "cpu",
+        "-q",
+        "--preset",
+        "crossing",
+        "--set",
+        "event=violation",
+        "--set",
+        "calibration_rollouts=200",
+        "--target",
+        "0.01",
+        "--delta",
+        "0.001",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    ok(&o);
+    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(j["sequential"]["decision"], "certified");
+    assert!(!j["sequential"]["looks"].as_array().unwrap().is_empty());
+    assert_eq!(
+        j["sequential"]["rollouts_used"],
+        j["sequential"]["looks"].as_array().unwrap().last().unwrap()["rollouts"]
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("decision: Certified"));
+    let o = psicert(&["certify", "--target", "2", "--delta", "0.1"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--target 2"));
+}
+
+#[test]
+fn plan_matches_the_closed_form_at_zero_events() {
+    for (eps, delta) in [(1e-4, 1e-6), (0.01, 0.05), (0.1, 0.1)] {
+        let n = sequential::n_clopper_pearson(0, eps, delta).unwrap();
+        let exact = (delta.ln() / (1.0 - eps).ln()).ceil() as u64;
+        assert!(n.abs_diff(exact) <= 1, "ε = {eps}, δ = {delta}: {n} vs {exact}");
+        assert!(psicert::stats::clopper_pearson_upper(0, n, delta) < eps);
+        assert!(psicert::stats::clopper_pearson_upper(0, n - 1, delta) >= eps);
+        // Clopper–Pearson needs the fewest, Hoeffding the most.
+        let b = sequential::n_bernstein(0, eps, delta).unwrap();
+        let h = sequential::n_hoeffding(0, eps, delta).unwrap();
+        assert!(n < b && b < h, "{n} {b} {h}");
+    }
+    let o = psicert(&["plan", "--target", "1e-4", "--delta", "1e-6", "--allow", "2"]);
+    ok(&o);
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(text.contains("Clopper-Pearson") && text.contains("Bernstein") && text.contains("Hoeffding"));
+}
+
+#[test]
+fn replay_shows_the_first_event() {
+    let dir = tmpdir("replay");
+    let csv = dir.join("r.csv");
+    // A violating rollout: no disturbance margin, large noise.
+    let o = psicert(&[
+        "replay",
+        "--preset",
+        "crossing",
+        "--set",
+        "robust_margin=false",
+        "--set",
+        "w_bar=0.3",
+        "--set",
+        "calibration_rollouts=100",
+        "--rollout",
+        "5",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    ok(&o);
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(text.contains("rollout 5 (group 0"), "{text}");
+    assert_eq!(text.lines().filter(|l| l.trim_start().starts_with(char::is_numeric)).count(), 51);
+    assert!(text.contains("violation (h̃ < 0):           first at step 20, pair 0-1"), "{text}");
+    assert!(text.contains("collision (distance < 1):   first at step 20, pair 0-1"));
+    assert!(text.contains("Z = 0.000000"));
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(rows.lines().filter(|l| !l.starts_with('#')).count(), 1 + 51 * 2);
+    // Any index, the reference batch's included.
+    ok(&psicert(&["replay", "--rollout", "9223372036854775808", "--set", "calibration_rollouts=100"]));
+}
