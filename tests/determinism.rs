@@ -56,9 +56,7 @@ fn certificates_are_reproducible() {
     };
     let a = certificate_json(&in_pool(1, || certify(&CpuBackend, &sc).unwrap()));
     let b = certificate_json(&in_pool(2, || certify(&CpuBackend, &sc).unwrap()));
-    // Only the adapter line names the thread count.
-    let strip = |s: &str| s.lines().filter(|l| !l.contains("\"adapter\"")).collect::<Vec<_>>().join("\n");
-    assert_eq!(strip(&a), strip(&b));
+    assert_eq!(a, b);
 }
 
 #[test]

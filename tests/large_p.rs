@@ -276,3 +276,47 @@ fn replay_shows_the_first_event() {
     // Any index, the reference batch's included.
     ok(&psicert(&["replay", "--rollout", "9223372036854775808", "--set", "calibration_rollouts=100"]));
 }
+
+/// deploy/slurm-array.sh, driven as Slurm would (one process per array task), merges to the
+/// same certificate as the whole run.
+#[test]
+fn slurm_array_script_runs_shards_and_merges() {
+    let dir = tmpdir("slurm");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/slurm-array.sh");
+    let args = [
+        "--backend",
+        "cpu",
+        "--set",
+        "groups=7",
+        "--set",
+        "reference_rollouts=1000",
+        "--set",
+        "calibration_rollouts=100",
+    ];
+    for i in 1..=3 {
+        let o = Command::new("bash")
+            .arg(script)
+            .arg("run")
+            .args(args)
+            .env("PSICERT", env!("CARGO_BIN_EXE_psicert"))
+            .env("OUT_DIR", &dir)
+            .env("SHARDS", "3")
+            .env("SLURM_ARRAY_TASK_ID", i.to_string())
+            .output()
+            .unwrap();
+        ok(&o);
+    }
+    let o = Command::new("bash")
+        .args([script, "merge"])
+        .env("PSICERT", env!("CARGO_BIN_EXE_psicert"))
+        .env("OUT_DIR", &dir)
+        .output()
+        .unwrap();
+    ok(&o);
+    let whole = dir.join("whole.json");
+    let mut a = vec!["run", "-q"];
+    a.extend(args);
+    a.extend(["--out", whole.to_str().unwrap()]);
+    ok(&psicert(&a));
+    assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(dir.join("certificate.json")).unwrap());
+}

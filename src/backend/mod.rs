@@ -61,7 +61,8 @@ pub trait Backend: Sync {
     }
 }
 
-/// The CPU description shared by the rayon backends.
+/// The CPU description shared by the rayon backends. The thread count is left out: it changes
+/// no result, and shards run with different counts must merge to the same certificate.
 pub(crate) fn rayon_adapter() -> String {
-    format!("CPU (rayon, {} threads)", rayon::current_num_threads())
+    "CPU (rayon)".into()
 }

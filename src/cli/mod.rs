@@ -275,7 +275,12 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     };
     let total = rollouts_needed(&sc);
     if !quiet {
-        eprintln!("psicert: {total} rollouts on backend {} ({})", backend.name(), backend.adapter());
+        eprintln!(
+            "psicert: {total} rollouts on backend {} ({}, {} CPU threads)",
+            backend.name(),
+            backend.adapter(),
+            rayon::current_num_threads()
+        );
     }
     let started = std::time::Instant::now();
     let mut bar = Progress::new(total, "certify", quiet);
