@@ -27,6 +27,9 @@ pub struct Counts {
     pub nonfinite: u64,
     /// Rollouts whose initial configuration could not be drawn (scored as violating).
     pub init_failed: u64,
+    /// f32 rollouts inside the tolerance band of a threshold, re-simulated in f64 before labelling.
+    #[serde(default)]
+    pub refined_f64: u64,
 }
 
 impl Counts {
@@ -44,6 +47,7 @@ impl Counts {
         self.rollouts_with_solver_failures += o.rollouts_with_solver_failures;
         self.nonfinite += o.nonfinite;
         self.init_failed += o.init_failed;
+        self.refined_f64 += o.refined_f64;
     }
 }
 
@@ -132,6 +136,25 @@ pub struct Certificate {
     pub groups: Vec<GroupRow>,
     /// Totals over every rollout of the run.
     pub counts: Counts,
+    /// For an f32 (gpu) run: a seeded sample replayed on the f64 reference backend.
+    pub replay_check: Option<ReplayCheck>,
+}
+
+/// A sample of an f32 run's rollouts replayed in f64 (Clarabel), and what it found.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReplayCheck {
+    /// Rollouts replayed, drawn uniformly from the groups and the reference batch (seeded).
+    pub sample: u64,
+    /// Rollouts whose event label differs between the f32 run (after band re-simulation) and f64.
+    pub disagreements: u64,
+    /// Largest |hmin_f32 − hmin_f64| / (1 + |hmin_f64|) over the sample's pairs.
+    pub max_margin_difference: f64,
+    /// One-sided Clopper–Pearson upper bound on the disagreement rate at `delta`.
+    pub disagreement_upper: f64,
+    pub delta: f64,
+    /// Whether `disagreement_upper` was added to every bound (union bound: the bounds then hold
+    /// for the f64 system with confidence 1 − δ − `delta`).
+    pub strict: bool,
 }
 
 /// Streams rollouts `start .. start + count` through the backend, handing each to `each`.
@@ -169,6 +192,8 @@ pub struct Scorer<'a> {
     sc: &'a Scenario,
     /// H_ij, fixed before the groups for calibrated and fixed normalisers.
     fixed: Option<Vec<f64>>,
+    /// Re-simulate in f64 the f32 rollouts near a threshold (`prepare`).
+    refine: bool,
 }
 
 impl<'a> Scorer<'a> {
@@ -190,13 +215,50 @@ impl<'a> Scorer<'a> {
             Normalizer::Fixed(v) => Some(vec![v; sc.pairs()]),
             Normalizer::Group | Normalizer::Rollout => None,
         };
-        Ok(Self { sc, fixed })
+        Ok(Self { sc, fixed, refine: backend.is_f32() })
     }
 
     /// A scorer with the normaliser values of an earlier run (no calibration batch is re-run).
     pub fn with_values(sc: &'a Scenario, values: &[f64]) -> Self {
         let fixed = matches!(sc.normalizer, Normalizer::Calibrated | Normalizer::Fixed(_)).then(|| values.to_vec());
-        Self { sc, fixed }
+        Self { sc, fixed, refine: false }
+    }
+
+    /// Also re-simulate near-threshold rollouts in f64, as `new` does for an f32 backend.
+    pub fn refining(mut self, refine: bool) -> Self {
+        self.refine = refine;
+        self
+    }
+
+    /// Whether an f32 summary lies inside the tolerance band of a threshold its label depends on:
+    /// h̃ = 0 (violation), distance = d_s (collision), h̃ = θ·H_ij (margin; fixed normalisers).
+    pub fn in_band(&self, s: &RolloutSummary) -> bool {
+        let tol = crate::backend::gpu::F32_TOLERANCE;
+        let near = |x: f64, t: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
+        let d2 = self.sc.d_safe * self.sc.d_safe;
+        let margin = |k: usize, h: f64| match (&self.fixed, self.sc.normalizer) {
+            (Some(hh), _) => near(h, self.sc.theta * hh[k].max(stats::EPS_N)),
+            (None, Normalizer::Rollout) => near(h, self.sc.theta * s.pairs[k].hmax.max(stats::EPS_N)),
+            _ => false,
+        };
+        near(s.min_distance * s.min_distance, d2)
+            || s.pairs.iter().enumerate().any(|(k, p)| near(p.hmin, 0.0) || margin(k, p.hmin))
+    }
+
+    /// For an f32 backend, replaces every summary inside the tolerance band of a threshold by the
+    /// f64 cpu backend's (the same rollout index); returns how many were replaced.
+    pub fn prepare(&self, batch: &mut [RolloutSummary]) -> u64 {
+        if !self.refine {
+            return 0;
+        }
+        let mut n = 0;
+        for s in batch.iter_mut() {
+            if self.in_band(s) {
+                *s = crate::dynamics::simulate(self.sc, s.index, &mut crate::qp::ClosedForm, None);
+                n += 1;
+            }
+        }
+        n
     }
 
     pub fn normalizer_values(&self) -> Vec<f64> {
@@ -367,4 +429,96 @@ pub fn summarize(sc: &Scenario, groups: &[GroupRow], reference: &Reference) -> S
         p_ref_interval: reference.interval,
         target_sat: 1.0 - sc.delta,
     }
+}
+
+/// Consecutive rollouts replayed per random start.
+const REPLAY_BLOCK: u64 = 32;
+
+/// How a run checks an f32 backend against f64 (`--replay-check`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ReplayPlan {
+    pub sample: u64,
+    pub strict: bool,
+}
+
+impl ReplayPlan {
+    pub const DEFAULT_SAMPLE: u64 = 256;
+
+    /// `off`, `N`, `strict` or `strict:N`.
+    pub fn parse(text: &str) -> Result<Option<Self>, String> {
+        let bad = || format!("--replay-check {text}: expected off, N, strict or strict:N (N ≥ 1)");
+        let num = |s: &str| s.parse::<u64>().ok().filter(|&n| n >= 1).ok_or_else(bad);
+        Ok(match text {
+            "off" => None,
+            "strict" => Some(Self { sample: Self::DEFAULT_SAMPLE, strict: true }),
+            t if t.starts_with("strict:") => Some(Self { sample: num(&t[7..])?, strict: true }),
+            t => Some(Self { sample: num(t)?, strict: false }),
+        })
+    }
+}
+
+/// Replays a seeded sample of the run's rollouts (groups and reference batch: blocks of
+/// `REPLAY_BLOCK` consecutive indices at uniform starts) on the f64 reference backend (Clarabel)
+/// and compares event labels and margins with `backend`'s (after its near-threshold
+/// re-simulation). The starts come from their own Philox counter (rollout index 2⁶⁴ − 1,
+/// which no batch uses), so the sample is the same on every machine.
+pub fn replay_check(backend: &dyn Backend, cert: &Certificate, plan: ReplayPlan) -> Result<ReplayCheck, BackendError> {
+    let sc = &cert.config;
+    let scorer = Scorer::with_values(sc, &cert.normalizer_values).refining(backend.is_f32());
+    let reference = crate::backend::ReferenceBackend::default();
+    let (groups, refs) = ((sc.groups * sc.per_group) as u64, sc.reference_rollouts as u64);
+    let (mut disagreements, mut worst) = (0u64, 0.0f64);
+    // Blocks of consecutive indices at uniform starts: one dispatch each. Rollouts are i.i.d.,
+    // so a block sample is as good as a scattered one, and far cheaper on a GPU.
+    let total = groups + refs;
+    let mut left = plan.sample;
+    let mut k = 0u32;
+    while left > 0 {
+        let len = left.min(REPLAY_BLOCK).min(total);
+        let r = crate::rng::philox4x32_10([u32::MAX, u32::MAX, k, 3 << 28], [sc.seed as u32, (sc.seed >> 32) as u32]);
+        let u = ((u64::from(r[0]) << 21) ^ u64::from(r[1] >> 11)) as f64 / (1u64 << 53) as f64;
+        let start = ((u * (total - len + 1) as f64) as u64).min(total - len);
+        let ranges = [(start, (start + len).min(groups)), (start.max(groups), start + len)];
+        for (a, b) in ranges.into_iter().filter(|(a, b)| a < b) {
+            let base = if a < groups { 0 } else { REFERENCE_BASE - groups };
+            let range = base + a..base + b;
+            let mut fast = backend.run(sc, range.clone())?;
+            scorer.prepare(&mut fast);
+            let exact = reference.run(sc, range)?;
+            let label = |s: &RolloutSummary| scorer.event(s, scorer.scores(std::slice::from_ref(s))[0]);
+            for (f, e) in fast.iter().zip(&exact) {
+                disagreements += u64::from(label(f) != label(e));
+                for (x, y) in f.pairs.iter().zip(&e.pairs) {
+                    if x.hmin.is_finite() && y.hmin.is_finite() {
+                        worst = worst.max((x.hmin - y.hmin).abs() / (1.0 + y.hmin.abs()));
+                    }
+                }
+            }
+        }
+        left -= len;
+        k += 1;
+    }
+    Ok(ReplayCheck {
+        sample: plan.sample,
+        disagreements,
+        max_margin_difference: worst,
+        disagreement_upper: stats::clopper_pearson_upper(disagreements, plan.sample, sc.delta),
+        delta: sc.delta,
+        strict: plan.strict,
+    })
+}
+
+/// Strict mode: adds the disagreement bound q to every group's bounds (union bound), then
+/// re-derives satisfaction and the summary.
+pub fn apply_strict(cert: &mut Certificate, q: f64) {
+    for r in cert.groups.iter_mut() {
+        r.eps_b += q;
+        r.bound_b += q;
+        r.eps_h += q;
+        r.bound_h += q;
+        r.eps_s += q;
+        r.cp = (r.cp + q).min(1.0);
+        r.set_satisfaction(cert.reference.p_ref);
+    }
+    cert.summary = summarize(&cert.config, &cert.groups, &cert.reference);
 }

@@ -63,9 +63,13 @@ pub fn table1_rollouts(base: &Scenario) -> u64 {
 
 /// Z_p of every rollout of the groups of a certificate's scenario (for the Z distribution).
 pub fn group_scores(backend: &dyn Backend, cert: &Certificate) -> Result<Vec<f64>, BackendError> {
-    let scorer = Scorer::with_values(&cert.config, &cert.normalizer_values);
+    let scorer = Scorer::with_values(&cert.config, &cert.normalizer_values).refining(backend.is_f32());
     let mut z = Vec::with_capacity(cert.config.groups * cert.config.per_group);
-    for_each_group(backend, &cert.config, |_, batch| z.extend(scorer.scores(batch)))?;
+    for_each_group(backend, &cert.config, |_, batch| {
+        let mut batch = batch.to_vec();
+        scorer.prepare(&mut batch);
+        z.extend(scorer.scores(&batch))
+    })?;
     Ok(z)
 }
 
@@ -144,8 +148,9 @@ pub fn table2(
             let mut counts = Counts::default();
             let scorer = Scorer::new(backend, &sc, &mut counts)?;
             progress(counts.rollouts);
-            let batch = backend.run(&sc, 0..rollouts as u64)?;
+            let mut batch = backend.run(&sc, 0..rollouts as u64)?;
             progress(rollouts as u64);
+            counts.refined_f64 += scorer.prepare(&mut batch);
             let z = scorer.scores(&batch);
             let x: Vec<f64> = batch.iter().zip(&z).map(|(s, &z)| f64::from(u8::from(scorer.event(s, z)))).collect();
             let d: Vec<f64> = batch.iter().map(|s| s.min_distance).collect();

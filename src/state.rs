@@ -157,8 +157,10 @@ pub fn run(
         for_each_rollout(backend, sc, st.next_group * p, (last - st.next_group) * p, |s| {
             batch.push(s);
             if batch.len() as u64 == p {
+                let refined = scorer.prepare(&mut batch);
                 let row = group_row(sc, &scorer, g as usize, &batch);
                 st.counts.merge(&row.counts);
+                st.counts.refined_f64 += refined;
                 st.rows.push(row);
                 batch.clear();
                 g += 1;
@@ -169,7 +171,8 @@ pub fn run(
         checkpoint(&st).map_err(io)?;
     }
 
-    let score = |batch: &[RolloutSummary], st: &mut RunState| {
+    let score = |batch: &mut [RolloutSummary], st: &mut RunState| {
+        st.counts.refined_f64 += scorer.prepare(batch);
         let z = scorer.scores(batch);
         for (s, z) in batch.iter().zip(z) {
             st.counts.add(s);
@@ -181,7 +184,7 @@ pub fn run(
         let mut all = Vec::new();
         let (start, n) = (st.next_reference, st.reference.end - st.next_reference);
         for_each_rollout(backend, sc, REFERENCE_BASE + start, n, |s| all.push(s))?;
-        score(&all, &mut st);
+        score(&mut all, &mut st);
         progress(n);
         st.next_reference = st.reference.end;
     }
@@ -189,7 +192,7 @@ pub fn run(
         let n = (st.reference.end - st.next_reference).min(reference_per_step);
         let mut batch = Vec::with_capacity(n as usize);
         for_each_rollout(backend, sc, REFERENCE_BASE + st.next_reference, n, |s| batch.push(s))?;
-        score(&batch, &mut st);
+        score(&mut batch, &mut st);
         progress(n);
         st.next_reference += n;
         checkpoint(&st).map_err(io)?;
@@ -288,6 +291,7 @@ pub fn finalize(parts: &[RunState]) -> Result<Certificate, StateError> {
         reference,
         groups: rows,
         counts,
+        replay_check: None,
     })
 }
 

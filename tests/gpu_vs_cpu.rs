@@ -71,7 +71,7 @@ fn philox_known_answers_on_the_adapter() {
 
 /// f32 (GPU) vs f64 (CPU): |h_gpu − h_cpu| ≤ PARITY_TOL · (1 + |h_cpu|) for hmin and hmax of
 /// every pair (measured worst on lavapipe: 1.2e-5). Stated in the README.
-const PARITY_TOL: f64 = 1e-4;
+const PARITY_TOL: f64 = psicert::backend::gpu::F32_TOLERANCE;
 
 fn within(x: f64, y: f64) -> bool {
     (x - y).abs() <= PARITY_TOL * (1.0 + y.abs())
@@ -249,4 +249,36 @@ fn a_lost_device_is_an_error_not_a_panic() {
     device.destroy();
     let err = gpu.run(&Scenario::default(), 0..100).unwrap_err().to_string();
     assert!(err.starts_with("gpu: "), "{err}");
+}
+
+/// Near-threshold f32 rollouts are re-simulated in f64 before labelling, and the replay check
+/// finds the f32 labels agreeing with f64 (Clarabel) on a seeded sample.
+#[test]
+fn band_refinement_and_replay_check() {
+    let Some(gpu) = backend(1 << 14) else { return };
+    let sc = Scenario {
+        agents: 3,
+        groups: 20,
+        calibration_rollouts: 1000,
+        reference_rollouts: 5000,
+        ..Scenario::preset("crossing").unwrap()
+    };
+    let cert = psicert::certify(&gpu, &sc).unwrap();
+    let scorer = psicert::certificate::Scorer::with_values(&sc, &cert.normalizer_values).refining(true);
+    let mut batch = gpu.run(&sc, 0..1000).unwrap();
+    let cpu = CpuBackend.run(&sc, 0..1000).unwrap();
+    let flagged: Vec<usize> = (0..batch.len()).filter(|&k| scorer.in_band(&batch[k])).collect();
+    assert_eq!(scorer.prepare(&mut batch), flagged.len() as u64);
+    for k in flagged {
+        assert_eq!(format!("{:?}", batch[k]), format!("{:?}", cpu[k]), "rollout {k} not re-simulated in f64");
+    }
+    let plan = psicert::certificate::ReplayPlan { sample: 64, strict: true };
+    let check = psicert::certificate::replay_check(&gpu, &cert, plan).unwrap();
+    assert_eq!(check.sample, 64);
+    assert_eq!(check.disagreements, 0);
+    assert!(check.max_margin_difference <= psicert::backend::gpu::F32_TOLERANCE, "{}", check.max_margin_difference);
+    let mut strict = cert.clone();
+    psicert::certificate::apply_strict(&mut strict, check.disagreement_upper);
+    assert!((strict.summary.eps_h - cert.summary.eps_h - check.disagreement_upper).abs() < 1e-12);
+    assert!(strict.summary.cp >= cert.summary.cp);
 }

@@ -36,6 +36,11 @@ pub trait Backend: Sync {
     fn adapter(&self) -> String;
     /// Rejects scenarios this backend cannot run (before any work is done).
     fn check(&self, sc: &Scenario) -> Result<(), BackendError>;
+    /// True when the dynamics run in f32 (the gpu backend): rollouts near a threshold are then
+    /// re-simulated in f64 before they are labelled, and `run` offers a replay check.
+    fn is_f32(&self) -> bool {
+        false
+    }
     /// The summaries of rollouts `range`, in index order.
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError>;
     /// Hands the summaries of `range` to `each` in index order, holding O(batch) of them: the

@@ -3,7 +3,8 @@
 
 use super::{BackendChoice, EngineArgs, Progress, ScenarioArgs};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
-use crate::certificate::Scorer;
+use crate::certificate::{Counts, Scorer};
+use crate::dynamics::RolloutSummary;
 use crate::qp::closed::MAX_AGENTS;
 use crate::report;
 use crate::state;
@@ -205,15 +206,10 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         crate::certificate::for_each_rollout(backend.as_ref(), &sc, from, to - from, |s| {
             batch.push(s);
             if batch.len() >= 1 << 16 {
-                let z = scorer.scores(&batch);
-                events += batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
-                batch.iter().for_each(|s| counts.add(s));
-                batch.clear();
+                events += count_events(&scorer, &mut batch, &mut counts);
             }
         })?;
-        let z = scorer.scores(&batch);
-        events += batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
-        batch.iter().for_each(|s| counts.add(s));
+        events += count_events(&scorer, &mut batch, &mut counts);
         bar.inc(to - from);
         Ok::<u64, crate::backend::BackendError>(events)
     })?;
@@ -245,6 +241,17 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         seq.decision, seq.rollouts_used, seq.events, counts.solver_failures, counts.nonfinite, counts.init_failed
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Events of a batch (near-threshold f32 rollouts re-simulated first), counted into `counts`;
+/// empties the batch.
+fn count_events(scorer: &Scorer, batch: &mut Vec<RolloutSummary>, counts: &mut Counts) -> u64 {
+    counts.refined_f64 += scorer.prepare(batch);
+    let z = scorer.scores(batch);
+    let events = batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
+    batch.iter().for_each(|s| counts.add(s));
+    batch.clear();
+    events
 }
 
 pub fn merge(args: &MergeArgs) -> Result<ExitCode> {

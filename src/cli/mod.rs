@@ -152,6 +152,11 @@ pub struct RunArgs {
     /// Rollouts between checkpoints.
     #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
     pub checkpoint_every: u64,
+    /// After an f32 (gpu) run, replay a seeded sample of its rollouts in f64 and report the
+    /// disagreement: `off`, `N` (sample size), `strict` or `strict:N` (add the disagreement
+    /// bound to every bound).
+    #[arg(long, value_name = "N|strict|off", default_value = "256")]
+    pub replay_check: String,
 }
 
 /// Tunables of the gpu backend.
@@ -247,6 +252,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     if shard != Shard::WHOLE && args.out.is_none() {
         bail!("--shard {}: give --out PART.json for the shard's state", args.shard.as_deref().unwrap_or_default());
     }
+    let replay = crate::certificate::ReplayPlan::parse(&args.replay_check).map_err(anyhow::Error::msg)?;
     if args.checkpoint_every == 0 {
         bail!("--checkpoint-every 0: must be ≥ 1");
     }
@@ -315,7 +321,20 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    let cert = state::finalize(&[st])?;
+    let mut cert = state::finalize(&[st])?;
+    if let (true, Some(plan)) = (backend.is_f32(), replay) {
+        let check = crate::certificate::replay_check(backend.as_ref(), &cert, plan)?;
+        if !quiet {
+            eprintln!(
+                "psicert: replay check: {} of {} sampled rollouts labelled differently in f64 (upper bound {:.3e}); largest margin difference {:.2e}",
+                check.disagreements, check.sample, check.disagreement_upper, check.max_margin_difference
+            );
+        }
+        if plan.strict {
+            crate::certificate::apply_strict(&mut cert, check.disagreement_upper);
+        }
+        cert.replay_check = Some(check);
+    }
 
     // Outputs are written only once everything is computed, each atomically.
     if let Some(path) = &args.out {
@@ -323,7 +342,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             .with_context(|| format!("--out {}", path.display()))?;
     }
     if let Some(path) = &args.rollouts_csv {
-        let scorer = Scorer::with_values(&sc, &cert.normalizer_values);
+        let scorer = Scorer::with_values(&sc, &cert.normalizer_values).refining(backend.is_f32());
         let csv = report::rollouts_csv(backend.as_ref(), &sc, &scorer)?;
         report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--rollouts-csv {}", path.display()))?;
     }

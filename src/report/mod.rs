@@ -136,6 +136,18 @@ pub fn table(cert: &Certificate) -> String {
         s.plugin,
         s.plugin_sat.map(|v| format!(", sat {v:.2}")).unwrap_or_default()
     );
+    if let Some(r) = &cert.replay_check {
+        let _ = writeln!(
+            out,
+            "replay check (f64 vs f32): {} of {} sampled rollouts labelled differently, disagreement rate ≤ {:.3e}{}; largest margin difference {:.2e}; {} near-threshold rollouts re-simulated in f64",
+            r.disagreements,
+            r.sample,
+            r.disagreement_upper,
+            if r.strict { " (added to every bound)" } else { "" },
+            r.max_margin_difference,
+            cert.counts.refined_f64
+        );
+    }
     let k = &cert.counts;
     let _ = writeln!(
         out,
@@ -196,7 +208,9 @@ pub fn rollouts_csv(
 ) -> Result<String, crate::backend::BackendError> {
     let mut out = Provenance::new(backend, sc).csv_comment() + &rollouts_csv_header(sc.agents);
     crate::certificate::for_each_group(backend, sc, |g, batch| {
-        rollouts_csv_rows(&mut out, g, batch, &scorer.scores(batch))
+        let mut batch = batch.to_vec();
+        scorer.prepare(&mut batch);
+        rollouts_csv_rows(&mut out, g, &batch, &scorer.scores(&batch))
     })?;
     Ok(out)
 }

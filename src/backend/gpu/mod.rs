@@ -15,6 +15,11 @@ use crate::scenario::Scenario;
 use std::ops::Range;
 use std::sync::Mutex;
 
+/// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
+/// hmax of every pair (README, "GPU vs CPU tolerance"); also the width of the band around each
+/// threshold inside which a GPU rollout is re-simulated in f64 before it is labelled.
+pub const F32_TOLERANCE: f64 = 1e-4;
+
 /// A wgpu instance over every backend compiled in (Vulkan).
 pub fn instance() -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
@@ -110,6 +115,10 @@ impl Backend for GpuBackend {
 
     fn adapter(&self) -> String {
         self.adapter.clone()
+    }
+
+    fn is_f32(&self) -> bool {
+        true
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
