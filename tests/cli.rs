@@ -144,6 +144,12 @@ fn config_round_trips_and_keys_are_listed() {
 #[test]
 fn help_documents_every_flag() {
     let help = String::from_utf8(psicert(&["run", "--help"]).stdout).unwrap();
+    let top = String::from_utf8(psicert(&["--help"]).stdout).unwrap();
+    for cmd in
+        ["run", "reproduce", "plot-trace", "certify", "plan", "merge", "replay", "bench", "keys", "config", "adapters"]
+    {
+        assert!(top.contains(cmd), "--help lacks {cmd}");
+    }
     for flag in
         ["--preset", "--config", "--set", "--backend", "--threads", "--out", "--rollouts-csv", "--trace", "--quiet"]
     {

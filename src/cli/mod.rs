@@ -324,12 +324,6 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     let mut cert = state::finalize(&[st])?;
     if let (true, Some(plan)) = (backend.is_f32(), replay) {
         let check = crate::certificate::replay_check(backend.as_ref(), &cert, plan)?;
-        if !quiet {
-            eprintln!(
-                "psicert: replay check: {} of {} sampled rollouts labelled differently in f64 (upper bound {:.3e}); largest margin difference {:.2e}",
-                check.disagreements, check.sample, check.disagreement_upper, check.max_margin_difference
-            );
-        }
         if plan.strict {
             crate::certificate::apply_strict(&mut cert, check.disagreement_upper);
         }
