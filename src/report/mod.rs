@@ -97,39 +97,8 @@ pub fn table(cert: &Certificate) -> String {
         "N = {}, n = {}, K = {}, dt = {}, psi = {}, G = {} groups × P = {}, theta = {}, delta = {}, event = {:?}, normalizer = {}",
         c.agents, c.dim, c.steps, c.dt, c.psi, c.groups, c.per_group, c.theta, c.delta, c.event, c.normalizer
     );
-    let _ = writeln!(
-        out,
-        "{:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>8}  p_ref {:.0}% CI",
-        "w̄",
-        "p̂",
-        "ε_B",
-        "ε_H",
-        "ε_S",
-        "B_sat",
-        "H_sat",
-        "S_sat",
-        "CP",
-        "CP_sat",
-        "p_ref",
-        cert.reference.confidence * 100.0
-    );
-    let _ = writeln!(
-        out,
-        "{:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.2} {:>6.2} {:>6.2} {:>7.4} {:>7.2} {:>8.5}  [{:.5}, {:.5}]",
-        s.w_bar,
-        s.p_hat,
-        s.eps_b,
-        s.eps_h,
-        s.eps_s,
-        s.b_sat,
-        s.h_sat,
-        s.s_sat,
-        s.cp,
-        s.cp_sat,
-        s.p_ref,
-        s.p_ref_interval.0,
-        s.p_ref_interval.1
-    );
+    let _ = writeln!(out, "{}", tables::text_line(&tables::TABLE1_COLUMNS));
+    let _ = writeln!(out, "{}", tables::text_line(&tables::table1_cells(s, cert.counts.solver_failures)));
     let _ = writeln!(
         out,
         "plug-in Theorem 2 bound (violation event h̃ < 0): mean {:.4}{}",

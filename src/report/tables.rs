@@ -1,5 +1,6 @@
 //! Tables I and II as the paper lays them out (text), and as Markdown and CSV.
 
+use crate::certificate::Summary;
 use crate::experiment::{Table1, Table2Row};
 use std::fmt::Write as _;
 
@@ -11,6 +12,46 @@ fn agents_title(n: usize) -> String {
     }
 }
 
+/// Table I's columns: the paper's (w̄ … S_sat), then psicert's.
+pub const TABLE1_COLUMNS: [&str; 12] =
+    ["w̄", "p̂", "ε_B", "ε_H", "ε_S", "B_sat", "H_sat", "S_sat", "CP", "CP_sat", "p_ref (95% CI)", "fails"];
+/// Text widths of those columns.
+const WIDTHS: [usize; 12] = [5, 6, 6, 6, 6, 6, 6, 6, 7, 6, 28, 6];
+
+/// The formatted cells of one Table I row (`fails`: solver-failure steps).
+pub fn table1_cells(s: &Summary, fails: u64) -> [String; 12] {
+    [
+        format!("{:.2}", s.w_bar),
+        format!("{:.3}", s.p_hat),
+        format!("{:.3}", s.eps_b),
+        format!("{:.3}", s.eps_h),
+        format!("{:.3}", s.eps_s),
+        format!("{:.2}", s.b_sat),
+        format!("{:.2}", s.h_sat),
+        format!("{:.2}", s.s_sat),
+        format!("{:.4}", s.cp),
+        format!("{:.2}", s.cp_sat),
+        format!("{:.5} [{:.5}, {:.5}]", s.p_ref, s.p_ref_interval.0, s.p_ref_interval.1),
+        fails.to_string(),
+    ]
+}
+
+/// One line of right-aligned cells in the text layout.
+pub fn text_line(cells: &[impl AsRef<str>]) -> String {
+    let mut line = String::new();
+    for (k, (c, w)) in cells.iter().zip(WIDTHS).enumerate() {
+        line.push_str(if k == 8 {
+            " | "
+        } else if k > 0 {
+            " "
+        } else {
+            ""
+        });
+        let _ = write!(line, "{:>w$}", c.as_ref());
+    }
+    line
+}
+
 /// Table I: one block per N, the paper's columns then psicert's (CP, CP_sat, p_ref, counts).
 pub fn table1_text(t: &Table1) -> String {
     let mut out = String::new();
@@ -19,43 +60,9 @@ pub fn table1_text(t: &Table1) -> String {
         if r.agents != last {
             last = r.agents;
             let _ = writeln!(out, "{}", agents_title(r.agents));
-            let _ = writeln!(
-                out,
-                "{:>5} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} | {:>7} {:>6} {:>8} {:>19} {:>6}",
-                "w̄",
-                "p̂",
-                "ε_B",
-                "ε_H",
-                "ε_S",
-                "B_sat",
-                "H_sat",
-                "S_sat",
-                "CP",
-                "CP_sat",
-                "p_ref",
-                "p_ref 95% CI",
-                "fails"
-            );
+            let _ = writeln!(out, "{}", text_line(&TABLE1_COLUMNS));
         }
-        let s = &r.summary;
-        let _ = writeln!(
-            out,
-            "{:>5.2} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.2} {:>6.2} {:>6.2} | {:>7.4} {:>6.2} {:>8.5} [{:.5}, {:.5}] {:>6}",
-            r.w_bar,
-            s.p_hat,
-            s.eps_b,
-            s.eps_h,
-            s.eps_s,
-            s.b_sat,
-            s.h_sat,
-            s.s_sat,
-            s.cp,
-            s.cp_sat,
-            s.p_ref,
-            s.p_ref_interval.0,
-            s.p_ref_interval.1,
-            r.counts.solver_failures
-        );
+        let _ = writeln!(out, "{}", text_line(&table1_cells(&r.summary, r.counts.solver_failures)));
     }
     out
 }
@@ -67,31 +74,10 @@ pub fn table1_markdown(t: &Table1) -> String {
         if r.agents != last {
             last = r.agents;
             let _ = writeln!(out, "\n**{}**\n", agents_title(r.agents));
-            let _ = writeln!(
-                out,
-                "| w̄ | p̂ | ε_B | ε_H | ε_S | B_sat | H_sat | S_sat | CP | CP_sat | p_ref (95% CI) | solver failures |"
-            );
-            let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+            let _ = writeln!(out, "| {} |", TABLE1_COLUMNS.join(" | "));
+            let _ = writeln!(out, "|{}", "---|".repeat(TABLE1_COLUMNS.len()));
         }
-        let s = &r.summary;
-        let _ = writeln!(
-            out,
-            "| {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {:.4} | {:.2} | {:.5} [{:.5}, {:.5}] | {} |",
-            r.w_bar,
-            s.p_hat,
-            s.eps_b,
-            s.eps_h,
-            s.eps_s,
-            s.b_sat,
-            s.h_sat,
-            s.s_sat,
-            s.cp,
-            s.cp_sat,
-            s.p_ref,
-            s.p_ref_interval.0,
-            s.p_ref_interval.1,
-            r.counts.solver_failures
-        );
+        let _ = writeln!(out, "| {} |", table1_cells(&r.summary, r.counts.solver_failures).join(" | "));
     }
     out
 }
