@@ -2,7 +2,7 @@
 
 use super::{rayon_adapter, Backend, BackendError};
 use crate::dynamics::{simulate, RolloutSummary};
-use crate::qp::closed::{ClosedForm, MAX_AGENTS};
+use crate::qp::closed::ClosedForm;
 use crate::scenario::Scenario;
 use rayon::prelude::*;
 use std::ops::Range;
@@ -20,16 +20,7 @@ impl Backend for CpuBackend {
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
-        if sc.agents > MAX_AGENTS {
-            return Err(BackendError::Agents {
-                backend: "cpu",
-                agents: sc.agents,
-                min: 2,
-                max: MAX_AGENTS,
-                hint: " (closed-form QP); use --backend reference for more",
-            });
-        }
-        Ok(())
+        super::check_closed_form("cpu", sc, " (closed-form QP); use --backend reference for more")
     }
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {

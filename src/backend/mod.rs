@@ -66,6 +66,15 @@ pub trait Backend: Sync {
     }
 }
 
+/// The closed form (cpu and gpu backends) handles N ≤ 3.
+pub(crate) fn check_closed_form(backend: &'static str, sc: &Scenario, hint: &'static str) -> Result<(), BackendError> {
+    let max = crate::qp::closed::MAX_AGENTS;
+    if sc.agents > max {
+        return Err(BackendError::Agents { backend, agents: sc.agents, min: 2, max, hint });
+    }
+    Ok(())
+}
+
 /// The CPU description shared by the rayon backends. The thread count is left out: it changes
 /// no result, and shards run with different counts must merge to the same certificate.
 pub(crate) fn rayon_adapter() -> String {

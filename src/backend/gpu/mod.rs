@@ -10,7 +10,6 @@ pub use engine::{compute_pipeline, GpuEngine, GpuOptions};
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
-use crate::qp::closed::MAX_AGENTS;
 use crate::scenario::Scenario;
 use std::ops::Range;
 use std::sync::Mutex;
@@ -122,16 +121,7 @@ impl Backend for GpuBackend {
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
-        if sc.agents > MAX_AGENTS {
-            return Err(BackendError::Agents {
-                backend: "gpu",
-                agents: sc.agents,
-                min: 2,
-                max: MAX_AGENTS,
-                hint: " (in-shader closed-form QP); use --backend reference for more",
-            });
-        }
-        Ok(())
+        super::check_closed_form("gpu", sc, " (in-shader closed-form QP); use --backend reference for more")
     }
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
