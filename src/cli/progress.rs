@@ -20,8 +20,11 @@ impl Progress {
     pub fn new(total: u64, what: &str, quiet: bool) -> Self {
         let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden());
         bar.set_style(
-            ProgressStyle::with_template("{msg:>14} [{bar:30}] {human_pos}/{human_len} rollouts  {per_sec}  ETA {eta}")
+            ProgressStyle::with_template("{msg} [{bar:24}] {human_pos}/{human_len} {rate} ETA {eta}")
                 .expect("a valid template")
+                .with_key("rate", |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                    let _ = write!(w, "{:.0}/s", s.per_sec());
+                })
                 .progress_chars("=> "),
         );
         bar.set_message(what.to_string());
