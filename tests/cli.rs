@@ -1,11 +1,9 @@
 //! The `psicert` binary end to end: outputs and their contracts (SPEC §7), and bad input.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
+use common::*;
 
-fn psicert(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_psicert")).args(args).output().expect("run psicert")
-}
+use std::process::{Command, Output};
 
 /// psicert on a machine where the Vulkan loader finds no driver.
 fn psicert_without_adapter(args: &[&str]) -> Output {
@@ -15,13 +13,6 @@ fn psicert_without_adapter(args: &[&str]) -> Output {
         .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
         .output()
         .expect("run psicert")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("psicert-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }
 
 const SMALL: [&str; 6] = ["--set", "groups=5", "--set", "reference_rollouts=2000", "--set", "calibration_rollouts=500"];

@@ -1,32 +1,15 @@
 //! Large-P certification: shard/merge, checkpoint and resume across a real kill -9, the
 //! sequential procedure's error rate and early stopping, `plan`, and `replay`.
 
+mod common;
+use common::*;
+
 use psicert::sequential::{self, Decision};
 use psicert::state::Shard;
 use rand::prelude::*;
 use rand::rngs::StdRng;
-use std::path::PathBuf;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_psicert"))
-}
-
-fn psicert(args: &[&str]) -> Output {
-    bin().args(args).output().expect("run psicert")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("psicert-largep-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-}
 
 #[test]
 fn shard_parts_tile_the_range() {

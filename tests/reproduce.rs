@@ -1,19 +1,10 @@
 //! `psicert reproduce` and `psicert plot-trace` on a reduced size: every file, the expected
 //! columns, the formula-determined numbers exact, and figures that are valid PNGs.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+use common::*;
 
-fn psicert(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_psicert")).args(args).output().expect("run psicert")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("psicert-repro-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use std::path::Path;
 
 /// Data rows of a CSV (provenance `#` lines skipped), split on commas, and its header.
 fn csv(path: &Path) -> (String, Vec<Vec<String>>) {
