@@ -148,7 +148,7 @@ pub fn run(
             }
         }
     };
-    let io = |e: std::io::Error| BackendError::Gpu(format!("writing the checkpoint: {e}"));
+    let io = |e: std::io::Error| BackendError::Checkpoint(e.to_string());
 
     while st.next_group < st.groups.end {
         let last = st.groups.end.min(st.next_group + groups_per_step);

@@ -298,7 +298,8 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         resume,
         args.checkpoint_every,
         &mut |st| match &checkpoint_path {
-            Some(p) => report::write_atomic(p, state::to_json(st).as_bytes()),
+            Some(p) => report::write_atomic(p, state::to_json(st).as_bytes())
+                .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display()))),
             None => Ok(()),
         },
         &mut |n| bar.inc(n),
