@@ -52,6 +52,8 @@ pub enum StateError {
     Version(usize, String, String),
     #[error("part {0}: its config differs from part 1's; shards of one run share every key")]
     Config(usize),
+    #[error("part {0}: made by backend {1}, part 1 by {2}; f32 and f64 backends give slightly different numbers, so one run uses one backend")]
+    Backend(usize, String, String),
     #[error("part {0}: shard {1}/{2} does not belong with shard count {3}")]
     ShardCount(usize, u64, u64, u64),
     #[error("shard {0}/{1} is missing")]
@@ -221,6 +223,9 @@ pub fn finalize(parts: &[RunState]) -> Result<Certificate, StateError> {
         if part.psicert_version != env!("CARGO_PKG_VERSION") {
             return Err(StateError::Version(k + 1, part.psicert_version.clone(), env!("CARGO_PKG_VERSION").into()));
         }
+        if part.backend != first.backend {
+            return Err(StateError::Backend(k + 1, part.backend.clone(), first.backend.clone()));
+        }
         if part.config != first.config || part.normalizer_values != first.normalizer_values {
             return Err(StateError::Config(k + 1));
         }
@@ -274,15 +279,9 @@ pub fn finalize(parts: &[RunState]) -> Result<Certificate, StateError> {
             adapters.push(&part.adapter);
         }
     }
-    let mut backends: Vec<&str> = Vec::new();
-    for part in &ordered {
-        if !backends.contains(&part.backend.as_str()) {
-            backends.push(&part.backend);
-        }
-    }
     Ok(Certificate {
         psicert_version: env!("CARGO_PKG_VERSION"),
-        backend: backends.join(" + "),
+        backend: first.backend.clone(),
         adapter: adapters.join(" + "),
         seed: sc.seed,
         summary: summarize(&sc, &rows, &reference),

@@ -303,3 +303,24 @@ fn slurm_array_script_runs_shards_and_merges() {
     ok(&psicert(&a));
     assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(dir.join("certificate.json")).unwrap());
 }
+
+#[test]
+fn shards_of_different_backends_do_not_merge() {
+    let dir = tmpdir("mixed");
+    let (a, b) = (dir.join("a.json"), dir.join("b.json"));
+    let base =
+        ["run", "-q", "--set", "groups=4", "--set", "reference_rollouts=200", "--set", "calibration_rollouts=50"];
+    let mut x = base.to_vec();
+    x.extend(["--backend", "cpu", "--shard", "1/2", "--out", a.to_str().unwrap()]);
+    ok(&psicert(&x));
+    let mut y = base.to_vec();
+    y.extend(["--backend", "reference", "--shard", "2/2", "--out", b.to_str().unwrap()]);
+    ok(&psicert(&y));
+    let o = psicert(&["merge", a.to_str().unwrap(), b.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("made by backend reference"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

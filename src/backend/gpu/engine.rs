@@ -140,6 +140,8 @@ pub struct GpuEngine {
 }
 
 const SUMMARY: u64 = std::mem::size_of::<GpuSummary>() as u64;
+/// How long to wait for a map callback once its submission is done.
+const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
 
 impl GpuEngine {
     pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, opts: GpuOptions) -> Result<Self, BackendError> {
@@ -221,17 +223,30 @@ impl GpuEngine {
         let mut next = range.start;
         let mut slot = 0;
         let mut in_flight: VecDeque<InFlight> = VecDeque::new();
-        while next < range.end || !in_flight.is_empty() {
-            if next < range.end && in_flight.len() < self.slots.len() {
-                let count = (range.end - next).min(u64::from(self.capacity)) as u32;
-                in_flight.push_back(self.submit(slot, sc, next, count)?);
-                next += u64::from(count);
-                slot = (slot + 1) % self.slots.len();
-            } else if let Some(job) = in_flight.pop_front() {
-                self.finish(job, each)?;
+        let result = (|| {
+            while next < range.end || !in_flight.is_empty() {
+                if next < range.end && in_flight.len() < self.slots.len() {
+                    let count = (range.end - next).min(u64::from(self.capacity)) as u32;
+                    in_flight.push_back(self.submit(slot, sc, next, count)?);
+                    next += u64::from(count);
+                    slot = (slot + 1) % self.slots.len();
+                } else if let Some(job) = in_flight.pop_front() {
+                    self.finish(job, each)?;
+                }
+            }
+            Ok(())
+        })();
+        if result.is_err() {
+            // Leave the slots reusable: wait out what is still in flight and unmap it.
+            for job in in_flight.drain(..) {
+                let _ =
+                    self.device.poll(wgpu::PollType::Wait { submission_index: Some(job.submission), timeout: None });
+                if let Ok(Ok(())) = job.mapped.recv_timeout(MAP_WAIT) {
+                    self.slots[job.slot].staging.unmap();
+                }
             }
         }
-        Ok(())
+        result
     }
 
     fn submit(&self, slot: usize, sc: &Scenario, first: u64, count: u32) -> Result<InFlight, BackendError> {
@@ -264,7 +279,8 @@ impl GpuEngine {
             .poll(wgpu::PollType::Wait { submission_index: Some(job.submission), timeout: None })
             .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
         take_error(&self.errors)?;
-        match job.mapped.recv() {
+        // poll has waited for the submission, so the map callback has run (or never will).
+        match job.mapped.recv_timeout(MAP_WAIT) {
             Ok(Ok(())) => {}
             Ok(Err(e)) => return Err(BackendError::Gpu(format!("reading results back: {e}"))),
             Err(_) => return Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
