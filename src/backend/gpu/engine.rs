@@ -21,7 +21,7 @@ pub struct GpuOptions {
 
 impl Default for GpuOptions {
     fn default() -> Self {
-        Self { batch: 1 << 16, workgroup: 64 }
+        Self { batch: 1 << 18, workgroup: 64 }
     }
 }
 
