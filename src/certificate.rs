@@ -168,19 +168,22 @@ pub fn for_each_rollout(
     backend.stream(sc, start..start + count, &mut each)
 }
 
-/// Runs the G groups of `sc` (rollouts 0 … G·P − 1) in large chunks, handing each complete group
-/// to `each` in order.
+/// Runs groups `groups` of `sc` (group g holds rollouts gP … (g+1)P − 1) in large chunks,
+/// handing each complete group to `each` in order (mutable, so near-threshold f32 rollouts can
+/// be re-simulated in place).
 pub fn for_each_group(
     backend: &dyn Backend,
     sc: &Scenario,
-    mut each: impl FnMut(usize, &[RolloutSummary]),
+    groups: std::ops::Range<u64>,
+    mut each: impl FnMut(usize, &mut [RolloutSummary]),
 ) -> Result<(), BackendError> {
+    let p = sc.per_group as u64;
     let mut group = Vec::with_capacity(sc.per_group);
-    let mut g = 0;
-    for_each_rollout(backend, sc, 0, (sc.groups * sc.per_group) as u64, |s| {
+    let mut g = groups.start;
+    for_each_rollout(backend, sc, groups.start * p, (groups.end - groups.start) * p, |s| {
         group.push(s);
         if group.len() == sc.per_group {
-            each(g, &group);
+            each(g as usize, &mut group);
             group.clear();
             g += 1;
         }

@@ -65,10 +65,9 @@ pub fn table1_rollouts(base: &Scenario) -> u64 {
 pub fn group_scores(backend: &dyn Backend, cert: &Certificate) -> Result<Vec<f64>, BackendError> {
     let scorer = Scorer::with_values(&cert.config, &cert.normalizer_values).refining(backend.is_f32());
     let mut z = Vec::with_capacity(cert.config.groups * cert.config.per_group);
-    for_each_group(backend, &cert.config, |_, batch| {
-        let mut batch = batch.to_vec();
-        scorer.prepare(&mut batch);
-        z.extend(scorer.scores(&batch))
+    for_each_group(backend, &cert.config, 0..cert.config.groups as u64, |_, batch| {
+        scorer.prepare(batch);
+        z.extend(scorer.scores(batch))
     })?;
     Ok(z)
 }

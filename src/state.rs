@@ -5,8 +5,8 @@
 
 use crate::backend::{Backend, BackendError};
 use crate::certificate::{
-    for_each_rollout, group_row, summarize, Certificate, Counts, GroupRow, Reference, Scorer, P_REF_CONFIDENCE,
-    REFERENCE_BASE,
+    for_each_group, for_each_rollout, group_row, summarize, Certificate, Counts, GroupRow, Reference, Scorer,
+    P_REF_CONFIDENCE, REFERENCE_BASE,
 };
 use crate::dynamics::RolloutSummary;
 use crate::scenario::{Normalizer, Scenario};
@@ -154,19 +154,12 @@ pub fn run(
 
     while st.next_group < st.groups.end {
         let last = st.groups.end.min(st.next_group + groups_per_step);
-        let mut batch: Vec<RolloutSummary> = Vec::with_capacity(sc.per_group);
-        let mut g = st.next_group;
-        for_each_rollout(backend, sc, st.next_group * p, (last - st.next_group) * p, |s| {
-            batch.push(s);
-            if batch.len() as u64 == p {
-                let refined = scorer.prepare(&mut batch);
-                let row = group_row(sc, &scorer, g as usize, &batch);
-                st.counts.merge(&row.counts);
-                st.counts.refined_f64 += refined;
-                st.rows.push(row);
-                batch.clear();
-                g += 1;
-            }
+        for_each_group(backend, sc, st.next_group..last, |g, batch| {
+            let refined = scorer.prepare(batch);
+            let row = group_row(sc, &scorer, g, batch);
+            st.counts.merge(&row.counts);
+            st.counts.refined_f64 += refined;
+            st.rows.push(row);
         })?;
         progress((last - st.next_group) * p);
         st.next_group = last;

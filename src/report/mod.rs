@@ -176,10 +176,9 @@ pub fn rollouts_csv(
     scorer: &Scorer,
 ) -> Result<String, crate::backend::BackendError> {
     let mut out = Provenance::new(backend, sc).csv_comment() + &rollouts_csv_header(sc.agents);
-    crate::certificate::for_each_group(backend, sc, |g, batch| {
-        let mut batch = batch.to_vec();
-        scorer.prepare(&mut batch);
-        rollouts_csv_rows(&mut out, g, &batch, &scorer.scores(&batch))
+    crate::certificate::for_each_group(backend, sc, 0..sc.groups as u64, |g, batch| {
+        scorer.prepare(batch);
+        rollouts_csv_rows(&mut out, g, batch, &scorer.scores(batch))
     })?;
     Ok(out)
 }
