@@ -176,13 +176,20 @@ impl GpuArgs {
     }
 }
 
+impl Preset {
+    /// The name `Scenario::preset` knows it by.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Crossing => "crossing",
+        }
+    }
+}
+
 impl ScenarioArgs {
     /// The scenario these arguments describe, validated.
     pub fn resolve(&self) -> Result<Scenario> {
-        let mut sc = match self.preset.unwrap_or(Preset::Paper) {
-            Preset::Paper => Scenario::preset("paper")?,
-            Preset::Crossing => Scenario::preset("crossing")?,
-        };
+        let mut sc = Scenario::preset(self.preset.unwrap_or(Preset::Paper).name())?;
         if let Some(path) = &self.config {
             sc.apply_file(path)?;
         }
@@ -401,10 +408,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     };
     let mut rows = Vec::new();
     for &preset in &presets {
-        let name = match preset {
-            Preset::Paper => "paper",
-            Preset::Crossing => "crossing",
-        };
+        let name = preset.name();
         for &n in &agents {
             let mut sc = Scenario { agents: n, ..Scenario::preset(name)? };
             for a in &args.set {
