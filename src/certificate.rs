@@ -190,6 +190,22 @@ pub fn for_each_group(
     })
 }
 
+/// Raises each H_ij in `h` to the rollout's finite hmax_ij (the calibrated and group normalisers).
+fn fold_hmax(h: &mut [f64], s: &RolloutSummary) {
+    for (m, p) in h.iter_mut().zip(&s.pairs) {
+        if p.hmax.is_finite() {
+            *m = m.max(p.hmax);
+        }
+    }
+}
+
+/// Per pair, the largest finite hmax over a batch: the group normaliser of that batch.
+pub fn batch_hmax(pairs: usize, batch: &[RolloutSummary]) -> Vec<f64> {
+    let mut h = vec![f64::NEG_INFINITY; pairs];
+    batch.iter().for_each(|s| fold_hmax(&mut h, s));
+    h
+}
+
 /// Scores rollouts: H_ij per the normaliser, then Z_p and X_p.
 pub struct Scorer<'a> {
     sc: &'a Scenario,
@@ -207,11 +223,7 @@ impl<'a> Scorer<'a> {
                 let mut h = vec![f64::NEG_INFINITY; sc.pairs()];
                 for_each_rollout(backend, sc, CALIBRATION_BASE, sc.calibration_rollouts as u64, |s| {
                     counts.add(&s);
-                    for (m, p) in h.iter_mut().zip(&s.pairs) {
-                        if p.hmax.is_finite() {
-                            *m = m.max(p.hmax);
-                        }
-                    }
+                    fold_hmax(&mut h, &s);
                 })?;
                 Some(h)
             }
@@ -270,20 +282,9 @@ impl<'a> Scorer<'a> {
 
     /// Z_p of each rollout of a batch scored together (a group, or the reference batch).
     pub fn scores(&self, batch: &[RolloutSummary]) -> Vec<f64> {
-        let batch_max = || {
-            let mut h = vec![f64::NEG_INFINITY; self.sc.pairs()];
-            for s in batch {
-                for (m, p) in h.iter_mut().zip(&s.pairs) {
-                    if p.hmax.is_finite() {
-                        *m = m.max(p.hmax);
-                    }
-                }
-            }
-            h
-        };
         let norm = match (&self.fixed, self.sc.normalizer) {
             (Some(h), _) => Some(h.clone()),
-            (None, Normalizer::Group) => Some(batch_max()),
+            (None, Normalizer::Group) => Some(batch_hmax(self.sc.pairs(), batch)),
             _ => None,
         };
         batch

@@ -58,11 +58,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
             let p = sc.per_group as u64;
             let g = args.rollout / p;
             let batch = backend.run(&sc, g * p..(g + 1) * p)?;
-            Some(
-                (0..sc.pairs())
-                    .map(|k| batch.iter().map(|s| s.pairs[k].hmax).fold(f64::NEG_INFINITY, f64::max))
-                    .collect(),
-            )
+            Some(crate::certificate::batch_hmax(sc.pairs(), &batch))
         }
         crate::scenario::Normalizer::Rollout => None,
         _ => Some(Scorer::new(backend.as_ref(), &sc, &mut counts)?.normalizer_values()),
