@@ -123,6 +123,95 @@ impl Stream {
     }
 }
 
+/// Philox4x32-10 on `L` counters at once, words 0–1 per lane and words 2–3 shared: the loops
+/// over lanes compile to SIMD multiplies (vpmuludq) where the caller enables vector features.
+#[inline(always)]
+pub fn philox4x32_10_lanes<const L: usize>(
+    c0: &[u32; L],
+    c1: &[u32; L],
+    word2: u32,
+    word3: u32,
+    key: [u32; 2],
+) -> [[u32; L]; 4] {
+    let mut c = [*c0, *c1, [word2; L], [word3; L]];
+    let mut k = key;
+    for r in 0..10 {
+        if r > 0 {
+            k = [k[0].wrapping_add(W0), k[1].wrapping_add(W1)];
+        }
+        let mut n = [[0u32; L]; 4];
+        for l in 0..L {
+            let p0 = u64::from(M0) * u64::from(c[0][l]);
+            let p1 = u64::from(M1) * u64::from(c[2][l]);
+            n[0][l] = (p1 >> 32) as u32 ^ c[1][l] ^ k[0];
+            n[1][l] = p1 as u32;
+            n[2][l] = (p0 >> 32) as u32 ^ c[3][l] ^ k[1];
+            n[3][l] = p0 as u32;
+        }
+        c = n;
+    }
+    c
+}
+
+/// The streams of `L` rollouts side by side (one lane each), for the lane-batched cpu loop.
+#[derive(Clone, Copy, Debug)]
+pub struct Streams<const L: usize> {
+    key: [u32; 2],
+    p0: [u32; L],
+    p1: [u32; L],
+}
+
+impl<const L: usize> Streams<L> {
+    pub fn new(seed: u64, rollouts: &[u64; L]) -> Self {
+        Self {
+            key: [seed as u32, (seed >> 32) as u32],
+            p0: rollouts.map(|p| p as u32),
+            p1: rollouts.map(|p| (p >> 32) as u32),
+        }
+    }
+
+    /// `Stream::noise` for every lane, component d of lane l at `[d][l]`, bit for bit. Lanes
+    /// still rejected after an attempt draw the next one together; the ball test is exact in
+    /// f64 (integers below 2⁵³), like `inside_unit_ball`.
+    #[inline(always)]
+    pub fn noise<const D: usize>(&self, step: u32, agent: u32, w_bar: f32) -> [[f32; L]; D] {
+        let mut out = [[0.0f32; L]; D];
+        let mut pending = [true; L];
+        for a in 0..MAX_NOISE_ATTEMPTS {
+            let r = philox4x32_10_lanes(&self.p0, &self.p1, step, TAG_NOISE | (agent << 16) | a, self.key);
+            let mut any = false;
+            for l in 0..L {
+                let mut norm2 = 0.0f64;
+                let mut v = [0.0f32; D];
+                for d in 0..D {
+                    let m = ball_coordinate(r[d][l]);
+                    norm2 += f64::from(m) * f64::from(m);
+                    v[d] = m as f32 * (1.0 / 8_388_608.0);
+                }
+                let take = pending[l] && norm2 <= (1u64 << 46) as f64;
+                for d in 0..D {
+                    out[d][l] = if take { w_bar * v[d] } else { out[d][l] };
+                }
+                pending[l] &= !take;
+                any |= pending[l];
+            }
+            if !any {
+                return out;
+            }
+        }
+        // Past MAX_NOISE_ATTEMPTS (probability below 1e-20): the scalar rule, lane by lane.
+        for l in 0..L {
+            if pending[l] {
+                let w = Stream { key: self.key, p: [self.p0[l], self.p1[l]] }.noise(step, agent, D, w_bar);
+                for d in 0..D {
+                    out[d][l] = w[d];
+                }
+            }
+        }
+        out
+    }
+}
+
 /// v = 2 u01(x) − 1 is exactly m / 2²³ with m = (x >> 8) − 2²³: the integer behind a noise lane.
 #[inline]
 pub fn ball_coordinate(x: u32) -> i32 {
@@ -239,6 +328,35 @@ mod tests {
         assert_eq!(u01(0), 0.0);
         assert!(u01(u32::MAX) < 1.0);
         assert_eq!(u01(u32::MAX), 16_777_215.0 / 16_777_216.0);
+    }
+
+    #[test]
+    fn lane_noise_is_scalar_noise() {
+        let idx: [u64; 8] = [0, 1, 2, 3, 1 << 32, (1 << 33) + 5, u64::MAX, 12_345_678_901];
+        let lanes = Streams::new(0xDEAD_BEEF_0042, &idx);
+        for k in 0..300 {
+            for agent in 0..3 {
+                let w2 = lanes.noise::<2>(k, agent, 0.05);
+                let w3 = lanes.noise::<3>(k, agent, 0.3);
+                for (l, &p) in idx.iter().enumerate() {
+                    let s = Stream::new(0xDEAD_BEEF_0042, p);
+                    let (a, b) = (s.noise(k, agent, 2, 0.05), s.noise(k, agent, 3, 0.3));
+                    assert_eq!([w2[0][l], w2[1][l], 0.0], a);
+                    assert_eq!([w3[0][l], w3[1][l], w3[2][l]], b);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn lane_philox_is_scalar_philox() {
+        let c0 = [0, 1, 7, u32::MAX];
+        let c1 = [3, 0, u32::MAX, 9];
+        let r = philox4x32_10_lanes(&c0, &c1, 0x243f_6a88, 0x0370_7344, [5, 6]);
+        for l in 0..4 {
+            let s = philox4x32_10([c0[l], c1[l], 0x243f_6a88, 0x0370_7344], [5, 6]);
+            assert_eq!([r[0][l], r[1][l], r[2][l], r[3][l]], s);
+        }
     }
 
     #[test]

@@ -149,3 +149,47 @@ fn paper_preset_matches_table2_distance() {
     let mean = out.iter().map(|s| s.min_distance).sum::<f64>() / out.len() as f64;
     assert!((6.5..7.5).contains(&mean), "mean min distance {mean}");
 }
+
+/// The cpu backend's lane-batched loop gives exactly the summaries of the scalar loop with the
+/// closed form: every field, bit for bit, for ranges that do not fill the last lane batch, and
+/// for rollouts that go non-finite or whose initial configuration fails.
+#[test]
+fn lane_batched_loop_is_the_scalar_loop() {
+    let mut cases = Vec::new();
+    for name in ["paper", "crossing"] {
+        for agents in [2, 3] {
+            for dim in [2, 3] {
+                cases.push(Scenario { dim, ..preset(name, agents) });
+            }
+            cases.push(Scenario { noise_form: psicert::scenario::NoiseForm::Displacement, ..preset(name, agents) });
+            cases.push(Scenario { w_bar: 0.3, robust_margin: false, ..preset(name, agents) });
+        }
+    }
+    // Unstable nominal control (|1 − kp·dt| = 1e8 per step): some rollouts overflow to ∞ at
+    // different steps, others collapse onto one point (QP failures, still finite).
+    let unstable = Scenario { nominal: psicert::scenario::Nominal::Goal, kp: 1e9, v_max: 1e300, ..preset("paper", 3) };
+    // A box too small for the separation: some configurations fail to draw.
+    let cramped = Scenario { box_lo: 0.0, box_hi: 1.5, min_separation: 1.0, ..preset("paper", 3) };
+    cases.push(unstable.clone());
+    cases.push(cramped.clone());
+    for sc in &cases {
+        sc.validate().unwrap();
+        let range = 1_000..1_000 + 203;
+        let mut lanes = Vec::new();
+        psicert::dynamics::lanes::run(sc, range.clone(), &mut lanes);
+        assert_eq!(lanes.len(), 203);
+        for (got, p) in lanes.iter().zip(range) {
+            let want = simulate(sc, p, &mut psicert::qp::ClosedForm, None);
+            assert_eq!(got, &want, "N={} n={} rollout {p}", sc.agents, sc.dim);
+            assert_eq!(got.min_distance.to_bits(), want.min_distance.to_bits());
+        }
+    }
+    let mut out = Vec::new();
+    psicert::dynamics::lanes::run(&unstable, 0..64, &mut out);
+    let nonfinite = out.iter().filter(|s| s.nonfinite).count();
+    assert!(nonfinite > 0 && nonfinite < 64, "the unstable case must overflow in some rollouts: {nonfinite}");
+    out.clear();
+    psicert::dynamics::lanes::run(&cramped, 0..64, &mut out);
+    let failed = out.iter().filter(|s| s.init_failed).count();
+    assert!(failed > 0 && failed < 64, "the cramped case must fail some draws, not all: {failed}");
+}

@@ -1,11 +1,14 @@
-//! The `cpu` backend: rayon over rollouts, f64 dynamics, the closed-form QP (N ≤ 3).
+//! The `cpu` backend: rayon over blocks of rollouts, each run by the lane-batched f64 loop
+//! (`dynamics::lanes`) with the closed-form QP (N ≤ 3).
 
 use super::{rayon_adapter, Backend, BackendError};
-use crate::dynamics::{simulate, RolloutSummary};
-use crate::qp::closed::ClosedForm;
+use crate::dynamics::{lanes, RolloutSummary};
 use crate::scenario::Scenario;
 use rayon::prelude::*;
 use std::ops::Range;
+
+/// Rollouts per rayon task.
+const BLOCK: u64 = 512;
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct CpuBackend;
@@ -25,6 +28,18 @@ impl Backend for CpuBackend {
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         self.check(sc)?;
-        Ok(range.into_par_iter().map(|p| simulate(sc, p, &mut ClosedForm, None)).collect())
+        // Blocks of lane batches: enough work per rayon task to hide its overhead.
+        let blocks = (range.end - range.start).div_ceil(BLOCK);
+        let parts: Vec<Vec<RolloutSummary>> = (0..blocks)
+            .into_par_iter()
+            .map(|b| {
+                let lo = range.start + b * BLOCK;
+                let hi = range.end.min(lo + BLOCK);
+                let mut out = Vec::with_capacity((hi - lo) as usize);
+                lanes::run(sc, lo..hi, &mut out);
+                out
+            })
+            .collect();
+        Ok(parts.into_iter().flatten().collect())
     }
 }

@@ -2,6 +2,9 @@
 //! h̃, and the noisy state update, in f64. Generic over the QP solver, so the `cpu` (closed form)
 //! and `reference` (Clarabel) backends run the very same loop.
 
+pub mod exp;
+pub mod lanes;
+
 use crate::qp::{dot, sub, PairConstraint, Qp, QpSolver, Vec3};
 use crate::rng::{sample_initial_into, InitShape, Stream};
 use crate::scenario::{Init, NoiseForm, Nominal, Scenario};
@@ -111,7 +114,7 @@ pub fn pair_terms(
         hi = hi.max(r2);
         h[p] = r2 - d_s2;
         // A_ij = d / sqrt(r² + ε²) · exp(−r²)  (paper eq. 3)
-        let s_a = (-r2).exp() / (r2 + eps2).sqrt();
+        let s_a = exp::exp(-r2) / (r2 + eps2).sqrt();
         a_vec[p] = d.map(|e| e * s_a);
         // c = 2d + aψA is a positive multiple of d, so the QP stays feasible (Prop. 1).
         let s_c = 2.0 + sc.alpha * sc.psi * s_a;

@@ -1,0 +1,94 @@
+//! exp in f64, written so that a loop over rollout lanes vectorises (no libm call, no branch),
+//! and used by every f64 path, so the scalar loop and the lane-batched loop agree bit for bit.
+//!
+//! Cody–Waite reduction x = k ln 2 + r, |r| ≤ ln 2 / 2, then the Taylor series of e^r to degree
+//! 13 (truncation below 5e-18 relative), then 2^k through the exponent bits. Accuracy: a few
+//! ulp. Results below 2^−1022 (x < −708) are flushed to 0; x > 709.7 gives +∞; NaN stays NaN.
+
+const LOG2E: f64 = std::f64::consts::LOG2_E;
+/// ln 2 split so that k · LN2_HI is exact for |k| < 2²¹ (fdlibm's constants).
+const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
+const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+/// 2⁵² + 2⁵¹: adding it rounds to an integer (ties to even) and leaves k in the low bits.
+const ROUNDER: f64 = 6_755_399_441_055_744.0;
+/// Below this e^x is subnormal: flushed to zero.
+const UNDERFLOW: f64 = -708.0;
+/// Above this e^x overflows.
+const OVERFLOW: f64 = 709.782_712_893_384;
+
+/// 1/j! for j = 0 … 13.
+const INV_FACT: [f64; 14] = [
+    1.0,
+    1.0,
+    0.5,
+    0.16666666666666666,
+    0.041666666666666664,
+    0.008333333333333333,
+    0.001388888888888889,
+    0.0001984126984126984,
+    2.48015873015873e-05,
+    2.7557319223985893e-06,
+    2.755731922398589e-07,
+    2.505210838544172e-08,
+    2.08767569878681e-09,
+    1.6059043836821613e-10,
+];
+
+/// e^x (see the module notes for its accuracy and range).
+#[inline(always)]
+pub fn exp(x: f64) -> f64 {
+    let xc = x.clamp(UNDERFLOW, OVERFLOW);
+    let t = xc * LOG2E + ROUNDER;
+    let k = t - ROUNDER;
+    let r = (xc - k * LN2_HI) - k * LN2_LO;
+    let mut p = INV_FACT[13];
+    for j in (0..13).rev() {
+        p = p * r + INV_FACT[j];
+    }
+    // The low bits of t hold k (two's complement); shifted into the exponent field they give 2^k.
+    let scale = f64::from_bits((t.to_bits() << 52).wrapping_add(1023 << 52));
+    let y = p * scale;
+    if x < UNDERFLOW {
+        0.0
+    } else if x > OVERFLOW {
+        f64::INFINITY
+    } else {
+        y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exp;
+
+    #[test]
+    fn matches_libm_to_a_few_ulp() {
+        let mut worst = 0.0f64;
+        let mut x = -708.0;
+        while x < 709.0 {
+            let (a, b) = (exp(x), x.exp());
+            worst = worst.max(((a - b) / b).abs());
+            x += 0.013_7;
+        }
+        for i in 0..100_000 {
+            let x = -(i as f64) * 1e-4;
+            let (a, b) = (exp(x), x.exp());
+            worst = worst.max(((a - b) / b).abs());
+        }
+        assert!(worst < 1e-15, "worst relative error {worst:e}");
+    }
+
+    #[test]
+    fn edges() {
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(-0.0), 1.0);
+        assert_eq!(exp(-709.0), 0.0);
+        assert_eq!(exp(-1e300), 0.0);
+        assert_eq!(exp(f64::NEG_INFINITY), 0.0);
+        assert_eq!(exp(710.0), f64::INFINITY);
+        assert_eq!(exp(f64::INFINITY), f64::INFINITY);
+        assert!(exp(f64::NAN).is_nan());
+        assert!(exp(-707.9) > 0.0);
+        assert!((exp(1.0) - std::f64::consts::E).abs() <= 2.0 * f64::EPSILON * std::f64::consts::E);
+    }
+}

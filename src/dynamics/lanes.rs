@@ -1,0 +1,365 @@
+//! The cpu backend's hot loop: `LANES` rollouts side by side, every per-rollout quantity an
+//! array over lanes, so that Philox, the pair terms, the nominal control, h̃ and the state update
+//! compile to SIMD (AVX-512 or AVX2 where the CPU has them, chosen at run time). The QP stays
+//! scalar, per lane, and only for lanes whose u_nom violates a constraint.
+//!
+//! It computes exactly what `simulate` with `ClosedForm` computes, in the same order of
+//! operations (IEEE arithmetic without fused multiply-adds, so vector and scalar code round
+//! alike); tests/backends.rs checks that the summaries are equal.
+
+use super::exp::exp;
+use super::{init_shape, PairExtremes, RolloutSummary};
+use crate::qp::{ClosedForm, PairConstraint, Qp, Vec3};
+use crate::rng::{sample_initial_into, Stream, Streams};
+use crate::scenario::{NoiseForm, Nominal, Scenario};
+use std::ops::Range;
+
+/// Rollouts per lane batch: one AVX-512 register of f64, two of AVX2.
+pub const LANES: usize = 8;
+const L: usize = LANES;
+
+/// Appends the summaries of rollouts `range` (in order) to `out`; `sc.agents` must be 2 or 3.
+pub fn run(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+    assert!((2..=3).contains(&sc.agents) && (2..=3).contains(&sc.dim), "lanes: N and n must be 2 or 3");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { run_avx512(sc, range, out) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above.
+            return unsafe { run_avx2(sc, range, out) };
+        }
+    }
+    run_portable(sc, range, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+    run_portable(sc, range, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+    run_portable(sc, range, out)
+}
+
+/// One copy of the loop per (N, n), inlined into each feature-specific caller.
+#[inline(always)]
+fn run_portable(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+    let mut first = range.start;
+    while first < range.end {
+        let count = (range.end - first).min(L as u64) as usize;
+        match (sc.agents, sc.dim) {
+            (2, 2) => batch::<2, 1, 2>(sc, first, count, out),
+            (2, _) => batch::<2, 1, 3>(sc, first, count, out),
+            (_, 2) => batch::<3, 3, 2>(sc, first, count, out),
+            _ => batch::<3, 3, 3>(sc, first, count, out),
+        }
+        first += count as u64;
+    }
+}
+
+type Lanes = [f64; L];
+
+/// The pairs (i, j), i < j, in SPEC §7 order, for A ≤ 3 agents.
+const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
+
+/// Per-lane accumulators of a rollout summary.
+struct Acc<const P: usize> {
+    hmin: [Lanes; P],
+    hmax: [Lanes; P],
+    prev_ht: [Lanes; P],
+    h0_min: Lanes,
+    min_r2: Lanes,
+    max_r2: Lanes,
+    max_step_change: Lanes,
+    failures: [u32; L],
+}
+
+impl<const P: usize> Acc<P> {
+    fn summary(&self, l: usize, index: u64, d_s2: f64, nonfinite: bool) -> RolloutSummary {
+        let pairs: Vec<PairExtremes> =
+            (0..P).map(|p| PairExtremes { hmin: self.hmin[p][l], hmax: self.hmax[p][l] }).collect();
+        let violated = nonfinite || pairs.iter().any(|p| p.hmin < 0.0 || p.hmin.is_nan());
+        RolloutSummary {
+            index,
+            pairs,
+            violated,
+            collided: self.min_r2[l] < d_s2,
+            min_distance: self.min_r2[l].sqrt(),
+            solver_failures: self.failures[l],
+            nonfinite,
+            init_failed: false,
+            h0_min: self.h0_min[l],
+            max_r2: self.max_r2[l],
+            max_step_change: self.max_step_change[l],
+        }
+    }
+}
+
+/// The summary `simulate` gives a rollout whose initial configuration could not be drawn.
+fn init_failed(index: u64, pairs: usize) -> RolloutSummary {
+    RolloutSummary {
+        index,
+        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; pairs],
+        violated: true,
+        collided: false,
+        min_distance: f64::INFINITY,
+        solver_failures: 0,
+        nonfinite: false,
+        init_failed: true,
+        h0_min: f64::INFINITY,
+        max_r2: 0.0,
+        max_step_change: 0.0,
+    }
+}
+
+/// Rollouts `first` … `first + count − 1` (count ≤ L) with A agents, P pairs, dimension D.
+/// Lanes past `count`, and lanes whose initial configuration failed, re-run a live lane's
+/// rollout (so that they cost nothing extra and stay finite); their results are dropped.
+#[inline(always)]
+fn batch<const A: usize, const P: usize, const D: usize>(
+    sc: &Scenario,
+    first: u64,
+    count: usize,
+    out: &mut Vec<RolloutSummary>,
+) {
+    let shape = init_shape(sc);
+    let mut start = [[[0.0f32; 3]; A]; L];
+    let mut goal32 = [[[0.0f32; 3]; A]; L];
+    let mut results: [Option<RolloutSummary>; L] = Default::default();
+    let mut live = [false; L];
+    for l in 0..count {
+        let index = first + l as u64;
+        let ok = sample_initial_into(
+            &Stream::new(sc.seed, index),
+            D,
+            shape,
+            sc.min_separation as f32,
+            &mut start[l],
+            &mut goal32[l],
+        );
+        live[l] = ok;
+        if !ok {
+            results[l] = Some(init_failed(index, P));
+        }
+    }
+    let Some(donor) = live.iter().position(|&v| v) else {
+        out.extend(results.into_iter().take(count).flatten());
+        return;
+    };
+    let mut index = [0u64; L];
+    for l in 0..L {
+        let src = if live[l] { l } else { donor };
+        index[l] = first + src as u64;
+        start[l] = start[src];
+        goal32[l] = goal32[src];
+    }
+    let streams = Streams::<L>::new(sc.seed, &index);
+
+    let mut x = [[[0.0; L]; D]; A];
+    let mut goal = [[[0.0; L]; D]; A];
+    for i in 0..A {
+        for d in 0..D {
+            for l in 0..L {
+                x[i][d][l] = f64::from(start[l][i][d]);
+                goal[i][d][l] = f64::from(goal32[l][i][d]);
+            }
+        }
+    }
+
+    let d_s2 = sc.d_safe * sc.d_safe;
+    let eps2 = sc.epsilon * sc.epsilon;
+    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
+    let margin = rho * 4.0 * sc.w_bar;
+    let a_psi = sc.alpha * sc.psi;
+    let (alpha, psi, dt, kp, v_max) = (sc.alpha, sc.psi, sc.dt, sc.kp, sc.v_max);
+    let w_bar = sc.w_bar as f32;
+    let goal_nominal = matches!(sc.nominal, Nominal::Goal);
+    let velocity_noise = matches!(sc.noise_form, NoiseForm::Velocity);
+
+    let mut acc = Acc::<P> {
+        hmin: [[f64::INFINITY; L]; P],
+        hmax: [[f64::NEG_INFINITY; L]; P],
+        prev_ht: [[0.0; L]; P],
+        h0_min: [f64::INFINITY; L],
+        min_r2: [f64::INFINITY; L],
+        max_r2: [0.0; L],
+        max_step_change: [0.0; L],
+        failures: [0; L],
+    };
+    let mut h = [[0.0; L]; P];
+    let mut a_vec = [[[0.0; L]; D]; P];
+    let mut c_vec = [[[0.0; L]; D]; P];
+    let mut b = [[0.0; L]; P];
+    let mut running = live;
+
+    for k in 0..=sc.steps {
+        // Pair terms at x_k (as `pair_terms`).
+        for p in 0..P {
+            let (i, j) = PAIRS[p];
+            for l in 0..L {
+                let mut dv = [0.0; D];
+                let mut r2 = 0.0;
+                for e in 0..D {
+                    dv[e] = x[i][e][l] - x[j][e][l];
+                    r2 += dv[e] * dv[e];
+                }
+                acc.min_r2[l] = acc.min_r2[l].min(r2);
+                acc.max_r2[l] = acc.max_r2[l].max(r2);
+                h[p][l] = r2 - d_s2;
+                let s_a = exp(-r2) / (r2 + eps2).sqrt();
+                let s_c = 2.0 + a_psi * s_a;
+                for e in 0..D {
+                    a_vec[p][e][l] = dv[e] * s_a;
+                    c_vec[p][e][l] = dv[e] * s_c;
+                }
+                b[p][l] = -alpha * h[p][l] + margin * r2.sqrt();
+            }
+        }
+        if k == sc.steps {
+            break;
+        }
+
+        // Nominal control (as `nominal`).
+        let mut u_nom = [[[0.0; L]; D]; A];
+        if goal_nominal {
+            for i in 0..A {
+                for l in 0..L {
+                    let mut v = [0.0; D];
+                    let mut n2 = 0.0;
+                    for e in 0..D {
+                        v[e] = kp * (goal[i][e][l] - x[i][e][l]);
+                        n2 += v[e] * v[e];
+                    }
+                    let n = n2.sqrt();
+                    let s = v_max / n;
+                    for e in 0..D {
+                        u_nom[i][e][l] = if n > v_max { v[e] * s } else { v[e] };
+                    }
+                }
+            }
+        }
+
+        // The QP: u_nom where it meets every constraint (ClosedForm's fast path), else the
+        // closed form on that lane alone.
+        let mut violated = [false; L];
+        let mut any_violated = false;
+        for p in 0..P {
+            let (i, j) = PAIRS[p];
+            for l in 0..L {
+                let mut s = 0.0;
+                for e in 0..D {
+                    s += c_vec[p][e][l] * (u_nom[i][e][l] - u_nom[j][e][l]);
+                }
+                violated[l] |= s - b[p][l] < 0.0;
+            }
+        }
+        for l in 0..L {
+            any_violated |= violated[l];
+        }
+        let mut u = u_nom;
+        if any_violated {
+            for l in 0..L {
+                if violated[l] {
+                    let ok = solve_lane::<A, P, D>(l, &u_nom, &c_vec, &b, &mut u);
+                    acc.failures[l] += u32::from(!ok);
+                }
+            }
+        }
+
+        // h̃ and its extremes (as in `simulate`).
+        for p in 0..P {
+            let (i, j) = PAIRS[p];
+            for l in 0..L {
+                let mut s = 0.0;
+                for e in 0..D {
+                    s += a_vec[p][e][l] * (u[i][e][l] - u[j][e][l]);
+                }
+                let ht = h[p][l] + psi * s;
+                acc.hmin[p][l] = acc.hmin[p][l].min(ht);
+                acc.hmax[p][l] = acc.hmax[p][l].max(ht);
+                if k == 0 {
+                    acc.h0_min[l] = acc.h0_min[l].min(ht);
+                } else {
+                    acc.max_step_change[l] = acc.max_step_change[l].max((ht - acc.prev_ht[p][l]).abs());
+                }
+                acc.prev_ht[p][l] = ht;
+            }
+        }
+
+        // State update with this step's noise.
+        let mut finite = [true; L];
+        for i in 0..A {
+            let w = streams.noise::<D>(k as u32, i as u32, w_bar);
+            for e in 0..D {
+                for l in 0..L {
+                    let we = f64::from(w[e][l]);
+                    let ue = u[i][e][l];
+                    x[i][e][l] += if velocity_noise { dt * (ue + we) } else { dt * ue + we };
+                    finite[l] &= x[i][e][l].is_finite() && ue.is_finite();
+                }
+            }
+        }
+        let mut stopped = false;
+        for l in 0..L {
+            stopped |= running[l] && !finite[l];
+        }
+        if stopped {
+            for l in 0..L {
+                if running[l] && !finite[l] {
+                    running[l] = false;
+                    results[l] = Some(acc.summary(l, index[l], d_s2, true));
+                }
+            }
+            if !running.iter().any(|&r| r) {
+                break;
+            }
+        }
+    }
+
+    for l in 0..count {
+        if running[l] {
+            results[l] = Some(acc.summary(l, index[l], d_s2, false));
+        }
+    }
+    out.extend(results.into_iter().take(count).flatten());
+}
+
+/// The closed-form QP of lane `l` into `u[·][·][l]`; false when it was not solved.
+#[inline(never)]
+fn solve_lane<const A: usize, const P: usize, const D: usize>(
+    l: usize,
+    u_nom: &[[Lanes; D]; A],
+    c_vec: &[[Lanes; D]; P],
+    b: &[Lanes; P],
+    u: &mut [[Lanes; D]; A],
+) -> bool {
+    let mut un: [Vec3; A] = [[0.0; 3]; A];
+    for i in 0..A {
+        for e in 0..D {
+            un[i][e] = u_nom[i][e][l];
+        }
+    }
+    let mut cons = [PairConstraint { i: 0, j: 0, c: [0.0; 3], b: 0.0 }; P];
+    for p in 0..P {
+        cons[p].i = PAIRS[p].0;
+        cons[p].j = PAIRS[p].1;
+        for e in 0..D {
+            cons[p].c[e] = c_vec[p][e][l];
+        }
+        cons[p].b = b[p][l];
+    }
+    let mut ul: [Vec3; A] = [[0.0; 3]; A];
+    let ok = ClosedForm.solve_into(&Qp { dim: D, u_nom: &un, constraints: &cons }, &mut ul);
+    for i in 0..A {
+        for e in 0..D {
+            u[i][e][l] = ul[i][e];
+        }
+    }
+    ok
+}
