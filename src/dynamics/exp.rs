@@ -7,8 +7,8 @@
 
 const LOG2E: f64 = std::f64::consts::LOG2_E;
 /// ln 2 split so that k · LN2_HI is exact for |k| < 2²¹ (fdlibm's constants).
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+const LN2_HI: f64 = 0.693_147_180_369_123_8;
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 /// 2⁵² + 2⁵¹: adding it rounds to an integer (ties to even) and leaves k in the low bits.
 const ROUNDER: f64 = 6_755_399_441_055_744.0;
 /// Below this e^x is subnormal: flushed to zero.
