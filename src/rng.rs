@@ -123,34 +123,38 @@ impl Stream {
     }
 }
 
-/// Philox4x32-10 on `L` counters at once, words 0–1 per lane and words 2–3 shared: the loops
-/// over lanes compile to SIMD multiplies (vpmuludq) where the caller enables vector features.
+/// Philox4x32-10 on `L` counters at once, words 0, 1 and 3 per lane and word 2 shared: the
+/// loops over lanes compile to SIMD where the caller enables vector features. Words are carried in
+/// u64 lanes whose upper halves are don't-care (a 32×32→64 multiply, vpmuludq, reads only the
+/// low halves; XOR never moves bits down), so a round is two multiplies, two shifts, four XORs.
 #[inline(always)]
 pub fn philox4x32_10_lanes<const L: usize>(
     c0: &[u32; L],
     c1: &[u32; L],
     word2: u32,
-    word3: u32,
+    word3: &[u32; L],
     key: [u32; 2],
 ) -> [[u32; L]; 4] {
-    let mut c = [*c0, *c1, [word2; L], [word3; L]];
+    const LOW: u64 = 0xFFFF_FFFF;
+    let mut c = [c0.map(u64::from), c1.map(u64::from), [u64::from(word2); L], word3.map(u64::from)];
     let mut k = key;
     for r in 0..10 {
         if r > 0 {
             k = [k[0].wrapping_add(W0), k[1].wrapping_add(W1)];
         }
-        let mut n = [[0u32; L]; 4];
+        let (k0, k1) = (u64::from(k[0]), u64::from(k[1]));
+        let mut n = [[0u64; L]; 4];
         for l in 0..L {
-            let p0 = u64::from(M0) * u64::from(c[0][l]);
-            let p1 = u64::from(M1) * u64::from(c[2][l]);
-            n[0][l] = (p1 >> 32) as u32 ^ c[1][l] ^ k[0];
-            n[1][l] = p1 as u32;
-            n[2][l] = (p0 >> 32) as u32 ^ c[3][l] ^ k[1];
-            n[3][l] = p0 as u32;
+            let p0 = u64::from(M0) * (c[0][l] & LOW);
+            let p1 = u64::from(M1) * (c[2][l] & LOW);
+            n[0][l] = (p1 >> 32) ^ c[1][l] ^ k0;
+            n[1][l] = p1;
+            n[2][l] = (p0 >> 32) ^ c[3][l] ^ k1;
+            n[3][l] = p0;
         }
         c = n;
     }
-    c
+    c.map(|w| w.map(|v| v as u32))
 }
 
 /// The streams of `L` rollouts side by side (one lane each), for the lane-batched cpu loop.
@@ -170,46 +174,90 @@ impl<const L: usize> Streams<L> {
         }
     }
 
-    /// `Stream::noise` for every lane, component d of lane l at `[d][l]`, bit for bit. Lanes
-    /// still rejected after an attempt draw the next one together; the ball test is exact in
-    /// f64 (integers below 2⁵³), like `inside_unit_ball`.
+    /// `Stream::noise` of every agent of every lane at `step`, component d of agent i in lane l
+    /// at `[i][d][l]`, bit for bit. Attempt 0 is drawn for all lanes at once; the draws that
+    /// were rejected (a fifth in 2-D) are then packed into full vectors of retries, each with its
+    /// own attempt number, rather than re-drawing every lane until the unluckiest one accepts.
+    /// The ball test is exact in f64 (integers below 2⁵³), like `inside_unit_ball`.
     #[inline(always)]
-    pub fn noise<const D: usize>(&self, step: u32, agent: u32, w_bar: f32) -> [[f32; L]; D] {
-        let mut out = [[0.0f32; L]; D];
-        let mut pending = [true; L];
-        for a in 0..MAX_NOISE_ATTEMPTS {
-            let r = philox4x32_10_lanes(&self.p0, &self.p1, step, TAG_NOISE | (agent << 16) | a, self.key);
-            let mut any = false;
+    pub fn noise_all<const A: usize, const D: usize>(&self, step: u32, w_bar: f32) -> [[[f32; L]; D]; A] {
+        debug_assert!(A * L <= 96);
+        let mut out = [[[0.0f32; L]; D]; A];
+        // Rejected draws waiting for a retry: (agent, lane, next attempt).
+        let mut queue = [(0u32, 0usize, 0u32); 96];
+        let mut queued = 0;
+        for i in 0..A {
+            let word3 = [TAG_NOISE | ((i as u32) << 16); L];
+            let r = philox4x32_10_lanes(&self.p0, &self.p1, step, &word3, self.key);
+            let (v, inside) = ball_candidates::<L, D>(&r, w_bar);
             for l in 0..L {
-                let mut norm2 = 0.0f64;
-                let mut v = [0.0f32; D];
                 for d in 0..D {
-                    let m = ball_coordinate(r[d][l]);
-                    norm2 += f64::from(m) * f64::from(m);
-                    v[d] = m as f32 * (1.0 / 8_388_608.0);
+                    out[i][d][l] = v[d][l];
                 }
-                let take = pending[l] && norm2 <= (1u64 << 46) as f64;
-                for d in 0..D {
-                    out[d][l] = if take { w_bar * v[d] } else { out[d][l] };
-                }
-                pending[l] &= !take;
-                any |= pending[l];
             }
-            if !any {
-                return out;
+            let mut rejected = 0u32;
+            for l in 0..L {
+                rejected |= u32::from(!inside[l]) << l;
+            }
+            while rejected != 0 {
+                let l = rejected.trailing_zeros() as usize;
+                rejected &= rejected - 1;
+                queue[queued] = (i as u32, l, 1);
+                queued += 1;
             }
         }
-        // Past MAX_NOISE_ATTEMPTS (probability below 1e-20): the scalar rule, lane by lane.
-        for l in 0..L {
-            if pending[l] {
-                let w = Stream { key: self.key, p: [self.p0[l], self.p1[l]] }.noise(step, agent, D, w_bar);
-                for d in 0..D {
-                    out[d][l] = w[d];
+        while queued > 0 {
+            // One vector of retries from the end of the queue.
+            let n = queued.min(L);
+            queued -= n;
+            let mut c0 = [0u32; L];
+            let mut c1 = [0u32; L];
+            let mut word3 = [0u32; L];
+            for s in 0..n {
+                let (i, l, a) = queue[queued + s];
+                c0[s] = self.p0[l];
+                c1[s] = self.p1[l];
+                word3[s] = TAG_NOISE | (i << 16) | a;
+            }
+            let r = philox4x32_10_lanes(&c0, &c1, step, &word3, self.key);
+            let (v, inside) = ball_candidates::<L, D>(&r, w_bar);
+            let batch: [(u32, usize, u32); L] = std::array::from_fn(|s| queue[queued + s.min(n - 1)]);
+            for s in 0..n {
+                let (i, l, a) = batch[s];
+                if inside[s] {
+                    for d in 0..D {
+                        out[i as usize][d][l] = v[d][s];
+                    }
+                } else if a + 1 < MAX_NOISE_ATTEMPTS {
+                    queue[queued] = (i, l, a + 1);
+                    queued += 1;
+                } else {
+                    // Past MAX_NOISE_ATTEMPTS (probability below 1e-20): the scalar rule.
+                    let w = Stream { key: self.key, p: [self.p0[l], self.p1[l]] }.noise(step, i, D, w_bar);
+                    for d in 0..D {
+                        out[i as usize][d][l] = w[d];
+                    }
                 }
             }
         }
         out
     }
+}
+
+/// w̄ v for each lane's candidate v (lanes 0 … D−1 of its Philox output) and whether v lies in
+/// the unit ball.
+#[inline(always)]
+fn ball_candidates<const L: usize, const D: usize>(r: &[[u32; L]; 4], w_bar: f32) -> ([[f32; L]; D], [bool; L]) {
+    let mut norm2 = [0.0f64; L];
+    let mut v = [[0.0f32; L]; D];
+    for d in 0..D {
+        for l in 0..L {
+            let m = ball_coordinate(r[d][l]);
+            norm2[l] += f64::from(m) * f64::from(m);
+            v[d][l] = w_bar * (m as f32 * (1.0 / 8_388_608.0));
+        }
+    }
+    (v, norm2.map(|n| n <= (1u64 << 46) as f64))
 }
 
 /// v = 2 u01(x) − 1 is exactly m / 2²³ with m = (x >> 8) − 2²³: the integer behind a noise lane.
@@ -335,14 +383,19 @@ mod tests {
         let idx: [u64; 8] = [0, 1, 2, 3, 1 << 32, (1 << 33) + 5, u64::MAX, 12_345_678_901];
         let lanes = Streams::new(0xDEAD_BEEF_0042, &idx);
         for k in 0..300 {
+            let w2 = lanes.noise_all::<3, 2>(k, 0.05);
+            let w3 = lanes.noise_all::<3, 3>(k, 0.3);
+            let w2_two = lanes.noise_all::<2, 2>(k, 0.05);
             for agent in 0..3 {
-                let w2 = lanes.noise::<2>(k, agent, 0.05);
-                let w3 = lanes.noise::<3>(k, agent, 0.3);
                 for (l, &p) in idx.iter().enumerate() {
                     let s = Stream::new(0xDEAD_BEEF_0042, p);
                     let (a, b) = (s.noise(k, agent, 2, 0.05), s.noise(k, agent, 3, 0.3));
-                    assert_eq!([w2[0][l], w2[1][l], 0.0], a);
-                    assert_eq!([w3[0][l], w3[1][l], w3[2][l]], b);
+                    let i = agent as usize;
+                    assert_eq!([w2[i][0][l], w2[i][1][l], 0.0], a);
+                    assert_eq!([w3[i][0][l], w3[i][1][l], w3[i][2][l]], b);
+                    if i < 2 {
+                        assert_eq!([w2_two[i][0][l], w2_two[i][1][l], 0.0], a);
+                    }
                 }
             }
         }
@@ -352,9 +405,10 @@ mod tests {
     fn lane_philox_is_scalar_philox() {
         let c0 = [0, 1, 7, u32::MAX];
         let c1 = [3, 0, u32::MAX, 9];
-        let r = philox4x32_10_lanes(&c0, &c1, 0x243f_6a88, 0x0370_7344, [5, 6]);
+        let c3 = [0x0370_7344, 0, 1 << 31, 77];
+        let r = philox4x32_10_lanes(&c0, &c1, 0x243f_6a88, &c3, [5, 6]);
         for l in 0..4 {
-            let s = philox4x32_10([c0[l], c1[l], 0x243f_6a88, 0x0370_7344], [5, 6]);
+            let s = philox4x32_10([c0[l], c1[l], 0x243f_6a88, c3[l]], [5, 6]);
             assert_eq!([r[0][l], r[1][l], r[2][l], r[3][l]], s);
         }
     }

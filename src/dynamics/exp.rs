@@ -1,4 +1,4 @@
-//! exp in f64, written so that a loop over rollout lanes vectorises (no libm call, no branch),
+//! exp in f64, written so that it vectorises over rollout lanes (no libm call, no branch),
 //! and used by every f64 path, so the scalar loop and the lane-batched loop agree bit for bit.
 //!
 //! Cody–Waite reduction x = k ln 2 + r, |r| ≤ ln 2 / 2, then the Taylor series of e^r to degree
@@ -34,27 +34,46 @@ const INV_FACT: [f64; 14] = [
     1.6059043836821613e-10,
 ];
 
-/// e^x (see the module notes for its accuracy and range).
+/// e^x (see the module notes for its accuracy and range): `exp_lanes` on one lane.
 #[inline(always)]
 pub fn exp(x: f64) -> f64 {
-    let xc = x.clamp(UNDERFLOW, OVERFLOW);
-    let t = xc * LOG2E + ROUNDER;
-    let k = t - ROUNDER;
-    let r = (xc - k * LN2_HI) - k * LN2_LO;
-    let mut p = INV_FACT[13];
+    exp_lanes(&[x])[0]
+}
+
+/// e^x of each lane. Every stage is its own loop over the lanes, free of branches, so that each
+/// compiles to one vector instruction.
+#[inline(always)]
+pub fn exp_lanes<const L: usize>(x: &[f64; L]) -> [f64; L] {
+    let xc = x.map(|v| v.clamp(UNDERFLOW, OVERFLOW));
+    let t = xc.map(|v| v * LOG2E + ROUNDER);
+    let mut r = [0.0; L];
+    for l in 0..L {
+        let k = t[l] - ROUNDER;
+        r[l] = (xc[l] - k * LN2_HI) - k * LN2_LO;
+    }
+    let mut p = [INV_FACT[13]; L];
     for j in (0..13).rev() {
-        p = p * r + INV_FACT[j];
+        for l in 0..L {
+            p[l] = p[l] * r[l] + INV_FACT[j];
+        }
     }
-    // The low bits of t hold k (two's complement); shifted into the exponent field they give 2^k.
-    let scale = f64::from_bits((t.to_bits() << 52).wrapping_add(1023 << 52));
-    let y = p * scale;
-    if x < UNDERFLOW {
-        0.0
-    } else if x > OVERFLOW {
-        f64::INFINITY
-    } else {
-        y
+    let mut y = [0.0; L];
+    for l in 0..L {
+        // The low bits of t hold k (two's complement); shifted into the exponent field they
+        // give 2^k.
+        let scale = f64::from_bits((t[l].to_bits() << 52).wrapping_add(1023 << 52));
+        y[l] = p[l] * scale;
     }
+    for l in 0..L {
+        y[l] = if x[l] < UNDERFLOW {
+            0.0
+        } else if x[l] > OVERFLOW {
+            f64::INFINITY
+        } else {
+            y[l]
+        };
+    }
+    y
 }
 
 #[cfg(test)]
@@ -76,6 +95,15 @@ mod tests {
             worst = worst.max(((a - b) / b).abs());
         }
         assert!(worst < 1e-15, "worst relative error {worst:e}");
+    }
+
+    #[test]
+    fn lanes_are_the_scalar_function() {
+        let x = [-0.0, -1e-300, -0.5, -3.7, -100.0, -707.99, -708.01, f64::NAN];
+        let y = super::exp_lanes(&x);
+        for l in 0..8 {
+            assert_eq!(y[l].to_bits(), exp(x[l]).to_bits(), "lane {l}");
+        }
     }
 
     #[test]

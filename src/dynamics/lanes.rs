@@ -7,7 +7,7 @@
 //! operations (IEEE arithmetic without fused multiply-adds, so vector and scalar code round
 //! alike); tests/backends.rs checks that the summaries are equal.
 
-use super::exp::exp;
+use super::exp::exp_lanes;
 use super::{init_shape, PairExtremes, RolloutSummary};
 use crate::qp::{ClosedForm, PairConstraint, Qp, Vec3};
 use crate::rng::{sample_initial_into, Stream, Streams};
@@ -64,6 +64,26 @@ fn run_portable(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>)
 }
 
 type Lanes = [f64; L];
+
+/// A lane array from a per-lane expression: one vector operation once unrolled.
+#[inline(always)]
+fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
+    let mut r = [0.0; L];
+    for l in 0..L {
+        r[l] = f(l);
+    }
+    r
+}
+
+/// Σ_e a_e b_e per lane, summed from e = 0 like `qp::dot`.
+#[inline(always)]
+fn dot<const D: usize>(a: &[Lanes; D], b: &[Lanes; D]) -> Lanes {
+    let mut s = lanes(|l| a[0][l] * b[0][l]);
+    for e in 1..D {
+        s = lanes(|l| s[l] + a[e][l] * b[e][l]);
+    }
+    s
+}
 
 /// The pairs (i, j), i < j, in SPEC §7 order, for A ≤ 3 agents.
 const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
@@ -202,24 +222,19 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         // Pair terms at x_k (as `pair_terms`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            for l in 0..L {
-                let mut dv = [0.0; D];
-                let mut r2 = 0.0;
-                for e in 0..D {
-                    dv[e] = x[i][e][l] - x[j][e][l];
-                    r2 += dv[e] * dv[e];
-                }
-                acc.min_r2[l] = acc.min_r2[l].min(r2);
-                acc.max_r2[l] = acc.max_r2[l].max(r2);
-                h[p][l] = r2 - d_s2;
-                let s_a = exp(-r2) / (r2 + eps2).sqrt();
-                let s_c = 2.0 + a_psi * s_a;
-                for e in 0..D {
-                    a_vec[p][e][l] = dv[e] * s_a;
-                    c_vec[p][e][l] = dv[e] * s_c;
-                }
-                b[p][l] = -alpha * h[p][l] + margin * r2.sqrt();
+            let dv: [Lanes; D] = std::array::from_fn(|e| lanes(|l| x[i][e][l] - x[j][e][l]));
+            let r2 = dot(&dv, &dv);
+            acc.min_r2 = lanes(|l| acc.min_r2[l].min(r2[l]));
+            acc.max_r2 = lanes(|l| acc.max_r2[l].max(r2[l]));
+            h[p] = lanes(|l| r2[l] - d_s2);
+            let e = exp_lanes(&r2.map(|v| -v));
+            let s_a = lanes(|l| e[l] / (r2[l] + eps2).sqrt());
+            let s_c = lanes(|l| 2.0 + a_psi * s_a[l]);
+            for e in 0..D {
+                a_vec[p][e] = lanes(|l| dv[e][l] * s_a[l]);
+                c_vec[p][e] = lanes(|l| dv[e][l] * s_c[l]);
             }
+            b[p] = lanes(|l| -alpha * h[p][l] + margin * r2[l].sqrt());
         }
         if k == sc.steps {
             break;
@@ -229,92 +244,74 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         let mut u_nom = [[[0.0; L]; D]; A];
         if goal_nominal {
             for i in 0..A {
-                for l in 0..L {
-                    let mut v = [0.0; D];
-                    let mut n2 = 0.0;
-                    for e in 0..D {
-                        v[e] = kp * (goal[i][e][l] - x[i][e][l]);
-                        n2 += v[e] * v[e];
-                    }
-                    let n = n2.sqrt();
-                    let s = v_max / n;
-                    for e in 0..D {
-                        u_nom[i][e][l] = if n > v_max { v[e] * s } else { v[e] };
-                    }
+                let v: [Lanes; D] = std::array::from_fn(|e| lanes(|l| kp * (goal[i][e][l] - x[i][e][l])));
+                let n = dot(&v, &v).map(f64::sqrt);
+                let s = lanes(|l| v_max / n[l]);
+                for e in 0..D {
+                    u_nom[i][e] = lanes(|l| if n[l] > v_max { v[e][l] * s[l] } else { v[e][l] });
                 }
             }
         }
 
         // The QP: u_nom where it meets every constraint (ClosedForm's fast path), else the
         // closed form on that lane alone.
-        let mut violated = [false; L];
-        let mut any_violated = false;
+        let mut violated = 0u32;
         for p in 0..P {
             let (i, j) = PAIRS[p];
+            let du: [Lanes; D] = std::array::from_fn(|e| lanes(|l| u_nom[i][e][l] - u_nom[j][e][l]));
+            let slack = dot(&c_vec[p], &du);
             for l in 0..L {
-                let mut s = 0.0;
-                for e in 0..D {
-                    s += c_vec[p][e][l] * (u_nom[i][e][l] - u_nom[j][e][l]);
-                }
-                violated[l] |= s - b[p][l] < 0.0;
+                violated |= u32::from(slack[l] - b[p][l] < 0.0) << l;
             }
-        }
-        for l in 0..L {
-            any_violated |= violated[l];
         }
         let mut u = u_nom;
-        if any_violated {
-            for l in 0..L {
-                if violated[l] {
-                    let ok = solve_lane::<A, P, D>(l, &u_nom, &c_vec, &b, &mut u);
-                    acc.failures[l] += u32::from(!ok);
-                }
-            }
+        while violated != 0 {
+            let l = violated.trailing_zeros() as usize;
+            violated &= violated - 1;
+            let ok = solve_lane::<A, P, D>(l, &u_nom, &c_vec, &b, &mut u);
+            acc.failures[l] += u32::from(!ok);
         }
 
         // h̃ and its extremes (as in `simulate`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            for l in 0..L {
-                let mut s = 0.0;
-                for e in 0..D {
-                    s += a_vec[p][e][l] * (u[i][e][l] - u[j][e][l]);
-                }
-                let ht = h[p][l] + psi * s;
-                acc.hmin[p][l] = acc.hmin[p][l].min(ht);
-                acc.hmax[p][l] = acc.hmax[p][l].max(ht);
-                if k == 0 {
-                    acc.h0_min[l] = acc.h0_min[l].min(ht);
-                } else {
-                    acc.max_step_change[l] = acc.max_step_change[l].max((ht - acc.prev_ht[p][l]).abs());
-                }
-                acc.prev_ht[p][l] = ht;
+            let du: [Lanes; D] = std::array::from_fn(|e| lanes(|l| u[i][e][l] - u[j][e][l]));
+            let s = dot(&a_vec[p], &du);
+            let ht = lanes(|l| h[p][l] + psi * s[l]);
+            acc.hmin[p] = lanes(|l| acc.hmin[p][l].min(ht[l]));
+            acc.hmax[p] = lanes(|l| acc.hmax[p][l].max(ht[l]));
+            if k == 0 {
+                acc.h0_min = lanes(|l| acc.h0_min[l].min(ht[l]));
+            } else {
+                let prev = &acc.prev_ht[p];
+                acc.max_step_change = lanes(|l| acc.max_step_change[l].max((ht[l] - prev[l]).abs()));
             }
+            acc.prev_ht[p] = ht;
         }
 
         // State update with this step's noise.
-        let mut finite = [true; L];
+        let noise = streams.noise_all::<A, D>(k as u32, w_bar);
+        let mut bad = [false; L];
         for i in 0..A {
-            let w = streams.noise::<D>(k as u32, i as u32, w_bar);
             for e in 0..D {
+                let (ue, we) = (u[i][e], noise[i][e].map(f64::from));
+                let step = if velocity_noise { lanes(|l| dt * (ue[l] + we[l])) } else { lanes(|l| dt * ue[l] + we[l]) };
+                x[i][e] = lanes(|l| x[i][e][l] + step[l]);
                 for l in 0..L {
-                    let we = f64::from(w[e][l]);
-                    let ue = u[i][e][l];
-                    x[i][e][l] += if velocity_noise { dt * (ue + we) } else { dt * ue + we };
-                    finite[l] &= x[i][e][l].is_finite() && ue.is_finite();
+                    bad[l] |= !(x[i][e][l].is_finite() & ue[l].is_finite());
                 }
             }
         }
-        let mut stopped = false;
+        let mut stopped = 0u32;
         for l in 0..L {
-            stopped |= running[l] && !finite[l];
+            stopped |= u32::from(running[l] & bad[l]) << l;
         }
-        if stopped {
-            for l in 0..L {
-                if running[l] && !finite[l] {
-                    running[l] = false;
-                    results[l] = Some(acc.summary(l, index[l], d_s2, true));
-                }
+        if stopped != 0 {
+            while stopped != 0 {
+                let l = stopped.trailing_zeros() as usize;
+                stopped &= stopped - 1;
+                running[l] = false;
+                results[l] = Some(acc.summary(l, index[l], d_s2, true));
             }
             if !running.iter().any(|&r| r) {
                 break;
