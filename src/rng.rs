@@ -181,28 +181,24 @@ impl<const L: usize> Streams<L> {
     /// The ball test is exact in f64 (integers below 2⁵³), like `inside_unit_ball`.
     #[inline(always)]
     pub fn noise_all<const A: usize, const D: usize>(&self, step: u32, w_bar: f32) -> [[[f32; L]; D]; A] {
-        debug_assert!(A * L <= 96);
+        debug_assert!(A * L <= 96 && L <= 256 && A <= 256);
         let mut out = [[[0.0f32; L]; D]; A];
-        // Rejected draws waiting for a retry: (agent, lane, next attempt).
-        let mut queue = [(0u32, 0usize, 0u32); 96];
+        // Rejected draws waiting for a retry, packed as attempt << 16 | agent << 8 | lane.
+        let mut queue = [0u32; 96];
         let mut queued = 0;
         for i in 0..A {
             let word3 = [TAG_NOISE | ((i as u32) << 16); L];
             let r = philox4x32_10_lanes(&self.p0, &self.p1, step, &word3, self.key);
             let (v, inside) = ball_candidates::<L, D>(&r, w_bar);
-            for l in 0..L {
-                for d in 0..D {
-                    out[i][d][l] = v[d][l];
-                }
-            }
+            out[i] = v;
             let mut rejected = 0u32;
             for l in 0..L {
                 rejected |= u32::from(!inside[l]) << l;
             }
             while rejected != 0 {
-                let l = rejected.trailing_zeros() as usize;
+                let l = rejected.trailing_zeros();
                 rejected &= rejected - 1;
-                queue[queued] = (i as u32, l, 1);
+                queue[queued] = 1 << 16 | (i as u32) << 8 | l;
                 queued += 1;
             }
         }
@@ -210,26 +206,27 @@ impl<const L: usize> Streams<L> {
             // One vector of retries from the end of the queue.
             let n = queued.min(L);
             queued -= n;
+            let mut batch = [0u32; L];
+            batch[..n].copy_from_slice(&queue[queued..queued + n]);
             let mut c0 = [0u32; L];
             let mut c1 = [0u32; L];
             let mut word3 = [0u32; L];
             for s in 0..n {
-                let (i, l, a) = queue[queued + s];
+                let (a, i, l) = (batch[s] >> 16, (batch[s] >> 8) & 0xFF, (batch[s] & 0xFF) as usize);
                 c0[s] = self.p0[l];
                 c1[s] = self.p1[l];
                 word3[s] = TAG_NOISE | (i << 16) | a;
             }
             let r = philox4x32_10_lanes(&c0, &c1, step, &word3, self.key);
             let (v, inside) = ball_candidates::<L, D>(&r, w_bar);
-            let batch: [(u32, usize, u32); L] = std::array::from_fn(|s| queue[queued + s.min(n - 1)]);
             for s in 0..n {
-                let (i, l, a) = batch[s];
+                let (a, i, l) = (batch[s] >> 16, (batch[s] >> 8) & 0xFF, (batch[s] & 0xFF) as usize);
                 if inside[s] {
                     for d in 0..D {
                         out[i as usize][d][l] = v[d][s];
                     }
                 } else if a + 1 < MAX_NOISE_ATTEMPTS {
-                    queue[queued] = (i, l, a + 1);
+                    queue[queued] = batch[s] + (1 << 16);
                     queued += 1;
                 } else {
                     // Past MAX_NOISE_ATTEMPTS (probability below 1e-20): the scalar rule.

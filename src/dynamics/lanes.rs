@@ -75,6 +75,16 @@ fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
     r
 }
 
+/// One lane array per dimension (a loop: `array::from_fn` is not always inlined).
+#[inline(always)]
+fn per_dim<const D: usize>(f: impl Fn(usize) -> Lanes) -> [Lanes; D] {
+    let mut r = [[0.0; L]; D];
+    for e in 0..D {
+        r[e] = f(e);
+    }
+    r
+}
+
 /// Σ_e a_e b_e per lane, summed from e = 0 like `qp::dot`.
 #[inline(always)]
 fn dot<const D: usize>(a: &[Lanes; D], b: &[Lanes; D]) -> Lanes {
@@ -222,7 +232,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         // Pair terms at x_k (as `pair_terms`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let dv: [Lanes; D] = std::array::from_fn(|e| lanes(|l| x[i][e][l] - x[j][e][l]));
+            let dv: [Lanes; D] = per_dim(|e| lanes(|l| x[i][e][l] - x[j][e][l]));
             let r2 = dot(&dv, &dv);
             acc.min_r2 = lanes(|l| acc.min_r2[l].min(r2[l]));
             acc.max_r2 = lanes(|l| acc.max_r2[l].max(r2[l]));
@@ -244,7 +254,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         let mut u_nom = [[[0.0; L]; D]; A];
         if goal_nominal {
             for i in 0..A {
-                let v: [Lanes; D] = std::array::from_fn(|e| lanes(|l| kp * (goal[i][e][l] - x[i][e][l])));
+                let v: [Lanes; D] = per_dim(|e| lanes(|l| kp * (goal[i][e][l] - x[i][e][l])));
                 let n = dot(&v, &v).map(f64::sqrt);
                 let s = lanes(|l| v_max / n[l]);
                 for e in 0..D {
@@ -258,7 +268,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         let mut violated = 0u32;
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let du: [Lanes; D] = std::array::from_fn(|e| lanes(|l| u_nom[i][e][l] - u_nom[j][e][l]));
+            let du: [Lanes; D] = per_dim(|e| lanes(|l| u_nom[i][e][l] - u_nom[j][e][l]));
             let slack = dot(&c_vec[p], &du);
             for l in 0..L {
                 violated |= u32::from(slack[l] - b[p][l] < 0.0) << l;
@@ -275,7 +285,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         // h̃ and its extremes (as in `simulate`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let du: [Lanes; D] = std::array::from_fn(|e| lanes(|l| u[i][e][l] - u[j][e][l]));
+            let du: [Lanes; D] = per_dim(|e| lanes(|l| u[i][e][l] - u[j][e][l]));
             let s = dot(&a_vec[p], &du);
             let ht = lanes(|l| h[p][l] + psi * s[l]);
             acc.hmin[p] = lanes(|l| acc.hmin[p][l].min(ht[l]));
