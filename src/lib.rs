@@ -17,6 +17,7 @@ pub mod report;
 pub mod rng;
 pub mod scenario;
 pub mod sequential;
+pub mod simd;
 pub mod state;
 pub mod stats;
 

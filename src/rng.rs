@@ -136,7 +136,10 @@ pub fn philox4x32_10_lanes<const L: usize>(
     key: [u32; 2],
 ) -> [[u32; L]; 4] {
     const LOW: u64 = 0xFFFF_FFFF;
-    let mut c = [c0.map(u64::from), c1.map(u64::from), [u64::from(word2); L], word3.map(u64::from)];
+    let mut c = [[0u64; L], [0u64; L], [u64::from(word2); L], [0u64; L]];
+    for l in 0..L {
+        (c[0][l], c[1][l], c[3][l]) = (u64::from(c0[l]), u64::from(c1[l]), u64::from(word3[l]));
+    }
     let mut k = key;
     for r in 0..10 {
         if r > 0 {
@@ -154,7 +157,13 @@ pub fn philox4x32_10_lanes<const L: usize>(
         }
         c = n;
     }
-    c.map(|w| w.map(|v| v as u32))
+    let mut out = [[0u32; L]; 4];
+    for w in 0..4 {
+        for l in 0..L {
+            out[w][l] = c[w][l] as u32;
+        }
+    }
+    out
 }
 
 /// The streams of `L` rollouts side by side (one lane each), for the lane-batched cpu loop.
@@ -254,7 +263,11 @@ fn ball_candidates<const L: usize, const D: usize>(r: &[[u32; L]; 4], w_bar: f32
             v[d][l] = w_bar * (m as f32 * (1.0 / 8_388_608.0));
         }
     }
-    (v, norm2.map(|n| n <= (1u64 << 46) as f64))
+    let mut inside = [false; L];
+    for l in 0..L {
+        inside[l] = norm2[l] <= (1u64 << 46) as f64;
+    }
+    (v, inside)
 }
 
 /// v = 2 u01(x) − 1 is exactly m / 2²³ with m = (x >> 8) − 2²³: the integer behind a noise lane.

@@ -44,8 +44,13 @@ pub fn exp(x: f64) -> f64 {
 /// compiles to one vector instruction.
 #[inline(always)]
 pub fn exp_lanes<const L: usize>(x: &[f64; L]) -> [f64; L] {
-    let xc = x.map(|v| v.clamp(UNDERFLOW, OVERFLOW));
-    let t = xc.map(|v| v * LOG2E + ROUNDER);
+    // Loops rather than `array::map`, which is not always inlined.
+    let mut xc = [0.0; L];
+    let mut t = [0.0; L];
+    for l in 0..L {
+        xc[l] = x[l].clamp(UNDERFLOW, OVERFLOW);
+        t[l] = xc[l] * LOG2E + ROUNDER;
+    }
     let mut r = [0.0; L];
     for l in 0..L {
         let k = t[l] - ROUNDER;

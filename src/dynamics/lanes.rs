@@ -1,7 +1,7 @@
 //! The cpu backend's hot loop: `LANES` rollouts side by side, every per-rollout quantity an
 //! array over lanes, so that Philox, the pair terms, the nominal control, h̃ and the state update
-//! compile to SIMD (AVX-512 or AVX2 where the CPU has them, chosen at run time). The QP stays
-//! scalar, per lane, and only for lanes whose u_nom violates a constraint.
+//! compile to SIMD (AVX-512 or AVX2 where the CPU has them, chosen at run time). The QP runs
+//! on all lanes at once (`qp::closed::solve_lanes`) when some lane's u_nom violates a constraint.
 //!
 //! It computes exactly what `simulate` with `ClosedForm` computes, in the same order of
 //! operations (IEEE arithmetic without fused multiply-adds, so vector and scalar code round
@@ -9,9 +9,10 @@
 
 use super::exp::exp_lanes;
 use super::{init_shape, PairExtremes, RolloutSummary};
-use crate::qp::{ClosedForm, PairConstraint, Qp, Vec3};
+use crate::qp::closed::{solve_lanes, LaneQp};
 use crate::rng::{sample_initial_into, Stream, Streams};
 use crate::scenario::{NoiseForm, Nominal, Scenario};
+use crate::simd::{dot, mask, per_dim};
 use std::ops::Range;
 
 /// Rollouts per lane batch: one AVX-512 register of f64, two of AVX2.
@@ -65,34 +66,10 @@ fn run_portable(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>)
 
 type Lanes = [f64; L];
 
-/// A lane array from a per-lane expression: one vector operation once unrolled.
+/// `simd::lanes` at this module's width.
 #[inline(always)]
 fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
-    let mut r = [0.0; L];
-    for l in 0..L {
-        r[l] = f(l);
-    }
-    r
-}
-
-/// One lane array per dimension (a loop: `array::from_fn` is not always inlined).
-#[inline(always)]
-fn per_dim<const D: usize>(f: impl Fn(usize) -> Lanes) -> [Lanes; D] {
-    let mut r = [[0.0; L]; D];
-    for e in 0..D {
-        r[e] = f(e);
-    }
-    r
-}
-
-/// Σ_e a_e b_e per lane, summed from e = 0 like `qp::dot`.
-#[inline(always)]
-fn dot<const D: usize>(a: &[Lanes; D], b: &[Lanes; D]) -> Lanes {
-    let mut s = lanes(|l| a[0][l] * b[0][l]);
-    for e in 1..D {
-        s = lanes(|l| s[l] + a[e][l] * b[e][l]);
-    }
-    s
+    crate::simd::lanes(f)
 }
 
 /// The pairs (i, j), i < j, in SPEC §7 order, for A ≤ 3 agents.
@@ -237,7 +214,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
             acc.min_r2 = lanes(|l| acc.min_r2[l].min(r2[l]));
             acc.max_r2 = lanes(|l| acc.max_r2[l].max(r2[l]));
             h[p] = lanes(|l| r2[l] - d_s2);
-            let e = exp_lanes(&r2.map(|v| -v));
+            let e = exp_lanes(&lanes(|l| -r2[l]));
             let s_a = lanes(|l| e[l] / (r2[l] + eps2).sqrt());
             let s_c = lanes(|l| 2.0 + a_psi * s_a[l]);
             for e in 0..D {
@@ -255,7 +232,8 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         if goal_nominal {
             for i in 0..A {
                 let v: [Lanes; D] = per_dim(|e| lanes(|l| kp * (goal[i][e][l] - x[i][e][l])));
-                let n = dot(&v, &v).map(f64::sqrt);
+                let n2 = dot(&v, &v);
+                let n = lanes(|l| n2[l].sqrt());
                 let s = lanes(|l| v_max / n[l]);
                 for e in 0..D {
                     u_nom[i][e] = lanes(|l| if n[l] > v_max { v[e][l] * s[l] } else { v[e][l] });
@@ -263,23 +241,23 @@ fn batch<const A: usize, const P: usize, const D: usize>(
             }
         }
 
-        // The QP: u_nom where it meets every constraint (ClosedForm's fast path), else the
-        // closed form on that lane alone.
+        // The QP: u_nom where it meets every constraint (checked here first, since it is the
+        // common case), else the closed form on every lane at once.
         let mut violated = 0u32;
         for p in 0..P {
             let (i, j) = PAIRS[p];
             let du: [Lanes; D] = per_dim(|e| lanes(|l| u_nom[i][e][l] - u_nom[j][e][l]));
             let slack = dot(&c_vec[p], &du);
-            for l in 0..L {
-                violated |= u32::from(slack[l] - b[p][l] < 0.0) << l;
-            }
+            violated |= mask::<L>(|l| slack[l] - b[p][l] < 0.0);
         }
         let mut u = u_nom;
-        while violated != 0 {
-            let l = violated.trailing_zeros() as usize;
-            violated &= violated - 1;
-            let ok = solve_lane::<A, P, D>(l, &u_nom, &c_vec, &b, &mut u);
-            acc.failures[l] += u32::from(!ok);
+        if violated != 0 {
+            let pairs: [(usize, usize); P] = std::array::from_fn(|p| PAIRS[p]);
+            let qp = LaneQp { pairs, u_nom: &u_nom, c: &c_vec, b: &b };
+            let solved = solve_lanes::<A, P, D, L>(&qp, violated, &mut u);
+            for l in 0..L {
+                acc.failures[l] += u32::from(solved >> l & 1 == 0);
+            }
         }
 
         // h̃ and its extremes (as in `simulate`).
@@ -304,7 +282,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         let mut bad = [false; L];
         for i in 0..A {
             for e in 0..D {
-                let (ue, we) = (u[i][e], noise[i][e].map(f64::from));
+                let (ue, we) = (u[i][e], lanes(|l| f64::from(noise[i][e][l])));
                 let step = if velocity_noise { lanes(|l| dt * (ue[l] + we[l])) } else { lanes(|l| dt * ue[l] + we[l]) };
                 x[i][e] = lanes(|l| x[i][e][l] + step[l]);
                 for l in 0..L {
@@ -335,38 +313,4 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         }
     }
     out.extend(results.into_iter().take(count).flatten());
-}
-
-/// The closed-form QP of lane `l` into `u[·][·][l]`; false when it was not solved.
-#[inline(never)]
-fn solve_lane<const A: usize, const P: usize, const D: usize>(
-    l: usize,
-    u_nom: &[[Lanes; D]; A],
-    c_vec: &[[Lanes; D]; P],
-    b: &[Lanes; P],
-    u: &mut [[Lanes; D]; A],
-) -> bool {
-    let mut un: [Vec3; A] = [[0.0; 3]; A];
-    for i in 0..A {
-        for e in 0..D {
-            un[i][e] = u_nom[i][e][l];
-        }
-    }
-    let mut cons = [PairConstraint { i: 0, j: 0, c: [0.0; 3], b: 0.0 }; P];
-    for p in 0..P {
-        cons[p].i = PAIRS[p].0;
-        cons[p].j = PAIRS[p].1;
-        for e in 0..D {
-            cons[p].c[e] = c_vec[p][e][l];
-        }
-        cons[p].b = b[p][l];
-    }
-    let mut ul: [Vec3; A] = [[0.0; 3]; A];
-    let ok = ClosedForm.solve_into(&Qp { dim: D, u_nom: &un, constraints: &cons }, &mut ul);
-    for i in 0..A {
-        for e in 0..D {
-            u[i][e][l] = ul[i][e];
-        }
-    }
-    ok
 }

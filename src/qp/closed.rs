@@ -1,6 +1,10 @@
 //! Exact solution of the pair-constrained QP for N ≤ 3 (at most three constraints) by
 //! enumerating active sets (SPEC §2). CPU twin of `shaders/qp.wgsl`.
 //!
+//! Written once, over lanes (`solve_lanes`: one QP per lane of a rollout batch, every candidate
+//! active set evaluated on every lane without branches, then the winner picked per lane), and
+//! used at L = 1 by `ClosedForm`, so the scalar and lane-batched cpu loops agree bit for bit.
+//!
 //! For an active set S the candidate is the projection of u_nom onto {C_S u = b_S}:
 //! u = u_nom + C_Sᵀ λ_S with (C_S C_Sᵀ) λ_S = b_S − C_S u_nom. A candidate with λ_S ≥ 0 that
 //! meets every constraint satisfies the KKT conditions and is the unique optimum.
@@ -11,8 +15,14 @@
 //! sets (relative determinant below 1e-4) are solved with one step of iterative refinement. If round-off leaves no candidate
 //! passing the KKT test, the feasible candidate of smallest objective is taken: every feasible
 //! candidate's objective bounds the optimum from above and the optimum is among them.
+//!
+//! Candidates are evaluated in multiplier space: with slacks s at u_nom and Gram matrix G, the
+//! slacks at u_nom + C_Sᵀλ_S are s + G[:, S] λ_S and the objective is λ_Sᵀ G_S λ_S, so u is built
+//! once, for the winner. The winner is the first passing set in the order: the set violated at
+//! u_nom (usually the optimal one), then the others smallest first.
 
-use super::{dot, PairConstraint, Qp, QpSolver, Vec3};
+use super::{Qp, QpSolver, Vec3};
+use crate::simd::{dot, lanes, mask, sub};
 
 /// Most agents the closed form handles (three pairs).
 pub const MAX_AGENTS: usize = 3;
@@ -22,206 +32,344 @@ pub const MAX_PAIRS: usize = 3;
 const SINGULAR: f64 = 1e-12;
 /// Relative round-off allowed on a constraint or a multiplier sign.
 const FEAS_TOL: f64 = 1e-12;
+/// Below this relative determinant a solve gets one step of iterative refinement.
+const REFINE_BELOW: f64 = 1e-4;
 
 /// Non-empty active sets of up to three constraints, smallest first.
 const ACTIVE_SETS: [u32; 7] = [0b001, 0b010, 0b100, 0b011, 0b101, 0b110, 0b111];
+
+type Lanes<const L: usize> = [f64; L];
+
+/// One QP per lane: P constraints c_pᵀ(u_i − u_j) ≥ b_p with (i, j) = `pairs[p]` on every lane,
+/// A agent slots, D dimensions.
+pub struct LaneQp<'a, const A: usize, const P: usize, const D: usize, const L: usize> {
+    pub pairs: [(usize, usize); P],
+    pub u_nom: &'a [[Lanes<L>; D]; A],
+    pub c: &'a [[Lanes<L>; D]; P],
+    pub b: &'a [Lanes<L>; P],
+}
 
 /// The closed-form solver; stateless, so one value serves every thread.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct ClosedForm;
 
 /// Sign pattern of C_p · C_q: rows are +c on agent i, −c on agent j.
-#[inline]
-fn incidence(p: &PairConstraint, q: &PairConstraint) -> f64 {
+#[inline(always)]
+fn incidence(p: (usize, usize), q: (usize, usize)) -> f64 {
     let s = |a: usize, b: usize| if a == b { 1.0 } else { 0.0 };
-    s(p.i, q.i) - s(p.i, q.j) - s(p.j, q.i) + s(p.j, q.j)
+    s(p.0, q.0) - s(p.0, q.1) - s(p.1, q.0) + s(p.1, q.1)
 }
 
-/// Solves the k×k system G x = r for k ≤ 3; None when G is (relatively) singular. Also returns
-/// the determinant relative to the product of the diagonal (1 for k = 1), a conditioning gauge.
-#[inline]
-fn solve_small(k: usize, g: &[[f64; 3]; 3], r: &[f64; 3]) -> Option<([f64; 3], f64)> {
+/// a b − c d on every lane.
+#[inline(always)]
+fn cross_term<const L: usize>(a: &Lanes<L>, b: &Lanes<L>, c: &Lanes<L>, d: &Lanes<L>) -> Lanes<L> {
+    lanes::<L>(|l| a[l] * b[l] - c[l] * d[l])
+}
+
+/// Solves the k×k system G x = r (k ≤ 3) on every lane. Also returns the mask of lanes whose
+/// determinant relative to the product of the diagonal (a conditioning gauge; 1 for k = 1) is
+/// below `REFINE_BELOW`, and of those where G is (relatively) singular, whose x is meaningless.
+/// (Products with 1/det rather than divisions: fewer of the slow vector divides.)
+#[inline(always)]
+fn solve_small<const L: usize>(k: usize, g: &[[Lanes<L>; 3]; 3], r: &[Lanes<L>; 3]) -> ([Lanes<L>; 3], u32, u32) {
     match k {
-        1 => (g[0][0] > 0.0).then(|| ([r[0] / g[0][0], 0.0, 0.0], 1.0)),
+        1 => {
+            let x = lanes::<L>(|l| r[0][l] / g[0][0][l]);
+            ([x, [0.0; L], [0.0; L]], 0, mask::<L>(|l| !(g[0][0][l] > 0.0)))
+        }
         2 => {
-            let diag = g[0][0] * g[1][1];
-            let det = diag - g[0][1] * g[1][0];
-            if det <= SINGULAR * diag {
-                return None;
-            }
-            Some(([(r[0] * g[1][1] - g[0][1] * r[1]) / det, (g[0][0] * r[1] - g[1][0] * r[0]) / det, 0.0], det / diag))
+            let diag = lanes::<L>(|l| g[0][0][l] * g[1][1][l]);
+            let det = lanes::<L>(|l| diag[l] - g[0][1][l] * g[1][0][l]);
+            let inv = lanes::<L>(|l| 1.0 / det[l]);
+            let x0 = lanes::<L>(|l| (r[0][l] * g[1][1][l] - g[0][1][l] * r[1][l]) * inv[l]);
+            let x1 = lanes::<L>(|l| (g[0][0][l] * r[1][l] - g[1][0][l] * r[0][l]) * inv[l]);
+            let singular = mask::<L>(|l| det[l] <= SINGULAR * diag[l]);
+            ([x0, x1, [0.0; L]], mask::<L>(|l| det[l] < REFINE_BELOW * diag[l]), singular)
         }
-        3 => {
-            let c00 = g[1][1] * g[2][2] - g[1][2] * g[2][1];
-            let c01 = g[1][2] * g[2][0] - g[1][0] * g[2][2];
-            let c02 = g[1][0] * g[2][1] - g[1][1] * g[2][0];
-            let det = g[0][0] * c00 + g[0][1] * c01 + g[0][2] * c02;
-            let diag = g[0][0] * g[1][1] * g[2][2];
-            if det <= SINGULAR * diag {
-                return None;
-            }
-            let c10 = g[0][2] * g[2][1] - g[0][1] * g[2][2];
-            let c11 = g[0][0] * g[2][2] - g[0][2] * g[2][0];
-            let c12 = g[0][1] * g[2][0] - g[0][0] * g[2][1];
-            let c20 = g[0][1] * g[1][2] - g[0][2] * g[1][1];
-            let c21 = g[0][2] * g[1][0] - g[0][0] * g[1][2];
-            let c22 = g[0][0] * g[1][1] - g[0][1] * g[1][0];
+        _ => {
+            // Cofactors c_ab of G: g_w g_x − g_y g_z for entries (row, column).
+            let m = |w: (usize, usize), x: (usize, usize), y: (usize, usize), z: (usize, usize)| {
+                cross_term(&g[w.0][w.1], &g[x.0][x.1], &g[y.0][y.1], &g[z.0][z.1])
+            };
+            let (c00, c01, c02) = (
+                m((1, 1), (2, 2), (1, 2), (2, 1)),
+                m((1, 2), (2, 0), (1, 0), (2, 2)),
+                m((1, 0), (2, 1), (1, 1), (2, 0)),
+            );
+            let (c10, c11, c12) = (
+                m((0, 2), (2, 1), (0, 1), (2, 2)),
+                m((0, 0), (2, 2), (0, 2), (2, 0)),
+                m((0, 1), (2, 0), (0, 0), (2, 1)),
+            );
+            let (c20, c21, c22) = (
+                m((0, 1), (1, 2), (0, 2), (1, 1)),
+                m((0, 2), (1, 0), (0, 0), (1, 2)),
+                m((0, 0), (1, 1), (0, 1), (1, 0)),
+            );
+            let det = lanes::<L>(|l| g[0][0][l] * c00[l] + g[0][1][l] * c01[l] + g[0][2][l] * c02[l]);
+            let diag = lanes::<L>(|l| g[0][0][l] * g[1][1][l] * g[2][2][l]);
+            let singular = mask::<L>(|l| det[l] <= SINGULAR * diag[l]);
             // Inverse = adjugate / det; the adjugate is the transposed cofactor matrix.
-            Some((
-                [
-                    (c00 * r[0] + c10 * r[1] + c20 * r[2]) / det,
-                    (c01 * r[0] + c11 * r[1] + c21 * r[2]) / det,
-                    (c02 * r[0] + c12 * r[1] + c22 * r[2]) / det,
-                ],
-                det / diag,
-            ))
+            let inv = lanes::<L>(|l| 1.0 / det[l]);
+            let x0 = lanes::<L>(|l| (c00[l] * r[0][l] + c10[l] * r[1][l] + c20[l] * r[2][l]) * inv[l]);
+            let x1 = lanes::<L>(|l| (c01[l] * r[0][l] + c11[l] * r[1][l] + c21[l] * r[2][l]) * inv[l]);
+            let x2 = lanes::<L>(|l| (c02[l] * r[0][l] + c12[l] * r[1][l] + c22[l] * r[2][l]) * inv[l]);
+            ([x0, x1, x2], mask::<L>(|l| det[l] < REFINE_BELOW * diag[l]), singular)
         }
-        _ => None,
     }
 }
 
-/// Below this relative determinant a solve gets one step of iterative refinement.
-const REFINE_BELOW: f64 = 1e-4;
-
-/// λ for active set `idx` (length k); None when singular.
-#[inline]
-fn multipliers(k: usize, idx: &[usize; 3], gram: &[[f64; 3]; 3], rhs: &[f64; 3]) -> Option<[f64; 3]> {
-    let mut g = [[0.0; 3]; 3];
-    let mut r = [0.0; 3];
+/// λ_S for the active set `idx[..k]` on every lane, refined once where ill-conditioned, and the
+/// mask of lanes where the set is singular.
+#[inline(always)]
+fn multipliers<const P: usize, const L: usize>(
+    k: usize,
+    idx: &[usize; 3],
+    gram: &[[Lanes<L>; P]; P],
+    rhs: &[Lanes<L>; P],
+) -> ([Lanes<L>; 3], u32) {
+    let mut g = [[[0.0; L]; 3]; 3];
+    let mut r = [[0.0; L]; 3];
     for a in 0..k {
         r[a] = rhs[idx[a]];
         for b in 0..k {
             g[a][b] = gram[idx[a]][idx[b]];
         }
     }
-    let (mut lam, rel_det) = solve_small(k, &g, &r)?;
-    if rel_det < REFINE_BELOW {
-        let mut res = [0.0; 3];
+    let (mut lam, ill, singular) = solve_small(k, &g, &r);
+    let refine = ill & !singular;
+    if refine != 0 {
+        let mut res = [[0.0; L]; 3];
         for a in 0..k {
-            res[a] = r[a] - (0..k).map(|b| g[a][b] * lam[b]).sum::<f64>();
+            let mut s = lanes::<L>(|l| g[a][0][l] * lam[0][l]);
+            for b in 1..k {
+                s = lanes::<L>(|l| s[l] + g[a][b][l] * lam[b][l]);
+            }
+            res[a] = lanes::<L>(|l| r[a][l] - s[l]);
         }
-        let (fix, _) = solve_small(k, &g, &res)?;
+        let (fix, _, _) = solve_small(k, &g, &res);
         for a in 0..k {
-            lam[a] += fix[a];
+            lam[a] = lanes::<L>(|l| if refine >> l & 1 != 0 { lam[a][l] + fix[a][l] } else { lam[a][l] });
         }
     }
-    Some(lam)
+    (lam, singular)
 }
 
-/// An evaluated active set: its multipliers (indexed by constraint) and worst scaled slack.
+/// One active set evaluated on every lane: multipliers (indexed by constraint), objective,
+/// worst scaled slack, and lane masks.
 #[derive(Clone, Copy)]
-struct Candidate {
-    lam: [f64; 3],
-    worst: f64,
-    objective: f64,
+struct Candidate<const P: usize, const L: usize> {
+    lam: [Lanes<L>; P],
+    objective: Lanes<L>,
+    worst: Lanes<L>,
+    /// The set's Gram matrix is regular.
+    usable: u32,
+    /// Every constraint holds (to round-off).
+    feasible: u32,
+    /// Feasible with non-negative multipliers: the KKT point.
+    pass: u32,
+}
+
+/// Solves the QP of every lane in `todo` (a lane mask) into `u`, leaving the other lanes' u at
+/// u_nom. Returns the mask of lanes solved (lanes outside `todo` count as solved); a lane left
+/// unsolved, where round-off left no candidate meeting every constraint, holds its
+/// least-violating candidate (or u_nom if every set was singular).
+#[inline(always)]
+pub fn solve_lanes<const A: usize, const P: usize, const D: usize, const L: usize>(
+    qp: &LaneQp<A, P, D, L>,
+    todo: u32,
+    u: &mut [[Lanes<L>; D]; A],
+) -> u32 {
+    *u = *qp.u_nom;
+    // Slacks at u_nom; the violated ones mark the set tried first.
+    let mut slack = [[0.0; L]; P];
+    let mut violated = [0u32; L];
+    let mut todo_now = 0u32;
+    for p in 0..P {
+        let (i, j) = qp.pairs[p];
+        let s = dot(&qp.c[p], &sub(&qp.u_nom[i], &qp.u_nom[j]));
+        slack[p] = lanes::<L>(|l| s[l] - qp.b[p][l]);
+        for l in 0..L {
+            violated[l] |= u32::from(slack[p][l] < 0.0) << p;
+        }
+    }
+    for l in 0..L {
+        todo_now |= u32::from(violated[l] != 0) << l;
+    }
+    // u_nom meets every constraint: it is the optimum.
+    let todo = todo & todo_now;
+    if todo == 0 {
+        return u32::MAX;
+    }
+    let mut rhs = [[0.0; L]; P];
+    for p in 0..P {
+        rhs[p] = lanes::<L>(|l| -slack[p][l]);
+    }
+    let mut gram = [[[0.0; L]; P]; P];
+    for p in 0..P {
+        for q in p..P {
+            let sign = incidence(qp.pairs[p], qp.pairs[q]);
+            let d = dot(&qp.c[p], &qp.c[q]);
+            gram[p][q] = lanes::<L>(|l| sign * d[l]);
+            gram[q][p] = gram[p][q];
+        }
+    }
+    // Scale of each constraint, for relative tolerances.
+    let mut scale = [[0.0; L]; P];
+    for q in 0..P {
+        let (i, j) = qp.pairs[q];
+        let c2 = dot(&qp.c[q], &qp.c[q]);
+        let (ni, nj) = (dot(&qp.u_nom[i], &qp.u_nom[i]), dot(&qp.u_nom[j], &qp.u_nom[j]));
+        scale[q] = lanes::<L>(|l| 1.0 + qp.b[q][l].abs() + c2[l].sqrt() * (ni[l].sqrt() + nj[l].sqrt()));
+    }
+    let mut inv_scale = [[0.0; L]; P];
+    for q in 0..P {
+        inv_scale[q] = lanes::<L>(|l| 1.0 / scale[q][l]);
+    }
+
+    let empty = Candidate { lam: [[0.0; L]; P], objective: [0.0; L], worst: [0.0; L], usable: 0, feasible: 0, pass: 0 };
+    let mut cands = [empty; 7];
+    for set in 1..(1u32 << P) {
+        let mut idx = [0usize; 3];
+        let mut k = 0;
+        for p in 0..P {
+            if set & (1 << p) != 0 {
+                idx[k] = p;
+                k += 1;
+            }
+        }
+        let (lam_s, singular) = multipliers(k, &idx, &gram, &rhs);
+        let mut lam = [[0.0; L]; P];
+        for a in 0..k {
+            lam[idx[a]] = lam_s[a];
+        }
+        let mut worst = [f64::INFINITY; L];
+        let mut objective = [0.0; L];
+        for q in 0..P {
+            let mut t = lanes::<L>(|l| gram[q][0][l] * lam[0][l]);
+            for p in 1..P {
+                t = lanes::<L>(|l| t[l] + gram[q][p][l] * lam[p][l]);
+            }
+            let s_q = lanes::<L>(|l| slack[q][l] + t[l]);
+            objective = lanes::<L>(|l| objective[l] + lam[q][l] * (s_q[l] - slack[q][l]));
+            worst = lanes::<L>(|l| worst[l].min(if s_q[l] >= 0.0 { 0.0 } else { s_q[l] * inv_scale[q][l] }));
+        }
+        let feasible = mask::<L>(|l| worst[l] >= -FEAS_TOL);
+        let mut dual_ok = u32::MAX;
+        for a in 0..k {
+            let (la, ia) = (lam_s[a], idx[a]);
+            dual_ok &= mask::<L>(|l| la[l] >= 0.0 || la[l] * gram[ia][ia][l] >= -FEAS_TOL * scale[ia][l]);
+        }
+        let usable = !singular;
+        cands[set as usize - 1] =
+            Candidate { lam, objective, worst, usable, feasible: feasible & usable, pass: feasible & dual_ok & usable };
+    }
+
+    // Per lane: the first passing set in order, else the feasible one of least objective, else
+    // the least violating.
+    let mut lam = [[0.0; L]; P];
+    let mut solved = !todo;
+    let mut applied = 0u32;
+    for l in 0..L {
+        if todo >> l & 1 == 0 {
+            continue;
+        }
+        let bit = 1u32 << l;
+        let order = std::iter::once(violated[l])
+            .chain(ACTIVE_SETS.iter().copied().filter(|&s| s != violated[l] && s < (1u32 << P)));
+        let (mut winner, mut best, mut least_bad) = (None, None::<usize>, None::<usize>);
+        for set in order {
+            let c = &cands[set as usize - 1];
+            if c.usable & bit == 0 {
+                continue;
+            }
+            if c.pass & bit != 0 {
+                winner = Some(set as usize - 1);
+                break;
+            }
+            if c.feasible & bit != 0 {
+                if best.is_none_or(|b| c.objective[l] < cands[b].objective[l]) {
+                    best = Some(set as usize - 1);
+                }
+            } else if least_bad.is_none_or(|b| c.worst[l] > cands[b].worst[l]) {
+                least_bad = Some(set as usize - 1);
+            }
+        }
+        if winner.is_some() || best.is_some() {
+            solved |= bit;
+        }
+        if let Some(c) = winner.or(best).or(least_bad) {
+            applied |= bit;
+            for p in 0..P {
+                lam[p][l] = cands[c].lam[p][l];
+            }
+        }
+    }
+    if applied != 0 {
+        for p in 0..P {
+            let (i, j) = qp.pairs[p];
+            for e in 0..D {
+                u[i][e] = lanes::<L>(|l| u[i][e][l] + lam[p][l] * qp.c[p][e][l]);
+                u[j][e] = lanes::<L>(|l| u[j][e][l] - lam[p][l] * qp.c[p][e][l]);
+            }
+        }
+        for i in 0..A {
+            for e in 0..D {
+                u[i][e] = lanes::<L>(|l| if applied >> l & 1 != 0 { u[i][e][l] } else { qp.u_nom[i][e][l] });
+            }
+        }
+    }
+    solved
+}
+
+/// `solve_lanes` on one lane, for a QP given the scalar way.
+fn solve_one<const P: usize, const D: usize>(qp: &Qp, u: &mut [Vec3]) -> bool {
+    let mut u_nom = [[[0.0; 1]; D]; MAX_AGENTS];
+    for (i, v) in qp.u_nom.iter().enumerate() {
+        for e in 0..D {
+            u_nom[i][e][0] = v[e];
+        }
+    }
+    let mut pairs = [(0, 0); P];
+    let mut c = [[[0.0; 1]; D]; P];
+    let mut b = [[0.0; 1]; P];
+    for (p, con) in qp.constraints.iter().enumerate() {
+        pairs[p] = (con.i, con.j);
+        for e in 0..D {
+            c[p][e][0] = con.c[e];
+        }
+        b[p][0] = con.b;
+    }
+    let mut out = [[[0.0; 1]; D]; MAX_AGENTS];
+    let solved = solve_lanes::<MAX_AGENTS, P, D, 1>(&LaneQp { pairs, u_nom: &u_nom, c: &c, b: &b }, 1, &mut out);
+    u.copy_from_slice(qp.u_nom);
+    for (i, v) in u.iter_mut().enumerate() {
+        for e in 0..D {
+            v[e] = out[i][e][0];
+        }
+    }
+    solved & 1 != 0
 }
 
 impl ClosedForm {
-    /// Solves `qp` (N ≤ 3) into `u`. Returns false only when round-off left no candidate that
-    /// meets every constraint; `u` then holds the least-violating candidate.
-    ///
-    /// Candidates are evaluated in multiplier space: with slacks s at u_nom and Gram matrix G,
-    /// the slacks at u_nom + C_Sᵀλ_S are s + G[:, S] λ_S and the objective is λ_Sᵀ G_S λ_S, so u
-    /// is built once, for the winner. The set of constraints violated at u_nom is tried first:
-    /// it is usually the optimal one.
+    /// Solves `qp` (N ≤ 3, at most three constraints, n = 2 or 3 with components beyond n zero)
+    /// into `u`. Returns false only when round-off left no candidate that meets every
+    /// constraint; `u` then holds the least-violating candidate.
     pub fn solve_into(&self, qp: &Qp, u: &mut [Vec3]) -> bool {
-        let n_agents = qp.u_nom.len();
-        let m = qp.constraints.len();
-        debug_assert!(n_agents <= MAX_AGENTS && m <= MAX_PAIRS && u.len() == n_agents);
-        u.copy_from_slice(qp.u_nom);
-
-        // Fast path: u_nom already meets every constraint, so it is the optimum.
-        let mut slack = [0.0; 3];
-        let mut violated = 0u32;
-        for (p, c) in qp.constraints.iter().enumerate() {
-            slack[p] = c.slack(qp.u_nom);
-            if slack[p] < 0.0 {
-                violated |= 1 << p;
+        debug_assert!(qp.u_nom.len() <= MAX_AGENTS && u.len() == qp.u_nom.len());
+        match (qp.constraints.len(), qp.dim) {
+            (0, _) => {
+                u.copy_from_slice(qp.u_nom);
+                true
             }
+            (1, 2) => solve_one::<1, 2>(qp, u),
+            (1, _) => solve_one::<1, 3>(qp, u),
+            (2, 2) => solve_one::<2, 2>(qp, u),
+            (2, _) => solve_one::<2, 3>(qp, u),
+            (3, 2) => solve_one::<3, 2>(qp, u),
+            (3, _) => solve_one::<3, 3>(qp, u),
+            (m, _) => panic!("closed form: {m} constraints (at most {MAX_PAIRS})"),
         }
-        if violated == 0 {
-            return true;
-        }
-        let rhs = slack.map(|v| -v);
-
-        let mut gram = [[0.0; 3]; 3];
-        for p in 0..m {
-            for q in p..m {
-                let (cp, cq) = (&qp.constraints[p], &qp.constraints[q]);
-                gram[p][q] = incidence(cp, cq) * dot(&cp.c, &cq.c);
-                gram[q][p] = gram[p][q];
-            }
-        }
-        // Scale of each constraint, for relative tolerances; needs square roots, so it is
-        // computed only when a candidate lands within round-off of a bound.
-        let mut scale: Option<[f64; 3]> = None;
-        let mut scale_of = |p: usize| -> f64 {
-            scale.get_or_insert_with(|| {
-                let mut sc = [1.0; 3];
-                for (q, c) in qp.constraints.iter().enumerate() {
-                    let norm_c = dot(&c.c, &c.c).sqrt();
-                    let un = dot(&qp.u_nom[c.i], &qp.u_nom[c.i]).sqrt() + dot(&qp.u_nom[c.j], &qp.u_nom[c.j]).sqrt();
-                    sc[q] = 1.0 + c.b.abs() + norm_c * un;
-                }
-                sc
-            })[p]
-        };
-
-        let mut best: Option<Candidate> = None;
-        let mut least_bad: Option<Candidate> = None;
-        let mut winner: Option<[f64; 3]> = None;
-        let order = std::iter::once(violated).chain(ACTIVE_SETS.iter().copied().filter(|&s| s != violated));
-        for mask in order.filter(|&s| s < (1u32 << m)) {
-            let mut idx = [0usize; 3];
-            let mut k = 0;
-            for p in 0..m {
-                if mask & (1 << p) != 0 {
-                    idx[k] = p;
-                    k += 1;
-                }
-            }
-            let Some(lam_s) = multipliers(k, &idx, &gram, &rhs) else { continue };
-            let mut lam = [0.0; 3];
-            for a in 0..k {
-                lam[idx[a]] = lam_s[a];
-            }
-            let mut worst = f64::INFINITY;
-            let mut objective = 0.0;
-            for q in 0..m {
-                let s_q = slack[q] + (0..m).map(|p| gram[q][p] * lam[p]).sum::<f64>();
-                objective += lam[q] * (s_q - slack[q]);
-                let scaled = if s_q >= 0.0 { 0.0 } else { s_q / scale_of(q) };
-                worst = worst.min(scaled);
-            }
-            let feasible = worst >= -FEAS_TOL;
-            let dual_ok =
-                (0..k).all(|a| lam_s[a] >= 0.0 || lam_s[a] * gram[idx[a]][idx[a]] >= -FEAS_TOL * scale_of(idx[a]));
-            if feasible && dual_ok {
-                winner = Some(lam);
-                break;
-            }
-            let cand = Candidate { lam, worst, objective };
-            if feasible {
-                if best.is_none_or(|b| objective < b.objective) {
-                    best = Some(cand);
-                }
-            } else if least_bad.is_none_or(|b| worst > b.worst) {
-                least_bad = Some(cand);
-            }
-        }
-        let (lam, ok) = match (winner, best, least_bad) {
-            (Some(l), _, _) => (l, true),
-            (None, Some(b), _) => (b.lam, true),
-            (None, None, Some(b)) => (b.lam, false),
-            (None, None, None) => return false,
-        };
-        for (p, c) in qp.constraints.iter().enumerate() {
-            for d in 0..3 {
-                u[c.i][d] += lam[p] * c.c[d];
-                u[c.j][d] -= lam[p] * c.c[d];
-            }
-        }
-        ok
     }
 }
 
