@@ -2,6 +2,7 @@
 //! near-collinear and near-coincident agents, and instances taken from real rollout states.
 
 use psicert::dynamics::{pair_constraints, pair_terms, simulate};
+use psicert::qp::closed::{solve_lanes, LaneQp};
 use psicert::qp::{ClarabelQp, ClosedForm, PairConstraint, Qp, Vec3};
 use psicert::scenario::Scenario;
 use rand::prelude::*;
@@ -84,6 +85,7 @@ fn random_instances(n_agents: usize, dim: usize, seed: u64) {
     let mut rng = StdRng::seed_from_u64(seed);
     let mut failures = Vec::new();
     let mut active = 0;
+    let mut instances = Vec::new();
     for k in 0..INSTANCES {
         let sc = Scenario {
             agents: n_agents,
@@ -108,10 +110,61 @@ fn random_instances(n_agents: usize, dim: usize, seed: u64) {
         if let Err(e) = check(&qp) {
             failures.push(format!("instance {k}: {e}; x = {x:?}, u_nom = {u_nom:?}"));
         }
+        instances.push((u_nom, cons));
+    }
+    match (n_agents, dim) {
+        (2, 2) => lanes_agree::<2, 1, 2>(&instances),
+        (2, _) => lanes_agree::<2, 1, 3>(&instances),
+        (_, 2) => lanes_agree::<3, 3, 2>(&instances),
+        _ => lanes_agree::<3, 3, 3>(&instances),
     }
     // The instances must exercise the active-set search, not only the fast path.
     assert!(active > INSTANCES / 10, "only {active} instances had an active constraint");
     assert!(failures.is_empty(), "{} of {INSTANCES} failed; first: {}", failures.len(), failures[0]);
+}
+
+/// `solve_lanes` on eight instances at once (the cpu backend's batch) gives, bit for bit, what
+/// `ClosedForm` gives each alone, including the lanes that are not solved at all (`todo`).
+fn lanes_agree<const A: usize, const P: usize, const D: usize>(instances: &[(Vec<Vec3>, Vec<PairConstraint>)]) {
+    const L: usize = 8;
+    for (b, chunk) in instances.chunks(L).enumerate() {
+        let mut u_nom = [[[0.0; L]; D]; A];
+        let mut c = [[[0.0; L]; D]; P];
+        let mut bb = [[0.0; L]; P];
+        for (l, (un, cons)) in chunk.iter().enumerate() {
+            for i in 0..A {
+                for e in 0..D {
+                    u_nom[i][e][l] = un[i][e];
+                }
+            }
+            for p in 0..P {
+                for e in 0..D {
+                    c[p][e][l] = cons[p].c[e];
+                }
+                bb[p][l] = cons[p].b;
+            }
+        }
+        let pairs: [(usize, usize); P] = std::array::from_fn(|p| (chunk[0].1[p].i, chunk[0].1[p].j));
+        let todo = 0b1011_1111u32; // lane 6 is left at u_nom
+        let mut u = [[[f64::NAN; L]; D]; A];
+        let qp = LaneQp { pairs, u_nom: &u_nom, c: &c, b: &bb };
+        let solved = solve_lanes::<A, P, D, L>(&qp, todo, &mut u);
+        for (l, (un, cons)) in chunk.iter().enumerate() {
+            let mut want = vec![[0.0; 3]; A];
+            let ok = if todo >> l & 1 == 0 {
+                want.copy_from_slice(un);
+                true
+            } else {
+                ClosedForm.solve_into(&Qp { dim: D, u_nom: un, constraints: cons }, &mut want)
+            };
+            assert_eq!(solved >> l & 1 != 0, ok, "batch {b} lane {l}: solved");
+            for i in 0..A {
+                for e in 0..D {
+                    assert_eq!(u[i][e][l].to_bits(), want[i][e].to_bits(), "batch {b} lane {l}: u[{i}][{e}]");
+                }
+            }
+        }
+    }
 }
 
 #[test]
