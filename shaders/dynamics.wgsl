@@ -47,6 +47,16 @@ struct Summary {
 const NOMINAL_GOAL: u32 = 0u;
 const NOISE_VELOCITY: u32 = 0u;
 
+// Specialisation constants, set per scenario when the engine builds the pipeline (engine.rs;
+// the params fields of the same names carry the same values): loops over agents, pairs and
+// dimensions then have constant bounds that the driver's compiler unrolls, keeping the
+// per-rollout arrays in registers, and the branches on the scenario's choices fold away.
+override AGENTS: u32 = 2u;
+override DIM: u32 = 2u;
+override NOMINAL: u32 = 0u;
+override INIT: u32 = 0u;
+override NOISE_FORM: u32 = 0u;
+
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read_write> summaries: array<Summary>;
 
@@ -56,7 +66,7 @@ fn is_finite3(v: vec3<f32>) -> bool {
 }
 
 fn nominal_control(x: vec3<f32>, goal: vec3<f32>) -> vec3<f32> {
-    if (params.nominal != NOMINAL_GOAL) {
+    if (NOMINAL != NOMINAL_GOAL) {
         return vec3<f32>(0.0);
     }
     var u = params.kp * (goal - x);
@@ -68,11 +78,11 @@ fn nominal_control(x: vec3<f32>, goal: vec3<f32>) -> vec3<f32> {
 }
 
 fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
-    let n = params.agents;
+    let n = AGENTS;
     let m = n * (n - 1u) / 2u;
-    let dim = params.dim;
+    let dim = DIM;
     let stream = Stream(vec2<u32>(params.seed_lo, params.seed_hi), vec2<u32>(index_lo, index_hi));
-    let init = sample_initial(stream, n, dim, params.init, params.box_lo, params.box_hi, params.radius, params.min_separation);
+    let init = sample_initial(stream, n, dim, INIT, params.box_lo, params.box_hi, params.radius, params.min_separation);
 
     var out: Summary;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
@@ -142,7 +152,7 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
         for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
             if (i >= n) { break; }
             let w = stream_noise(stream, k, i, dim, params.w_bar);
-            if (params.noise_form == NOISE_VELOCITY) {
+            if (NOISE_FORM == NOISE_VELOCITY) {
                 x[i] = x[i] + params.dt * (u[i] + w);
             } else {
                 x[i] = x[i] + params.dt * u[i] + w;

@@ -115,6 +115,27 @@ fn rollouts_match_the_cpu_backend() {
     }
 }
 
+/// The kernel is specialised per scenario shape (agents, dim, nominal, init, noise form); the
+/// shapes the presets do not use get their own pipelines and must match too.
+#[test]
+fn every_kernel_specialisation_matches_the_cpu_backend() {
+    let Some(gpu) = backend(4096) else { return };
+    use psicert::scenario::{Init, NoiseForm, Nominal};
+    for (agents, dim, nominal, init, noise_form) in [
+        (3, 3, Nominal::Goal, Init::Circle, NoiseForm::Displacement),
+        (2, 3, Nominal::Zero, Init::Box, NoiseForm::Velocity),
+        (3, 2, Nominal::Goal, Init::Box, NoiseForm::Displacement),
+    ] {
+        let sc = Scenario { agents, dim, nominal, init, noise_form, w_bar: 0.01, ..Scenario::default() };
+        sc.validate().unwrap();
+        let g = gpu.run(&sc, 0..2_000).unwrap();
+        let c = CpuBackend.run(&sc, 0..2_000).unwrap();
+        let band = compare("specialised", &sc, &g, &c);
+        assert!(band < 10, "N={agents} n={dim}: {band} rollouts in the band");
+        assert!(g.iter().zip(&c).all(|(a, b)| (a.min_distance - b.min_distance).abs() < 1e-3 * (1.0 + b.min_distance)));
+    }
+}
+
 #[test]
 fn table1_statistics_match_the_cpu_backend() {
     let Some(gpu) = backend(1 << 14) else { return };

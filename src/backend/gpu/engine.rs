@@ -5,7 +5,7 @@
 use super::layout::{rollout_module, GpuParams, GpuSummary};
 use crate::backend::BackendError;
 use crate::scenario::Scenario;
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::ops::Range;
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -63,43 +63,80 @@ pub fn compute_pipeline(
     bindings: &[(u32, wgpu::BufferBindingType)],
     workgroup: u32,
 ) -> Result<(wgpu::ComputePipeline, wgpu::BindGroupLayout), BackendError> {
-    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(entry),
-        source: wgpu::ShaderSource::Wgsl(source.into()),
-    });
-    let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
-        .iter()
-        .map(|&(binding, ty)| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
-            count: None,
-        })
-        .collect();
-    let bgl =
-        device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(entry), entries: &entries });
-    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some(entry),
-        bind_group_layouts: &[Some(&bgl)],
-        immediate_size: 0,
-    });
-    let constants = [("WORKGROUP_SIZE", f64::from(workgroup))];
-    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(entry),
-        layout: Some(&layout),
-        module: &module,
-        entry_point: Some(entry),
-        compilation_options: wgpu::PipelineCompilationOptions {
-            constants: &constants,
-            zero_initialize_workgroup_memory: false,
-        },
-        cache: None,
-    });
-    if let Some(e) = pollster::block_on(scope.pop()) {
-        return Err(BackendError::Gpu(format!("shader `{entry}` failed to compile: {e}")));
+    let kernel = Kernel::new(device, source, entry, bindings)?;
+    let pipeline = kernel.pipeline(device, workgroup, &[])?;
+    Ok((pipeline, kernel.bgl))
+}
+
+/// A compiled shader module and its layouts, from which pipelines are specialised.
+struct Kernel {
+    module: wgpu::ShaderModule,
+    bgl: wgpu::BindGroupLayout,
+    layout: wgpu::PipelineLayout,
+    entry: String,
+}
+
+impl Kernel {
+    fn new(
+        device: &wgpu::Device,
+        source: &str,
+        entry: &str,
+        bindings: &[(u32, wgpu::BufferBindingType)],
+    ) -> Result<Self, BackendError> {
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(entry),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
+            .iter()
+            .map(|&(binding, ty)| wgpu::BindGroupLayoutEntry {
+                binding,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
+                count: None,
+            })
+            .collect();
+        let bgl =
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(entry), entries: &entries });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(entry),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(BackendError::Gpu(format!("shader `{entry}` failed to compile: {e}")));
+        }
+        Ok(Self { module, bgl, layout, entry: entry.to_string() })
     }
-    Ok((pipeline, bgl))
+
+    /// The pipeline with workgroup size `workgroup` and the pipeline-overridable `constants`.
+    fn pipeline(
+        &self,
+        device: &wgpu::Device,
+        workgroup: u32,
+        constants: &[(&str, f64)],
+    ) -> Result<wgpu::ComputePipeline, BackendError> {
+        let entry = self.entry.as_str();
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let mut all = vec![("WORKGROUP_SIZE", f64::from(workgroup))];
+        all.extend_from_slice(constants);
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: Some(&self.layout),
+            module: &self.module,
+            entry_point: Some(entry),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &all,
+                zero_initialize_workgroup_memory: false,
+            },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(BackendError::Gpu(format!("shader `{entry}` failed to compile: {e}")));
+        }
+        Ok(pipeline)
+    }
 }
 
 /// Workgroup grid for `count` invocations: (x, y) and the invocations per row of the grid.
@@ -131,7 +168,10 @@ struct InFlight {
 pub struct GpuEngine {
     device: wgpu::Device,
     queue: wgpu::Queue,
-    pipeline: wgpu::ComputePipeline,
+    kernel: Kernel,
+    /// One pipeline per scenario shape (agents, dim, nominal, init, noise form), built on first
+    /// use: the kernel's specialisation constants.
+    pipelines: HashMap<[u32; 5], wgpu::ComputePipeline>,
     slots: Vec<Slot>,
     capacity: u32,
     workgroup: u32,
@@ -156,13 +196,13 @@ impl GpuEngine {
         let by_buffer = limits.max_buffer_size / SUMMARY;
         let capacity = u64::from(opts.batch.max(1)).min(by_binding).min(by_buffer) as u32;
         let errors = watch_errors(device);
-        let (pipeline, bgl) = compute_pipeline(
+        let kernel = Kernel::new(
             device,
             &rollout_module(),
             "rollout",
             &[(0, wgpu::BufferBindingType::Uniform), (1, wgpu::BufferBindingType::Storage { read_only: false })],
-            opts.workgroup,
         )?;
+        let bgl = &kernel.bgl;
         let bytes = u64::from(capacity) * SUMMARY;
         let slots = (0..2)
             .map(|k| {
@@ -186,7 +226,7 @@ impl GpuEngine {
                 });
                 let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
                     label: Some(&format!("bind {k}")),
-                    layout: &bgl,
+                    layout: bgl,
                     entries: &[
                         wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
                         wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
@@ -199,7 +239,8 @@ impl GpuEngine {
         Ok(Self {
             device: device.clone(),
             queue: queue.clone(),
-            pipeline,
+            kernel,
+            pipelines: HashMap::new(),
             slots,
             capacity,
             workgroup: opts.workgroup,
@@ -220,6 +261,14 @@ impl GpuEngine {
         range: Range<u64>,
         each: &mut dyn FnMut(u64, &[GpuSummary]),
     ) -> Result<(), BackendError> {
+        let shape = GpuParams::new(sc, 0, 0, 0).shape();
+        if !self.pipelines.contains_key(&shape) {
+            let names = ["AGENTS", "DIM", "NOMINAL", "INIT", "NOISE_FORM"];
+            let constants: Vec<(&str, f64)> = names.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
+            let pipeline = self.kernel.pipeline(&self.device, self.workgroup, &constants)?;
+            self.pipelines.insert(shape, pipeline);
+        }
+        let pipeline = self.pipelines[&shape].clone();
         let mut next = range.start;
         let mut slot = 0;
         let mut in_flight: VecDeque<InFlight> = VecDeque::new();
@@ -227,7 +276,7 @@ impl GpuEngine {
             while next < range.end || !in_flight.is_empty() {
                 if next < range.end && in_flight.len() < self.slots.len() {
                     let count = (range.end - next).min(u64::from(self.capacity)) as u32;
-                    in_flight.push_back(self.submit(slot, sc, next, count)?);
+                    in_flight.push_back(self.submit(&pipeline, slot, sc, next, count)?);
                     next += u64::from(count);
                     slot = (slot + 1) % self.slots.len();
                 } else if let Some(job) = in_flight.pop_front() {
@@ -249,7 +298,14 @@ impl GpuEngine {
         result
     }
 
-    fn submit(&self, slot: usize, sc: &Scenario, first: u64, count: u32) -> Result<InFlight, BackendError> {
+    fn submit(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        slot: usize,
+        sc: &Scenario,
+        first: u64,
+        count: u32,
+    ) -> Result<InFlight, BackendError> {
         let s = &self.slots[slot];
         let (gx, gy, row_stride) = grid(count, self.workgroup, self.max_groups);
         let params = GpuParams::new(sc, first, count, row_stride);
@@ -258,7 +314,7 @@ impl GpuEngine {
         {
             let mut pass = enc
                 .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("rollouts"), timestamp_writes: None });
-            pass.set_pipeline(&self.pipeline);
+            pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &s.bind, &[]);
             pass.dispatch_workgroups(gx, gy, 1);
         }

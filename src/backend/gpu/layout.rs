@@ -75,6 +75,11 @@ const _: () = assert!(std::mem::size_of::<GpuSummary>() == 48);
 
 impl GpuParams {
     /// The parameters of `sc` in f32, for rollouts `base .. base + count`.
+    /// The kernel's specialisation constants (AGENTS, DIM, NOMINAL, INIT, NOISE_FORM).
+    pub fn shape(&self) -> [u32; 5] {
+        [self.agents, self.dim, self.nominal, self.init, self.noise_form]
+    }
+
     pub fn new(sc: &Scenario, base: u64, count: u32, row_stride: u32) -> Self {
         GpuParams {
             agents: sc.agents as u32,
