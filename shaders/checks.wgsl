@@ -66,3 +66,16 @@ fn qp_batch(@builtin(global_invocation_id) gid: vec3<u32>) {
     ans.ok = select(0u, 1u, r.ok);
     qp_out[i] = ans;
 }
+
+// The noise acceptance test on integer lane values m (xyz; w unused).
+@group(0) @binding(4) var<storage, read> ball_in: array<vec4<i32>>;
+@group(0) @binding(5) var<storage, read_write> ball_out: array<u32>;
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn ball_check(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= arrayLength(&ball_in)) {
+        return;
+    }
+    ball_out[i] = select(0u, 1u, inside_unit_ball(ball_in[i].xyz));
+}

@@ -20,9 +20,8 @@ fn mulhilo(a: u32, b: u32) -> vec2<u32> {
     let hl = a_hi * b_lo;
     let hh = a_hi * b_hi;
     let mid = (ll >> 16u) + (lh & 0xffffu) + (hl & 0xffffu);
-    let lo = (ll & 0xffffu) | (mid << 16u);
     let hi = hh + (lh >> 16u) + (hl >> 16u) + (mid >> 16u);
-    return vec2<u32>(hi, lo);
+    return vec2<u32>(hi, a * b);
 }
 
 fn philox4x32_10(ctr: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
@@ -55,8 +54,22 @@ fn stream_uniforms(s: Stream, word2: u32, word3: u32) -> vec4<f32> {
     return vec4<f32>(u01(r.x), u01(r.y), u01(r.z), u01(r.w));
 }
 
-// Σ m_d² ≤ 2⁴⁶ decided exactly, with m_d² as (hi, lo) words (CPU twin: inside_unit_ball).
+// Σ m_d² ≤ 2⁴⁶ decided exactly (CPU twin: inside_unit_ball). In f32 the sum is within a
+// relative 2⁻²¹ of the truth, so only a sum that close to 2⁴⁶ (one draw in ~10⁶) needs the
+// exact test in (hi, lo) words.
 fn inside_unit_ball(m: vec3<i32>) -> bool {
+    let v = vec3<f32>(m);
+    let s = dot(v, v);
+    if (s < 70368744177664.0 * (1.0 - 1.0e-5)) {
+        return true;
+    }
+    if (s > 70368744177664.0 * (1.0 + 1.0e-5)) {
+        return false;
+    }
+    return inside_unit_ball_exact(m);
+}
+
+fn inside_unit_ball_exact(m: vec3<i32>) -> bool {
     var hi = 0u;
     var lo = 0u;
     for (var d = 0u; d < 3u; d = d + 1u) {

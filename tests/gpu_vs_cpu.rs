@@ -69,6 +69,43 @@ fn philox_known_answers_on_the_adapter() {
     }
 }
 
+/// The shader decides ‖v‖² ≤ 1 with an f32 pre-test and an exact integer test near the
+/// boundary; both must agree with the CPU's exact test, on and around the sphere too.
+#[test]
+fn noise_acceptance_matches_the_cpu_exactly() {
+    let Some((device, queue, _)) = gpu() else { return };
+    let r = 1i64 << 23;
+    let mut cases: Vec<[i32; 4]> = Vec::new();
+    // Points with Σ m² = 2⁴⁶ + δ for small δ: (m0, m1) on the circle of radius 2²³ and next to it.
+    for m0 in [0i64, 1, 3, 4_000_000, 5_000_000, 8_388_607, 8_388_608] {
+        let m1 = ((r * r - m0 * m0) as f64).sqrt() as i64;
+        for d1 in -2..=2 {
+            for m2 in [0, 1, 2] {
+                let m = [m0, m1 + d1, m2].map(|v| v.clamp(-r, r - 1) as i32);
+                cases.push([m[0], m[1], m[2], 0]);
+                cases.push([-m[0], -m[1], m[2], 0]);
+            }
+        }
+    }
+    let mut rng = StdRng::seed_from_u64(5);
+    for _ in 0..20_000 {
+        let mut m = [0i32; 4];
+        for v in m.iter_mut().take(3) {
+            *v = rng.random_range(-(1 << 23)..(1 << 23));
+        }
+        cases.push(m);
+    }
+    let got = checks::ball_check(device, queue, &cases).unwrap();
+    let mut boundary = 0;
+    for (m, g) in cases.iter().zip(&got) {
+        let want = psicert::rng::inside_unit_ball(&[m[0], m[1], m[2]]);
+        assert_eq!(*g == 1, want, "m = {m:?}");
+        let s: i64 = m[..3].iter().map(|&v| i64::from(v) * i64::from(v)).sum();
+        boundary += usize::from((s - (1 << 46)).abs() <= 4 * r);
+    }
+    assert!(boundary > 50, "only {boundary} cases next to the sphere");
+}
+
 /// f32 (GPU) vs f64 (CPU): |h_gpu − h_cpu| ≤ PARITY_TOL · (1 + |h_cpu|) for hmin and hmax of
 /// every pair (measured worst on lavapipe: 1.2e-5). Stated in the README.
 const PARITY_TOL: f64 = psicert::backend::gpu::F32_TOLERANCE;

@@ -38,7 +38,7 @@ fn checks_module_validates_and_layouts_match() {
     assert_eq!(struct_size(&m, "KatCase") as usize, std::mem::size_of::<GpuKatCase>());
     assert_eq!(struct_size(&m, "QpCase") as usize, std::mem::size_of::<GpuQpCase>());
     assert_eq!(struct_size(&m, "QpAnswer") as usize, std::mem::size_of::<GpuQpAnswer>());
-    for entry in ["philox_kat", "qp_batch"] {
+    for entry in ["philox_kat", "qp_batch", "ball_check"] {
         assert!(m.entry_points.iter().any(|e| e.name == entry), "{entry}");
     }
 }

@@ -86,6 +86,11 @@ pub fn philox_kat(
     run_entry(device, queue, "philox_kat", 0, cases)
 }
 
+/// The shader's noise acceptance test Σ m_d² ≤ 2⁴⁶ on each (m_0, m_1, m_2, unused): 1 = inside.
+pub fn ball_check(device: &wgpu::Device, queue: &wgpu::Queue, cases: &[[i32; 4]]) -> Result<Vec<u32>, BackendError> {
+    run_entry(device, queue, "ball_check", 4, cases)
+}
+
 /// The in-shader closed-form QP on each instance.
 pub fn qp_batch(
     device: &wgpu::Device,
