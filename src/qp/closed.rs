@@ -170,6 +170,86 @@ struct Candidate<const P: usize, const L: usize> {
     pass: u32,
 }
 
+/// Evaluates active set `set` on every lane.
+#[inline(always)]
+fn candidate<const P: usize, const L: usize>(
+    set: u32,
+    gram: &[[Lanes<L>; P]; P],
+    slack: &[Lanes<L>; P],
+    scale: &[Lanes<L>; P],
+    inv_scale: &[Lanes<L>; P],
+) -> Candidate<P, L> {
+    let mut idx = [0usize; 3];
+    let mut k = 0;
+    for p in 0..P {
+        if set & (1 << p) != 0 {
+            idx[k] = p;
+            k += 1;
+        }
+    }
+    let mut rhs = [[0.0; L]; P];
+    for p in 0..P {
+        rhs[p] = lanes::<L>(|l| -slack[p][l]);
+    }
+    let (lam_s, singular) = multipliers(k, &idx, gram, &rhs);
+    let mut lam = [[0.0; L]; P];
+    for a in 0..k {
+        lam[idx[a]] = lam_s[a];
+    }
+    let mut worst = [f64::INFINITY; L];
+    let mut objective = [0.0; L];
+    for q in 0..P {
+        let mut t = lanes::<L>(|l| gram[q][0][l] * lam[0][l]);
+        for p in 1..P {
+            t = lanes::<L>(|l| t[l] + gram[q][p][l] * lam[p][l]);
+        }
+        let s_q = lanes::<L>(|l| slack[q][l] + t[l]);
+        objective = lanes::<L>(|l| objective[l] + lam[q][l] * (s_q[l] - slack[q][l]));
+        worst = lanes::<L>(|l| worst[l].min(if s_q[l] >= 0.0 { 0.0 } else { s_q[l] * inv_scale[q][l] }));
+    }
+    let feasible = mask::<L>(|l| worst[l] >= -FEAS_TOL);
+    let mut dual_ok = u32::MAX;
+    for a in 0..k {
+        let (la, ia) = (lam_s[a], idx[a]);
+        dual_ok &= mask::<L>(|l| la[l] >= 0.0 || la[l] * gram[ia][ia][l] >= -FEAS_TOL * scale[ia][l]);
+    }
+    let usable = !singular;
+    Candidate { lam, objective, worst, usable, feasible: feasible & usable, pass: feasible & dual_ok & usable }
+}
+
+/// For lane `l` (every set evaluated): the first passing set in order (the violated set, then
+/// the others smallest first), else the feasible one of least objective, else the least
+/// violating; with whether it solves the QP. None when every set is singular.
+fn choose<const P: usize, const L: usize>(
+    cands: &[Candidate<P, L>; 7],
+    violated: u32,
+    m: usize,
+    l: usize,
+) -> Option<(usize, bool)> {
+    let bit = 1u32 << l;
+    let order =
+        std::iter::once(violated).chain(ACTIVE_SETS.iter().copied().filter(|&s| s != violated && s < (1u32 << m)));
+    let (mut best, mut least_bad) = (None::<usize>, None::<usize>);
+    for set in order {
+        let i = set as usize - 1;
+        let c = &cands[i];
+        if c.usable & bit == 0 {
+            continue;
+        }
+        if c.pass & bit != 0 {
+            return Some((i, true));
+        }
+        if c.feasible & bit != 0 {
+            if best.is_none_or(|b| c.objective[l] < cands[b].objective[l]) {
+                best = Some(i);
+            }
+        } else if least_bad.is_none_or(|b| c.worst[l] > cands[b].worst[l]) {
+            least_bad = Some(i);
+        }
+    }
+    best.map(|b| (b, true)).or(least_bad.map(|b| (b, false)))
+}
+
 /// Solves the QP of every lane in `todo` (a lane mask) into `u`, leaving the other lanes' u at
 /// u_nom. Returns the mask of lanes solved (lanes outside `todo` count as solved); a lane left
 /// unsolved, where round-off left no candidate meeting every constraint, holds its
@@ -201,10 +281,6 @@ pub fn solve_lanes<const A: usize, const P: usize, const D: usize, const L: usiz
     if todo == 0 {
         return u32::MAX;
     }
-    let mut rhs = [[0.0; L]; P];
-    for p in 0..P {
-        rhs[p] = lanes::<L>(|l| -slack[p][l]);
-    }
     let mut gram = [[[0.0; L]; P]; P];
     for p in 0..P {
         for q in p..P {
@@ -227,83 +303,56 @@ pub fn solve_lanes<const A: usize, const P: usize, const D: usize, const L: usiz
         inv_scale[q] = lanes::<L>(|l| 1.0 / scale[q][l]);
     }
 
+    // Candidates are evaluated lazily, for all lanes at once: first the sets violated at u_nom
+    // (one per distinct set among the lanes), which are usually optimal; the other sets only if
+    // some lane still has no winner. The choice per lane is the same as evaluating all of them.
     let empty = Candidate { lam: [[0.0; L]; P], objective: [0.0; L], worst: [0.0; L], usable: 0, feasible: 0, pass: 0 };
     let mut cands = [empty; 7];
-    for set in 1..(1u32 << P) {
-        let mut idx = [0usize; 3];
-        let mut k = 0;
-        for p in 0..P {
-            if set & (1 << p) != 0 {
-                idx[k] = p;
-                k += 1;
-            }
+    let mut have = 0u32;
+    let mut want = 0u32;
+    for l in 0..L {
+        if todo >> l & 1 != 0 {
+            want |= 1 << (violated[l] - 1);
         }
-        let (lam_s, singular) = multipliers(k, &idx, &gram, &rhs);
-        let mut lam = [[0.0; L]; P];
-        for a in 0..k {
-            lam[idx[a]] = lam_s[a];
-        }
-        let mut worst = [f64::INFINITY; L];
-        let mut objective = [0.0; L];
-        for q in 0..P {
-            let mut t = lanes::<L>(|l| gram[q][0][l] * lam[0][l]);
-            for p in 1..P {
-                t = lanes::<L>(|l| t[l] + gram[q][p][l] * lam[p][l]);
-            }
-            let s_q = lanes::<L>(|l| slack[q][l] + t[l]);
-            objective = lanes::<L>(|l| objective[l] + lam[q][l] * (s_q[l] - slack[q][l]));
-            worst = lanes::<L>(|l| worst[l].min(if s_q[l] >= 0.0 { 0.0 } else { s_q[l] * inv_scale[q][l] }));
-        }
-        let feasible = mask::<L>(|l| worst[l] >= -FEAS_TOL);
-        let mut dual_ok = u32::MAX;
-        for a in 0..k {
-            let (la, ia) = (lam_s[a], idx[a]);
-            dual_ok &= mask::<L>(|l| la[l] >= 0.0 || la[l] * gram[ia][ia][l] >= -FEAS_TOL * scale[ia][l]);
-        }
-        let usable = !singular;
-        cands[set as usize - 1] =
-            Candidate { lam, objective, worst, usable, feasible: feasible & usable, pass: feasible & dual_ok & usable };
     }
-
-    // Per lane: the first passing set in order, else the feasible one of least objective, else
-    // the least violating.
     let mut lam = [[0.0; L]; P];
     let mut solved = !todo;
     let mut applied = 0u32;
-    for l in 0..L {
-        if todo >> l & 1 == 0 {
-            continue;
+    let mut pending = todo;
+    for round in 0..2 {
+        for set in 1..(1u32 << P) {
+            let bit = 1u32 << (set - 1);
+            if want & bit != 0 && have & bit == 0 {
+                cands[set as usize - 1] = candidate(set, &gram, &slack, &scale, &inv_scale);
+                have |= bit;
+            }
         }
-        let bit = 1u32 << l;
-        let order = std::iter::once(violated[l])
-            .chain(ACTIVE_SETS.iter().copied().filter(|&s| s != violated[l] && s < (1u32 << P)));
-        let (mut winner, mut best, mut least_bad) = (None, None::<usize>, None::<usize>);
-        for set in order {
-            let c = &cands[set as usize - 1];
-            if c.usable & bit == 0 {
+        for l in 0..L {
+            if pending >> l & 1 == 0 {
                 continue;
             }
-            if c.pass & bit != 0 {
-                winner = Some(set as usize - 1);
-                break;
-            }
-            if c.feasible & bit != 0 {
-                if best.is_none_or(|b| c.objective[l] < cands[b].objective[l]) {
-                    best = Some(set as usize - 1);
+            let bit = 1u32 << l;
+            let chosen = if round == 0 {
+                let c = violated[l] as usize - 1;
+                (cands[c].pass & bit != 0).then_some((c, true))
+            } else {
+                choose(&cands, violated[l], P, l)
+            };
+            if let Some((c, ok)) = chosen {
+                pending &= !bit;
+                applied |= bit;
+                if ok {
+                    solved |= bit;
                 }
-            } else if least_bad.is_none_or(|b| c.worst[l] > cands[b].worst[l]) {
-                least_bad = Some(set as usize - 1);
+                for p in 0..P {
+                    lam[p][l] = cands[c].lam[p][l];
+                }
             }
         }
-        if winner.is_some() || best.is_some() {
-            solved |= bit;
+        if pending == 0 {
+            break;
         }
-        if let Some(c) = winner.or(best).or(least_bad) {
-            applied |= bit;
-            for p in 0..P {
-                lam[p][l] = cands[c].lam[p][l];
-            }
-        }
+        want = u32::MAX;
     }
     if applied != 0 {
         for p in 0..P {
