@@ -2,7 +2,7 @@
 //! and used by every f64 path, so the scalar loop and the lane-batched loop agree bit for bit.
 //!
 //! Cody–Waite reduction x = k ln 2 + r, |r| ≤ ln 2 / 2, then the Taylor series of e^r to degree
-//! 13 (truncation below 5e-18 relative), then 2^k through the exponent bits. Accuracy: a few
+//! 13 (truncation below 5e-18 relative) by Estrin's scheme, then 2^k through the exponent bits. Accuracy: a few
 //! ulp. Results below 2^−1022 (x < −708) are flushed to 0; x > 709.7 gives +∞; NaN stays NaN.
 
 const LOG2E: f64 = std::f64::consts::LOG2_E;
@@ -56,11 +56,26 @@ pub fn exp_lanes<const L: usize>(x: &[f64; L]) -> [f64; L] {
         let k = t[l] - ROUNDER;
         r[l] = (xc[l] - k * LN2_HI) - k * LN2_LO;
     }
-    let mut p = [INV_FACT[13]; L];
-    for j in (0..13).rev() {
-        for l in 0..L {
-            p[l] = p[l] * r[l] + INV_FACT[j];
-        }
+    // Estrin's scheme: a tree of depth 4 instead of Horner's chain of 13 dependent steps (the
+    // exp is on the critical path of every step).
+    let c = &INV_FACT;
+    let mut p = [0.0; L];
+    for l in 0..L {
+        let r1 = r[l];
+        let r2 = r1 * r1;
+        let r4 = r2 * r2;
+        let r8 = r4 * r4;
+        let q0 = c[0] + c[1] * r1;
+        let q1 = c[2] + c[3] * r1;
+        let q2 = c[4] + c[5] * r1;
+        let q3 = c[6] + c[7] * r1;
+        let q4 = c[8] + c[9] * r1;
+        let q5 = c[10] + c[11] * r1;
+        let q6 = c[12] + c[13] * r1;
+        let s0 = q0 + q1 * r2;
+        let s1 = q2 + q3 * r2;
+        let s2 = q4 + q5 * r2;
+        p[l] = (s0 + s1 * r4) + (s2 + q6 * r4) * r8;
     }
     let mut y = [0.0; L];
     for l in 0..L {

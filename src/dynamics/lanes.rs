@@ -1,4 +1,4 @@
-//! The cpu backend's hot loop: `LANES` rollouts side by side, every per-rollout quantity an
+//! The cpu backend's hot loop: 8 or 16 rollouts side by side (`LANES_N3`, `LANES_N2`), every per-rollout quantity an
 //! array over lanes, so that Philox, the pair terms, the nominal control, h̃ and the state update
 //! compile to SIMD (AVX-512 or AVX2 where the CPU has them, chosen at run time). The QP runs
 //! on all lanes at once (`qp::closed::solve_lanes`) when some lane's u_nom violates a constraint.
@@ -12,12 +12,15 @@ use super::{init_shape, PairExtremes, RolloutSummary};
 use crate::qp::closed::{solve_lanes, LaneQp};
 use crate::rng::{sample_initial_into, Stream, Streams};
 use crate::scenario::{NoiseForm, Nominal, Scenario};
-use crate::simd::{dot, mask, per_dim};
+use crate::simd::{dot, lanes, mask, per_dim};
 use std::ops::Range;
 
-/// Rollouts per lane batch: one AVX-512 register of f64, two of AVX2.
-pub const LANES: usize = 8;
-const L: usize = LANES;
+/// Rollouts per lane batch at N = 2: two AVX-512 registers of f64 per quantity, whose
+/// independent chains hide each other's latency (1.3x over 8 lanes, measured).
+pub const LANES_N2: usize = 16;
+/// At N = 3, where the QP is larger and evaluates more active sets the more lanes disagree, 8
+/// lanes (one AVX-512 register) measured faster.
+pub const LANES_N3: usize = 8;
 
 /// Appends the summaries of rollouts `range` (in order) to `out`; `sc.agents` must be 2 or 3.
 pub fn run(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
@@ -51,43 +54,38 @@ unsafe fn run_avx2(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummar
 /// One copy of the loop per (N, n), inlined into each feature-specific caller.
 #[inline(always)]
 fn run_portable(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+    let lanes = if sc.agents == 2 { LANES_N2 } else { LANES_N3 };
     let mut first = range.start;
     while first < range.end {
-        let count = (range.end - first).min(L as u64) as usize;
+        let count = (range.end - first).min(lanes as u64) as usize;
         match (sc.agents, sc.dim) {
-            (2, 2) => batch::<2, 1, 2>(sc, first, count, out),
-            (2, _) => batch::<2, 1, 3>(sc, first, count, out),
-            (_, 2) => batch::<3, 3, 2>(sc, first, count, out),
-            _ => batch::<3, 3, 3>(sc, first, count, out),
+            (2, 2) => batch::<2, 1, 2, LANES_N2>(sc, first, count, out),
+            (2, _) => batch::<2, 1, 3, LANES_N2>(sc, first, count, out),
+            (_, 2) => batch::<3, 3, 2, LANES_N3>(sc, first, count, out),
+            _ => batch::<3, 3, 3, LANES_N3>(sc, first, count, out),
         }
         first += count as u64;
     }
 }
 
-type Lanes = [f64; L];
-
-/// `simd::lanes` at this module's width.
-#[inline(always)]
-fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
-    crate::simd::lanes(f)
-}
+type Lanes<const L: usize> = [f64; L];
 
 /// The pairs (i, j), i < j, in SPEC §7 order, for A ≤ 3 agents.
 const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
 
 /// Per-lane accumulators of a rollout summary.
-struct Acc<const P: usize> {
-    hmin: [Lanes; P],
-    hmax: [Lanes; P],
-    prev_ht: [Lanes; P],
-    h0_min: Lanes,
-    min_r2: Lanes,
-    max_r2: Lanes,
-    max_step_change: Lanes,
+struct Acc<const P: usize, const L: usize> {
+    hmin: [Lanes<L>; P],
+    hmax: [Lanes<L>; P],
+    prev_ht: [Lanes<L>; P],
+    h0_min: Lanes<L>,
+    min_r2: Lanes<L>,
+    max_r2: Lanes<L>,
+    max_step_change: Lanes<L>,
     failures: [u32; L],
 }
 
-impl<const P: usize> Acc<P> {
+impl<const P: usize, const L: usize> Acc<P, L> {
     fn summary(&self, l: usize, index: u64, d_s2: f64, nonfinite: bool) -> RolloutSummary {
         let pairs: Vec<PairExtremes> =
             (0..P).map(|p| PairExtremes { hmin: self.hmin[p][l], hmax: self.hmax[p][l] }).collect();
@@ -129,7 +127,7 @@ fn init_failed(index: u64, pairs: usize) -> RolloutSummary {
 /// Lanes past `count`, and lanes whose initial configuration failed, re-run a live lane's
 /// rollout (so that they cost nothing extra and stay finite); their results are dropped.
 #[inline(always)]
-fn batch<const A: usize, const P: usize, const D: usize>(
+fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
     sc: &Scenario,
     first: u64,
     count: usize,
@@ -138,7 +136,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
     let shape = init_shape(sc);
     let mut start = [[[0.0f32; 3]; A]; L];
     let mut goal32 = [[[0.0f32; 3]; A]; L];
-    let mut results: [Option<RolloutSummary>; L] = Default::default();
+    let mut results: [Option<RolloutSummary>; L] = std::array::from_fn(|_| None);
     let mut live = [false; L];
     for l in 0..count {
         let index = first + l as u64;
@@ -189,7 +187,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
     let goal_nominal = matches!(sc.nominal, Nominal::Goal);
     let velocity_noise = matches!(sc.noise_form, NoiseForm::Velocity);
 
-    let mut acc = Acc::<P> {
+    let mut acc = Acc::<P, L> {
         hmin: [[f64::INFINITY; L]; P],
         hmax: [[f64::NEG_INFINITY; L]; P],
         prev_ht: [[0.0; L]; P],
@@ -209,19 +207,19 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         // Pair terms at x_k (as `pair_terms`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let dv: [Lanes; D] = per_dim(|e| lanes(|l| x[i][e][l] - x[j][e][l]));
+            let dv: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| x[i][e][l] - x[j][e][l]));
             let r2 = dot(&dv, &dv);
-            acc.min_r2 = lanes(|l| acc.min_r2[l].min(r2[l]));
-            acc.max_r2 = lanes(|l| acc.max_r2[l].max(r2[l]));
-            h[p] = lanes(|l| r2[l] - d_s2);
-            let e = exp_lanes(&lanes(|l| -r2[l]));
-            let s_a = lanes(|l| e[l] / (r2[l] + eps2).sqrt());
-            let s_c = lanes(|l| 2.0 + a_psi * s_a[l]);
+            acc.min_r2 = lanes::<L>(|l| acc.min_r2[l].min(r2[l]));
+            acc.max_r2 = lanes::<L>(|l| acc.max_r2[l].max(r2[l]));
+            h[p] = lanes::<L>(|l| r2[l] - d_s2);
+            let e = exp_lanes(&lanes::<L>(|l| -r2[l]));
+            let s_a = lanes::<L>(|l| e[l] / (r2[l] + eps2).sqrt());
+            let s_c = lanes::<L>(|l| 2.0 + a_psi * s_a[l]);
             for e in 0..D {
-                a_vec[p][e] = lanes(|l| dv[e][l] * s_a[l]);
-                c_vec[p][e] = lanes(|l| dv[e][l] * s_c[l]);
+                a_vec[p][e] = lanes::<L>(|l| dv[e][l] * s_a[l]);
+                c_vec[p][e] = lanes::<L>(|l| dv[e][l] * s_c[l]);
             }
-            b[p] = lanes(|l| -alpha * h[p][l] + margin * r2[l].sqrt());
+            b[p] = lanes::<L>(|l| -alpha * h[p][l] + margin * r2[l].sqrt());
         }
         if k == sc.steps {
             break;
@@ -231,12 +229,12 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         let mut u_nom = [[[0.0; L]; D]; A];
         if goal_nominal {
             for i in 0..A {
-                let v: [Lanes; D] = per_dim(|e| lanes(|l| kp * (goal[i][e][l] - x[i][e][l])));
+                let v: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| kp * (goal[i][e][l] - x[i][e][l])));
                 let n2 = dot(&v, &v);
-                let n = lanes(|l| n2[l].sqrt());
-                let s = lanes(|l| v_max / n[l]);
+                let n = lanes::<L>(|l| n2[l].sqrt());
+                let s = lanes::<L>(|l| v_max / n[l]);
                 for e in 0..D {
-                    u_nom[i][e] = lanes(|l| if n[l] > v_max { v[e][l] * s[l] } else { v[e][l] });
+                    u_nom[i][e] = lanes::<L>(|l| if n[l] > v_max { v[e][l] * s[l] } else { v[e][l] });
                 }
             }
         }
@@ -246,7 +244,7 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         let mut violated = 0u32;
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let du: [Lanes; D] = per_dim(|e| lanes(|l| u_nom[i][e][l] - u_nom[j][e][l]));
+            let du: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| u_nom[i][e][l] - u_nom[j][e][l]));
             let slack = dot(&c_vec[p], &du);
             violated |= mask::<L>(|l| slack[l] - b[p][l] < 0.0);
         }
@@ -263,16 +261,16 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         // h̃ and its extremes (as in `simulate`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let du: [Lanes; D] = per_dim(|e| lanes(|l| u[i][e][l] - u[j][e][l]));
+            let du: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| u[i][e][l] - u[j][e][l]));
             let s = dot(&a_vec[p], &du);
-            let ht = lanes(|l| h[p][l] + psi * s[l]);
-            acc.hmin[p] = lanes(|l| acc.hmin[p][l].min(ht[l]));
-            acc.hmax[p] = lanes(|l| acc.hmax[p][l].max(ht[l]));
+            let ht = lanes::<L>(|l| h[p][l] + psi * s[l]);
+            acc.hmin[p] = lanes::<L>(|l| acc.hmin[p][l].min(ht[l]));
+            acc.hmax[p] = lanes::<L>(|l| acc.hmax[p][l].max(ht[l]));
             if k == 0 {
-                acc.h0_min = lanes(|l| acc.h0_min[l].min(ht[l]));
+                acc.h0_min = lanes::<L>(|l| acc.h0_min[l].min(ht[l]));
             } else {
                 let prev = &acc.prev_ht[p];
-                acc.max_step_change = lanes(|l| acc.max_step_change[l].max((ht[l] - prev[l]).abs()));
+                acc.max_step_change = lanes::<L>(|l| acc.max_step_change[l].max((ht[l] - prev[l]).abs()));
             }
             acc.prev_ht[p] = ht;
         }
@@ -282,9 +280,13 @@ fn batch<const A: usize, const P: usize, const D: usize>(
         let mut bad = [false; L];
         for i in 0..A {
             for e in 0..D {
-                let (ue, we) = (u[i][e], lanes(|l| f64::from(noise[i][e][l])));
-                let step = if velocity_noise { lanes(|l| dt * (ue[l] + we[l])) } else { lanes(|l| dt * ue[l] + we[l]) };
-                x[i][e] = lanes(|l| x[i][e][l] + step[l]);
+                let (ue, we) = (u[i][e], lanes::<L>(|l| f64::from(noise[i][e][l])));
+                let step = if velocity_noise {
+                    lanes::<L>(|l| dt * (ue[l] + we[l]))
+                } else {
+                    lanes::<L>(|l| dt * ue[l] + we[l])
+                };
+                x[i][e] = lanes::<L>(|l| x[i][e][l] + step[l]);
                 for l in 0..L {
                     bad[l] |= !(x[i][e][l].is_finite() & ue[l].is_finite());
                 }
