@@ -3,6 +3,7 @@
 //! failure counting.
 
 use psicert::backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
+use psicert::dynamics::lanes::Simd;
 use psicert::dynamics::{pair_constraints, pair_terms, simulate, RolloutSummary};
 use psicert::qp::{Qp, QpSolver, Vec3};
 use psicert::scenario::Scenario;
@@ -175,13 +176,17 @@ fn lane_batched_loop_is_the_scalar_loop() {
     for sc in &cases {
         sc.validate().unwrap();
         let range = 1_000..1_000 + 203;
-        let mut lanes = Vec::new();
-        psicert::dynamics::lanes::run(sc, range.clone(), &mut lanes);
-        assert_eq!(lanes.len(), 203);
-        for (got, p) in lanes.iter().zip(range) {
-            let want = simulate(sc, p, &mut psicert::qp::ClosedForm, None);
-            assert_eq!(got, &want, "N={} n={} rollout {p}", sc.agents, sc.dim);
-            assert_eq!(got.min_distance.to_bits(), want.min_distance.to_bits());
+        let want: Vec<RolloutSummary> =
+            range.clone().map(|p| simulate(sc, p, &mut psicert::qp::ClosedForm, None)).collect();
+        // Every instruction-set level this CPU has (AVX-512, AVX2, baseline).
+        for simd in Simd::available() {
+            let mut lanes = Vec::new();
+            psicert::dynamics::lanes::run_with(simd, sc, range.clone(), &mut lanes);
+            assert_eq!(lanes.len(), 203);
+            for (got, want) in lanes.iter().zip(&want) {
+                assert_eq!(got, want, "{simd:?} N={} n={} rollout {}", sc.agents, sc.dim, want.index);
+                assert_eq!(got.min_distance.to_bits(), want.min_distance.to_bits());
+            }
         }
     }
     let mut out = Vec::new();

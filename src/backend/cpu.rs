@@ -19,7 +19,9 @@ impl Backend for CpuBackend {
     }
 
     fn adapter(&self) -> String {
-        rayon_adapter()
+        // The instruction set changes no result (every level gives the same bits) but is what
+        // the speed depends on.
+        format!("{} {} lanes", rayon_adapter(), lanes::Simd::chosen().name())
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {

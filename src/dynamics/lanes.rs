@@ -22,21 +22,76 @@ pub const LANES_N2: usize = 16;
 /// lanes (one AVX-512 register) measured faster.
 pub const LANES_N3: usize = 8;
 
-/// Appends the summaries of rollouts `range` (in order) to `out`; `sc.agents` must be 2 or 3.
-pub fn run(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
-    assert!((2..=3).contains(&sc.agents) && (2..=3).contains(&sc.dim), "lanes: N and n must be 2 or 3");
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { run_avx512(sc, range, out) };
+/// The instruction sets the loop is compiled for; the best one the CPU has is used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    Avx512,
+    Avx2,
+    /// Whatever the build's baseline target has (SSE2 on x86-64).
+    Portable,
+}
+
+impl Simd {
+    /// The levels this CPU can run, best first.
+    pub fn available() -> Vec<Simd> {
+        let mut v = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                v.push(Simd::Avx512);
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                v.push(Simd::Avx2);
+            }
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { run_avx2(sc, range, out) };
+        v.push(Simd::Portable);
+        v
+    }
+
+    /// The level `run` uses: the best available, or `PSICERT_SIMD` (avx512, avx2, portable)
+    /// where that is available — for benchmarking the fallbacks on one machine.
+    pub fn chosen() -> Simd {
+        static CHOSEN: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
+        *CHOSEN.get_or_init(|| {
+            let available = Simd::available();
+            let wanted = std::env::var("PSICERT_SIMD").ok().and_then(|v| match v.as_str() {
+                "avx512" => Some(Simd::Avx512),
+                "avx2" => Some(Simd::Avx2),
+                "portable" => Some(Simd::Portable),
+                _ => None,
+            });
+            wanted.filter(|w| available.contains(w)).unwrap_or(available[0])
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Simd::Avx512 => "AVX-512",
+            Simd::Avx2 => "AVX2",
+            Simd::Portable => "baseline",
         }
     }
-    run_portable(sc, range, out)
+}
+
+/// Appends the summaries of rollouts `range` (in order) to `out`; `sc.agents` must be 2 or 3.
+pub fn run(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+    run_with(Simd::chosen(), sc, range, out)
+}
+
+/// `run` compiled for `simd`, which must be in `Simd::available()` (every level gives the same
+/// bits; tests/backends.rs checks).
+pub fn run_with(simd: Simd, sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+    assert!((2..=3).contains(&sc.agents) && (2..=3).contains(&sc.dim), "lanes: N and n must be 2 or 3");
+    assert!(Simd::available().contains(&simd), "{simd:?} is not available on this CPU");
+    match simd {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the features the function is compiled for (checked above).
+        Simd::Avx512 => unsafe { run_avx512(sc, range, out) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Simd::Avx2 => unsafe { run_avx2(sc, range, out) },
+        _ => run_portable(sc, range, out),
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
