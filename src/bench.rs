@@ -110,7 +110,8 @@ pub fn table(rows: &[BenchRow]) -> String {
             r.rollouts_per_s,
             r.rollout_steps_per_s,
             r.peak_mib.map_or("-".into(), |m| format!("{m:.0}")),
-            r.vs_cpu.map_or("-".into(), |v| format!("{v:.2}×")),
+            // Two significant digits below 0.1 (the reference backend is ~0.001×).
+            r.vs_cpu.map_or("-".into(), |v| if v < 0.1 { format!("{v:.1e}×") } else { format!("{v:.2}×") }),
             r.adapter
         ));
     }

@@ -83,7 +83,7 @@ pub enum Preset {
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub enum BackendChoice {
-    /// A hardware GPU if there is one, else the software adapter, else cpu (reference for N > 3).
+    /// A hardware GPU if there is one, else cpu (reference for N > 3); never the software adapter.
     Auto,
     /// WGSL kernel on a wgpu adapter, f32, closed-form QP in-shader (N ≤ 3).
     Gpu,
@@ -217,10 +217,18 @@ pub fn backend_for(choice: BackendChoice, sc: &Scenario, gpu: &GpuArgs, quiet: b
             Box::new(ReferenceBackend::default())
         }
         BackendChoice::Auto => match GpuBackend::new(gpu.options()) {
-            Ok(g) => {
-                let kind = if g.is_software() { "software adapter" } else { "hardware adapter" };
-                note(format!("gpu on the {kind} {}", g.adapter()));
+            Ok(g) if !g.is_software() => {
+                note(format!("gpu on the hardware adapter {}", g.adapter()));
                 Box::new(g)
+            }
+            // A software adapter (lavapipe) is a CPU running the shader, slower than the cpu
+            // backend's own SIMD loop (BENCHMARKS.md), so auto leaves it to --backend gpu.
+            Ok(g) => {
+                note(format!(
+                    "cpu backend (the only adapter, {}, is a software one; --backend gpu uses it)",
+                    g.adapter()
+                ));
+                Box::new(CpuBackend)
             }
             Err(e) => {
                 note(format!("cpu backend ({e})"));

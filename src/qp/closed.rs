@@ -75,7 +75,7 @@ fn solve_small<const L: usize>(k: usize, g: &[[Lanes<L>; 3]; 3], r: &[Lanes<L>; 
     match k {
         1 => {
             let x = lanes::<L>(|l| r[0][l] / g[0][0][l]);
-            ([x, [0.0; L], [0.0; L]], 0, mask::<L>(|l| !(g[0][0][l] > 0.0)))
+            ([x, [0.0; L], [0.0; L]], 0, mask::<L>(|l| g[0][0][l].is_nan() || g[0][0][l] <= 0.0))
         }
         2 => {
             let diag = lanes::<L>(|l| g[0][0][l] * g[1][1][l]);
