@@ -171,6 +171,29 @@ fn without_an_adapter_gpu_fails_and_auto_falls_back() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("no wgpu adapter found"));
 }
 
+/// With an adapter, `auto` takes it only if it is hardware: a software one (lavapipe, as in CI)
+/// is slower than the cpu backend, so auto runs cpu and says why.
+#[test]
+fn auto_takes_hardware_gpus_only() {
+    let dir = tmpdir("auto");
+    let out = dir.join("auto.json");
+    let mut args = vec!["run", "--backend", "auto", "--out", out.to_str().unwrap()];
+    args.extend(SMALL);
+    let o = psicert(&args);
+    ok(&o);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    if stderr.contains("gpu on the hardware adapter") {
+        assert_eq!(cert["backend"], "gpu");
+    } else if stderr.contains("is a software one") {
+        assert_eq!(cert["backend"], "cpu", "{stderr}");
+    } else {
+        assert!(stderr.contains("--backend auto: cpu backend ("), "{stderr}");
+        assert_eq!(cert["backend"], "cpu");
+        assert!(std::env::var("PSICERT_REQUIRE_GPU").as_deref() != Ok("1"), "no adapter, yet PSICERT_REQUIRE_GPU=1");
+    }
+}
+
 #[test]
 fn gpu_run_records_its_adapter() {
     let listing = String::from_utf8(psicert(&["adapters", "--check"]).stdout).unwrap();

@@ -1,5 +1,5 @@
-//! The rollout engine: pipeline and double-buffered batch buffers built once, then any number
-//! of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
+//! The rollout engine: shader module and double-buffered batch buffers built once, a pipeline
+//! per scenario shape built on first use, then any number of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
 //! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
 
 use super::layout::{rollout_module, GpuParams, GpuSummary};
@@ -164,7 +164,7 @@ struct InFlight {
     mapped: mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>,
 }
 
-/// Pipeline, layouts and two sets of batch buffers, built once on a caller's device.
+/// Shader, layouts, pipelines and two sets of batch buffers, on a caller's device.
 pub struct GpuEngine {
     device: wgpu::Device,
     queue: wgpu::Queue,

@@ -76,7 +76,7 @@ pub fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), B
     Ok((device, queue, info))
 }
 
-/// The gpu backend: one engine (pipeline and buffers built once), shared behind a lock.
+/// The gpu backend: one engine (shader and buffers built once), shared behind a lock.
 pub struct GpuBackend {
     engine: Mutex<GpuEngine>,
     adapter: String,
