@@ -161,23 +161,6 @@ impl<const P: usize, const L: usize> Acc<P, L> {
     }
 }
 
-/// The summary `simulate` gives a rollout whose initial configuration could not be drawn.
-fn init_failed(index: u64, pairs: usize) -> RolloutSummary {
-    RolloutSummary {
-        index,
-        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; pairs],
-        violated: true,
-        collided: false,
-        min_distance: f64::INFINITY,
-        solver_failures: 0,
-        nonfinite: false,
-        init_failed: true,
-        h0_min: f64::INFINITY,
-        max_r2: 0.0,
-        max_step_change: 0.0,
-    }
-}
-
 /// Rollouts `first` … `first + count − 1` (count ≤ L) with A agents, P pairs, dimension D.
 /// Lanes past `count`, and lanes whose initial configuration failed, re-run a live lane's
 /// rollout (so that they cost nothing extra and stay finite); their results are dropped.
@@ -205,7 +188,7 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
         );
         live[l] = ok;
         if !ok {
-            results[l] = Some(init_failed(index, P));
+            results[l] = Some(RolloutSummary::init_failed(index, P));
         }
     }
     let Some(donor) = live.iter().position(|&v| v) else {

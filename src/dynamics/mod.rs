@@ -46,6 +46,24 @@ pub struct RolloutSummary {
 }
 
 impl RolloutSummary {
+    /// What a rollout whose initial configuration could not be drawn reports (nothing was
+    /// simulated; counted as violating); also the starting point of every accumulation.
+    pub fn init_failed(index: u64, pairs: usize) -> Self {
+        RolloutSummary {
+            index,
+            pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; pairs],
+            violated: true,
+            collided: false,
+            min_distance: f64::INFINITY,
+            solver_failures: 0,
+            nonfinite: false,
+            init_failed: true,
+            h0_min: f64::INFINITY,
+            max_r2: 0.0,
+            max_step_change: 0.0,
+        }
+    }
+
     /// min over pairs of hmin_ij.
     pub fn hmin(&self) -> f64 {
         self.pairs.iter().map(|p| p.hmin).fold(f64::INFINITY, f64::min)
@@ -168,23 +186,10 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
         &mut goal32[..n_agents],
     );
 
-    let mut out = RolloutSummary {
-        index,
-        pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; n_pairs],
-        violated: false,
-        collided: false,
-        min_distance: f64::INFINITY,
-        solver_failures: 0,
-        nonfinite: false,
-        init_failed: !ok,
-        h0_min: f64::INFINITY,
-        max_r2: 0.0,
-        max_step_change: 0.0,
-    };
     if !ok {
-        out.violated = true;
-        return out;
+        return RolloutSummary::init_failed(index, n_pairs);
     }
+    let mut out = RolloutSummary { init_failed: false, violated: false, ..RolloutSummary::init_failed(index, n_pairs) };
 
     let mut x = [[0.0; 3]; A];
     let mut goals = [[0.0; 3]; A];
