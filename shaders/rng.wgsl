@@ -1,5 +1,6 @@
 // Philox4x32-10 and the samplers of SPEC §4. CPU twin: src/rng.rs (bit-identical).
-// Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS.
+// Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS; and
+// mulhilo from mulhilo32.wgsl or mulhilo64.wgsl.
 
 const PHILOX_M0: u32 = 0xD2511F53u;
 const PHILOX_M1: u32 = 0xCD9E8D57u;
@@ -8,21 +9,6 @@ const PHILOX_W1: u32 = 0xBB67AE85u;
 const TAG_POSITION: u32 = 0x00000000u;
 const TAG_GOAL: u32 = 0x10000000u;
 const TAG_NOISE: u32 = 0x20000000u;
-
-// The 64-bit product a·b as (hi, lo): WGSL has no u64, so four 16×16-bit products.
-fn mulhilo(a: u32, b: u32) -> vec2<u32> {
-    let a_lo = a & 0xffffu;
-    let a_hi = a >> 16u;
-    let b_lo = b & 0xffffu;
-    let b_hi = b >> 16u;
-    let ll = a_lo * b_lo;
-    let lh = a_lo * b_hi;
-    let hl = a_hi * b_lo;
-    let hh = a_hi * b_hi;
-    let mid = (ll >> 16u) + (lh & 0xffffu) + (hl & 0xffffu);
-    let hi = hh + (lh >> 16u) + (hl >> 16u) + (mid >> 16u);
-    return vec2<u32>(hi, a * b);
-}
 
 fn philox4x32_10(ctr: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
     var c = ctr;

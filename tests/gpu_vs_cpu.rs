@@ -67,6 +67,8 @@ fn philox_known_answers_on_the_adapter() {
     for (c, g) in cases.iter().zip(&got) {
         assert_eq!(*g, philox4x32_10(c.ctr, c.key), "{c:?}");
     }
+    // The 32-bit emulation of the products (devices without SHADER_INT64) on this device too.
+    assert_eq!(checks::philox_kat_emulated(device, queue, &cases).unwrap(), got);
 }
 
 /// The shader decides ‖v‖² ≤ 1 with an f32 pre-test and an exact integer test near the
@@ -156,7 +158,7 @@ fn rollouts_match_the_cpu_backend() {
 /// shapes the presets do not use get their own pipelines and must match too.
 #[test]
 fn every_kernel_specialisation_matches_the_cpu_backend() {
-    let Some(gpu) = backend(4096) else { return };
+    let Some(backend_gpu) = backend(4096) else { return };
     use psicert::scenario::{Init, NoiseForm, Nominal};
     for (agents, dim, nominal, init, noise_form) in [
         (3, 3, Nominal::Goal, Init::Circle, NoiseForm::Displacement),
@@ -165,10 +167,15 @@ fn every_kernel_specialisation_matches_the_cpu_backend() {
     ] {
         let sc = Scenario { agents, dim, nominal, init, noise_form, w_bar: 0.01, ..Scenario::default() };
         sc.validate().unwrap();
-        let g = gpu.run(&sc, 0..2_000).unwrap();
+        let g = backend_gpu.run(&sc, 0..2_000).unwrap();
         let c = CpuBackend.run(&sc, 0..2_000).unwrap();
         let band = compare("specialised", &sc, &g, &c);
         assert!(band < 10, "N={agents} n={dim}: {band} rollouts in the band");
+        // The kernel with the 32-bit product emulation gives the same f32 results.
+        let (device, queue, info) = gpu().unwrap();
+        let emulated = GpuOptions { batch: 4096, int64: false, ..GpuOptions::default() };
+        let e = GpuBackend::with_device(device, queue, info, emulated).unwrap().run(&sc, 0..2_000).unwrap();
+        assert_eq!(e, g, "N={agents} n={dim}: emulated products changed the results");
         assert!(g.iter().zip(&c).all(|(a, b)| (a.min_distance - b.min_distance).abs() < 1e-3 * (1.0 + b.min_distance)));
     }
 }

@@ -5,9 +5,13 @@ use psicert::backend::gpu::layout::*;
 use wgpu::naga;
 
 fn validate(name: &str, source: &str) -> naga::Module {
+    validate_with(name, source, naga::valid::Capabilities::default())
+}
+
+fn validate_with(name: &str, source: &str, caps: naga::valid::Capabilities) -> naga::Module {
     let module =
         naga::front::wgsl::parse_str(source).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::default())
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
         .validate(&module)
         .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
     module
@@ -43,6 +47,16 @@ fn checks_module_validates_and_layouts_match() {
     }
 }
 
+/// The variants with native 64-bit products (devices with SHADER_INT64) validate too.
+#[test]
+fn int64_variants_validate() {
+    let caps = naga::valid::Capabilities::SHADER_INT64;
+    let r = validate_with("rollout module (int64)", &psicert::backend::gpu::layout::rollout_module_for(true), caps);
+    assert!(r.entry_points.iter().any(|e| e.name == "rollout"));
+    let c = validate_with("checks module (int64)", &psicert::backend::gpu::layout::checks_module_for(true), caps);
+    assert!(c.entry_points.iter().any(|e| e.name == "philox_kat"));
+}
+
 #[test]
 fn header_carries_the_rust_constants() {
     let h = header();
@@ -50,7 +64,7 @@ fn header_carries_the_rust_constants() {
     assert!(h.contains(&format!("const MAX_NOISE_ATTEMPTS: u32 = {}u;", psicert::rng::MAX_NOISE_ATTEMPTS)));
     assert!(h.contains("override WORKGROUP_SIZE: u32;"));
     // No shader file defines what the header generates.
-    for src in [RNG_WGSL, QP_WGSL, DYNAMICS_WGSL, CHECKS_WGSL] {
+    for src in [MULHILO32_WGSL, MULHILO64_WGSL, RNG_WGSL, QP_WGSL, DYNAMICS_WGSL, CHECKS_WGSL] {
         for name in ["MAX_AGENTS:", "MAX_PAIRS:", "WORKGROUP_SIZE:", "QP_SINGULAR:", "FLAG_VIOLATED:"] {
             assert!(!src.contains(&format!("const {name}")) && !src.contains(&format!("override {name}")));
         }

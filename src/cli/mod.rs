@@ -172,7 +172,7 @@ pub struct GpuArgs {
 
 impl GpuArgs {
     fn options(&self) -> GpuOptions {
-        GpuOptions { batch: self.gpu_batch, workgroup: self.workgroup }
+        GpuOptions { batch: self.gpu_batch, workgroup: self.workgroup, ..GpuOptions::default() }
     }
 }
 
@@ -478,15 +478,21 @@ fn adapters(check: bool) -> Result<String> {
     for (k, a) in list.iter().enumerate() {
         let (info, lim) = (a.get_info(), a.limits());
         out.push_str(&format!(
-            "{k}: {}{}\n   max workgroups/dim {}, max invocations/workgroup {}, max storage binding {} MiB\n",
+            "{k}: {}{}\n   max workgroups/dim {}, max invocations/workgroup {}, max storage binding {} MiB, Philox products {}\n",
             gpu::describe(&info),
             if k == 0 { "  <- used by --backend gpu" } else { "" },
             lim.max_compute_workgroups_per_dimension,
             lim.max_compute_invocations_per_workgroup,
-            lim.max_storage_buffer_binding_size >> 20
+            lim.max_storage_buffer_binding_size >> 20,
+            if a.features().contains(wgpu::Features::SHADER_INT64) { "native 64-bit" } else { "emulated in 32-bit" }
         ));
         if check {
-            let (device, queue) = pollster::block_on(a.request_device(&Default::default()))?;
+            // The same features as `open_device`, so the check runs the Philox variant in use.
+            let desc = wgpu::DeviceDescriptor {
+                required_features: a.features() & wgpu::Features::SHADER_INT64,
+                ..Default::default()
+            };
+            let (device, queue) = pollster::block_on(a.request_device(&desc))?;
             let cases = crate::rng::KAT_VECTORS.map(|(ctr, key, _)| gpu::layout::GpuKatCase { ctr, key, _pad: [0; 2] });
             let got = gpu::checks::philox_kat(&device, &queue, &cases)?;
             let ok = got.iter().zip(crate::rng::KAT_VECTORS).all(|(g, (_, _, e))| *g == e);

@@ -3,13 +3,14 @@
 //! CPU twins on the adapter itself.
 
 use super::engine::{compute_pipeline, grid, watch_errors};
-use super::layout::{checks_module, GpuKatCase, GpuQpAnswer, GpuQpCase};
+use super::layout::{checks_module_for, GpuKatCase, GpuQpAnswer, GpuQpCase};
 use crate::backend::BackendError;
 use bytemuck::Pod;
 
 const WORKGROUP: u32 = 64;
 
-/// Runs `entry` (bindings `bind_in`, `bind_in + 1`) on `input`, returning one `O` per input.
+/// Runs `entry` (bindings `bind_in`, `bind_in + 1`) on `input`, returning one `O` per input;
+/// with native 64-bit products where the device has them.
 fn run_entry<I: Pod, O: Pod>(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
@@ -17,10 +18,21 @@ fn run_entry<I: Pod, O: Pod>(
     bind_in: u32,
     input: &[I],
 ) -> Result<Vec<O>, BackendError> {
+    run_entry_with(device, queue, entry, bind_in, input, device.features().contains(wgpu::Features::SHADER_INT64))
+}
+
+fn run_entry_with<I: Pod, O: Pod>(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    entry: &str,
+    bind_in: u32,
+    input: &[I],
+    int64: bool,
+) -> Result<Vec<O>, BackendError> {
     let errors = watch_errors(device);
     let (pipeline, bgl) = compute_pipeline(
         device,
-        &checks_module(),
+        &checks_module_for(int64),
         entry,
         &[
             (bind_in, wgpu::BufferBindingType::Storage { read_only: true }),
@@ -84,6 +96,15 @@ pub fn philox_kat(
     cases: &[GpuKatCase],
 ) -> Result<Vec<[u32; 4]>, BackendError> {
     run_entry(device, queue, "philox_kat", 0, cases)
+}
+
+/// `philox_kat` with the 32-bit emulation of the products, whatever the device has.
+pub fn philox_kat_emulated(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    cases: &[GpuKatCase],
+) -> Result<Vec<[u32; 4]>, BackendError> {
+    run_entry_with(device, queue, "philox_kat", 0, cases, false)
 }
 
 /// The shader's noise acceptance test Σ m_d² ≤ 2⁴⁶ on each (m_0, m_1, m_2, unused): 1 = inside.

@@ -2,7 +2,7 @@
 //! per scenario shape built on first use, then any number of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
 //! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
 
-use super::layout::{rollout_module, GpuParams, GpuSummary};
+use super::layout::{rollout_module_for, GpuParams, GpuSummary};
 use crate::backend::BackendError;
 use crate::scenario::Scenario;
 use std::collections::{HashMap, VecDeque};
@@ -17,11 +17,14 @@ pub struct GpuOptions {
     pub batch: u32,
     /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
     pub workgroup: u32,
+    /// Native 64-bit Philox products where the device has SHADER_INT64; false forces the 32-bit
+    /// emulation (the same results; for tests of the fallback on any device).
+    pub int64: bool,
 }
 
 impl Default for GpuOptions {
     fn default() -> Self {
-        Self { batch: 1 << 18, workgroup: 64 }
+        Self { batch: 1 << 18, workgroup: 64, int64: true }
     }
 }
 
@@ -198,7 +201,7 @@ impl GpuEngine {
         let errors = watch_errors(device);
         let kernel = Kernel::new(
             device,
-            &rollout_module(),
+            &rollout_module_for(opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64)),
             "rollout",
             &[(0, wgpu::BufferBindingType::Uniform), (1, wgpu::BufferBindingType::Storage { read_only: false })],
         )?;

@@ -171,19 +171,40 @@ pub fn header() -> String {
     )
 }
 
+pub const MULHILO32_WGSL: &str = include_str!("../../../shaders/mulhilo32.wgsl");
+pub const MULHILO64_WGSL: &str = include_str!("../../../shaders/mulhilo64.wgsl");
 pub const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 pub const QP_WGSL: &str = include_str!("../../../shaders/qp.wgsl");
 pub const DYNAMICS_WGSL: &str = include_str!("../../../shaders/dynamics.wgsl");
 pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 
-/// The rollout module: header, Philox and samplers, QP, and the kernel (entry point `rollout`).
+/// The rollout module: header, Philox and samplers, QP, and the kernel (entry point `rollout`),
+/// with the 32-bit product emulated (any device).
 pub fn rollout_module() -> String {
-    [header().as_str(), RNG_WGSL, QP_WGSL, DYNAMICS_WGSL].join("\n")
+    rollout_module_for(false)
 }
 
-/// Test entry points (`philox_kat`, `qp_batch`) over the same rng and QP code.
+/// The rollout module with native 64-bit products where `int64` (a device with SHADER_INT64).
+pub fn rollout_module_for(int64: bool) -> String {
+    [header().as_str(), mulhilo(int64), RNG_WGSL, QP_WGSL, DYNAMICS_WGSL].join("\n")
+}
+
+fn mulhilo(int64: bool) -> &'static str {
+    if int64 {
+        MULHILO64_WGSL
+    } else {
+        MULHILO32_WGSL
+    }
+}
+
+/// Test entry points (`philox_kat`, `qp_batch`, `ball_check`) over the same rng and QP code.
 pub fn checks_module() -> String {
-    [header().as_str(), RNG_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
+    checks_module_for(false)
+}
+
+/// The test entry points with the product `rollout_module_for(int64)` uses.
+pub fn checks_module_for(int64: bool) -> String {
+    [header().as_str(), mulhilo(int64), RNG_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
 }
 
 /// Mirrors `struct KatCase` of shaders/checks.wgsl.

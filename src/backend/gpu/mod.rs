@@ -66,7 +66,8 @@ pub fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), B
     let info = adapter.get_info();
     let desc = wgpu::DeviceDescriptor {
         label: Some("psicert"),
-        required_features: wgpu::Features::empty(),
+        // Native 64-bit products for Philox where the driver has them (mulhilo64.wgsl).
+        required_features: adapter.features() & wgpu::Features::SHADER_INT64,
         required_limits: adapter.limits(),
         memory_hints: wgpu::MemoryHints::Performance,
         ..Default::default()
