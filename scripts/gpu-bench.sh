@@ -45,6 +45,9 @@ run)
         .devbin/psicert bench --rollouts "$p" --reps 3 --gpu-batch 1048576 --json > "$out/bench-$p.json"
     done
     .devbin/psicert bench --rollouts 8388608 --reps 3 --gpu-batch 1048576 | tee "$out/table.txt"
+    # The gpu alone at a size where a fast card runs long enough to time (2^26 rollouts,
+    # batches of 2^22: 192 MiB a buffer).
+    .devbin/psicert bench --backend gpu --rollouts 67108864 --reps 3 --gpu-batch 4194304 | tee -a "$out/table.txt"
     ;;
 *)
     echo "usage: scripts/gpu-bench.sh prepare|run" >&2

@@ -217,3 +217,36 @@ fn gpu_run_records_its_adapter() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("agents = 4"));
 }
+
+/// `psicert bench --json` times the backends asked for, in one run, with ratios to cpu.
+#[test]
+fn bench_times_the_backends_asked_for() {
+    let o = psicert(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--backend",
+        "reference",
+        "--rollouts",
+        "64",
+        "--reps",
+        "1",
+        "--agents",
+        "2",
+        "--preset",
+        "paper",
+        "--json",
+    ]);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["backend"].as_str().unwrap()).collect();
+    assert_eq!(names, ["cpu", "reference"]);
+    assert_eq!(rows[0]["vs_cpu"], 1.0);
+    assert!(rows[1]["vs_cpu"].as_f64().unwrap() < 1.0, "Clarabel per step is slower than the closed form");
+    assert!(rows.iter().all(|r| r["rollouts_per_s"].as_f64().unwrap() > 0.0 && r["steps"] == 50));
+    // Asking for the gpu where there is none is an error, not a silent skip.
+    let o = psicert_without_adapter(&["bench", "--backend", "gpu", "--rollouts", "64", "--reps", "1"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no wgpu adapter"));
+}

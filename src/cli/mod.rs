@@ -385,6 +385,10 @@ pub struct BenchArgs {
     /// Also time the reference backend (Clarabel), on at most 2 000 rollouts and one repetition.
     #[arg(long)]
     pub reference: bool,
+    /// Time only these backends (repeatable: cpu, gpu, reference; default cpu and gpu, plus
+    /// reference with --reference). Ratios need the cpu backend in the same run.
+    #[arg(long = "backend", value_name = "NAME", value_parser = ["cpu", "gpu", "reference"])]
+    pub backends: Vec<String>,
     /// Override config keys of every timed scenario.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -407,11 +411,23 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     }
     let agents = if args.agents.is_empty() { vec![2, 3] } else { args.agents.clone() };
     let presets = if args.preset.is_empty() { vec![Preset::Paper, Preset::Crossing] } else { args.preset.clone() };
-    let gpu_backend = match GpuBackend::new(args.gpu.options()) {
-        Ok(g) => Some(g),
-        Err(e) => {
-            eprintln!("psicert bench: no gpu backend ({e})");
-            None
+    let wanted = |name: &str| {
+        if args.backends.is_empty() {
+            name != "reference" || args.reference
+        } else {
+            args.backends.iter().any(|b| b == name)
+        }
+    };
+    let gpu_backend = if !wanted("gpu") {
+        None
+    } else {
+        match GpuBackend::new(args.gpu.options()) {
+            Ok(g) => Some(g),
+            Err(e) if args.backends.is_empty() => {
+                eprintln!("psicert bench: no gpu backend ({e})");
+                None
+            }
+            Err(e) => return Err(e.into()),
         }
     };
     let mut rows = Vec::new();
@@ -426,12 +442,14 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
             let mut backends: Vec<(&dyn Backend, u64, usize)> = Vec::new();
             let reference = ReferenceBackend::default();
             if n <= MAX_AGENTS {
-                backends.push((&CpuBackend, args.rollouts, args.reps));
+                if wanted("cpu") {
+                    backends.push((&CpuBackend, args.rollouts, args.reps));
+                }
                 if let Some(g) = &gpu_backend {
                     backends.push((g, args.rollouts, args.reps));
                 }
             }
-            if args.reference || n > MAX_AGENTS {
+            if wanted("reference") || (n > MAX_AGENTS && args.backends.is_empty()) {
                 backends.push((&reference, args.rollouts.min(2000), 1));
             }
             for (b, p, reps) in backends {
