@@ -1,7 +1,8 @@
-//! The cpu backend's hot loop: 8 or 16 rollouts side by side (`LANES_N3`, `LANES_N2`), every per-rollout quantity an
-//! array over lanes, so that Philox, the pair terms, the nominal control, h̃ and the state update
-//! compile to SIMD (AVX-512 or AVX2 where the CPU has them, chosen at run time). The QP runs
-//! on all lanes at once (`qp::closed::solve_lanes`) when some lane's u_nom violates a constraint.
+//! The cpu backend's hot loop: 16 rollouts side by side at N = 2, 8 at N = 3, every
+//! per-rollout quantity an array over lanes, so that Philox, the pair terms, the nominal
+//! control, h̃ and the state update compile to SIMD (AVX-512 or AVX2 where the CPU has them,
+//! chosen at run time). The QP runs on all lanes at once (`qp::closed::solve_lanes`) when some
+//! lane's u_nom violates a constraint.
 //!
 //! It computes exactly what `simulate` with `ClosedForm` computes, in the same order of
 //! operations (IEEE arithmetic without fused multiply-adds, so vector and scalar code round
@@ -163,7 +164,7 @@ impl<const P: usize, const L: usize> Acc<P, L> {
 
 /// Rollouts `first` … `first + count − 1` (count ≤ L) with A agents, P pairs, dimension D.
 /// Lanes past `count`, and lanes whose initial configuration failed, re-run a live lane's
-/// rollout (so that they cost nothing extra and stay finite); their results are dropped.
+/// rollout (so that they stay finite and need no QP of their own); their results are dropped.
 #[inline(always)]
 fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
     sc: &Scenario,
