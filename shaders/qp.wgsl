@@ -38,40 +38,25 @@ struct Solve {
     ok: bool,
 }
 
-// G x = r for k ≤ 3 (rows g0, g1, g2); fails when G is relatively singular. rel_det is the
-// determinant over the product of the diagonal (a conditioning gauge; 1 for k = 1).
-fn solve_small(k: u32, g0: vec3<f32>, g1: vec3<f32>, g2: vec3<f32>, r: vec3<f32>) -> Solve {
-    var out = Solve(vec3<f32>(0.0), 0.0, false);
-    if (k == 1u) {
-        if (g0.x > 0.0) {
-            out = Solve(vec3<f32>(r.x / g0.x, 0.0, 0.0), 1.0, true);
-        }
-    } else if (k == 2u) {
-        let diag = g0.x * g1.y;
-        let det = diag - g0.y * g1.x;
-        if (det > QP_SINGULAR * diag) {
-            out = Solve(vec3<f32>((r.x * g1.y - g0.y * r.y) / det, (g0.x * r.y - g1.x * r.x) / det, 0.0), det / diag, true);
-        }
-    } else {
-        let c00 = g1.y * g2.z - g1.z * g2.y;
-        let c01 = g1.z * g2.x - g1.x * g2.z;
-        let c02 = g1.x * g2.y - g1.y * g2.x;
-        let det = g0.x * c00 + g0.y * c01 + g0.z * c02;
-        let diag = g0.x * g1.y * g2.z;
-        if (det > QP_SINGULAR * diag) {
-            let c10 = g0.z * g2.y - g0.y * g2.z;
-            let c11 = g0.x * g2.z - g0.z * g2.x;
-            let c12 = g0.y * g2.x - g0.x * g2.y;
-            let c20 = g0.y * g1.z - g0.z * g1.y;
-            let c21 = g0.z * g1.x - g0.x * g1.z;
-            let c22 = g0.x * g1.y - g0.y * g1.x;
-            out = Solve(vec3<f32>(
-                (c00 * r.x + c10 * r.y + c20 * r.z) / det,
-                (c01 * r.x + c11 * r.y + c21 * r.z) / det,
-                (c02 * r.x + c12 * r.y + c22 * r.z) / det), det / diag, true);
-        }
-    }
-    return out;
+// G x = r for a 3×3 G (rows g0, g1, g2); fails when G is relatively singular. rel_det is the
+// determinant over the product of the diagonal, a conditioning gauge.
+fn solve3(g0: vec3<f32>, g1: vec3<f32>, g2: vec3<f32>, r: vec3<f32>) -> Solve {
+    let c00 = g1.y * g2.z - g1.z * g2.y;
+    let c01 = g1.z * g2.x - g1.x * g2.z;
+    let c02 = g1.x * g2.y - g1.y * g2.x;
+    let det = g0.x * c00 + g0.y * c01 + g0.z * c02;
+    let diag = g0.x * g1.y * g2.z;
+    let c10 = g0.z * g2.y - g0.y * g2.z;
+    let c11 = g0.x * g2.z - g0.z * g2.x;
+    let c12 = g0.y * g2.x - g0.x * g2.y;
+    let c20 = g0.y * g1.z - g0.z * g1.y;
+    let c21 = g0.z * g1.x - g0.x * g1.z;
+    let c22 = g0.x * g1.y - g0.y * g1.x;
+    let x = vec3<f32>(
+        c00 * r.x + c10 * r.y + c20 * r.z,
+        c01 * r.x + c11 * r.y + c21 * r.z,
+        c02 * r.x + c12 * r.y + c22 * r.z) / det;
+    return Solve(x, det / diag, det > QP_SINGULAR * diag);
 }
 
 // Candidates are evaluated in multiplier space, as in the CPU twin: slacks at u_nom + C_Sᵀλ are
@@ -124,44 +109,27 @@ fn qp_solve(q: Qp) -> QpResult {
         if (mask >= (1u << q.m)) {
             continue;
         }
-        var idx = vec3<u32>(0u);
-        var k = 0u;
-        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-            if ((mask & (1u << p)) != 0u) {
-                idx[k] = p;
-                k = k + 1u;
-            }
-        }
-        var g: array<vec3<f32>, 3>;
-        var r = vec3<f32>(0.0);
-        for (var a = 0u; a < 3u; a = a + 1u) {
-            if (a >= k) { break; }
-            r[a] = -slack[idx[a]];
-            for (var b = 0u; b < 3u; b = b + 1u) {
-                if (b >= k) { break; }
-                g[a][b] = gram[idx[a]][idx[b]];
-            }
-        }
-        let first = solve_small(k, g[0], g[1], g[2], r);
+        // The Gram matrix of the active set, with identity rows and columns for the other
+        // constraints: one 3×3 solve serves every set size, with no branch on the size and no
+        // dynamic indexing (on the active rows it is exactly the k×k solve; the inactive
+        // multipliers come out 0).
+        let on = vec3<bool>((mask & 1u) != 0u, (mask & 2u) != 0u, (mask & 4u) != 0u);
+        let h0 = select(vec3<f32>(1.0, 0.0, 0.0), gram[0], vec3<bool>(on.x) & on);
+        let h1 = select(vec3<f32>(0.0, 1.0, 0.0), gram[1], vec3<bool>(on.y) & on);
+        let h2 = select(vec3<f32>(0.0, 0.0, 1.0), gram[2], vec3<bool>(on.z) & on);
+        let r = select(vec3<f32>(0.0), -slack, on);
+        let first = solve3(h0, h1, h2, r);
         if (!first.ok) {
             continue;
         }
-        var lam_s = first.x;
+        var lam = first.x;
         if (first.rel_det < QP_REFINE_BELOW) {
-            var res_r = vec3<f32>(0.0);
-            for (var a = 0u; a < 3u; a = a + 1u) {
-                if (a >= k) { break; }
-                res_r[a] = r[a] - dot(g[a], lam_s);
-            }
-            lam_s = lam_s + solve_small(k, g[0], g[1], g[2], res_r).x;
+            let res = r - vec3<f32>(dot(h0, lam), dot(h1, lam), dot(h2, lam));
+            lam = lam + solve3(h0, h1, h2, res).x;
         }
-        var lam = vec3<f32>(0.0);
-        var dual_ok = true;
-        for (var a = 0u; a < 3u; a = a + 1u) {
-            if (a >= k) { break; }
-            lam[idx[a]] = lam_s[a];
-            dual_ok = dual_ok && (lam_s[a] >= 0.0 || lam_s[a] * gram[idx[a]][idx[a]] >= -QP_FEAS_TOL * scale[idx[a]]);
-        }
+        lam = select(vec3<f32>(0.0), lam, on);
+        let diag = vec3<f32>(gram[0].x, gram[1].y, gram[2].z);
+        let dual_ok = all(!on | (lam >= vec3<f32>(0.0)) | (lam * diag >= -QP_FEAS_TOL * scale));
         var worst = 3.0e38;
         var f = 0.0;
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
