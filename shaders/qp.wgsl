@@ -89,7 +89,6 @@ fn qp_solve(q: Qp) -> QpResult {
         }
         scale[p] = 1.0 + abs(bb[p]) + length(cc[p]) * (length(un[pair_i(p)]) + length(un[pair_j(p)]));
     }
-    var sets = array<u32, 7>(1u, 2u, 4u, 3u, 5u, 6u, 7u);
     var have_best = false;
     var best_f = 0.0;
     var best = vec3<f32>(0.0);
@@ -101,7 +100,8 @@ fn qp_solve(q: Qp) -> QpResult {
     for (var s = 0u; s < 8u; s = s + 1u) {
         var mask = violated;
         if (s > 0u) {
-            mask = sets[s - 1u];
+            // The sets 1, 2, 4, 3, 5, 6, 7 (smallest first), packed four bits each: no array.
+            mask = (0x7653421u >> (4u * (s - 1u))) & 0xfu;
             if (mask == violated) {
                 continue;
             }
