@@ -149,9 +149,10 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             prev_ht[p] = ht;
         }
         var finite = true;
+        let noise = stream_noise_step(stream, k, n, dim, params.w_bar);
         for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
             if (i >= n) { break; }
-            let w = stream_noise(stream, k, i, dim, params.w_bar);
+            let w = noise[i];
             if (NOISE_FORM == NOISE_VELOCITY) {
                 x[i] = x[i] + params.dt * (u[i] + w);
             } else {

@@ -68,21 +68,42 @@ fn inside_unit_ball_exact(m: vec3<i32>) -> bool {
     return hi < 0x4000u || (hi == 0x4000u && lo == 0u);
 }
 
-// Noise of `agent` at `step`: uniform in the ball of radius w_bar (CPU twin: Stream::noise).
-fn stream_noise(s: Stream, step: u32, agent: u32, dim: u32, w_bar: f32) -> vec3<f32> {
-    var v = vec3<f32>(0.0);
-    for (var a = 0u; a < MAX_NOISE_ATTEMPTS; a = a + 1u) {
+// The noise of agents 0 … agents − 1 at `step` (CPU twin: Stream::noise, per agent; bit for
+// bit): uniform in the ball of radius w_bar by rejection, at most MAX_NOISE_ATTEMPTS attempts,
+// the last candidate scaled onto the sphere if every one is rejected.
+// One loop walks through the draws of all agents, every Philox call either a retry or the
+// next agent's first attempt, so invocations that run in lockstep (SIMD lanes, warps) wait for
+// the unluckiest lane's total over the agents rather than its unluckiest draw per agent. The
+// results are kept in three variables, not an indexed array (dynamic indexing is slow).
+fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) -> array<vec3<f32>, MAX_AGENTS> {
+    var w0 = vec3<f32>(0.0);
+    var w1 = vec3<f32>(0.0);
+    var w2 = vec3<f32>(0.0);
+    var agent = 0u;
+    var a = 0u;
+    loop {
+        if (agent >= agents) {
+            break;
+        }
         let r = philox4x32_10(vec4<u32>(s.p.x, s.p.y, step, TAG_NOISE | (agent << 16u) | a), s.key);
         var m = vec3<i32>(i32(r.x >> 8u) - 0x800000, i32(r.y >> 8u) - 0x800000, i32(r.z >> 8u) - 0x800000);
         if (dim < 3u) {
             m.z = 0;
         }
-        v = vec3<f32>(m) * (1.0 / 8388608.0);
-        if (inside_unit_ball(m)) {
-            return w_bar * v;
+        let v = vec3<f32>(m) * (1.0 / 8388608.0);
+        let inside = inside_unit_ball(m);
+        if (inside || a + 1u == MAX_NOISE_ATTEMPTS) {
+            let w = select((w_bar / sqrt(dot(v, v))) * v, w_bar * v, inside);
+            w0 = select(w0, w, agent == 0u);
+            w1 = select(w1, w, agent == 1u);
+            w2 = select(w2, w, agent == 2u);
+            agent = agent + 1u;
+            a = 0u;
+        } else {
+            a = a + 1u;
         }
     }
-    return (w_bar / sqrt(dot(v, v))) * v;
+    return array<vec3<f32>, MAX_AGENTS>(w0, w1, w2);
 }
 
 const INIT_BOX: u32 = 0u;
