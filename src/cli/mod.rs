@@ -221,8 +221,8 @@ pub fn backend_for(choice: BackendChoice, sc: &Scenario, gpu: &GpuArgs, quiet: b
                 note(format!("gpu on the hardware adapter {}", g.adapter()));
                 Box::new(g)
             }
-            // A software adapter (lavapipe) is a CPU running the shader, slower than the cpu
-            // backend's own SIMD loop (BENCHMARKS.md), so auto leaves it to --backend gpu.
+            // A software adapter (lavapipe) is a CPU running the shader in f32, mostly slower
+            // than the cpu backend's own f64 SIMD loop (BENCHMARKS.md): left to --backend gpu.
             Ok(g) => {
                 note(format!(
                     "cpu backend (the only adapter, {}, is a software one; --backend gpu uses it)",
