@@ -120,6 +120,7 @@ fn within(x: f64, y: f64) -> bool {
 /// (where a flag may legitimately differ), failing on any disagreement outside it.
 fn compare(name: &str, sc: &Scenario, g: &[RolloutSummary], c: &[RolloutSummary]) -> usize {
     let mut band = 0;
+    let mut worst = 0.0f64;
     for (a, b) in g.iter().zip(c) {
         let ctx = format!("{name} N={}: rollout {}", sc.agents, b.index);
         assert_eq!((a.index, a.init_failed, a.nonfinite), (b.index, b.init_failed, b.nonfinite), "{ctx}");
@@ -127,6 +128,9 @@ fn compare(name: &str, sc: &Scenario, g: &[RolloutSummary], c: &[RolloutSummary]
         for (p, q) in a.pairs.iter().zip(&b.pairs) {
             assert!(within(p.hmin, q.hmin), "{ctx}: hmin {} vs {}", p.hmin, q.hmin);
             assert!(within(p.hmax, q.hmax), "{ctx}: hmax {} vs {}", p.hmax, q.hmax);
+            for (x, y) in [(p.hmin, q.hmin), (p.hmax, q.hmax)] {
+                worst = worst.max((x - y).abs() / (1.0 + y.abs()));
+            }
         }
         let d2 = sc.d_safe * sc.d_safe;
         let in_band = within(b.hmin(), 0.0) || within(b.min_distance * b.min_distance - d2, 0.0);
@@ -136,6 +140,7 @@ fn compare(name: &str, sc: &Scenario, g: &[RolloutSummary], c: &[RolloutSummary]
             assert_eq!(a.collided, b.collided, "{ctx}: collided");
         }
     }
+    eprintln!("{name} N={}: worst |h_gpu − h_cpu| / (1 + |h_cpu|) = {worst:.2e}", sc.agents);
     band
 }
 
