@@ -22,6 +22,8 @@ pub const LANES_N2: usize = 16;
 /// At N = 3, where the QP is larger and evaluates more active sets the more lanes disagree, 8
 /// lanes (one AVX-512 register) measured faster.
 pub const LANES_N3: usize = 8;
+// Lane masks are u32 bit sets, and the noise retry queue holds 96 entries (3 agents × 32).
+const _: () = assert!(LANES_N2 <= 32 && LANES_N3 <= 32 && 2 * LANES_N2 <= 96 && 3 * LANES_N3 <= 96);
 
 /// The instruction sets the loop is compiled for; the best one the CPU has is used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
