@@ -145,8 +145,12 @@ struct Acc<const P: usize, const L: usize> {
 
 impl<const P: usize, const L: usize> Acc<P, L> {
     fn summary(&self, l: usize, index: u64, d_s2: f64, nonfinite: bool) -> RolloutSummary {
-        let pairs: Vec<PairExtremes> =
-            (0..P).map(|p| PairExtremes { hmin: self.hmin[p][l], hmax: self.hmax[p][l] }).collect();
+        // P ≤ 3: inline, no allocation.
+        let mut items = [PairExtremes { hmin: 0.0, hmax: 0.0 }; 3];
+        for p in 0..P {
+            items[p] = PairExtremes { hmin: self.hmin[p][l], hmax: self.hmax[p][l] };
+        }
+        let pairs = super::Pairs::Inline { len: P as u8, items };
         let violated = nonfinite || pairs.iter().any(|p| p.hmin < 0.0 || p.hmin.is_nan());
         RolloutSummary {
             index,

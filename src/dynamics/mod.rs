@@ -17,13 +17,87 @@ pub struct PairExtremes {
     pub hmax: f64,
 }
 
+/// The per-pair extremes of one rollout: inline up to three pairs (N ≤ 3, the cpu and gpu
+/// backends), so that producing a summary allocates nothing on the hot paths; on the heap
+/// beyond (the reference backend's N ≤ 32). Derefs to a slice.
+#[derive(Clone, Debug)]
+pub enum Pairs {
+    Inline { len: u8, items: [PairExtremes; 3] },
+    Heap(Vec<PairExtremes>),
+}
+
+impl Pairs {
+    /// `n` copies of `value`.
+    pub fn filled(n: usize, value: PairExtremes) -> Self {
+        if n <= 3 {
+            Pairs::Inline { len: n as u8, items: [value; 3] }
+        } else {
+            Pairs::Heap(vec![value; n])
+        }
+    }
+}
+
+impl std::ops::Deref for Pairs {
+    type Target = [PairExtremes];
+    fn deref(&self) -> &[PairExtremes] {
+        match self {
+            Pairs::Inline { len, items } => &items[..*len as usize],
+            Pairs::Heap(v) => v,
+        }
+    }
+}
+
+impl std::ops::DerefMut for Pairs {
+    fn deref_mut(&mut self) -> &mut [PairExtremes] {
+        match self {
+            Pairs::Inline { len, items } => &mut items[..*len as usize],
+            Pairs::Heap(v) => v,
+        }
+    }
+}
+
+impl PartialEq for Pairs {
+    fn eq(&self, other: &Self) -> bool {
+        **self == **other
+    }
+}
+
+impl FromIterator<PairExtremes> for Pairs {
+    fn from_iter<I: IntoIterator<Item = PairExtremes>>(iter: I) -> Self {
+        let mut it = iter.into_iter();
+        let mut items = [PairExtremes { hmin: 0.0, hmax: 0.0 }; 3];
+        for len in 0..=3 {
+            match it.next() {
+                None => return Pairs::Inline { len: len as u8, items },
+                Some(p) if len < 3 => items[len] = p,
+                Some(p) => return Pairs::Heap(items.into_iter().chain([p]).chain(it).collect()),
+            }
+        }
+        unreachable!("the loop returns by its fourth item")
+    }
+}
+
+impl<'a> IntoIterator for &'a Pairs {
+    type Item = &'a PairExtremes;
+    type IntoIter = std::slice::Iter<'a, PairExtremes>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.iter()
+    }
+}
+
+impl Serialize for Pairs {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.iter())
+    }
+}
+
 /// What one rollout reports (SPEC §3), identical in meaning on every backend.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RolloutSummary {
     /// Global rollout index p (SPEC §4).
     pub index: u64,
     /// Per pair, in the order (0,1), (0,2), …, (1,2), …
-    pub pairs: Vec<PairExtremes>,
+    pub pairs: Pairs,
     /// Some h̃_ij < 0: the paper's event V^(p). Also set, conservatively, for a rollout whose
     /// state became non-finite or whose initial configuration could not be drawn.
     pub violated: bool,
@@ -51,7 +125,7 @@ impl RolloutSummary {
     pub fn init_failed(index: u64, pairs: usize) -> Self {
         RolloutSummary {
             index,
-            pairs: vec![PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }; pairs],
+            pairs: Pairs::filled(pairs, PairExtremes { hmin: f64::INFINITY, hmax: f64::NEG_INFINITY }),
             violated: true,
             collided: false,
             min_distance: f64::INFINITY,
@@ -275,4 +349,25 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
     out.collided = min_r2 < d_s2;
     out.violated |= out.nonfinite || out.pairs.iter().any(|p| p.hmin < 0.0 || p.hmin.is_nan());
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{PairExtremes, Pairs};
+
+    #[test]
+    fn pairs_hold_any_count_inline_or_not() {
+        for n in 0..7 {
+            let v: Vec<PairExtremes> = (0..n).map(|k| PairExtremes { hmin: k as f64, hmax: -(k as f64) }).collect();
+            let p: Pairs = v.iter().copied().collect();
+            assert_eq!(&*p, &v[..]);
+            assert_eq!(matches!(p, Pairs::Inline { .. }), n <= 3);
+            assert_eq!(serde_json::to_string(&p).unwrap(), serde_json::to_string(&v).unwrap());
+            assert_eq!(p, Pairs::Heap(v.clone()), "inline and heap compare by contents");
+        }
+        let mut f = Pairs::filled(2, PairExtremes { hmin: 1.0, hmax: 2.0 });
+        f[1].hmin = 0.5;
+        assert_eq!(f.len(), 2);
+        assert_eq!(f.iter().map(|p| p.hmin).sum::<f64>(), 1.5);
+    }
 }

@@ -134,11 +134,17 @@ fn widen(v: f32) -> f64 {
 impl GpuSummary {
     /// The backend-independent record of rollout `index` with `pairs` pairs.
     pub fn to_summary(&self, index: u64, pairs: usize) -> RolloutSummary {
+        const _: () = assert!(MAX_PAIRS == 3, "to_summary fills an inline Pairs of three");
         RolloutSummary {
             index,
-            pairs: (0..pairs)
-                .map(|p| crate::dynamics::PairExtremes { hmin: widen(self.hmin[p]), hmax: widen(self.hmax[p]) })
-                .collect(),
+            // MAX_PAIRS = 3: always inline, no allocation.
+            pairs: crate::dynamics::Pairs::Inline {
+                len: pairs as u8,
+                items: std::array::from_fn(|p| crate::dynamics::PairExtremes {
+                    hmin: widen(self.hmin[p]),
+                    hmax: widen(self.hmax[p]),
+                }),
+            },
             violated: self.flags & FLAG_VIOLATED != 0,
             collided: self.flags & FLAG_COLLIDED != 0,
             min_distance: widen(self.min_r2).sqrt(),
