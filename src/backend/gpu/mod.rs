@@ -141,10 +141,17 @@ impl Backend for GpuBackend {
         self.check(sc)?;
         let pairs = sc.pairs();
         let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
+        // A fast device returns more summaries than one host thread converts (BENCHMARKS.md):
+        // convert each batch on every core, then hand the summaries over in order.
+        let mut converted: Vec<RolloutSummary> = Vec::new();
         engine.run(sc, range, &mut |first, batch| {
-            for (k, s) in batch.iter().enumerate() {
-                each(s.to_summary(first + k as u64, pairs));
-            }
+            use rayon::prelude::*;
+            batch
+                .par_iter()
+                .enumerate()
+                .map(|(k, s)| s.to_summary(first + k as u64, pairs))
+                .collect_into_vec(&mut converted);
+            converted.drain(..).for_each(&mut *each);
         })
     }
 }
