@@ -13,7 +13,7 @@ use super::{init_shape, PairExtremes, RolloutSummary};
 use crate::qp::closed::{solve_lanes, LaneQp};
 use crate::rng::{sample_initial_into, Stream, Streams};
 use crate::scenario::{NoiseForm, Nominal, Scenario};
-use crate::simd::{dot, lanes, mask, per_dim};
+use crate::simd::{dot, lanes, per_dim};
 use std::ops::Range;
 
 /// Rollouts per lane batch at N = 2: two AVX-512 registers of f64 per quantity, whose
@@ -247,6 +247,8 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
     let mut c_vec = [[[0.0; L]; D]; P];
     let mut b = [[0.0; L]; P];
     let mut running = live;
+    let mut pairs = [(0, 0); P];
+    pairs.copy_from_slice(&PAIRS[..P]);
 
     for k in 0..=sc.steps {
         // Pair terms at x_k (as `pair_terms`).
@@ -284,20 +286,11 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
             }
         }
 
-        // The QP: u_nom where it meets every constraint (checked here first, since it is the
-        // common case), else the closed form on every lane at once.
-        let mut violated = 0u32;
-        for p in 0..P {
-            let (i, j) = PAIRS[p];
-            let du: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| u_nom[i][e][l] - u_nom[j][e][l]));
-            let slack = dot(&c_vec[p], &du);
-            violated |= mask::<L>(|l| slack[l] - b[p][l] < 0.0);
-        }
-        let mut u = u_nom;
-        if violated != 0 {
-            let pairs: [(usize, usize); P] = std::array::from_fn(|p| PAIRS[p]);
-            let qp = LaneQp { pairs, u_nom: &u_nom, c: &c_vec, b: &b };
-            let solved = solve_lanes::<A, P, D, L>(&qp, violated, &mut u);
+        // The QP on every lane at once (its fast path, u_nom meeting every constraint, is the
+        // common case and costs one vector test per pair).
+        let mut u = [[[0.0; L]; D]; A];
+        let solved = solve_lanes::<A, P, D, L>(&LaneQp { pairs, u_nom: &u_nom, c: &c_vec, b: &b }, u32::MAX, &mut u);
+        if solved != u32::MAX {
             for l in 0..L {
                 acc.failures[l] += u32::from(solved >> l & 1 == 0);
             }

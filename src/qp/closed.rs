@@ -261,25 +261,26 @@ pub fn solve_lanes<const A: usize, const P: usize, const D: usize, const L: usiz
     u: &mut [[Lanes<L>; D]; A],
 ) -> u32 {
     *u = *qp.u_nom;
-    // Slacks at u_nom; the violated ones mark the set tried first.
+    // Slacks at u_nom; u_nom meeting every constraint is the optimum (the common case: one
+    // vector test per constraint, nothing else).
     let mut slack = [[0.0; L]; P];
-    let mut violated = [0u32; L];
-    let mut todo_now = 0u32;
+    let mut any = 0u32;
     for p in 0..P {
         let (i, j) = qp.pairs[p];
         let s = dot(&qp.c[p], &sub(&qp.u_nom[i], &qp.u_nom[j]));
         slack[p] = lanes::<L>(|l| s[l] - qp.b[p][l]);
+        any |= mask::<L>(|l| slack[p][l] < 0.0);
+    }
+    let todo = todo & any;
+    if todo == 0 {
+        return u32::MAX;
+    }
+    // Per lane, the set violated at u_nom: tried first.
+    let mut violated = [0u32; L];
+    for p in 0..P {
         for l in 0..L {
             violated[l] |= u32::from(slack[p][l] < 0.0) << p;
         }
-    }
-    for l in 0..L {
-        todo_now |= u32::from(violated[l] != 0) << l;
-    }
-    // u_nom meets every constraint: it is the optimum.
-    let todo = todo & todo_now;
-    if todo == 0 {
-        return u32::MAX;
     }
     let mut gram = [[[0.0; L]; P]; P];
     for p in 0..P {
