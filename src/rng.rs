@@ -32,37 +32,18 @@ const TAG_POSITION: u32 = 0 << 28;
 const TAG_GOAL: u32 = 1 << 28;
 const TAG_NOISE: u32 = 2 << 28;
 
-/// One Philox4x32 round (Salmon et al., SC'11): two 32×32→64 products and a Feistel-like mix.
+/// Philox4x32 with `rounds` rounds (any count, for the known-answer tests): the lane version on
+/// one lane, so there is one implementation of the rounds.
 #[inline(always)]
-fn round(c: [u32; 4], k: [u32; 2]) -> [u32; 4] {
-    let p0 = u64::from(M0) * u64::from(c[0]);
-    let p1 = u64::from(M1) * u64::from(c[2]);
-    [(p1 >> 32) as u32 ^ c[1] ^ k[0], p1 as u32, (p0 >> 32) as u32 ^ c[3] ^ k[1], p0 as u32]
-}
-
-/// Philox4x32 with `rounds` rounds (any count, for the known-answer tests).
 pub fn philox4x32(rounds: u32, ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
-    let mut c = ctr;
-    let mut k = key;
-    for r in 0..rounds {
-        if r > 0 {
-            k = [k[0].wrapping_add(W0), k[1].wrapping_add(W1)];
-        }
-        c = round(c, k);
-    }
-    c
+    let r = philox4x32_lanes::<1>(rounds, &[ctr[0]], &[ctr[1]], ctr[2], &[ctr[3]], key);
+    [r[0][0], r[1][0], r[2][0], r[3][0]]
 }
 
-/// The generator psicert uses everywhere: Philox4x32 with 10 rounds, unrolled.
+/// The generator psicert uses everywhere: Philox4x32 with 10 rounds.
 #[inline(always)]
 pub fn philox4x32_10(ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
-    let mut c = round(ctr, key);
-    let mut k = key;
-    for _ in 1..10 {
-        k = [k[0].wrapping_add(W0), k[1].wrapping_add(W1)];
-        c = round(c, k);
-    }
-    c
+    philox4x32(10, ctr, key)
 }
 
 /// Uniform in [0, 1) from the top 24 bits: exact in f32 (SPEC §4).
@@ -135,13 +116,27 @@ pub fn philox4x32_10_lanes<const L: usize>(
     word3: &[u32; L],
     key: [u32; 2],
 ) -> [[u32; L]; 4] {
+    philox4x32_lanes(10, c0, c1, word2, word3, key)
+}
+
+/// Philox4x32 with `rounds` rounds (Salmon et al., SC'11; a round is two 32×32→64 products and
+/// a Feistel-like mix) on `L` lanes; the loop unrolls where `rounds` is a constant.
+#[inline(always)]
+pub fn philox4x32_lanes<const L: usize>(
+    rounds: u32,
+    c0: &[u32; L],
+    c1: &[u32; L],
+    word2: u32,
+    word3: &[u32; L],
+    key: [u32; 2],
+) -> [[u32; L]; 4] {
     const LOW: u64 = 0xFFFF_FFFF;
     let mut c = [[0u64; L], [0u64; L], [u64::from(word2); L], [0u64; L]];
     for l in 0..L {
         (c[0][l], c[1][l], c[3][l]) = (u64::from(c0[l]), u64::from(c1[l]), u64::from(word3[l]));
     }
     let mut k = key;
-    for r in 0..10 {
+    for r in 0..rounds {
         if r > 0 {
             k = [k[0].wrapping_add(W0), k[1].wrapping_add(W1)];
         }
