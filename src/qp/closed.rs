@@ -223,12 +223,11 @@ fn candidate<const P: usize, const L: usize>(
 fn choose<const P: usize, const L: usize>(
     cands: &[Candidate<P, L>; 7],
     violated: u32,
-    m: usize,
     l: usize,
 ) -> Option<(usize, bool)> {
     let bit = 1u32 << l;
     let order =
-        std::iter::once(violated).chain(ACTIVE_SETS.iter().copied().filter(|&s| s != violated && s < (1u32 << m)));
+        std::iter::once(violated).chain(ACTIVE_SETS.iter().copied().filter(|&s| s != violated && s < (1u32 << P)));
     let (mut best, mut least_bad) = (None::<usize>, None::<usize>);
     for set in order {
         let i = set as usize - 1;
@@ -337,7 +336,7 @@ pub fn solve_lanes<const A: usize, const P: usize, const D: usize, const L: usiz
                 let c = violated[l] as usize - 1;
                 (cands[c].pass & bit != 0).then_some((c, true))
             } else {
-                choose(&cands, violated[l], P, l)
+                choose(&cands, violated[l], l)
             };
             if let Some((c, ok)) = chosen {
                 pending &= !bit;
