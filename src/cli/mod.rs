@@ -506,10 +506,7 @@ fn adapters(check: bool) -> Result<String> {
         ));
         if check {
             // The same features as `open_device`, so the check runs the Philox variant in use.
-            let desc = wgpu::DeviceDescriptor {
-                required_features: a.features() & wgpu::Features::SHADER_INT64,
-                ..Default::default()
-            };
+            let desc = wgpu::DeviceDescriptor { required_features: gpu::wanted_features(a), ..Default::default() };
             let (device, queue) = pollster::block_on(a.request_device(&desc))?;
             let cases = crate::rng::KAT_VECTORS.map(|(ctr, key, _)| gpu::layout::GpuKatCase { ctr, key, _pad: [0; 2] });
             let got = gpu::checks::philox_kat(&device, &queue, &cases)?;

@@ -52,34 +52,54 @@ pub fn text_line(cells: &[impl AsRef<str>]) -> String {
     line
 }
 
-/// Table I: one block per N, the paper's columns then psicert's (CP, CP_sat, p_ref, counts).
-pub fn table1_text(t: &Table1) -> String {
+/// The rows in blocks of equal N (rows come sorted by N): `head` writes a block's heading at
+/// its first row, `row` every row. One grouping for every table writer.
+fn blocks<R>(
+    rows: &[R],
+    agents: impl Fn(&R) -> usize,
+    mut head: impl FnMut(&mut String, &R),
+    mut row: impl FnMut(&mut String, &R),
+) -> String {
     let mut out = String::new();
     let mut last = 0;
-    for r in &t.rows {
-        if r.agents != last {
-            last = r.agents;
-            let _ = writeln!(out, "{}", agents_title(r.agents));
-            let _ = writeln!(out, "{}", text_line(&TABLE1_COLUMNS));
+    for r in rows {
+        if agents(r) != last {
+            last = agents(r);
+            head(&mut out, r);
         }
-        let _ = writeln!(out, "{}", text_line(&table1_cells(&r.summary, r.counts.solver_failures)));
+        row(&mut out, r);
     }
     out
 }
 
+/// Table I: one block per N, the paper's columns then psicert's (CP, CP_sat, p_ref, counts).
+pub fn table1_text(t: &Table1) -> String {
+    blocks(
+        &t.rows,
+        |r| r.agents,
+        |out, r| {
+            let _ = writeln!(out, "{}", agents_title(r.agents));
+            let _ = writeln!(out, "{}", text_line(&TABLE1_COLUMNS));
+        },
+        |out, r| {
+            let _ = writeln!(out, "{}", text_line(&table1_cells(&r.summary, r.counts.solver_failures)));
+        },
+    )
+}
+
 pub fn table1_markdown(t: &Table1) -> String {
-    let mut out = String::new();
-    let mut last = 0;
-    for r in &t.rows {
-        if r.agents != last {
-            last = r.agents;
+    blocks(
+        &t.rows,
+        |r| r.agents,
+        |out, r| {
             let _ = writeln!(out, "\n**{}**\n", agents_title(r.agents));
             let _ = writeln!(out, "| {} |", TABLE1_COLUMNS.join(" | "));
             let _ = writeln!(out, "|{}", "---|".repeat(TABLE1_COLUMNS.len()));
-        }
-        let _ = writeln!(out, "| {} |", table1_cells(&r.summary, r.counts.solver_failures).join(" | "));
-    }
-    out
+        },
+        |out, r| {
+            let _ = writeln!(out, "| {} |", table1_cells(&r.summary, r.counts.solver_failures).join(" | "));
+        },
+    )
 }
 
 pub const TABLE1_CSV_HEADER: &str = "agents,w_bar,p_hat,eps_b,eps_h,eps_s,b_sat,h_sat,s_sat,cp,cp_sat,plugin,p_ref,p_ref_lo,p_ref_hi,rollouts,solver_failures,nonfinite,init_failed";
@@ -126,19 +146,20 @@ fn mark(supported: bool) -> &'static str {
 /// Table II: the paper's columns (ψ, p̂_v, min dist) with intervals, and the paired difference
 /// against ψ = 0; `*` marks a difference whose 95% interval excludes 0.
 pub fn table2_text(rows: &[Table2Row]) -> String {
-    let mut out = String::new();
-    let mut last = 0;
-    for r in rows {
-        if r.agents != last {
-            last = r.agents;
-            let _ = writeln!(out, "{} ({} rollouts per ψ, the same for every ψ)", agents_title(r.agents), r.rollouts);
-            let _ = writeln!(
-                out,
-                "{:>4} {:>6} {:>17} {:>9} {:>19} {:>8} | {:>24} {:>24}",
-                "ψ", "p̂_v", "95% CI", "min dist", "95% CI", "smallest", "Δp̂_v vs ψ=0 [95% CI]", "Δdist vs ψ=0 [95% CI]"
-            );
-        }
+    let head = |out: &mut String, r: &Table2Row| {
+        let _ = writeln!(out, "{} ({} rollouts per ψ, the same for every ψ)", agents_title(r.agents), r.rollouts);
         let _ = writeln!(
+            out,
+            "{:>4} {:>6} {:>17} {:>9} {:>19} {:>8} | {:>24} {:>24}",
+            "ψ", "p̂_v", "95% CI", "min dist", "95% CI", "smallest", "Δp̂_v vs ψ=0 [95% CI]", "Δdist vs ψ=0 [95% CI]"
+        );
+    };
+    let mut out = blocks(
+        rows,
+        |r| r.agents,
+        head,
+        |out, r| {
+            let _ = writeln!(
             out,
             "{:>4} {:>6.3} [{:>6.3}, {:>6.3}] {:>9.3} [{:>7.3}, {:>7.3}] {:>8.3} | {:>+6.3} [{:>+6.3}, {:>+6.3}]{} {:>+6.3} [{:>+6.3}, {:>+6.3}]{}",
             r.psi,
@@ -158,22 +179,24 @@ pub fn table2_text(rows: &[Table2Row]) -> String {
             r.distance_diff_ci.hi,
             mark(r.distance_diff_supported)
         );
-    }
+        },
+    );
     out.push_str("* the 95% interval of the paired difference excludes 0\n");
     out
 }
 
 pub fn table2_markdown(rows: &[Table2Row]) -> String {
-    let mut out = String::new();
-    let mut last = 0;
-    for r in rows {
-        if r.agents != last {
-            last = r.agents;
-            let _ = writeln!(out, "\n**{}** ({} rollouts per ψ)\n", agents_title(r.agents), r.rollouts);
-            let _ = writeln!(out, "| ψ | p̂_v [95% CI] | min dist, mean [95% CI] | smallest | Δp̂_v vs ψ = 0 [95% CI] | Δ min dist vs ψ = 0 [95% CI] |");
-            let _ = writeln!(out, "|---|---|---|---|---|---|");
-        }
-        let _ = writeln!(
+    let head = |out: &mut String, r: &Table2Row| {
+        let _ = writeln!(out, "\n**{}** ({} rollouts per ψ)\n", agents_title(r.agents), r.rollouts);
+        let _ = writeln!(out, "| ψ | p̂_v [95% CI] | min dist, mean [95% CI] | smallest | Δp̂_v vs ψ = 0 [95% CI] | Δ min dist vs ψ = 0 [95% CI] |");
+        let _ = writeln!(out, "|---|---|---|---|---|---|");
+    };
+    let mut out = blocks(
+        rows,
+        |r| r.agents,
+        head,
+        |out, r| {
+            let _ = writeln!(
             out,
             "| {} | {:.3} [{:.3}, {:.3}] | {:.3} [{:.3}, {:.3}] | {:.3} | {:+.3} [{:+.3}, {:+.3}]{} | {:+.3} [{:+.3}, {:+.3}]{} |",
             r.psi,
@@ -193,7 +216,8 @@ pub fn table2_markdown(rows: &[Table2Row]) -> String {
             r.distance_diff_ci.hi,
             if r.distance_diff_supported { " *" } else { "" }
         );
-    }
+        },
+    );
     out.push_str("\n\\* the 95% interval of the paired difference excludes 0.\n");
     out
 }

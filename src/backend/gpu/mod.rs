@@ -59,6 +59,12 @@ pub fn describe(info: &wgpu::AdapterInfo) -> String {
     s
 }
 
+/// The optional features psicert asks of an adapter: native 64-bit products for Philox where
+/// the driver has them (mulhilo64.wgsl).
+pub fn wanted_features(adapter: &wgpu::Adapter) -> wgpu::Features {
+    adapter.features() & wgpu::Features::SHADER_INT64
+}
+
 /// A device on the best adapter, with that adapter's own limits (large batches need them).
 pub fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), BackendError> {
     let instance = instance();
@@ -66,8 +72,7 @@ pub fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), B
     let info = adapter.get_info();
     let desc = wgpu::DeviceDescriptor {
         label: Some("psicert"),
-        // Native 64-bit products for Philox where the driver has them (mulhilo64.wgsl).
-        required_features: adapter.features() & wgpu::Features::SHADER_INT64,
+        required_features: wanted_features(&adapter),
         required_limits: adapter.limits(),
         memory_hints: wgpu::MemoryHints::Performance,
         ..Default::default()
