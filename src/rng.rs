@@ -187,7 +187,7 @@ impl<const L: usize> Streams<L> {
     pub fn noise_all<const A: usize, const D: usize>(&self, step: u32, w_bar: f32) -> [[[f32; L]; D]; A] {
         debug_assert!(A * L <= 96 && L <= 256 && A <= 256);
         let mut out = [[[0.0f32; L]; D]; A];
-        // Rejected draws waiting for a retry, packed as attempt << 16 | agent << 8 | lane.
+        // Rejected draws waiting for a retry (`pack_retry`).
         let mut queue = [0u32; 96];
         let mut queued = 0;
         for i in 0..A {
@@ -202,7 +202,7 @@ impl<const L: usize> Streams<L> {
             while rejected != 0 {
                 let l = rejected.trailing_zeros();
                 rejected &= rejected - 1;
-                queue[queued] = 1 << 16 | (i as u32) << 8 | l;
+                queue[queued] = pack_retry(1, i as u32, l);
                 queued += 1;
             }
         }
@@ -216,7 +216,7 @@ impl<const L: usize> Streams<L> {
             let mut c1 = [0u32; L];
             let mut word3 = [0u32; L];
             for s in 0..n {
-                let (a, i, l) = (batch[s] >> 16, (batch[s] >> 8) & 0xFF, (batch[s] & 0xFF) as usize);
+                let (a, i, l) = unpack_retry(batch[s]);
                 c0[s] = self.p0[l];
                 c1[s] = self.p1[l];
                 word3[s] = TAG_NOISE | (i << 16) | a;
@@ -224,13 +224,13 @@ impl<const L: usize> Streams<L> {
             let r = philox4x32_10_lanes(&c0, &c1, step, &word3, self.key);
             let (v, inside) = ball_candidates::<L, D>(&r, w_bar);
             for s in 0..n {
-                let (a, i, l) = (batch[s] >> 16, (batch[s] >> 8) & 0xFF, (batch[s] & 0xFF) as usize);
+                let (a, i, l) = unpack_retry(batch[s]);
                 if inside[s] {
                     for d in 0..D {
                         out[i as usize][d][l] = v[d][s];
                     }
                 } else if a + 1 < MAX_NOISE_ATTEMPTS {
-                    queue[queued] = batch[s] + (1 << 16);
+                    queue[queued] = pack_retry(a + 1, i, l as u32);
                     queued += 1;
                 } else {
                     // Past MAX_NOISE_ATTEMPTS (probability below 1e-20): the scalar rule.
@@ -243,6 +243,17 @@ impl<const L: usize> Streams<L> {
         }
         out
     }
+}
+
+/// A queued noise retry: attempt, agent and lane in one u32.
+#[inline(always)]
+fn pack_retry(attempt: u32, agent: u32, lane: u32) -> u32 {
+    attempt << 16 | agent << 8 | lane
+}
+
+#[inline(always)]
+fn unpack_retry(e: u32) -> (u32, u32, usize) {
+    (e >> 16, (e >> 8) & 0xFF, (e & 0xFF) as usize)
 }
 
 /// w̄ v for each lane's candidate v (lanes 0 … D−1 of its Philox output) and whether v lies in
