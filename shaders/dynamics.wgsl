@@ -65,24 +65,27 @@ fn is_finite3(v: vec3<f32>) -> bool {
     return all(e != vec3<u32>(0x7f800000u));
 }
 
-fn nominal_control(x: vec3<f32>, goal: vec3<f32>) -> vec3<f32> {
+fn nominal_control(x: vec3<f32>, goal: vec3<f32>, kp: f32, v_max: f32) -> vec3<f32> {
     if (NOMINAL != NOMINAL_GOAL) {
         return vec3<f32>(0.0);
     }
-    var u = params.kp * (goal - x);
+    var u = kp * (goal - x);
     let n = length(u);
-    if (n > params.v_max) {
-        u = u * (params.v_max / n);
+    if (n > v_max) {
+        u = u * (v_max / n);
     }
     return u;
 }
 
 fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
+    // The parameters in registers: a uniform read inside the loops is a per-lane gather on some
+    // drivers (lavapipe, with robust buffer access), six of them a step.
+    let P = params;
     let n = AGENTS;
     let m = n * (n - 1u) / 2u;
     let dim = DIM;
-    let stream = Stream(vec2<u32>(params.seed_lo, params.seed_hi), vec2<u32>(index_lo, index_hi));
-    let init = sample_initial(stream, n, dim, INIT, params.box_lo, params.box_hi, params.radius, params.min_separation);
+    let stream = Stream(vec2<u32>(P.seed_lo, P.seed_hi), vec2<u32>(index_lo, index_hi));
+    let init = sample_initial(stream, n, dim, INIT, P.box_lo, P.box_hi, P.radius, P.min_separation);
 
     var out: Summary;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
@@ -110,7 +113,7 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     var prev_ht: array<f32, MAX_PAIRS>;
     var nonfinite = false;
 
-    for (var k = 0u; k <= params.steps; k = k + 1u) {
+    for (var k = 0u; k <= P.steps; k = k + 1u) {
         // Distances at x_k, then the constraints of step k (twin: pair_terms).
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             if (p >= m) { break; }
@@ -118,18 +121,18 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             let r2 = dot(d, d);
             out.min_r2 = min(out.min_r2, r2);
             out.max_r2 = max(out.max_r2, r2);
-            h[p] = r2 - params.d_safe2;
-            let s_a = exp(-r2) / sqrt(r2 + params.eps2);
+            h[p] = r2 - P.d_safe2;
+            let s_a = exp(-r2) / sqrt(r2 + P.eps2);
             a_vec[p] = s_a * d;
-            qp.c[p] = (2.0 + params.alpha * params.psi * s_a) * d;
-            qp.b[p] = -params.alpha * h[p] + params.rho * 4.0 * params.w_bar * sqrt(r2);
+            qp.c[p] = (2.0 + P.alpha * P.psi * s_a) * d;
+            qp.b[p] = -P.alpha * h[p] + P.rho * 4.0 * P.w_bar * sqrt(r2);
         }
-        if (k == params.steps) {
+        if (k == P.steps) {
             break;
         }
         for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
             if (i >= n) { break; }
-            qp.unom[i] = nominal_control(x[i], goals[i]);
+            qp.unom[i] = nominal_control(x[i], goals[i], P.kp, P.v_max);
         }
         let sol = qp_solve(qp);
         var u = sol.u;
@@ -138,7 +141,7 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
         }
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             if (p >= m) { break; }
-            let ht = h[p] + params.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
+            let ht = h[p] + P.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
             out.hmin[p] = min(out.hmin[p], ht);
             out.hmax[p] = max(out.hmax[p], ht);
             if (k == 0u) {
@@ -149,14 +152,14 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             prev_ht[p] = ht;
         }
         var finite = true;
-        let noise = stream_noise_step(stream, k, n, dim, params.w_bar);
+        let noise = stream_noise_step(stream, k, n, dim, P.w_bar);
         for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
             if (i >= n) { break; }
             let w = noise[i];
             if (NOISE_FORM == NOISE_VELOCITY) {
-                x[i] = x[i] + params.dt * (u[i] + w);
+                x[i] = x[i] + P.dt * (u[i] + w);
             } else {
-                x[i] = x[i] + params.dt * u[i] + w;
+                x[i] = x[i] + P.dt * u[i] + w;
             }
             finite = finite && is_finite3(x[i]) && is_finite3(u[i]);
         }
@@ -172,7 +175,7 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
         violated = violated || out.hmin[p] < 0.0;
     }
     out.flags = select(0u, FLAG_VIOLATED, violated)
-        | select(0u, FLAG_COLLIDED, out.min_r2 < params.d_safe2)
+        | select(0u, FLAG_COLLIDED, out.min_r2 < P.d_safe2)
         | select(0u, FLAG_NONFINITE, nonfinite);
     return out;
 }

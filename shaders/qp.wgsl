@@ -79,6 +79,21 @@ fn qp_solve(q: Qp) -> QpResult {
     if (violated == 0u) {
         return QpResult(q.unom, true);
     }
+    // One pair (N = 2): the search below tries the violated set {0} first and accepts it, with
+    // λ = −s / G₀₀, G₀₀ = 2‖c‖² (its 3×3 solve reduces to that division, bit for bit; a zero G₀₀ is
+    // singular, no candidate). Written out so that a kernel specialised to N = 2 drops the
+    // search: drivers that run both sides of every branch (lavapipe) would pay for all of it.
+    if (q.m == 1u) {
+        let g = incidence(0u, 0u) * dot(cc[0], cc[0]);
+        if (!(g > QP_SINGULAR * g)) {
+            return QpResult(q.unom, false);
+        }
+        let lam = -slack[0] / g;
+        var u1 = q.unom;
+        u1[0] = u1[0] + lam * cc[0];
+        u1[1] = u1[1] - lam * cc[0];
+        return QpResult(u1, true);
+    }
     var gram: array<vec3<f32>, 3>;
     var scale = vec3<f32>(1.0);
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {

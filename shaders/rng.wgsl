@@ -1,6 +1,6 @@
-// Philox4x32-10 and the samplers of SPEC §4. CPU twin: src/rng.rs (bit-identical).
+// The random streams and samplers of SPEC §4. CPU twin: src/rng.rs (bit-identical).
 // Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS; and
-// mulhilo from mulhilo32.wgsl or mulhilo64.wgsl.
+// philox4x32_10 and inside_unit_ball from int64.wgsl or int32.wgsl.
 
 const PHILOX_M0: u32 = 0xD2511F53u;
 const PHILOX_M1: u32 = 0xCD9E8D57u;
@@ -9,20 +9,6 @@ const PHILOX_W1: u32 = 0xBB67AE85u;
 const TAG_POSITION: u32 = 0x00000000u;
 const TAG_GOAL: u32 = 0x10000000u;
 const TAG_NOISE: u32 = 0x20000000u;
-
-fn philox4x32_10(ctr: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
-    var c = ctr;
-    var k = key;
-    for (var r = 0u; r < 10u; r = r + 1u) {
-        if (r > 0u) {
-            k = k + vec2<u32>(PHILOX_W0, PHILOX_W1);
-        }
-        let p0 = mulhilo(PHILOX_M0, c.x);
-        let p1 = mulhilo(PHILOX_M1, c.z);
-        c = vec4<u32>(p1.x ^ c.y ^ k.x, p1.y, p0.x ^ c.w ^ k.y, p0.y);
-    }
-    return c;
-}
 
 // Uniform in [0, 1) from the top 24 bits: exact in f32.
 fn u01(x: u32) -> f32 {
@@ -43,31 +29,6 @@ fn stream_uniforms(s: Stream, word2: u32, word3: u32) -> vec4<f32> {
 // Σ m_d² ≤ 2⁴⁶ decided exactly (CPU twin: inside_unit_ball). In f32 the sum is within a
 // relative 2⁻²¹ of the truth, so only a sum that close to 2⁴⁶ (one draw in ~10⁶) needs the
 // exact test in (hi, lo) words.
-fn inside_unit_ball(m: vec3<i32>) -> bool {
-    let v = vec3<f32>(m);
-    let s = dot(v, v);
-    if (s < 70368744177664.0 * (1.0 - 1.0e-5)) {
-        return true;
-    }
-    if (s > 70368744177664.0 * (1.0 + 1.0e-5)) {
-        return false;
-    }
-    return inside_unit_ball_exact(m);
-}
-
-fn inside_unit_ball_exact(m: vec3<i32>) -> bool {
-    var hi = 0u;
-    var lo = 0u;
-    for (var d = 0u; d < 3u; d = d + 1u) {
-        let a = u32(abs(m[d]));
-        let sq = mulhilo(a, a);
-        let new_lo = lo + sq.y;
-        hi = hi + sq.x + select(0u, 1u, new_lo < lo);
-        lo = new_lo;
-    }
-    return hi < 0x4000u || (hi == 0x4000u && lo == 0u);
-}
-
 // The noise of agents 0 … agents − 1 at `step` (CPU twin: Stream::noise, per agent; bit for
 // bit): uniform in the ball of radius w_bar by rejection, at most MAX_NOISE_ATTEMPTS attempts,
 // the last candidate scaled onto the sphere if every one is rejected.
@@ -81,6 +42,7 @@ fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) ->
     var w2 = vec3<f32>(0.0);
     var agent = 0u;
     var a = 0u;
+    var sphere = 0u;
     loop {
         if (agent >= agents) {
             break;
@@ -92,18 +54,32 @@ fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) ->
         }
         let v = vec3<f32>(m) * (1.0 / 8388608.0);
         let inside = inside_unit_ball(m);
-        if (inside || a + 1u == MAX_NOISE_ATTEMPTS) {
-            let w = select((w_bar / sqrt(dot(v, v))) * v, w_bar * v, inside);
-            w0 = select(w0, w, agent == 0u);
-            w1 = select(w1, w, agent == 1u);
-            w2 = select(w2, w, agent == 2u);
+        let done = inside || a + 1u == MAX_NOISE_ATTEMPTS;
+        if (done && agent == 0u) {
+            w0 = v;
+        }
+        if (done && agent == 1u) {
+            w1 = v;
+        }
+        if (done && agent == 2u) {
+            w2 = v;
+        }
+        if (done && !inside) {
+            sphere = sphere | (1u << agent);
+        }
+        if (done) {
             agent = agent + 1u;
             a = 0u;
         } else {
             a = a + 1u;
         }
     }
-    return array<vec3<f32>, MAX_AGENTS>(w0, w1, w2);
+    let v = array<vec3<f32>, MAX_AGENTS>(w0, w1, w2);
+    var w: array<vec3<f32>, MAX_AGENTS>;
+    for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
+        w[i] = select(w_bar, w_bar / sqrt(dot(v[i], v[i])), (sphere & (1u << i)) != 0u) * v[i];
+    }
+    return w;
 }
 
 const INIT_BOX: u32 = 0u;

@@ -67,12 +67,13 @@ fn philox_known_answers_on_the_adapter() {
     for (c, g) in cases.iter().zip(&got) {
         assert_eq!(*g, philox4x32_10(c.ctr, c.key), "{c:?}");
     }
-    // The 32-bit emulation of the products (devices without SHADER_INT64) on this device too.
+    // Philox without 64-bit integers (int32.wgsl, devices without SHADER_INT64) on this device too.
     assert_eq!(checks::philox_kat_emulated(device, queue, &cases).unwrap(), got);
 }
 
-/// The shader decides ‖v‖² ≤ 1 with an f32 pre-test and an exact integer test near the
-/// boundary; both must agree with the CPU's exact test, on and around the sphere too.
+/// The shader decides ‖v‖² ≤ 1 exactly: in 64-bit integers (int64.wgsl), or with an f32
+/// pre-test and an exact test in 32-bit words near the boundary (int32.wgsl). Both must agree
+/// with the CPU's exact test, on and around the sphere too.
 #[test]
 fn noise_acceptance_matches_the_cpu_exactly() {
     let Some((device, queue, _)) = gpu() else { return };
@@ -98,10 +99,12 @@ fn noise_acceptance_matches_the_cpu_exactly() {
         cases.push(m);
     }
     let got = checks::ball_check(device, queue, &cases).unwrap();
+    let emulated = checks::ball_check_emulated(device, queue, &cases).unwrap();
     let mut boundary = 0;
-    for (m, g) in cases.iter().zip(&got) {
+    for ((m, g), e) in cases.iter().zip(&got).zip(&emulated) {
         let want = psicert::rng::inside_unit_ball(&[m[0], m[1], m[2]]);
         assert_eq!(*g == 1, want, "m = {m:?}");
+        assert_eq!(*e == 1, want, "m = {m:?} (int32.wgsl)");
         let s: i64 = m[..3].iter().map(|&v| i64::from(v) * i64::from(v)).sum();
         boundary += usize::from((s - (1 << 46)).abs() <= 4 * r);
     }

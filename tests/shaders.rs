@@ -47,7 +47,7 @@ fn checks_module_validates_and_layouts_match() {
     }
 }
 
-/// The variants with native 64-bit products (devices with SHADER_INT64) validate too.
+/// The variants with 64-bit integers (int64.wgsl, devices with SHADER_INT64) validate too.
 #[test]
 fn int64_variants_validate() {
     let caps = naga::valid::Capabilities::SHADER_INT64;
@@ -64,7 +64,7 @@ fn header_carries_the_rust_constants() {
     assert!(h.contains(&format!("const MAX_NOISE_ATTEMPTS: u32 = {}u;", psicert::rng::MAX_NOISE_ATTEMPTS)));
     assert!(h.contains("override WORKGROUP_SIZE: u32;"));
     // No shader file defines what the header generates.
-    for src in [MULHILO32_WGSL, MULHILO64_WGSL, RNG_WGSL, QP_WGSL, DYNAMICS_WGSL, CHECKS_WGSL] {
+    for src in [INT32_WGSL, INT64_WGSL, RNG_WGSL, QP_WGSL, DYNAMICS_WGSL, CHECKS_WGSL] {
         for name in ["MAX_AGENTS:", "MAX_PAIRS:", "WORKGROUP_SIZE:", "QP_SINGULAR:", "FLAG_VIOLATED:"] {
             assert!(!src.contains(&format!("const {name}")) && !src.contains(&format!("override {name}")));
         }

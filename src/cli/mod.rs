@@ -496,13 +496,13 @@ fn adapters(check: bool) -> Result<String> {
     for (k, a) in list.iter().enumerate() {
         let (info, lim) = (a.get_info(), a.limits());
         out.push_str(&format!(
-            "{k}: {}{}\n   max workgroups/dim {}, max invocations/workgroup {}, max storage binding {} MiB, Philox products {}\n",
+            "{k}: {}{}\n   max workgroups/dim {}, max invocations/workgroup {}, max storage binding {} MiB, integer kernels {}\n",
             gpu::describe(&info),
             if k == 0 { "  <- used by --backend gpu" } else { "" },
             lim.max_compute_workgroups_per_dimension,
             lim.max_compute_invocations_per_workgroup,
             lim.max_storage_buffer_binding_size >> 20,
-            if a.features().contains(wgpu::Features::SHADER_INT64) { "native 64-bit" } else { "emulated in 32-bit" }
+            if a.features().contains(wgpu::Features::SHADER_INT64) { "64-bit (int64.wgsl)" } else { "32-bit (int32.wgsl)" }
         ));
         if check {
             // The same features as `open_device`, so the check runs the Philox variant in use.

@@ -10,7 +10,7 @@ use bytemuck::Pod;
 const WORKGROUP: u32 = 64;
 
 /// Runs `entry` (bindings `bind_in`, `bind_in + 1`) on `input`, returning one `O` per input;
-/// with native 64-bit products where the device has them.
+/// with 64-bit integers where the device has them.
 fn run_entry<I: Pod, O: Pod>(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
@@ -98,7 +98,7 @@ pub fn philox_kat(
     run_entry(device, queue, "philox_kat", 0, cases)
 }
 
-/// `philox_kat` with the 32-bit emulation of the products, whatever the device has.
+/// `philox_kat` without 64-bit integers (int32.wgsl), whatever the device has.
 pub fn philox_kat_emulated(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
@@ -110,6 +110,15 @@ pub fn philox_kat_emulated(
 /// The shader's noise acceptance test Σ m_d² ≤ 2⁴⁶ on each (m_0, m_1, m_2, unused): 1 = inside.
 pub fn ball_check(device: &wgpu::Device, queue: &wgpu::Queue, cases: &[[i32; 4]]) -> Result<Vec<u32>, BackendError> {
     run_entry(device, queue, "ball_check", 4, cases)
+}
+
+/// `ball_check` without 64-bit integers (int32.wgsl), whatever the device has.
+pub fn ball_check_emulated(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    cases: &[[i32; 4]],
+) -> Result<Vec<u32>, BackendError> {
+    run_entry_with(device, queue, "ball_check", 4, cases, false)
 }
 
 /// The in-shader closed-form QP on each instance.

@@ -17,8 +17,8 @@ pub struct GpuOptions {
     pub batch: u32,
     /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
     pub workgroup: u32,
-    /// Native 64-bit Philox products where the device has SHADER_INT64; false forces the 32-bit
-    /// emulation (the same results; for tests of the fallback on any device).
+    /// Philox and the ball test in 64-bit integers where the device has SHADER_INT64 (int64.wgsl);
+    /// false forces int32.wgsl (the same results; for tests of the fallback on any device).
     pub int64: bool,
 }
 

@@ -177,29 +177,30 @@ pub fn header() -> String {
     )
 }
 
-pub const MULHILO32_WGSL: &str = include_str!("../../../shaders/mulhilo32.wgsl");
-pub const MULHILO64_WGSL: &str = include_str!("../../../shaders/mulhilo64.wgsl");
+pub const INT32_WGSL: &str = include_str!("../../../shaders/int32.wgsl");
+pub const INT64_WGSL: &str = include_str!("../../../shaders/int64.wgsl");
 pub const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 pub const QP_WGSL: &str = include_str!("../../../shaders/qp.wgsl");
 pub const DYNAMICS_WGSL: &str = include_str!("../../../shaders/dynamics.wgsl");
 pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 
 /// The rollout module: header, Philox and samplers, QP, and the kernel (entry point `rollout`),
-/// with the 32-bit product emulated (any device).
+/// with Philox and the ball test in 32-bit integers (any device).
 pub fn rollout_module() -> String {
     rollout_module_for(false)
 }
 
-/// The rollout module with native 64-bit products where `int64` (a device with SHADER_INT64).
+/// The rollout module with 64-bit integer arithmetic where `int64` (a device with SHADER_INT64).
 pub fn rollout_module_for(int64: bool) -> String {
-    [header().as_str(), mulhilo(int64), RNG_WGSL, QP_WGSL, DYNAMICS_WGSL].join("\n")
+    [header().as_str(), integer_kernels(int64), RNG_WGSL, QP_WGSL, DYNAMICS_WGSL].join("\n")
 }
 
-fn mulhilo(int64: bool) -> &'static str {
+/// Philox and the exact ball test, with or without 64-bit integers.
+fn integer_kernels(int64: bool) -> &'static str {
     if int64 {
-        MULHILO64_WGSL
+        INT64_WGSL
     } else {
-        MULHILO32_WGSL
+        INT32_WGSL
     }
 }
 
@@ -208,9 +209,9 @@ pub fn checks_module() -> String {
     checks_module_for(false)
 }
 
-/// The test entry points with the product `rollout_module_for(int64)` uses.
+/// The test entry points with the integer kernels `rollout_module_for(int64)` uses.
 pub fn checks_module_for(int64: bool) -> String {
-    [header().as_str(), mulhilo(int64), RNG_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
+    [header().as_str(), integer_kernels(int64), RNG_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
 }
 
 /// Mirrors `struct KatCase` of shaders/checks.wgsl.

@@ -59,8 +59,8 @@ pub fn describe(info: &wgpu::AdapterInfo) -> String {
     s
 }
 
-/// The optional features psicert asks of an adapter: native 64-bit products for Philox where
-/// the driver has them (mulhilo64.wgsl).
+/// The optional features psicert asks of an adapter: 64-bit integers for Philox and the ball
+/// test where the driver has them (int64.wgsl).
 pub fn wanted_features(adapter: &wgpu::Adapter) -> wgpu::Features {
     adapter.features() & wgpu::Features::SHADER_INT64
 }
