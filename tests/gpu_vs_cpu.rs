@@ -295,6 +295,43 @@ fn in_shader_qp_matches_the_closed_form() {
     assert!(active > 1000, "only {active} instances had an active constraint");
 }
 
+/// Agents on top of each other give c = 0: a violated constraint (b > 0) then has no solvable
+/// active set, and both solvers must say so and return u_nom; a met one (b ≤ 0) is the fast
+/// path. N = 2 takes the shader's one-pair closed form, N = 3 its active-set search.
+#[test]
+fn degenerate_qps_fail_as_the_closed_form_does() {
+    let Some((device, queue, _)) = gpu() else { return };
+    let mut cases: Vec<GpuQpCase> = vec![];
+    let mut want: Vec<bool> = vec![];
+    for agents in [2usize, 3] {
+        for b in [1.0f32, -1.0] {
+            let m = agents * (agents - 1) / 2;
+            let mut case = GpuQpCase { n: agents as u32, m: m as u32, ..Default::default() };
+            for i in 0..agents {
+                case.unom[i] = [0.1 * i as f32, -0.2, 0.0, 0.0];
+            }
+            let mut cons = pair_constraints(agents);
+            for (p, c) in cons.iter_mut().enumerate() {
+                c.c = [0.0; 3];
+                c.b = f64::from(b);
+                case.b[p] = b;
+            }
+            let u_nom: Vec<Vec3> = (0..agents).map(|i| [0.1 * i as f32 as f64, -0.2f32 as f64, 0.0]).collect();
+            let mut u = vec![[0.0; 3]; agents];
+            let ok = ClosedForm.solve_into(&Qp { dim: 3, u_nom: &u_nom, constraints: &cons }, &mut u);
+            assert_eq!(u, u_nom, "N = {agents}, b = {b}: the closed form left u_nom");
+            cases.push(case);
+            want.push(ok);
+        }
+    }
+    assert_eq!(want, [false, true, false, true], "the closed form's verdicts");
+    let answers = checks::qp_batch(device, queue, &cases).unwrap();
+    for ((case, ans), ok) in cases.iter().zip(&answers).zip(&want) {
+        assert_eq!(ans.ok == 1, *ok, "N = {}, b = {}", case.n, case.b[0]);
+        assert_eq!(ans.u, case.unom, "N = {}, b = {}: shader left u_nom", case.n, case.b[0]);
+    }
+}
+
 #[test]
 fn more_than_three_agents_is_a_clear_error() {
     let Some(gpu) = backend(1024) else { return };
