@@ -259,6 +259,18 @@ pub fn solve_lanes<const A: usize, const P: usize, const D: usize, const L: usiz
     todo: u32,
     u: &mut [[Lanes<L>; D]; A],
 ) -> u32 {
+    solve_lanes_with(qp, todo, u, true)
+}
+
+/// `solve_lanes`, with the one-constraint shortcut or (for the test that checks it against the
+/// search, bit for bit) without.
+#[inline(always)]
+fn solve_lanes_with<const A: usize, const P: usize, const D: usize, const L: usize>(
+    qp: &LaneQp<A, P, D, L>,
+    todo: u32,
+    u: &mut [[Lanes<L>; D]; A],
+    shortcut: bool,
+) -> u32 {
     *u = *qp.u_nom;
     // Slacks at u_nom; u_nom meeting every constraint is the optimum (the common case: one
     // vector test per constraint, nothing else).
@@ -301,6 +313,22 @@ pub fn solve_lanes<const A: usize, const P: usize, const D: usize, const L: usiz
     let mut inv_scale = [[0.0; L]; P];
     for q in 0..P {
         inv_scale[q] = lanes::<L>(|l| 1.0 / scale[q][l]);
+    }
+    if P == 1 && shortcut {
+        // One constraint (N = 2): {0} is the only set, violated on every lane in `todo`, so the
+        // search below would take it wherever it is regular (solved where feasible) — decided
+        // here with lane masks, without the per-lane bookkeeping (1.2× at crossing N = 2).
+        let c = candidate(1, &gram, &slack, &scale, &inv_scale);
+        let applied = todo & c.usable;
+        let lam = c.lam[0];
+        let (i, j) = qp.pairs[0];
+        let on = |l: usize| applied >> l & 1 != 0;
+        for e in 0..D {
+            let (ui, uj, ce) = (qp.u_nom[i][e], qp.u_nom[j][e], qp.c[0][e]);
+            u[i][e] = lanes::<L>(|l| if on(l) { ui[l] + lam[l] * ce[l] } else { ui[l] });
+            u[j][e] = lanes::<L>(|l| if on(l) { uj[l] - lam[l] * ce[l] } else { uj[l] });
+        }
+        return !todo | (applied & c.feasible);
     }
 
     // Candidates are evaluated lazily, for all lanes at once: first the sets violated at u_nom
@@ -425,5 +453,67 @@ impl ClosedForm {
 impl QpSolver for ClosedForm {
     fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool {
         self.solve_into(qp, u)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The one-constraint shortcut gives what the active-set search gives, bit for bit: u on
+    /// every lane and the solved mask, regular and degenerate instances alike (c = 0, huge and
+    /// non-finite entries, met and violated constraints).
+    #[test]
+    fn one_pair_shortcut_is_the_search() {
+        const L: usize = 8;
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let specials = [0.0, -0.0, 1e300, -1e300, f64::INFINITY, f64::NAN, 1e-300];
+        let mut seen_unsolved = 0;
+        for round in 0..4000 {
+            let mut value = |k: u64| -> f64 {
+                let r = next();
+                if round % 3 == 0 && r % 11 == 0 {
+                    specials[(r >> 8) as usize % specials.len()]
+                } else {
+                    ((r >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 4.0 * (k as f64 + 1.0)
+                }
+            };
+            let mut u_nom = [[[0.0; L]; 3]; MAX_AGENTS];
+            let mut c = [[[0.0; L]; 3]; 1];
+            let mut b = [[0.0; L]; 1];
+            for l in 0..L {
+                for e in 0..3 {
+                    u_nom[0][e][l] = value(0);
+                    u_nom[1][e][l] = value(0);
+                    c[0][e][l] = if round % 5 == 0 && l % 2 == 0 { 0.0 } else { value(1) };
+                }
+                b[0][l] = value(2);
+            }
+            let qp = LaneQp::<MAX_AGENTS, 1, 3, L> { pairs: [(0, 1)], u_nom: &u_nom, c: &c, b: &b };
+            let todo = (next() as u32) & 0xff;
+            let (mut fast, mut slow) = ([[[0.0; L]; 3]; MAX_AGENTS], [[[0.0; L]; 3]; MAX_AGENTS]);
+            let solved_fast = solve_lanes_with(&qp, todo, &mut fast, true);
+            let solved_slow = solve_lanes_with(&qp, todo, &mut slow, false);
+            assert_eq!(solved_fast, solved_slow, "round {round}");
+            seen_unsolved += usize::from(solved_fast & 0xff != 0xff);
+            for a in 0..MAX_AGENTS {
+                for e in 0..3 {
+                    for l in 0..L {
+                        assert_eq!(
+                            fast[a][e][l].to_bits(),
+                            slow[a][e][l].to_bits(),
+                            "round {round}, agent {a}, lane {l}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(seen_unsolved > 10, "only {seen_unsolved} rounds had an unsolved lane");
     }
 }
