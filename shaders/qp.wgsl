@@ -80,9 +80,11 @@ fn qp_solve(q: Qp) -> QpResult {
         return QpResult(q.unom, true);
     }
     // One pair (N = 2): the search below tries the violated set {0} first and accepts it, with
-    // λ = −s / G₀₀, G₀₀ = 2‖c‖² (its 3×3 solve reduces to that division, bit for bit; a zero G₀₀ is
-    // singular, no candidate). Written out so that a kernel specialised to N = 2 drops the
-    // search: drivers that run both sides of every branch (lavapipe) would pay for all of it.
+    // λ = −s / G₀₀, G₀₀ = 2‖c‖² (its 3×3 solve reduces to that division, bit for bit; a zero or
+    // non-finite G₀₀ is singular, no candidate). The same u and verdict wherever s is finite (an
+    // infinite s makes the search's feasibility test NaN). Written out so that a kernel
+    // specialised to N = 2 drops the search: drivers that run both sides of every branch
+    // (lavapipe) would pay for all of it.
     if (q.m == 1u) {
         let g = incidence(0u, 0u) * dot(cc[0], cc[0]);
         if (!(g > QP_SINGULAR * g)) {
