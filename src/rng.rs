@@ -104,23 +104,12 @@ impl Stream {
     }
 }
 
-/// Philox4x32-10 on `L` counters at once, words 0, 1 and 3 per lane and word 2 shared: the
-/// loops over lanes compile to SIMD where the caller enables vector features. Words are carried in
-/// u64 lanes whose upper halves are don't-care (a 32×32→64 multiply, vpmuludq, reads only the
-/// low halves; XOR never moves bits down), so a round is two multiplies, two shifts, four XORs.
-#[inline(always)]
-pub fn philox4x32_10_lanes<const L: usize>(
-    c0: &[u32; L],
-    c1: &[u32; L],
-    word2: u32,
-    word3: &[u32; L],
-    key: [u32; 2],
-) -> [[u32; L]; 4] {
-    philox4x32_lanes(10, c0, c1, word2, word3, key)
-}
-
 /// Philox4x32 with `rounds` rounds (Salmon et al., SC'11; a round is two 32×32→64 products and
-/// a Feistel-like mix) on `L` lanes; the loop unrolls where `rounds` is a constant.
+/// a Feistel-like mix) on `L` counters at once, words 0, 1 and 3 per lane and word 2 shared; the
+/// loops over lanes compile to SIMD where the caller enables vector features, and the round loop
+/// unrolls where `rounds` is a constant. Words are carried in u64 lanes whose upper halves are
+/// don't-care (a 32×32→64 multiply, vpmuludq, reads only the low halves; XOR never moves bits
+/// down), so a round is two multiplies, two shifts, four XORs.
 #[inline(always)]
 pub fn philox4x32_lanes<const L: usize>(
     rounds: u32,
@@ -192,7 +181,7 @@ impl<const L: usize> Streams<L> {
         let mut queued = 0;
         for i in 0..A {
             let word3 = [TAG_NOISE | ((i as u32) << 16); L];
-            let r = philox4x32_10_lanes(&self.p0, &self.p1, step, &word3, self.key);
+            let r = philox4x32_lanes(10, &self.p0, &self.p1, step, &word3, self.key);
             let (v, inside) = ball_candidates::<L, D>(&r, w_bar);
             out[i] = v;
             let mut rejected = 0u32;
@@ -221,7 +210,7 @@ impl<const L: usize> Streams<L> {
                 c1[s] = self.p1[l];
                 word3[s] = TAG_NOISE | (i << 16) | a;
             }
-            let r = philox4x32_10_lanes(&c0, &c1, step, &word3, self.key);
+            let r = philox4x32_lanes(10, &c0, &c1, step, &word3, self.key);
             let (v, inside) = ball_candidates::<L, D>(&r, w_bar);
             for s in 0..n {
                 let (a, i, l) = unpack_retry(batch[s]);
@@ -422,7 +411,7 @@ mod tests {
         let c0 = [0, 1, 7, u32::MAX];
         let c1 = [3, 0, u32::MAX, 9];
         let c3 = [0x0370_7344, 0, 1 << 31, 77];
-        let r = philox4x32_10_lanes(&c0, &c1, 0x243f_6a88, &c3, [5, 6]);
+        let r = philox4x32_lanes(10, &c0, &c1, 0x243f_6a88, &c3, [5, 6]);
         for l in 0..4 {
             let s = philox4x32_10([c0[l], c1[l], 0x243f_6a88, c3[l]], [5, 6]);
             assert_eq!([r[0][l], r[1][l], r[2][l], r[3][l]], s);

@@ -31,17 +31,17 @@ impl Backend for CpuBackend {
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         self.check(sc)?;
         // Blocks of lane batches: enough work per rayon task to hide its overhead.
+        // (rayon's collect keeps the blocks in order.)
         let blocks = (range.end - range.start).div_ceil(BLOCK);
-        let parts: Vec<Vec<RolloutSummary>> = (0..blocks)
+        Ok((0..blocks)
             .into_par_iter()
-            .map(|b| {
+            .flat_map_iter(|b| {
                 let lo = range.start + b * BLOCK;
                 let hi = range.end.min(lo + BLOCK);
                 let mut out = Vec::with_capacity((hi - lo) as usize);
                 lanes::run(sc, lo..hi, &mut out);
                 out
             })
-            .collect();
-        Ok(parts.into_iter().flatten().collect())
+            .collect())
     }
 }

@@ -2,7 +2,7 @@
 //! per scenario shape built on first use, then any number of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
 //! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
 
-use super::layout::{rollout_module_for, GpuParams, GpuSummary};
+use super::layout::{rollout_module_for, GpuParams, GpuSummary, SHAPE_OVERRIDES};
 use crate::backend::BackendError;
 use crate::scenario::Scenario;
 use std::collections::{HashMap, VecDeque};
@@ -266,8 +266,8 @@ impl GpuEngine {
     ) -> Result<(), BackendError> {
         let shape = GpuParams::new(sc, 0, 0, 0).shape();
         if !self.pipelines.contains_key(&shape) {
-            let names = ["AGENTS", "DIM", "NOMINAL", "INIT", "NOISE_FORM"];
-            let constants: Vec<(&str, f64)> = names.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
+            let constants: Vec<(&str, f64)> =
+                SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
             let pipeline = self.kernel.pipeline(&self.device, self.workgroup, &constants)?;
             self.pipelines.insert(shape, pipeline);
         }

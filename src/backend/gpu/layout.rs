@@ -73,13 +73,17 @@ pub struct GpuSummary {
 }
 const _: () = assert!(std::mem::size_of::<GpuSummary>() == 48);
 
+/// The rollout kernel's specialisation constants (`override`s of shaders/dynamics.wgsl), in the
+/// order of `GpuParams::shape`.
+pub const SHAPE_OVERRIDES: [&str; 5] = ["AGENTS", "DIM", "NOMINAL", "INIT", "NOISE_FORM"];
+
 impl GpuParams {
-    /// The parameters of `sc` in f32, for rollouts `base .. base + count`.
-    /// The kernel's specialisation constants (AGENTS, DIM, NOMINAL, INIT, NOISE_FORM).
+    /// The values of `SHAPE_OVERRIDES` for these parameters.
     pub fn shape(&self) -> [u32; 5] {
         [self.agents, self.dim, self.nominal, self.init, self.noise_form]
     }
 
+    /// The parameters of `sc` in f32, for rollouts `base .. base + count`.
     pub fn new(sc: &Scenario, base: u64, count: u32, row_stride: u32) -> Self {
         GpuParams {
             agents: sc.agents as u32,
