@@ -28,7 +28,7 @@ struct Params {
     box_hi: f32,
     radius: f32,
     min_separation: f32,
-    _pad0: u32,
+    indexed: u32,
     _pad1: u32,
     _pad2: u32,
 }
@@ -56,9 +56,15 @@ override DIM: u32 = 2u;
 override NOMINAL: u32 = 0u;
 override INIT: u32 = 0u;
 override NOISE_FORM: u32 = 0u;
+// The zero-nominal fast kernel: u = 0 and h̃ = h while every b_ij ≤ 0, without A_ij or the QP;
+// a rollout that meets a step with some b_ij > 0 stops and is flagged FLAG_NEEDS_QP.
+override SPECULATE: bool = false;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read_write> summaries: array<Summary>;
+// With params.indexed, invocation i runs rollout base + indices[i] (the re-run of the rollouts
+// that the fast kernel flagged); otherwise rollout base + i.
+@group(0) @binding(2) var<storage, read> indices: array<u32>;
 
 fn is_finite3(v: vec3<f32>) -> bool {
     let e = bitcast<vec3<u32>>(v) & vec3<u32>(0x7f800000u);
@@ -112,6 +118,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     var h: array<f32, MAX_PAIRS>;
     var prev_ht: array<f32, MAX_PAIRS>;
     var nonfinite = false;
+    var needs_qp = false;
+    var speculation_failed = false;
 
     for (var k = 0u; k <= P.steps; k = k + 1u) {
         // Distances at x_k, then the constraints of step k (twin: pair_terms).
@@ -122,26 +130,39 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             out.min_r2 = min(out.min_r2, r2);
             out.max_r2 = max(out.max_r2, r2);
             h[p] = r2 - P.d_safe2;
-            let s_a = exp(-r2) / sqrt(r2 + P.eps2);
-            a_vec[p] = s_a * d;
-            qp.c[p] = (2.0 + P.alpha * P.psi * s_a) * d;
+            if (!SPECULATE) {
+                let s_a = exp(-r2) / sqrt(r2 + P.eps2);
+                a_vec[p] = s_a * d;
+                qp.c[p] = (2.0 + P.alpha * P.psi * s_a) * d;
+            }
             qp.b[p] = -P.alpha * h[p] + P.rho * 4.0 * P.w_bar * sqrt(r2);
+            needs_qp = needs_qp || qp.b[p] > 0.0 || !(r2 > 0.0);
         }
         if (k == P.steps) {
+            break;
+        }
+        if (SPECULATE && needs_qp) {
+            speculation_failed = true;
             break;
         }
         for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
             if (i >= n) { break; }
             qp.unom[i] = nominal_control(x[i], goals[i], P.kp, P.v_max);
         }
-        let sol = qp_solve(qp);
-        var u = sol.u;
-        if (!sol.ok) {
-            out.solver_failures = out.solver_failures + 1u;
+        var u: array<vec3<f32>, MAX_AGENTS>;
+        if (!SPECULATE) {
+            let sol = qp_solve(qp);
+            u = sol.u;
+            if (!sol.ok) {
+                out.solver_failures = out.solver_failures + 1u;
+            }
         }
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             if (p >= m) { break; }
-            let ht = h[p] + P.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
+            var ht = h[p];
+            if (!SPECULATE) {
+                ht = h[p] + P.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
+            }
             out.hmin[p] = min(out.hmin[p], ht);
             out.hmax[p] = max(out.hmax[p], ht);
             if (k == 0u) {
@@ -176,7 +197,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     }
     out.flags = select(0u, FLAG_VIOLATED, violated)
         | select(0u, FLAG_COLLIDED, out.min_r2 < P.d_safe2)
-        | select(0u, FLAG_NONFINITE, nonfinite);
+        | select(0u, FLAG_NONFINITE, nonfinite)
+        | select(0u, FLAG_NEEDS_QP, speculation_failed);
     return out;
 }
 
@@ -187,7 +209,11 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (i >= params.count) {
         return;
     }
-    let lo = params.base_lo + i;
-    let hi = params.base_hi + select(0u, 1u, lo < i);
+    var offset = i;
+    if (params.indexed != 0u) {
+        offset = indices[i];
+    }
+    let lo = params.base_lo + offset;
+    let hi = params.base_hi + select(0u, 1u, lo < offset);
     summaries[i] = run_rollout(lo, hi);
 }

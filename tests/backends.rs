@@ -173,6 +173,10 @@ fn lane_batched_loop_is_the_scalar_loop() {
     let cramped = Scenario { box_lo: 0.0, box_hi: 1.5, min_separation: 1.0, ..preset("paper", 3) };
     cases.push(unstable.clone());
     cases.push(cramped.clone());
+    // Zero nominal control with the QP active in some lane batches and idle in others (the
+    // lane loop skips A_ij and the QP when every b_ij ≤ 0 on every lane).
+    cases.push(Scenario { box_hi: 4.0, w_bar: 0.5, ..preset("paper", 2) });
+    cases.push(Scenario { box_hi: 6.0, w_bar: 0.2, ..preset("paper", 3) });
     for sc in &cases {
         sc.validate().unwrap();
         let range = 1_000..1_000 + 203;

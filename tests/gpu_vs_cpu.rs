@@ -238,6 +238,52 @@ fn batch_size_does_not_change_results() {
     }
 }
 
+/// The zero-nominal fast kernel (no A_ij, no QP while every b_ij ≤ 0) and its re-runs of the
+/// rollouts it flags give the full kernel's summaries bit for bit: on the paper preset (a few
+/// rollouts start close enough to need the QP), and on a crowded box where most do, with
+/// batches small enough that re-runs overlap the next batch and far into the index space.
+#[test]
+fn zero_nominal_fast_kernel_is_the_full_kernel() {
+    use psicert::scenario::NoiseForm;
+    let Some((device, queue, info)) = gpu() else { return };
+    let make = |speculate| {
+        let opts = GpuOptions { batch: 1500, speculate, ..GpuOptions::default() };
+        GpuBackend::with_device(device, queue, info, opts).unwrap()
+    };
+    let (fast, full) = (make(true), make(false));
+    let paper = Scenario::preset("paper").unwrap();
+    // b_ij > 0 where r² − d² < 4 w̄ r: within r < 2.4 of another agent here, at any step.
+    let crowded = Scenario { box_hi: 4.0, w_bar: 0.5, ..paper.clone() };
+    let cases = [
+        ("paper N=2", Scenario { agents: 2, ..paper.clone() }),
+        ("paper N=3", Scenario { agents: 3, ..paper.clone() }),
+        (
+            "paper N=3 n=3 displacement",
+            Scenario { agents: 3, dim: 3, noise_form: NoiseForm::Displacement, ..paper.clone() },
+        ),
+        ("crowded N=2", Scenario { agents: 2, ..crowded.clone() }),
+        ("crowded N=3", Scenario { agents: 3, ..crowded.clone() }),
+    ];
+    let hi = 1u64 << 63;
+    for (name, sc) in &cases {
+        sc.validate().unwrap();
+        for range in [0..6000, hi - 2000..hi + 2000] {
+            let before = fast.reruns();
+            let a = fast.run(sc, range.clone()).unwrap();
+            let reran = fast.reruns() - before;
+            let b = full.run(sc, range.clone()).unwrap();
+            assert_eq!(full.reruns(), 0);
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "{name} {range:?}: {reran} re-run");
+            assert!(reran > 0, "{name}: no rollout exercised the re-run");
+            if name.starts_with("crowded") {
+                assert!(reran > 1000, "{name}: only {reran} of {} re-run", a.len());
+            } else {
+                assert!(reran < 200, "{name}: {reran} of {} re-run", a.len());
+            }
+        }
+    }
+}
+
 /// Random QP instances from rollout-like states, solved by the WGSL closed form and by the f64
 /// closed form (itself checked against Clarabel in qp_vs_clarabel.rs).
 #[test]

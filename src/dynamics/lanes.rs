@@ -13,7 +13,7 @@ use super::{init_shape, PairExtremes, RolloutSummary};
 use crate::qp::closed::{solve_lanes, LaneQp};
 use crate::rng::{sample_initial_into, Stream, Streams};
 use crate::scenario::{NoiseForm, Nominal, Scenario};
-use crate::simd::{dot, lanes, per_dim};
+use crate::simd::{dot, lanes, mask, per_dim};
 use std::ops::Range;
 
 /// Rollouts per lane batch at N = 2: two AVX-512 registers of f64 per quantity, whose
@@ -251,6 +251,20 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
     pairs.copy_from_slice(&PAIRS[..P]);
 
     for k in 0..=sc.steps {
+        // With u_nom = 0 and every b_ij ≤ 0 on every lane, the QP's fast path returns u = 0 and
+        // h̃ = h + ψ A_ij·0 = h bit for bit (A_ij is finite where r² > 0): A_ij, c_ij and the QP
+        // are not needed. On the paper preset that is nearly every step.
+        let idle = !goal_nominal && k < sc.steps && {
+            let mut busy = 0u32;
+            for &(i, j) in &PAIRS[..P] {
+                let dv: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| x[i][e][l] - x[j][e][l]));
+                let r2 = dot(&dv, &dv);
+                busy |= mask::<L>(|l| {
+                    -alpha * (r2[l] - d_s2) + margin * r2[l].sqrt() > 0.0 || r2[l] <= 0.0 || r2[l].is_nan()
+                });
+            }
+            busy == 0
+        };
         // Pair terms at x_k (as `pair_terms`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
@@ -259,6 +273,10 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
             acc.min_r2 = lanes::<L>(|l| acc.min_r2[l].min(r2[l]));
             acc.max_r2 = lanes::<L>(|l| acc.max_r2[l].max(r2[l]));
             h[p] = lanes::<L>(|l| r2[l] - d_s2);
+            // After the last step only the distances count.
+            if idle || k == sc.steps {
+                continue;
+            }
             let e = exp_lanes(&lanes::<L>(|l| -r2[l]));
             let s_a = lanes::<L>(|l| e[l] / (r2[l] + eps2).sqrt());
             let s_c = lanes::<L>(|l| 2.0 + a_psi * s_a[l]);
@@ -289,7 +307,11 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
         // The QP on every lane at once (its fast path, u_nom meeting every constraint, is the
         // common case and costs one vector test per pair).
         let mut u = [[[0.0; L]; D]; A];
-        let solved = solve_lanes::<A, P, D, L>(&LaneQp { pairs, u_nom: &u_nom, c: &c_vec, b: &b }, u32::MAX, &mut u);
+        let solved = if idle {
+            u32::MAX
+        } else {
+            solve_lanes::<A, P, D, L>(&LaneQp { pairs, u_nom: &u_nom, c: &c_vec, b: &b }, u32::MAX, &mut u)
+        };
         if solved != u32::MAX {
             for l in 0..L {
                 acc.failures[l] += u32::from(solved >> l & 1 == 0);
@@ -299,9 +321,13 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
         // h̃ and its extremes (as in `simulate`).
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let du: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| u[i][e][l] - u[j][e][l]));
-            let s = dot(&a_vec[p], &du);
-            let ht = lanes::<L>(|l| h[p][l] + psi * s[l]);
+            let ht = if idle {
+                h[p]
+            } else {
+                let du: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| u[i][e][l] - u[j][e][l]));
+                let s = dot(&a_vec[p], &du);
+                lanes::<L>(|l| h[p][l] + psi * s[l])
+            };
             acc.hmin[p] = lanes::<L>(|l| acc.hmin[p][l].min(ht[l]));
             acc.hmax[p] = lanes::<L>(|l| acc.hmax[p][l].max(ht[l]));
             if k == 0 {

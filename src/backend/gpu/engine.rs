@@ -2,9 +2,9 @@
 //! per scenario shape built on first use, then any number of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
 //! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
 
-use super::layout::{rollout_module_for, GpuParams, GpuSummary, SHAPE_OVERRIDES};
+use super::layout::{rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, SHAPE_OVERRIDES};
 use crate::backend::BackendError;
-use crate::scenario::Scenario;
+use crate::scenario::{Nominal, Scenario};
 use std::collections::{HashMap, VecDeque};
 use std::ops::Range;
 use std::sync::mpsc;
@@ -20,11 +20,15 @@ pub struct GpuOptions {
     /// Philox and the ball test in 64-bit integers where the device has SHADER_INT64 (int64.wgsl);
     /// false forces int32.wgsl (the same results; for tests of the fallback on any device).
     pub int64: bool,
+    /// Zero-nominal scenarios first run the fast kernel (no A_ij, no QP while every b_ij ≤ 0)
+    /// and re-run only the rollouts it flags with the full kernel; the same results, bit for
+    /// bit on lavapipe (tested). false runs the full kernel on every rollout.
+    pub speculate: bool,
 }
 
 impl Default for GpuOptions {
     fn default() -> Self {
-        Self { batch: 1 << 18, workgroup: 64, int64: true }
+        Self { batch: 1 << 18, workgroup: 64, int64: true, speculate: true }
     }
 }
 
@@ -152,15 +156,26 @@ pub(crate) fn grid(count: u32, workgroup: u32, max_per_dim: u32) -> (u32, u32, u
     }
 }
 
+/// The buffers of one batch in flight. `indices` (binding 2) is only read by an indexed
+/// re-run; batch slots carry a 4-byte placeholder.
 struct Slot {
     params: wgpu::Buffer,
     out: wgpu::Buffer,
     staging: wgpu::Buffer,
+    indices: wgpu::Buffer,
     bind: wgpu::BindGroup,
+    capacity: u32,
+}
+
+/// A batch slot, or the slot of the re-runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum SlotId {
+    Batch(usize),
+    Rerun,
 }
 
 struct InFlight {
-    slot: usize,
+    slot: SlotId,
     first: u64,
     count: u32,
     submission: wgpu::SubmissionIndex,
@@ -172,12 +187,17 @@ pub struct GpuEngine {
     device: wgpu::Device,
     queue: wgpu::Queue,
     kernel: Kernel,
-    /// One pipeline per scenario shape (agents, dim, nominal, init, noise form), built on first
-    /// use: the kernel's specialisation constants.
-    pipelines: HashMap<[u32; 5], wgpu::ComputePipeline>,
+    /// One pipeline per scenario shape (agents, dim, nominal, init, noise form) and kernel
+    /// (fast or full), built on first use: the kernel's specialisation constants.
+    pipelines: HashMap<([u32; 5], bool), wgpu::ComputePipeline>,
     slots: Vec<Slot>,
+    /// Buffers of the re-runs of flagged rollouts, grown on demand.
+    rerun: Option<Slot>,
     capacity: u32,
     workgroup: u32,
+    speculate: bool,
+    /// Rollouts re-run by the full kernel after the fast one flagged them, since creation.
+    reruns: u64,
     max_groups: u32,
     errors: ErrorSlot,
 }
@@ -203,41 +223,13 @@ impl GpuEngine {
             device,
             &rollout_module_for(opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64)),
             "rollout",
-            &[(0, wgpu::BufferBindingType::Uniform), (1, wgpu::BufferBindingType::Storage { read_only: false })],
+            &[
+                (0, wgpu::BufferBindingType::Uniform),
+                (1, wgpu::BufferBindingType::Storage { read_only: false }),
+                (2, wgpu::BufferBindingType::Storage { read_only: true }),
+            ],
         )?;
-        let bgl = &kernel.bgl;
-        let bytes = u64::from(capacity) * SUMMARY;
-        let slots = (0..2)
-            .map(|k| {
-                let params = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some(&format!("params {k}")),
-                    size: std::mem::size_of::<GpuParams>() as u64,
-                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                let out = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some(&format!("summaries {k}")),
-                    size: bytes,
-                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-                    mapped_at_creation: false,
-                });
-                let staging = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some(&format!("readback {k}")),
-                    size: bytes,
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some(&format!("bind {k}")),
-                    layout: bgl,
-                    entries: &[
-                        wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
-                        wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
-                    ],
-                });
-                Slot { params, out, staging, bind }
-            })
-            .collect();
+        let slots = (0..2).map(|k| make_slot(device, &kernel.bgl, &format!("{k}"), capacity, false)).collect();
         take_error(&errors)?;
         Ok(Self {
             device: device.clone(),
@@ -245,8 +237,11 @@ impl GpuEngine {
             kernel,
             pipelines: HashMap::new(),
             slots,
+            rerun: None,
             capacity,
             workgroup: opts.workgroup,
+            speculate: opts.speculate,
+            reruns: 0,
             max_groups: limits.max_compute_workgroups_per_dimension,
             errors,
         })
@@ -257,6 +252,23 @@ impl GpuEngine {
         self.capacity
     }
 
+    /// Rollouts that the fast kernel flagged and the full kernel re-ran, since creation.
+    pub fn reruns(&self) -> u64 {
+        self.reruns
+    }
+
+    /// The pipeline for `shape`, the fast kernel where `fast`.
+    fn pipeline(&mut self, shape: [u32; 5], fast: bool) -> Result<wgpu::ComputePipeline, BackendError> {
+        if !self.pipelines.contains_key(&(shape, fast)) {
+            let mut constants: Vec<(&str, f64)> =
+                SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
+            constants.push(("SPECULATE", if fast { 1.0 } else { 0.0 }));
+            let pipeline = self.kernel.pipeline(&self.device, self.workgroup, &constants)?;
+            self.pipelines.insert((shape, fast), pipeline);
+        }
+        Ok(self.pipelines[&(shape, fast)].clone())
+    }
+
     /// Runs rollouts `range`, handing each batch (first index, summaries) to `each` in order.
     pub fn run(
         &mut self,
@@ -265,53 +277,111 @@ impl GpuEngine {
         each: &mut dyn FnMut(u64, &[GpuSummary]),
     ) -> Result<(), BackendError> {
         let shape = GpuParams::new(sc, 0, 0, 0).shape();
-        if !self.pipelines.contains_key(&shape) {
-            let constants: Vec<(&str, f64)> =
-                SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
-            let pipeline = self.kernel.pipeline(&self.device, self.workgroup, &constants)?;
-            self.pipelines.insert(shape, pipeline);
-        }
-        let pipeline = self.pipelines[&shape].clone();
+        let full = self.pipeline(shape, false)?;
+        // The fast kernel applies where u_nom = 0: its test, every b_ij ≤ 0, is the QP's fast path.
+        let speculate = self.speculate && sc.nominal == Nominal::Zero;
+        let first_kernel = if speculate { self.pipeline(shape, true)? } else { full.clone() };
         let mut next = range.start;
         let mut slot = 0;
         let mut in_flight: VecDeque<InFlight> = VecDeque::new();
+        let mut rerun: Option<InFlight> = None;
         let result = (|| {
-            while next < range.end || !in_flight.is_empty() {
-                if next < range.end && in_flight.len() < self.slots.len() {
-                    let count = (range.end - next).min(u64::from(self.capacity)) as u32;
-                    in_flight.push_back(self.submit(&pipeline, slot, sc, next, count)?);
-                    next += u64::from(count);
-                    slot = (slot + 1) % self.slots.len();
-                } else if let Some(job) = in_flight.pop_front() {
-                    self.finish(job, each)?;
-                }
+            loop {
+                self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
+                let Some(job) = in_flight.pop_front() else { break };
+                self.wait(&job)?;
+                let flagged = self.read(&job, |summaries| {
+                    let flagged: Vec<u32> = (0..job.count)
+                        .filter(|&i| speculate && summaries[i as usize].flags & FLAG_NEEDS_QP != 0)
+                        .collect();
+                    if flagged.is_empty() {
+                        each(job.first, summaries);
+                        return None;
+                    }
+                    Some((summaries.to_vec(), flagged))
+                })?;
+                let Some((mut summaries, flagged)) = flagged else { continue };
+                // Re-run the flagged rollouts with the full kernel; the freed slot takes the next
+                // batch meanwhile, so that the device is not left idle while they run.
+                let count = flagged.len() as u32;
+                self.reruns += u64::from(count);
+                self.ensure_rerun(count);
+                self.queue.write_buffer(&self.slot(SlotId::Rerun).indices, 0, bytemuck::cast_slice(&flagged));
+                rerun = Some(self.submit(&full, SlotId::Rerun, sc, job.first, count)?);
+                self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
+                let again = rerun.as_ref().expect("submitted above");
+                self.wait(again)?;
+                self.read(again, |redone| {
+                    for (&i, r) in flagged.iter().zip(redone) {
+                        summaries[i as usize] = *r;
+                    }
+                })?;
+                rerun = None;
+                each(job.first, &summaries);
             }
             Ok(())
         })();
         if result.is_err() {
             // Leave the slots reusable: wait out what is still in flight and unmap it.
-            for job in in_flight.drain(..) {
+            for job in in_flight.drain(..).chain(rerun) {
                 let _ =
                     self.device.poll(wgpu::PollType::Wait { submission_index: Some(job.submission), timeout: None });
                 if let Ok(Ok(())) = job.mapped.recv_timeout(MAP_WAIT) {
-                    self.slots[job.slot].staging.unmap();
+                    self.slot(job.slot).staging.unmap();
                 }
             }
         }
         result
     }
 
+    fn slot(&self, id: SlotId) -> &Slot {
+        match id {
+            SlotId::Batch(k) => &self.slots[k],
+            SlotId::Rerun => self.rerun.as_ref().expect("the re-run slot is allocated before use"),
+        }
+    }
+
+    /// A re-run slot that holds `count` rollouts (none is in flight when this is called).
+    fn ensure_rerun(&mut self, count: u32) {
+        if self.rerun.as_ref().is_none_or(|r| r.capacity < count) {
+            let capacity = count.next_power_of_two().max(1024).min(self.capacity).max(count);
+            self.rerun = Some(make_slot(&self.device, &self.kernel.bgl, "re-run", capacity, true));
+        }
+    }
+
+    /// Submits batches until every batch slot is busy or the range is done.
+    fn top_up(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        sc: &Scenario,
+        end: u64,
+        next: &mut u64,
+        slot: &mut usize,
+        in_flight: &mut VecDeque<InFlight>,
+    ) -> Result<(), BackendError> {
+        while *next < end && in_flight.len() < self.slots.len() {
+            let count = (end - *next).min(u64::from(self.capacity)) as u32;
+            in_flight.push_back(self.submit(pipeline, SlotId::Batch(*slot), sc, *next, count)?);
+            *next += u64::from(count);
+            *slot = (*slot + 1) % self.slots.len();
+        }
+        Ok(())
+    }
+
+    /// Rollouts `first .. first + count` on slot `id` (on the re-run slot: `first` plus the
+    /// offsets already written to its index buffer), results copied to its staging buffer.
     fn submit(
         &self,
         pipeline: &wgpu::ComputePipeline,
-        slot: usize,
+        id: SlotId,
         sc: &Scenario,
         first: u64,
         count: u32,
     ) -> Result<InFlight, BackendError> {
-        let s = &self.slots[slot];
+        let s = self.slot(id);
         let (gx, gy, row_stride) = grid(count, self.workgroup, self.max_groups);
-        let params = GpuParams::new(sc, first, count, row_stride);
+        let params =
+            GpuParams { indexed: u32::from(id == SlotId::Rerun), ..GpuParams::new(sc, first, count, row_stride) };
         self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rollouts") });
         {
@@ -329,32 +399,65 @@ impl GpuEngine {
             let _ = tx.send(r);
         });
         take_error(&self.errors)?;
-        Ok(InFlight { slot, first, count, submission, mapped: rx })
+        Ok(InFlight { slot: id, first, count, submission, mapped: rx })
     }
 
-    fn finish(&self, job: InFlight, each: &mut dyn FnMut(u64, &[GpuSummary])) -> Result<(), BackendError> {
-        let s = &self.slots[job.slot];
+    /// Waits until `job` is done and its staging buffer mapped.
+    fn wait(&self, job: &InFlight) -> Result<(), BackendError> {
         self.device
-            .poll(wgpu::PollType::Wait { submission_index: Some(job.submission), timeout: None })
+            .poll(wgpu::PollType::Wait { submission_index: Some(job.submission.clone()), timeout: None })
             .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
         take_error(&self.errors)?;
         // poll has waited for the submission, so the map callback has run (or never will).
         match job.mapped.recv_timeout(MAP_WAIT) {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(BackendError::Gpu(format!("reading results back: {e}"))),
-            Err(_) => return Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => Err(BackendError::Gpu(format!("reading results back: {e}"))),
+            Err(_) => Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
         }
-        let bytes = u64::from(job.count) * SUMMARY;
-        {
-            let view = s
-                .staging
-                .get_mapped_range(..bytes)
-                .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
-            each(job.first, bytemuck::cast_slice(&view));
-        }
-        s.staging.unmap();
-        Ok(())
     }
+
+    /// Hands the summaries of a finished `job` to `f`, then unmaps its staging buffer.
+    fn read<R>(&self, job: &InFlight, f: impl FnOnce(&[GpuSummary]) -> R) -> Result<R, BackendError> {
+        let staging = &self.slot(job.slot).staging;
+        let r = {
+            let view = staging
+                .get_mapped_range(..u64::from(job.count) * SUMMARY)
+                .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
+            f(bytemuck::cast_slice(&view))
+        };
+        staging.unmap();
+        Ok(r)
+    }
+}
+
+/// The buffers and bind group of a slot of `capacity` rollouts; an index buffer of that size
+/// where `indexed` (the re-run slot), else a placeholder.
+fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, capacity: u32, indexed: bool) -> Slot {
+    let bytes = u64::from(capacity) * SUMMARY;
+    let buffer = |what: &str, size: u64, usage: wgpu::BufferUsages| {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(&format!("{what} {label}")),
+            size,
+            usage,
+            mapped_at_creation: false,
+        })
+    };
+    use wgpu::BufferUsages as U;
+    let params = buffer("params", std::mem::size_of::<GpuParams>() as u64, U::UNIFORM | U::COPY_DST);
+    let out = buffer("summaries", bytes, U::STORAGE | U::COPY_SRC);
+    let staging = buffer("readback", bytes, U::MAP_READ | U::COPY_DST);
+    let index_bytes = if indexed { u64::from(capacity) * 4 } else { 4 };
+    let indices = buffer("indices", index_bytes, U::STORAGE | U::COPY_DST);
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some(&format!("bind {label}")),
+        layout: bgl,
+        entries: &[
+            wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 2, resource: indices.as_entire_binding() },
+        ],
+    });
+    Slot { params, out, staging, indices, bind, capacity }
 }
 
 #[cfg(test)]

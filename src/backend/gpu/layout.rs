@@ -13,6 +13,9 @@ pub const FLAG_VIOLATED: u32 = 1;
 pub const FLAG_COLLIDED: u32 = 2;
 pub const FLAG_NONFINITE: u32 = 4;
 pub const FLAG_INIT_FAILED: u32 = 8;
+/// Set by the zero-nominal fast kernel (`SPECULATE`) on a rollout that met a step with some
+/// b_ij > 0: its summary is incomplete and it is run again by the full kernel.
+pub const FLAG_NEEDS_QP: u32 = 16;
 
 /// f32 tolerances of the in-shader QP (the f64 twin uses 1e-12): relative Gram determinant
 /// below which an active set counts as singular, and relative round-off allowed on a
@@ -54,7 +57,9 @@ pub struct GpuParams {
     pub box_hi: f32,
     pub radius: f32,
     pub min_separation: f32,
-    pub _pad: [u32; 3],
+    /// Nonzero: invocation i runs rollout base + indices[i] (binding 2), not base + i.
+    pub indexed: u32,
+    pub _pad: [u32; 2],
 }
 const _: () = assert!(std::mem::size_of::<GpuParams>() == 112);
 
@@ -120,7 +125,8 @@ impl GpuParams {
             box_hi: sc.box_hi as f32,
             radius: sc.radius as f32,
             min_separation: sc.min_separation as f32,
-            _pad: [0; 3],
+            indexed: 0,
+            _pad: [0; 2],
         }
     }
 }
@@ -174,6 +180,7 @@ pub fn header() -> String {
          const FLAG_COLLIDED: u32 = {FLAG_COLLIDED}u;\n\
          const FLAG_NONFINITE: u32 = {FLAG_NONFINITE}u;\n\
          const FLAG_INIT_FAILED: u32 = {FLAG_INIT_FAILED}u;\n\
+         const FLAG_NEEDS_QP: u32 = {FLAG_NEEDS_QP}u;\n\
          const QP_SINGULAR: f32 = {QP_SINGULAR_F32:e};\n\
          const QP_FEAS_TOL: f32 = {QP_FEAS_TOL_F32:e};\n\
          const QP_REFINE_BELOW: f32 = {QP_REFINE_BELOW_F32:e};\n\

@@ -111,6 +111,11 @@ impl GpuBackend {
     pub fn is_software(&self) -> bool {
         self.software
     }
+
+    /// Rollouts that the zero-nominal fast kernel flagged and the full kernel re-ran, so far.
+    pub fn reruns(&self) -> u64 {
+        self.engine.lock().map(|e| e.reruns()).unwrap_or(0)
+    }
 }
 
 impl Backend for GpuBackend {
