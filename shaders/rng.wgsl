@@ -44,9 +44,6 @@ fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) ->
     var a = 0u;
     var sphere = 0u;
     loop {
-        if (agent >= agents) {
-            break;
-        }
         let r = philox4x32_10(vec4<u32>(s.p.x, s.p.y, step, TAG_NOISE | (agent << 16u) | a), s.key);
         var m = vec3<i32>(i32(r.x >> 8u) - 0x800000, i32(r.y >> 8u) - 0x800000, i32(r.z >> 8u) - 0x800000);
         if (dim < 3u) {
@@ -72,6 +69,13 @@ fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) ->
             a = 0u;
         } else {
             a = a + 1u;
+        }
+        // The test at the end, not the start (every step draws at least one agent): a loop
+        // runs its body once more, masked, after its last lane has left, on drivers that
+        // execute both sides of branches (lavapipe), so a test at the start costs a whole
+        // Philox pass a step.
+        if (agent >= agents) {
+            break;
         }
     }
     let v = array<vec3<f32>, MAX_AGENTS>(w0, w1, w2);
