@@ -253,7 +253,10 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
     for k in 0..=sc.steps {
         // With u_nom = 0 and every b_ij ≤ 0 on every lane, the QP's fast path returns u = 0 and
         // h̃ = h + ψ A_ij·0 = h bit for bit (A_ij is finite where r² > 0): A_ij, c_ij and the QP
-        // are not needed. On the paper preset that is nearly every step.
+        // are not needed. On the paper preset that is nearly every step. (The distances are
+        // computed again in the loop below rather than kept for it: keeping them, one pass of
+        // distances, h and b and a second of gradients, made crossing N = 3 30% slower,
+        // measured twice.)
         let idle = !goal_nominal && k < sc.steps && {
             let mut busy = 0u32;
             for &(i, j) in &PAIRS[..P] {

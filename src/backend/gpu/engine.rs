@@ -291,9 +291,12 @@ impl GpuEngine {
                 let Some(job) = in_flight.pop_front() else { break };
                 self.wait(&job)?;
                 let flagged = self.read(&job, |summaries| {
-                    let flagged: Vec<u32> = (0..job.count)
-                        .filter(|&i| speculate && summaries[i as usize].flags & FLAG_NEEDS_QP != 0)
-                        .collect();
+                    // Only the fast kernel flags rollouts: no scan of the batch otherwise.
+                    let flagged: Vec<u32> = if speculate {
+                        (0..job.count).filter(|&i| summaries[i as usize].flags & FLAG_NEEDS_QP != 0).collect()
+                    } else {
+                        Vec::new()
+                    };
                     if flagged.is_empty() {
                         each(job.first, summaries);
                         return None;
