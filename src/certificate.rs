@@ -143,7 +143,9 @@ pub struct Certificate {
 /// A sample of an f32 run's rollouts replayed in f64 (Clarabel), and what it found.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReplayCheck {
-    /// Rollouts replayed, drawn uniformly from the groups and the reference batch (seeded).
+    /// Rollouts asked for (`--replay-check N`).
+    pub requested: u64,
+    /// Distinct rollouts replayed: the request, or every rollout of a smaller run.
     pub sample: u64,
     /// Rollouts whose event label differs between the f32 run (after band re-simulation) and f64.
     pub disagreements: u64,
@@ -316,14 +318,12 @@ fn plugin_constants(sc: &Scenario, batch: &[RolloutSummary]) -> (f64, f64, f64) 
     let h_min = ok.clone().map(|s| s.h0_min).fold(f64::INFINITY, f64::min);
     let max_r2 = ok.clone().map(|s| s.max_r2).fold(0.0, f64::max);
     let c = ok.map(|s| s.max_step_change).fold(0.0, f64::max);
-    // σ² = 4 w̄² sup‖∇h‖² Δt² with ∇h = 2d, so sup‖∇h‖² = 4 max r² (eq. 18); the noise enters
-    // as Δt·w in the velocity form and as w in the displacement form.
+    // The noise enters as Δt·w in the velocity form and as w in the displacement form.
     let step = match sc.noise_form {
         NoiseForm::Velocity => sc.dt,
         NoiseForm::Displacement => 1.0,
     };
-    let sigma2 = 4.0 * sc.w_bar * sc.w_bar * 4.0 * max_r2 * step * step;
-    (h_min, sigma2, c)
+    (h_min, stats::theorem2_sigma2(sc.w_bar, max_r2, step), c)
 }
 
 /// Rollouts a certificate of `sc` simulates (calibration, reference and groups): the total of
@@ -461,52 +461,84 @@ impl ReplayPlan {
     }
 }
 
-/// Replays a seeded sample of the run's rollouts (groups and reference batch: blocks of
-/// `REPLAY_BLOCK` consecutive indices at uniform starts) on the f64 reference backend (Clarabel)
-/// and compares event labels and margins with `backend`'s (after its near-threshold
-/// re-simulation). The starts come from their own Philox counter (rollout index 2⁶⁴ − 1,
-/// which no batch uses), so the sample is the same on every machine.
+/// The blocks a replay check replays: `wanted` distinct rollouts (at most the run's) in blocks of
+/// `REPLAY_BLOCK` consecutive indices. The blocks tile the groups' range and the reference
+/// batch's (the last block of each may be shorter), and are visited in the seeded order
+/// b ↦ (a·b + c) mod B, a permutation of the B blocks (a coprime to B), so no rollout is
+/// replayed twice. The choice depends on the seed only, never on outcomes, so the replayed
+/// rollouts are i.i.d. like any others. Returns global index ranges, in replay order.
+pub fn replay_blocks(seed: u64, groups: u64, refs: u64, wanted: u64) -> Vec<std::ops::Range<u64>> {
+    let (bg, br) = (groups.div_ceil(REPLAY_BLOCK), refs.div_ceil(REPLAY_BLOCK));
+    let blocks = bg + br;
+    if blocks == 0 {
+        return Vec::new();
+    }
+    // a and c from their own Philox counter (rollout index 2⁶⁴ − 1, which no batch uses).
+    let r = crate::rng::philox4x32_10([u32::MAX, u32::MAX, 0, 3 << 28], [seed as u32, (seed >> 32) as u32]);
+    let (u, v) = ((u64::from(r[0]) << 32) | u64::from(r[1]), (u64::from(r[2]) << 32) | u64::from(r[3]));
+    let gcd = |mut x: u64, mut y: u64| {
+        while y != 0 {
+            (x, y) = (y, x % y);
+        }
+        x
+    };
+    // A stride in 1 ..= B − 1 coprime to B (1 always is, so the search ends).
+    let mut a = if blocks > 1 { 1 + u % (blocks - 1) } else { 1 };
+    while gcd(a, blocks) != 1 {
+        a = a % (blocks - 1) + 1;
+    }
+    let c = v % blocks;
+    let mut out = Vec::new();
+    let mut left = wanted.min(groups + refs);
+    for i in 0..blocks {
+        if left == 0 {
+            break;
+        }
+        let b = ((u128::from(a) * u128::from(i) + u128::from(c)) % u128::from(blocks)) as u64;
+        let range = if b < bg {
+            b * REPLAY_BLOCK..((b + 1) * REPLAY_BLOCK).min(groups)
+        } else {
+            let j = b - bg;
+            REFERENCE_BASE + j * REPLAY_BLOCK..REFERENCE_BASE + ((j + 1) * REPLAY_BLOCK).min(refs)
+        };
+        let take = (range.end - range.start).min(left);
+        out.push(range.start..range.start + take);
+        left -= take;
+    }
+    out
+}
+
+/// Replays a seeded sample of the run's distinct rollouts (groups and reference batch; see
+/// [`replay_blocks`]) on the f64 reference backend (Clarabel) and compares event labels and
+/// margins with `backend`'s (after its near-threshold re-simulation). The sample is the same on
+/// every machine; its Clopper–Pearson bound counts the distinct rollouts replayed.
 pub fn replay_check(backend: &dyn Backend, cert: &Certificate, plan: ReplayPlan) -> Result<ReplayCheck, BackendError> {
     let sc = &cert.config;
     let scorer = Scorer::with_values(sc, &cert.normalizer_values).refining(backend.is_f32());
     let reference = crate::backend::ReferenceBackend::default();
     let (groups, refs) = ((sc.groups * sc.per_group) as u64, sc.reference_rollouts as u64);
-    let (mut disagreements, mut worst) = (0u64, 0.0f64);
-    // Blocks of consecutive indices at uniform starts: one dispatch each. Rollouts are i.i.d.,
-    // so a block sample is as good as a scattered one, and far cheaper on a GPU.
-    let total = groups + refs;
-    let mut left = plan.sample;
-    let mut k = 0u32;
-    while left > 0 {
-        let len = left.min(REPLAY_BLOCK).min(total);
-        let r = crate::rng::philox4x32_10([u32::MAX, u32::MAX, k, 3 << 28], [sc.seed as u32, (sc.seed >> 32) as u32]);
-        let u = ((u64::from(r[0]) << 21) ^ u64::from(r[1] >> 11)) as f64 / (1u64 << 53) as f64;
-        let start = ((u * (total - len + 1) as f64) as u64).min(total - len);
-        let ranges = [(start, (start + len).min(groups)), (start.max(groups), start + len)];
-        for (a, b) in ranges.into_iter().filter(|(a, b)| a < b) {
-            let base = if a < groups { 0 } else { REFERENCE_BASE - groups };
-            let range = base + a..base + b;
-            let mut fast = backend.run(sc, range.clone())?;
-            scorer.prepare(&mut fast);
-            let exact = reference.run(sc, range)?;
-            let label = |s: &RolloutSummary| scorer.event(s, scorer.scores(std::slice::from_ref(s))[0]);
-            for (f, e) in fast.iter().zip(&exact) {
-                disagreements += u64::from(label(f) != label(e));
-                for (x, y) in f.pairs.iter().zip(&e.pairs) {
-                    if x.hmin.is_finite() && y.hmin.is_finite() {
-                        worst = worst.max((x.hmin - y.hmin).abs() / (1.0 + y.hmin.abs()));
-                    }
+    let (mut disagreements, mut worst, mut replayed) = (0u64, 0.0f64, 0u64);
+    let label = |s: &RolloutSummary| scorer.event(s, scorer.scores(std::slice::from_ref(s))[0]);
+    for range in replay_blocks(sc.seed, groups, refs, plan.sample) {
+        let mut fast = backend.run(sc, range.clone())?;
+        scorer.prepare(&mut fast);
+        let exact = reference.run(sc, range.clone())?;
+        replayed += range.end - range.start;
+        for (f, e) in fast.iter().zip(&exact) {
+            disagreements += u64::from(label(f) != label(e));
+            for (x, y) in f.pairs.iter().zip(&e.pairs) {
+                if x.hmin.is_finite() && y.hmin.is_finite() {
+                    worst = worst.max((x.hmin - y.hmin).abs() / (1.0 + y.hmin.abs()));
                 }
             }
         }
-        left -= len;
-        k += 1;
     }
     Ok(ReplayCheck {
-        sample: plan.sample,
+        requested: plan.sample,
+        sample: replayed,
         disagreements,
         max_margin_difference: worst,
-        disagreement_upper: stats::clopper_pearson_upper(disagreements, plan.sample, sc.delta),
+        disagreement_upper: stats::clopper_pearson_upper(disagreements, replayed, sc.delta),
         delta: sc.delta,
         strict: plan.strict,
     })

@@ -51,9 +51,20 @@ pub struct Sequential {
 pub const PROCEDURE: &str = "Clopper-Pearson at geometric checkpoints n_j = n_0 2^j, delta_j = delta / 2^(j+1), \
                              split evenly between the upper and the lower one-sided bound (union bound)";
 
-/// The first checkpoint: the smallest n at which zero events could already certify at δ_0/2.
-pub fn first_look(target: f64, delta: f64) -> u64 {
-    n_clopper_pearson(0, target, delta / 4.0).unwrap_or(1).max(1)
+/// Rollout counts `plan` and the first look search up to; beyond it they say "more than".
+pub const PLAN_LIMIT: u64 = 1_000_000_000_000_000;
+
+/// The first checkpoint: the smallest n at which zero events could already certify at δ_0/2;
+/// None when that is beyond [`PLAN_LIMIT`].
+pub fn first_look(target: f64, delta: f64) -> Option<u64> {
+    let ln_side = side_ln_delta(delta, 0);
+    smallest_n(0, |n| stats::certifies_ln(0, n, target, ln_side))
+}
+
+/// ln(δ_j / 2) = ln δ − (j + 2) ln 2, each side's share at look j, in logs so that no share
+/// underflows.
+fn side_ln_delta(delta: f64, j: u32) -> f64 {
+    delta.ln() - f64::from(j + 2) * std::f64::consts::LN_2
 }
 
 /// Runs the procedure. `events(from, to)` must return the number of events among rollouts
@@ -66,13 +77,16 @@ pub fn certify<E>(
 ) -> Result<Sequential, E> {
     let mut looks = Vec::new();
     let (mut n, mut c) = (0u64, 0u64);
-    let mut next = first_look(target, delta).min(max_rollouts);
-    let mut j = 0;
+    // No look before zero events could certify (a target beyond reach gets one look, at the end).
+    let mut next = first_look(target, delta).unwrap_or(max_rollouts).min(max_rollouts);
+    let mut j = 0u32;
     loop {
         c += events(n, next)?;
         n = next;
-        let d = delta / 2f64.powi(j + 1);
-        let (lower, upper) = (stats::clopper_pearson_lower(c, n, d / 2.0), stats::clopper_pearson_upper(c, n, d / 2.0));
+        let ln_side = side_ln_delta(delta, j);
+        let d = 2.0 * ln_side.exp();
+        let (lower, upper) =
+            (stats::clopper_pearson_lower_ln(c, n, ln_side), stats::clopper_pearson_upper_ln(c, n, ln_side));
         looks.push(Look { rollouts: n, events: c, delta: d, lower, upper });
         let decision = if upper < target {
             Some(Decision::Certified)
@@ -100,23 +114,26 @@ pub fn certify<E>(
     }
 }
 
-/// The smallest n for which `bound(n) < target`, by doubling then bisection; `bound` must be
-/// non-increasing in n beyond `k`. None beyond 10¹⁵ rollouts.
-fn smallest_n(k: u64, target: f64, bound: impl Fn(u64) -> f64) -> Option<u64> {
+/// The smallest n > k at which `certifies(n)` holds, by doubling then bisection; `certifies`
+/// must be monotone in n. None beyond [`PLAN_LIMIT`].
+fn smallest_n(k: u64, certifies: impl Fn(u64) -> bool) -> Option<u64> {
+    if k >= PLAN_LIMIT {
+        return None;
+    }
     let mut hi = (k + 1).max(2);
-    while bound(hi) >= target {
-        hi = hi.checked_mul(2)?;
-        if hi > 1_000_000_000_000_000 {
+    while !certifies(hi) {
+        if hi >= PLAN_LIMIT {
             return None;
         }
+        hi = hi.saturating_mul(2).min(PLAN_LIMIT);
     }
     let mut lo = (hi / 2).max(k + 1);
-    if bound(lo) < target {
+    if certifies(lo) {
         return Some(lo);
     }
     while hi - lo > 1 {
         let mid = lo + (hi - lo) / 2;
-        if bound(mid) < target {
+        if certifies(mid) {
             hi = mid;
         } else {
             lo = mid;
@@ -125,17 +142,19 @@ fn smallest_n(k: u64, target: f64, bound: impl Fn(u64) -> f64) -> Option<u64> {
     Some(hi)
 }
 
-/// Rollouts needed so that at most `k` events certify P < ε: Clopper–Pearson (exact).
+/// Rollouts needed so that at most `k` events certify P < ε: Clopper–Pearson (exact), i.e. the
+/// smallest n with P_ε[Bin(n, ε) ≤ k] ≤ δ.
 pub fn n_clopper_pearson(k: u64, target: f64, delta: f64) -> Option<u64> {
-    smallest_n(k, target, |n| stats::clopper_pearson_upper(k, n, delta))
+    let ln_delta = delta.ln();
+    smallest_n(k, |n| stats::certifies_ln(k, n, target, ln_delta))
 }
 
 /// … with the empirical Bernstein bound of the paper's Theorem 3.
 pub fn n_bernstein(k: u64, target: f64, delta: f64) -> Option<u64> {
-    smallest_n(k, target, |n| k as f64 / n as f64 + stats::bernstein_eps(stats::pairwise_variance(k, n), n, delta))
+    smallest_n(k, |n| k as f64 / n as f64 + stats::bernstein_eps(stats::pairwise_variance(k, n), n, delta) < target)
 }
 
 /// … with the Hoeffding bound as the paper prints it.
 pub fn n_hoeffding(k: u64, target: f64, delta: f64) -> Option<u64> {
-    smallest_n(k, target, |n| k as f64 / n as f64 + stats::hoeffding_eps(n, delta))
+    smallest_n(k, |n| k as f64 / n as f64 + stats::hoeffding_eps(n, delta) < target)
 }

@@ -159,14 +159,110 @@ fn sequential_errors_stay_below_delta() {
     }
 }
 
+/// At high rates, where the old binomial sum underflowed and certified 0.8 at p = 0.8 in 99.9%
+/// of streams: at p = ε both decisions are wrong, at p = 1.03 ε "certified" is; each at most δ
+/// of 2 000 streams, within three standard errors.
+#[test]
+fn sequential_errors_stay_below_delta_at_high_rates() {
+    let (delta, trials) = (0.1, 2000u64);
+    let slack = 3.0 * (delta * (1.0 - delta) / trials as f64).sqrt();
+    for target in [0.5, 0.8, 0.95] {
+        for p in [target, 1.03 * target] {
+            let wrong = (0..trials)
+                .filter(|&t| {
+                    let d = sequential::certify(target, delta, 20_000, bernoulli(p, 1000 + t)).unwrap().decision;
+                    d == Decision::Certified || (p == target && d == Decision::Refuted)
+                })
+                .count();
+            let rate = wrong as f64 / trials as f64;
+            assert!(rate <= delta + slack, "ε = {target}, p = {p}: wrong decisions {rate}");
+        }
+    }
+}
+
+/// The run that certified P < 0.8 with a true rate of about 0.82: now refuted.
+#[test]
+fn certify_does_not_certify_a_rate_above_the_target() {
+    let o = psicert(&[
+        "certify",
+        "-q",
+        "--backend",
+        "cpu",
+        "--preset",
+        "paper",
+        "--set",
+        "theta=0.36",
+        "--target",
+        "0.8",
+        "--delta",
+        "0.1",
+    ]);
+    ok(&o);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(!text.contains("decision: Certified"), "{text}");
+    assert!(text.contains("decision: Refuted"), "{text}");
+}
+
+/// `plan` at the extremes: the exact counts of two high-rate cases (from 40-digit arithmetic),
+/// "more than 10^15" where the count is beyond it, and δ printed, not rounded into the confidence.
+#[test]
+fn plan_at_the_extremes() {
+    assert_eq!(sequential::n_clopper_pearson(450, 0.9, 0.1), Some(511));
+    assert_eq!(sequential::n_clopper_pearson(400, 0.8, 0.1), Some(516));
+    assert_eq!(sequential::n_clopper_pearson(u64::MAX, 0.5, 0.1), None);
+    assert_eq!(sequential::n_bernstein(u64::MAX, 0.5, 0.1), None);
+    assert_eq!(sequential::first_look(1e-15, 0.1), None);
+    assert_eq!(sequential::first_look(1e-300, 0.1), None);
+    let o = psicert(&["plan", "--target", "1e-300", "--delta", "1e-300", "--allow", "18446744073709551615"]);
+    ok(&o);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("P[event] < 1e-300") && text.contains("delta = 1e-300"), "{text}");
+    assert_eq!(text.matches("more than 10^15").count(), 4, "{text}");
+    assert!(!text.contains("confidence 1 and") && !text.contains("00000000000"), "{text}");
+    // A target no budget reaches: one look, at the budget.
+    let r = sequential::certify(1e-15, 0.1, 1000, bernoulli(0.5, 7)).unwrap();
+    assert_eq!(r.looks.len(), 1);
+    assert_eq!((r.looks[0].rollouts, r.decision), (1000, Decision::Refuted));
+}
+
+/// The replay check replays distinct rollouts, never more than the run has, spread over the
+/// groups and the reference batch, and its bound counts what it replayed.
+#[test]
+fn replay_check_samples_distinct_rollouts() {
+    use psicert::certificate::{replay_blocks, REFERENCE_BASE};
+    for (groups, refs, wanted) in
+        [(5000u64, 100_000u64, 256u64), (2200, 500, 10_000), (100, 37, 99_999_999_999), (31, 0, 5), (64, 64, 128)]
+    {
+        let blocks = replay_blocks(1, groups, refs, wanted);
+        let mut all: Vec<u64> = blocks.iter().flat_map(|r| r.clone()).collect();
+        assert_eq!(all.len() as u64, wanted.min(groups + refs), "({groups}, {refs}, {wanted})");
+        assert!(all.iter().all(|&p| p < groups || (REFERENCE_BASE..REFERENCE_BASE + refs).contains(&p)));
+        all.sort_unstable();
+        all.dedup();
+        assert_eq!(all.len() as u64, wanted.min(groups + refs), "({groups}, {refs}, {wanted}): a rollout twice");
+    }
+    // Spread: a small sample of a large run reaches both batches, and another seed picks others.
+    let a = replay_blocks(1, 5000, 100_000, 2048);
+    assert!(a.iter().any(|r| r.start < 5000) && a.iter().any(|r| r.start >= REFERENCE_BASE));
+    assert_ne!(a, replay_blocks(2, 5000, 100_000, 2048));
+
+    // A request beyond the run's size replays each of its rollouts once.
+    let sc = psicert::Scenario { groups: 4, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() };
+    let cert = psicert::certify(&psicert::CpuBackend, &sc).unwrap();
+    let plan = psicert::certificate::ReplayPlan { sample: 10_000, strict: false };
+    let check = psicert::certificate::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();
+    assert_eq!((check.requested, check.sample), (10_000, 70));
+    assert_eq!(check.disagreement_upper, psicert::stats::clopper_pearson_upper(check.disagreements, 70, sc.delta));
+}
+
 #[test]
 fn sequential_stops_early_when_p_is_far_from_the_target() {
     let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.0001, 1)).unwrap();
     assert_eq!(r.decision, Decision::Certified);
-    assert!(r.rollouts_used <= 4 * sequential::first_look(0.01, 0.001), "{}", r.rollouts_used);
+    assert!(r.rollouts_used <= 4 * sequential::first_look(0.01, 0.001).unwrap(), "{}", r.rollouts_used);
     let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.2, 2)).unwrap();
     assert_eq!(r.decision, Decision::Refuted);
-    assert!(r.rollouts_used <= sequential::first_look(0.01, 0.001));
+    assert!(r.rollouts_used <= sequential::first_look(0.01, 0.001).unwrap());
     // The δ spent over all looks stays below δ.
     let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.0099, 3)).unwrap();
     assert!(r.looks.iter().map(|l| l.delta).sum::<f64>() < 0.001);

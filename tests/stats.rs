@@ -42,19 +42,138 @@ fn pairwise_variance_closed_form() {
     }
 }
 
+/// The committed fixture (scripts/clopper_pearson_fixture.py, 50-digit arithmetic): psicert's
+/// bounds are never on the wrong side of the exact value and within 1e-9 relative of it.
 #[test]
-fn clopper_pearson_reference_values() {
-    // ../shared/DEPS.md: (c, n, δ) → one-sided upper bound.
-    for (c, n, delta, expected) in [
-        (1u64, 50u64, 0.1, 0.075580598845331),
-        (1, 1_000_000, 0.05, 4.74385563820681e-6),
-        (5, 1_000_000, 0.1, 9.274654070255773e-6),
-    ] {
-        let got = clopper_pearson_upper(c, n, delta);
-        assert!(((got - expected) / expected).abs() < 1e-9, "({c}, {n}, {delta}): {got:e} vs {expected:e}");
-        // Never anti-conservative beyond round-off.
-        assert!(got >= expected * (1.0 - 1e-12), "({c}, {n}, {delta}): {got:e} < {expected:e}");
+fn clopper_pearson_against_high_precision_values() {
+    let text = include_str!("fixtures/clopper_pearson.csv");
+    let (mut cases, mut worst_upper, mut worst_lower) = (0, (0.0f64, String::new()), (0.0f64, String::new()));
+    for line in text.lines().filter(|l| !l.starts_with('#') && !l.starts_with("c,")) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (c, n, delta): (u64, u64, f64) = (f[0].parse().unwrap(), f[1].parse().unwrap(), f[2].parse().unwrap());
+        let (upper, lower): (f64, f64) = (f[3].parse().unwrap(), f[4].parse().unwrap());
+        let (upper_ceil, lower_floor): (f64, f64) = (f[5].parse().unwrap(), f[6].parse().unwrap());
+        let (u, l) = (clopper_pearson_upper(c, n, delta), clopper_pearson_lower(c, n, delta));
+        let case = format!("(c, n, δ) = ({c}, {n}, {delta:e})");
+        assert!(u >= upper_ceil, "{case}: upper {u:e} below the exact {upper:e}");
+        assert!(l <= lower_floor, "{case}: lower {l:e} above the exact {lower:e}");
+        let ru = (u - upper) / upper;
+        assert!(ru <= 1e-9, "{case}: upper {u:e} vs exact {upper:e} ({ru:e} relative)");
+        let rl = if lower == 0.0 { l } else { (lower - l) / lower };
+        assert!(rl <= 1e-9, "{case}: lower {l:e} vs exact {lower:e} ({rl:e} relative)");
+        if ru > worst_upper.0 {
+            worst_upper = (ru, case.clone());
+        }
+        if rl > worst_lower.0 {
+            worst_lower = (rl, case);
+        }
+        cases += 1;
     }
+    assert!(cases >= 200, "{cases} cases");
+    eprintln!(
+        "{cases} cases; largest relative error: upper {:.2e} at {}, lower {:.2e} at {}",
+        worst_upper.0, worst_upper.1, worst_lower.0, worst_lower.1
+    );
+}
+
+/// ln of an exact binomial coefficient (u128 products, exact for n ≤ 60).
+fn ln_choose(n: u64, k: u64) -> f64 {
+    let mut c: u128 = 1;
+    for i in 0..k {
+        c = c * u128::from(n - i) / u128::from(i + 1);
+    }
+    (c as f64).ln()
+}
+
+/// ln Σ eˣ over the terms, without overflow.
+fn ln_sum(terms: impl Iterator<Item = f64>) -> f64 {
+    let t: Vec<f64> = terms.collect();
+    let m = t.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if m == f64::NEG_INFINITY {
+        return m;
+    }
+    m + t.iter().map(|x| (x - m).exp()).sum::<f64>().ln()
+}
+
+/// Both tails against the direct sum of exact terms (small n, every k, p from 1e-300 to
+/// 1 − 1e-12): each tail is a sum of positive terms there, so no cancellation on either side.
+#[test]
+fn binomial_tails_match_direct_sums() {
+    let mut ps: Vec<f64> = (1..100).map(|i| f64::from(i) / 100.0).collect();
+    ps.extend([1e-300, 1e-100, 1e-20, 1e-12, 1e-6, 1e-3, 0.999, 1.0 - 1e-6, 1.0 - 1e-12]);
+    for n in [1u64, 2, 3, 7, 20, 60] {
+        for &p in &ps {
+            let term = |i: u64| ln_choose(n, i) + i as f64 * p.ln() + (n - i) as f64 * (-p).ln_1p();
+            for k in 0..n {
+                let t = ln_tails(k, n, p);
+                let le = ln_sum((0..=k).map(term));
+                let gt = ln_sum((k + 1..=n).map(term));
+                // Direct sums carry ~n ulps per term: compare to 1e-12 absolute in the log.
+                let tol = 1e-12 * (1.0 + le.abs().max(gt.abs()));
+                assert!((t.ln_le - le).abs() <= tol, "P[Bin({n}, {p:e}) ≤ {k}]: ln {} vs {le}", t.ln_le);
+                assert!((t.ln_gt - gt).abs() <= tol, "P[Bin({n}, {p:e}) > {k}]: ln {} vs {gt}", t.ln_gt);
+            }
+        }
+    }
+}
+
+/// Shape over the whole domain, n to 10¹²: lower ≤ c/n ≤ upper for δ ≤ ½, and the upper bound
+/// rises with c and falls with n.
+#[test]
+fn clopper_pearson_shape_at_large_n() {
+    let mut rng = StdRng::seed_from_u64(21);
+    for _ in 0..300 {
+        let n = 10f64.powf(rng.random_range(0.0..12.0)) as u64 + 1;
+        let c = match rng.random_range(0..4) {
+            0 => rng.random_range(0..=n.min(5)),
+            1 => n - rng.random_range(0..=n.min(5)),
+            _ => rng.random_range(0..=n),
+        };
+        let delta = 10f64.powf(rng.random_range(-15.0..-0.31));
+        let (l, u) = (clopper_pearson_lower(c, n, delta), clopper_pearson_upper(c, n, delta));
+        let p_hat = c as f64 / n as f64;
+        assert!(l <= p_hat && p_hat <= u, "({c}, {n}, {delta:e}): [{l:e}, {u:e}] misses {p_hat:e}");
+        // (Where the bound rounds to 1 it can rise no further.)
+        if c < n && u < 1.0 {
+            assert!(clopper_pearson_upper(c + 1, n, delta) > u, "({c}, {n}, {delta:e}): not rising in c");
+            assert!(clopper_pearson_upper(c, n + n / 2 + 1, delta) < u, "({c}, {n}, {delta:e}): not falling in n");
+        }
+    }
+}
+
+/// The cases where the old direct sum underflowed: 491 of 500 (CP was 0.7747) and the p_ref
+/// interval of 548 of 1000 (it excluded 0.548).
+#[test]
+fn clopper_pearson_where_the_sum_underflowed() {
+    let u = clopper_pearson_upper(491, 500, 0.1);
+    assert!(u >= 0.989_106_977_770_989_2 && u - 0.989_106_977_770_989_2 < 1e-12, "{u}");
+    let (lo, hi) = clopper_pearson_interval(548, 1000, 0.05);
+    assert!(lo < 0.548 && 0.548 < hi, "[{lo}, {hi}]");
+    // At 10¹⁰ rollouts and a rate near ½ (where (1 − p)ⁿ is 10^(−3·10⁹)).
+    let (lo, hi) = clopper_pearson_interval(5_000_000_000, 10_000_000_000, 1e-6);
+    assert!(lo < 0.5 && 0.5 < hi && hi - lo < 1e-4, "[{lo}, {hi}]");
+}
+
+/// The σ² of Theorem 2 takes ‖∇h_ij‖² over the whole state: checked against a numerical
+/// gradient of h_ij(x) = ‖x_i − x_j‖² − d_s² for three agents in R³.
+#[test]
+fn theorem2_sigma2_uses_the_full_state_gradient() {
+    let mut rng = StdRng::seed_from_u64(31);
+    let x: Vec<f64> = (0..9).map(|_| rng.random_range(-3.0..3.0)).collect();
+    let h = |x: &[f64]| (0..3).map(|d| (x[d] - x[3 + d]).powi(2)).sum::<f64>() - 1.0; // pair (0, 1)
+    let mut grad2 = 0.0;
+    for v in 0..9 {
+        let (mut up, mut down) = (x.clone(), x.clone());
+        up[v] += 1e-6;
+        down[v] -= 1e-6;
+        grad2 += ((h(&up) - h(&down)) / 2e-6).powi(2);
+    }
+    let r2 = h(&x) + 1.0;
+    let (w_bar, dt) = (0.03, 0.1);
+    let expected = 4.0 * w_bar * w_bar * grad2 * dt * dt;
+    let got = theorem2_sigma2(w_bar, r2, dt);
+    assert!(((got - expected) / expected).abs() < 1e-8, "{got} vs {expected}");
+    assert!((grad2 / r2 - 8.0).abs() < 1e-8);
 }
 
 #[test]
@@ -62,7 +181,8 @@ fn clopper_pearson_edges() {
     for p in [1u64, 2, 50, 1000, 1_000_000] {
         for delta in [0.01, 0.1, 0.5] {
             let cp0 = clopper_pearson_upper(0, p, delta);
-            assert!((cp0 - (1.0 - delta.powf(1.0 / p as f64))).abs() < 1e-15);
+            let exact = -(delta.ln() / p as f64).exp_m1();
+            assert!(cp0 >= exact && cp0 - exact < 1e-14 * exact, "{cp0} vs {exact}");
             assert_eq!(clopper_pearson_upper(p, p, delta), 1.0);
             assert_eq!(clopper_pearson_lower(0, p, delta), 0.0);
         }
@@ -76,24 +196,22 @@ fn clopper_pearson_edges() {
         assert!(u > last || c == 50);
         last = u;
     }
-    // The defining equation at an interior point: P[Bin(50, u) ≤ 3] = δ.
+    // The defining equation at an interior point: P[Bin(50, u) ≤ 3] = δ, from just above.
     let u = clopper_pearson_upper(3, 50, 0.1);
-    let cdf: f64 = (0..=3).map(|k| binom(50, k) * u.powi(k as i32) * (1.0 - u).powi(50 - k as i32)).sum();
-    assert!((cdf - 0.1).abs() < 1e-12, "{cdf}");
-}
-
-fn binom(n: u64, k: u64) -> f64 {
-    (0..k).map(|i| (n - i) as f64 / (i + 1) as f64).product()
+    let cdf: f64 = (0..=3).map(|k| ln_choose(50, k).exp() * u.powi(k as i32) * (1.0 - u).powi(50 - k as i32)).sum();
+    assert!(cdf <= 0.1 && cdf > 0.1 - 1e-12, "{cdf}");
 }
 
 /// Fraction of groups whose bound covers the true p must be ≥ 1 − δ up to sampling error
 /// (three standard errors of the fraction over `groups`).
 #[test]
 fn coverage_on_bernoulli_data() {
-    let (p_size, delta, groups) = (50u64, 0.1, 4000usize);
+    let (delta, groups) = (0.1, 4000usize);
     let slack = 3.0 * (delta * (1.0 - delta) / groups as f64).sqrt();
     let mut rng = StdRng::seed_from_u64(11);
-    for p_true in [0.005, 0.02, 0.1, 0.3, 0.6] {
+    for (p_size, p_true) in
+        [(50u64, 0.005), (50, 0.02), (50, 0.1), (50, 0.3), (50, 0.6), (50, 0.9), (50, 0.99), (500, 0.002), (500, 0.95)]
+    {
         let (mut b, mut h, mut cp, mut lo_ok) = (0, 0, 0, 0);
         for _ in 0..groups {
             let c = (0..p_size).filter(|_| rng.random::<f64>() < p_true).count() as u64;

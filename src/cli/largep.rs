@@ -154,13 +154,18 @@ pub struct PlanArgs {
 
 pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
     check_target(args.target, args.delta)?;
-    let show = |n: Option<u64>| n.map_or("> 10^15".to_string(), |n| n.to_string());
+    use crate::sequential::{first_look, n_bernstein, n_clopper_pearson, n_hoeffding, PLAN_LIMIT};
+    let show = |n: Option<u64>| n.map_or(format!("more than 10^{}", PLAN_LIMIT.ilog10()), |n| n.to_string());
     let (k, e, d) = (args.allow, args.target, args.delta);
-    println!("rollouts needed to certify P[event] < {e} with confidence {} and at most {k} event(s):", 1.0 - d);
-    println!("  {:<34} {:>16}", "Clopper-Pearson (exact)", show(crate::sequential::n_clopper_pearson(k, e, d)));
-    println!("  {:<34} {:>16}", "empirical Bernstein (Theorem 3)", show(crate::sequential::n_bernstein(k, e, d)));
-    println!("  {:<34} {:>16}", "Hoeffding", show(crate::sequential::n_hoeffding(k, e, d)));
-    println!("  {:<34} {:>16}", "sequential certify, first look", crate::sequential::first_look(e, d));
+    println!(
+        "rollouts needed to certify P[event] < {} with confidence 1 - delta, delta = {}, and at most {k} event(s):",
+        report::sig(e),
+        report::sig(d)
+    );
+    println!("  {:<34} {:>20}", "Clopper-Pearson (exact)", show(n_clopper_pearson(k, e, d)));
+    println!("  {:<34} {:>20}", "empirical Bernstein (Theorem 3)", show(n_bernstein(k, e, d)));
+    println!("  {:<34} {:>20}", "Hoeffding", show(n_hoeffding(k, e, d)));
+    println!("  {:<34} {:>20}", "sequential certify, first look", show(first_look(e, d)));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -195,6 +200,15 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     let quiet = args.engine.quiet;
     let mut counts = crate::certificate::Counts::default();
     let scorer = Scorer::new(backend.as_ref(), &sc, &mut counts)?;
+    let reach = crate::sequential::first_look(args.target, args.delta);
+    if !quiet && reach.is_none_or(|n| n > args.max_rollouts) {
+        eprintln!(
+            "psicert: zero events certify P < {} only after {} rollouts, beyond --max-rollouts {}: one look at the budget, which can refute but not certify",
+            report::sig(args.target),
+            reach.map_or(format!("more than 10^{}", crate::sequential::PLAN_LIMIT.ilog10()), |n| n.to_string()),
+            args.max_rollouts
+        );
+    }
     let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
     let seq = crate::sequential::certify(args.target, args.delta, args.max_rollouts, |from, to| {
         let mut batch = Vec::new();
@@ -222,15 +236,22 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     }
     println!("{}", prov.line());
     println!(
-        "target: P[{:?} event] < {} with confidence {}; budget {} rollouts",
+        "target: P[{:?} event] < {} with confidence 1 - delta, delta = {}; budget {} rollouts",
         sc.event,
-        seq.target,
-        1.0 - seq.delta,
+        report::sig(seq.target),
+        report::sig(seq.delta),
         seq.max_rollouts
     );
     println!("{:>12} {:>10} {:>12} {:>12} {:>12}", "rollouts", "events", "delta spent", "lower", "upper");
     for l in &seq.looks {
-        println!("{:>12} {:>10} {:>12.3e} {:>12.4e} {:>12.4e}", l.rollouts, l.events, l.delta, l.lower, l.upper);
+        println!(
+            "{:>12} {:>10} {:>12.3e} {:>12} {:>12}",
+            l.rollouts,
+            l.events,
+            l.delta,
+            report::bound_text(l.lower, 4, true, false),
+            report::bound_text(l.upper, 4, true, true)
+        );
     }
     println!(
         "decision: {:?} after {} rollouts ({} events); solver failures {}, non-finite {}, init failed {}",

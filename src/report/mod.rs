@@ -57,6 +57,31 @@ impl Provenance {
     }
 }
 
+/// A number for a person: shortest round-trip digits, in scientific form outside [1e-4, 1e6)
+/// (Rust's `{}` would print 1e-300 with three hundred digits).
+pub fn sig(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-4..1e6).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// `x` with `decimals` digits after the point (in scientific form when `sci`), rounded away
+/// from the side a bound must not err to: up for an upper bound, down for a lower one, so a
+/// printed bound is never tighter than the computed one.
+pub fn bound_text(x: f64, decimals: usize, sci: bool, up: bool) -> String {
+    let fmt = |v: f64| if sci { format!("{v:.decimals$e}") } else { format!("{v:.decimals$}") };
+    let text = fmt(x);
+    let shown: f64 = text.parse().unwrap_or(x);
+    if !x.is_finite() || shown == x || (shown > x) == up {
+        return text;
+    }
+    let exponent = if sci && x != 0.0 { x.abs().log10().floor() as i32 } else { 0 };
+    let step = 10f64.powi(exponent - decimals as i32);
+    fmt(if up { shown + step } else { shown - step })
+}
+
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = match path.parent() {
@@ -108,10 +133,10 @@ pub fn table(cert: &Certificate) -> String {
     if let Some(r) = &cert.replay_check {
         let _ = writeln!(
             out,
-            "replay check (f64 vs f32): {} of {} sampled rollouts labelled differently, disagreement rate ≤ {:.3e}{}; largest margin difference {:.2e}; {} near-threshold rollouts re-simulated in f64",
+            "replay check (f64 vs f32): {} of {} replayed rollouts labelled differently, disagreement rate ≤ {}{}; largest margin difference {:.2e}; {} near-threshold rollouts re-simulated in f64",
             r.disagreements,
             r.sample,
-            r.disagreement_upper,
+            bound_text(r.disagreement_upper, 3, true, true),
             if r.strict { " (added to every bound)" } else { "" },
             r.max_margin_difference,
             cert.counts.refined_f64

@@ -29,9 +29,14 @@ pub fn table1_cells(s: &Summary, fails: u64) -> [String; 12] {
         format!("{:.2}", s.b_sat),
         format!("{:.2}", s.h_sat),
         format!("{:.2}", s.s_sat),
-        format!("{:.4}", s.cp),
+        super::bound_text(s.cp, 4, false, true),
         format!("{:.2}", s.cp_sat),
-        format!("{:.5} [{:.5}, {:.5}]", s.p_ref, s.p_ref_interval.0, s.p_ref_interval.1),
+        format!(
+            "{:.5} [{}, {}]",
+            s.p_ref,
+            super::bound_text(s.p_ref_interval.0, 5, false, false),
+            super::bound_text(s.p_ref_interval.1, 5, false, true)
+        ),
         fails.to_string(),
     ]
 }

@@ -1,6 +1,8 @@
 //! Margins, events and bounds of SPEC §5 — pure functions, each citing its source.
 
-use statrs::distribution::{Beta, ContinuousCDF};
+mod binomial;
+
+pub use binomial::{certifies_ln, clopper_pearson_lower_ln, clopper_pearson_upper_ln, ln_tails, Tails};
 
 /// ε_n, the floor of the normaliser in Z_p (SPEC §5).
 pub const EPS_N: f64 = 1e-9;
@@ -52,80 +54,31 @@ pub fn support_constraints(z: &[f64], theta: f64) -> usize {
     usize::from(at_min == 1 && min < theta)
 }
 
-/// Finds the root of a monotone `f` on [0, 1] by bisection to adjacent floats, returning the end
-/// of the bracket on the side `keep_upper` asks for (so a bound never errs anti-conservatively).
-fn bisect(f: impl Fn(f64) -> f64, increasing: bool, keep_upper: bool) -> f64 {
-    let (mut lo, mut hi) = (0.0f64, 1.0f64);
-    for _ in 0..2000 {
-        let mid = 0.5 * (lo + hi);
-        if mid <= lo || mid >= hi {
-            break;
-        }
-        let above = f(mid) > 0.0;
-        if above == increasing {
-            hi = mid;
-        } else {
-            lo = mid;
-        }
-    }
-    if keep_upper {
-        hi
-    } else {
-        lo
-    }
-}
-
-/// P[Bin(n, p) ≤ k]. Where n·p is moderate the pmf is summed by its recurrence from
-/// (1 − p)^n, accurate to ~k ulps; elsewhere it is the survival function of Beta(k + 1, n − k)
-/// at p, whose relative error reaches ~1e-10 at n = 10⁶ (enough to be anti-conservative in the
-/// tenth digit, hence the direct sum where it is feasible).
-pub fn binomial_cdf(k: u64, n: u64, p: f64) -> f64 {
-    if k >= n || p <= 0.0 {
-        return 1.0;
-    }
-    if p >= 1.0 {
-        return 0.0;
-    }
-    let (nf, ratio) = (n as f64, p / (1.0 - p));
-    if nf * p < 600.0 && k < 100_000 {
-        let mut term = (nf * (-p).ln_1p()).exp();
-        let mut sum = term;
-        for i in 0..k {
-            term *= (nf - i as f64) / (i as f64 + 1.0) * ratio;
-            sum += term;
-        }
-        return sum.min(1.0);
-    }
-    Beta::new((k + 1) as f64, (n - k) as f64).expect("valid Beta parameters").sf(p)
-}
-
-/// One-sided Clopper–Pearson upper bound: the p at which P[Bin(n, p) ≤ c] = δ; 1 when c = n;
-/// the closed form 1 − δ^(1/n) at c = 0. Solved by bisection on the forward CDF (statrs'
-/// inverse Beta is anti-conservative for large n: ../shared/DEPS.md), keeping the upper end.
+/// One-sided Clopper–Pearson upper bound at level δ ∈ (0, 1): the p at which
+/// P[Bin(n, p) ≤ c] = δ, never below the exact value (1 when c = n).
 pub fn clopper_pearson_upper(c: u64, n: u64, delta: f64) -> f64 {
-    if c >= n {
-        return 1.0;
-    }
-    if c == 0 {
-        return 1.0 - delta.powf(1.0 / n as f64);
-    }
-    bisect(|p| binomial_cdf(c, n, p) - delta, false, true)
+    clopper_pearson_upper_ln(c, n, delta.ln())
 }
 
-/// One-sided Clopper–Pearson lower bound: the p at which P[Bin(n, p) ≥ c] = δ; 0 when c = 0.
+/// One-sided Clopper–Pearson lower bound at level δ ∈ (0, 1): the p at which
+/// P[Bin(n, p) ≥ c] = δ, never above the exact value (0 when c = 0).
 pub fn clopper_pearson_lower(c: u64, n: u64, delta: f64) -> f64 {
-    if c == 0 {
-        return 0.0;
-    }
-    if c >= n {
-        return delta.powf(1.0 / n as f64);
-    }
-    bisect(|p| (1.0 - binomial_cdf(c - 1, n, p)) - delta, true, false)
+    clopper_pearson_lower_ln(c, n, delta.ln())
 }
 
 /// Two-sided Clopper–Pearson interval of confidence 1 − δ (δ/2 in each tail).
 pub fn clopper_pearson_interval(c: u64, n: u64, delta: f64) -> (f64, f64) {
     (clopper_pearson_lower(c, n, delta / 2.0), clopper_pearson_upper(c, n, delta / 2.0))
+}
+
+/// σ² of the paper's Theorem 2 (eq. 18), σ² = 4 w̄² sup‖∇h_ij‖² s², with the gradient taken over
+/// the whole state x ∈ R^{Nn} as the paper does: h_ij depends on x_i and x_j only, with ∂h/∂x_i =
+/// 2d and ∂h/∂x_j = −2d, so ‖∇h_ij‖² = 8 r² and σ² = 32 w̄² r²_max s². `step` s is Δt in the
+/// velocity noise form and 1 in the displacement form. It bounds the conditional variance of the
+/// noise increment s·2dᵀ(w_i − w_j), whose square is at most 16 w̄² r² s² (docs/design.md).
+pub fn theorem2_sigma2(w_bar: f64, max_r2: f64, step: f64) -> f64 {
+    let grad2 = 8.0 * max_r2;
+    4.0 * w_bar * w_bar * grad2 * step * step
 }
 
 /// The paper's Theorem 2 bound, union over the pairs:
