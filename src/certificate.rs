@@ -3,6 +3,7 @@
 
 use crate::backend::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
+use crate::error::Error;
 use crate::scenario::{Event, NoiseForm, Normalizer, Scenario};
 use crate::stats;
 use serde::{Deserialize, Serialize};
@@ -133,6 +134,11 @@ pub struct Certificate {
     pub normalizer_values: Vec<f64>,
     pub summary: Summary,
     pub reference: Reference,
+    /// How many groups had each (events, support constraints): the summary's source.
+    pub outcomes: Vec<Outcome>,
+    /// Whether `groups` lists every group (runs of at most `GROUP_LIST_LIMIT` groups).
+    pub groups_listed: bool,
+    /// Per-group rows, when listed.
     pub groups: Vec<GroupRow>,
     /// Totals over every rollout of the run.
     pub counts: Counts,
@@ -333,75 +339,140 @@ pub fn rollouts_needed(sc: &Scenario) -> u64 {
     (cal + sc.reference_rollouts + sc.groups * sc.per_group) as u64
 }
 
-/// Runs the whole certificate of `sc` on `backend`.
-pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, BackendError> {
+/// Runs the whole certificate of `sc` on `backend`. An invalid scenario is an error (the same
+/// ranges the command line enforces), never a panic.
+pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Error> {
     certify_with(backend, sc, &mut |_| {})
 }
 
 /// `certify`, calling `progress(n)` as each n further rollouts are done.
-pub fn certify_with(
-    backend: &dyn Backend,
-    sc: &Scenario,
-    progress: &mut dyn FnMut(u64),
-) -> Result<Certificate, BackendError> {
-    let state = crate::state::run(
-        backend,
-        sc,
-        crate::state::Shard::WHOLE,
-        None,
-        crate::state::DEFAULT_STEP,
-        &mut |_| Ok(()),
-        progress,
-    )?;
-    Ok(crate::state::finalize(&[state]).expect("a whole run finalises"))
+pub fn certify_with(backend: &dyn Backend, sc: &Scenario, progress: &mut dyn FnMut(u64)) -> Result<Certificate, Error> {
+    let hooks = crate::state::Hooks { progress: Some(progress), ..Default::default() };
+    let state = crate::state::run(backend, sc, crate::state::Shard::WHOLE, None, crate::state::DEFAULT_STEP, hooks)?;
+    crate::state::finalize(&[("the run".into(), state)])
 }
 
-/// Every statistic of one group (SPEC §5).
-/// The satisfaction flags are set by `set_satisfaction` once p_ref is known.
-pub fn group_row(sc: &Scenario, scorer: &Scorer, group: usize, batch: &[RolloutSummary]) -> GroupRow {
-    let p = batch.len() as u64;
-    let z = scorer.scores(batch);
+/// Runs of more groups than this keep no per-group list (the certificate's `groups`, a state's
+/// rows): their summary comes from the outcome histogram alone, whose size does not grow with G.
+pub const GROUP_LIST_LIMIT: usize = 10_000;
+
+/// What scoring one group yields, before its bounds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GroupScore {
+    /// Events c_k among the group's P rollouts.
+    pub events: u64,
+    /// Support constraints d_k of the group's scenario program.
+    pub support: usize,
+    /// Smallest Z_p of the group.
+    pub z_min: f64,
+    /// Plug-in constants of Theorem 2 (h_min, σ², c) and its bound.
+    pub plugin_h_min: f64,
+    pub plugin_sigma2: f64,
+    pub plugin_c: f64,
+    pub plugin: f64,
+    pub counts: Counts,
+}
+
+/// Scores one group: X_p of each rollout (from its score `z`), the support constraints, the
+/// plug-in constants, the counts.
+pub fn score_group(sc: &Scenario, scorer: &Scorer, batch: &[RolloutSummary], z: &[f64]) -> GroupScore {
     let mut counts = Counts::default();
     let mut events = 0u64;
-    for (s, &zp) in batch.iter().zip(&z) {
+    for (s, &zp) in batch.iter().zip(z) {
         counts.add(s);
         events += u64::from(scorer.event(s, zp));
     }
-    let p_hat = events as f64 / p as f64;
-    let variance = stats::pairwise_variance(events, p);
-    let eps_b = stats::bernstein_eps(variance, p, sc.delta);
-    let eps_h = stats::hoeffding_eps(p, sc.delta);
-    let support = stats::support_constraints(&z, sc.theta);
-    let eps_s = stats::scenario_eps(support, p, sc.delta);
-    let cp = stats::clopper_pearson_upper(events, p, sc.delta);
     let (h_min, sigma2, c) = plugin_constants(sc, batch);
-    let plugin = stats::theorem2_bound(h_min, sigma2, c, sc.steps, sc.pairs());
-    GroupRow {
-        group,
+    GroupScore {
         events,
-        p_hat,
-        variance,
-        eps_b,
-        bound_b: p_hat + eps_b,
-        eps_h,
-        bound_h: p_hat + eps_h,
-        support,
-        eps_s,
-        cp,
-        plugin,
+        support: stats::support_constraints(z, sc.theta),
+        z_min: z.iter().copied().fold(f64::INFINITY, f64::min),
         plugin_h_min: h_min,
         plugin_sigma2: sigma2,
         plugin_c: c,
-        b_sat: false,
-        h_sat: false,
-        s_sat: false,
-        cp_sat: false,
-        z_min: z.iter().copied().fold(f64::INFINITY, f64::min),
+        plugin: stats::theorem2_bound(h_min, sigma2, c, sc.steps, sc.pairs()),
         counts,
     }
 }
 
+/// The bounds of one group (SPEC §5): functions of its events and support constraints alone,
+/// given P and δ, so that a histogram of those two numbers carries every summary.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroupBounds {
+    pub p_hat: f64,
+    pub variance: f64,
+    pub eps_b: f64,
+    pub eps_h: f64,
+    pub eps_s: f64,
+    pub cp: f64,
+    /// Added to every bound (the strict replay check's disagreement bound), else 0.
+    pub extra: f64,
+}
+
+impl GroupBounds {
+    pub fn new(events: u64, support: usize, p: u64, delta: f64) -> Self {
+        let variance = stats::pairwise_variance(events, p);
+        Self {
+            p_hat: events as f64 / p as f64,
+            variance,
+            eps_b: stats::bernstein_eps(variance, p, delta),
+            eps_h: stats::hoeffding_eps(p, delta),
+            eps_s: stats::scenario_eps(support, p, delta),
+            cp: stats::clopper_pearson_upper(events, p, delta),
+            extra: 0.0,
+        }
+    }
+
+    /// Every bound raised by `q` (a union bound with another event of probability ≤ q).
+    pub fn widened(self, q: f64) -> Self {
+        Self {
+            eps_b: self.eps_b + q,
+            eps_h: self.eps_h + q,
+            eps_s: self.eps_s + q,
+            cp: (self.cp + q).min(1.0),
+            extra: self.extra + q,
+            ..self
+        }
+    }
+
+    pub fn bound_b(&self) -> f64 {
+        self.p_hat + self.eps_b
+    }
+
+    pub fn bound_h(&self) -> f64 {
+        self.p_hat + self.eps_h
+    }
+}
+
 impl GroupRow {
+    /// The row of group `group`; the satisfaction flags are set by `set_satisfaction` once p_ref
+    /// is known.
+    pub fn new(group: usize, s: &GroupScore, b: &GroupBounds) -> Self {
+        GroupRow {
+            group,
+            events: s.events,
+            p_hat: b.p_hat,
+            variance: b.variance,
+            eps_b: b.eps_b,
+            bound_b: b.bound_b(),
+            eps_h: b.eps_h,
+            bound_h: b.bound_h(),
+            support: s.support,
+            eps_s: b.eps_s,
+            cp: b.cp,
+            plugin: s.plugin,
+            plugin_h_min: s.plugin_h_min,
+            plugin_sigma2: s.plugin_sigma2,
+            plugin_c: s.plugin_c,
+            b_sat: false,
+            h_sat: false,
+            s_sat: false,
+            cp_sat: false,
+            z_min: s.z_min,
+            counts: s.counts,
+        }
+    }
+
     /// A bound is satisfied when it is ≥ p_ref (SPEC §5).
     pub fn set_satisfaction(&mut self, p_ref: f64) {
         self.b_sat = self.bound_b >= p_ref;
@@ -411,25 +482,112 @@ impl GroupRow {
     }
 }
 
-/// Averages and satisfaction fractions over the groups.
-pub fn summarize(sc: &Scenario, groups: &[GroupRow], reference: &Reference) -> Summary {
-    let g = groups.len() as f64;
-    let mean = |f: &dyn Fn(&GroupRow) -> f64| groups.iter().map(f).sum::<f64>() / g;
-    let frac = |f: &dyn Fn(&GroupRow) -> bool| groups.iter().filter(|r| f(r)).count() as f64 / g;
+/// One entry of the outcome histogram: how many groups had `events` events and `support`
+/// support constraints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Outcome {
+    pub events: u64,
+    pub support: usize,
+    pub groups: u64,
+}
+
+/// All that a summary needs of the groups: how many had each (events, support constraints), in
+/// that order, and the sum of their plug-in bounds. Its size is bounded by the distinct outcomes
+/// (at most 2(P + 1)) however many groups there are, and both parts add exactly, so shards merge
+/// in any order to the same bits.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Outcomes {
+    pub histogram: Vec<Outcome>,
+    /// Σ over the groups of the plug-in bound, in units of 2⁻⁶⁴ (integers add exactly); written
+    /// as a decimal string, since JSON numbers beyond 2⁶⁴ do not survive every reader.
+    #[serde(with = "decimal_u128")]
+    pub plugin_sum: u128,
+}
+
+/// A u128 as its decimal text.
+mod decimal_u128 {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &u128, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&v.to_string())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u128, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(|_| serde::de::Error::custom(format!("plugin_sum {text:?}: expected a decimal integer")))
+    }
+}
+
+/// 2⁶⁴, the unit of `Outcomes::plugin_sum`.
+const PLUGIN_UNIT: f64 = 18_446_744_073_709_551_616.0;
+
+impl Outcomes {
+    /// Groups counted.
+    pub fn groups(&self) -> u64 {
+        self.histogram.iter().map(|o| o.groups).sum()
+    }
+
+    /// Counts `groups` groups of one outcome.
+    fn count(&mut self, events: u64, support: usize, groups: u64) {
+        match self.histogram.binary_search_by_key(&(events, support), |o| (o.events, o.support)) {
+            Ok(k) => self.histogram[k].groups += groups,
+            Err(k) => self.histogram.insert(k, Outcome { events, support, groups }),
+        }
+    }
+
+    /// Counts one group.
+    pub fn add(&mut self, s: &GroupScore) {
+        self.count(s.events, s.support, 1);
+        self.plugin_sum += (s.plugin.clamp(0.0, 1.0) * PLUGIN_UNIT).round() as u128;
+    }
+
+    pub fn merge(&mut self, other: &Outcomes) {
+        for o in &other.histogram {
+            self.count(o.events, o.support, o.groups);
+        }
+        self.plugin_sum += other.plugin_sum;
+    }
+}
+
+/// Averages and satisfaction fractions over the groups, from their outcome histogram (with every
+/// bound raised by `extra`); the plug-in satisfaction needs each group's plug-in bound, so it
+/// comes from `rows` (the listed groups) and is None when they are not listed.
+pub fn summarize(sc: &Scenario, outcomes: &Outcomes, rows: &[GroupRow], reference: &Reference, extra: f64) -> Summary {
+    let g = outcomes.groups();
+    let p_ref = reference.p_ref;
+    let (mut p_hat, mut eps_b, mut eps_h, mut eps_s, mut cp) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut b_sat, mut h_sat, mut s_sat, mut cp_sat) = (0u64, 0u64, 0u64, 0u64);
+    for o in &outcomes.histogram {
+        let b = GroupBounds::new(o.events, o.support, sc.per_group as u64, sc.delta).widened(extra);
+        // Weights k/G, so a bound every group shares comes out exactly.
+        let w = o.groups as f64 / g as f64;
+        p_hat += w * b.p_hat;
+        eps_b += w * b.eps_b;
+        eps_h += w * b.eps_h;
+        eps_s += w * b.eps_s;
+        cp += w * b.cp;
+        b_sat += o.groups * u64::from(b.bound_b() >= p_ref);
+        h_sat += o.groups * u64::from(b.bound_h() >= p_ref);
+        s_sat += o.groups * u64::from(b.eps_s >= p_ref);
+        cp_sat += o.groups * u64::from(b.cp >= p_ref);
+    }
+    let frac = |n: u64| n as f64 / g as f64;
+    let listed = rows.len() as u64 == g;
     Summary {
         w_bar: sc.w_bar,
-        p_hat: mean(&|r| r.p_hat),
-        eps_b: mean(&|r| r.eps_b),
-        eps_h: mean(&|r| r.eps_h),
-        eps_s: mean(&|r| r.eps_s),
-        cp: mean(&|r| r.cp),
-        plugin: mean(&|r| r.plugin),
-        b_sat: frac(&|r| r.b_sat),
-        h_sat: frac(&|r| r.h_sat),
-        s_sat: frac(&|r| r.s_sat),
-        cp_sat: frac(&|r| r.cp_sat),
-        plugin_sat: (sc.event == Event::Violation).then(|| frac(&|r| r.plugin >= reference.p_ref)),
-        p_ref: reference.p_ref,
+        p_hat,
+        eps_b,
+        eps_h,
+        eps_s,
+        cp,
+        plugin: outcomes.plugin_sum as f64 / PLUGIN_UNIT / g as f64,
+        b_sat: frac(b_sat),
+        h_sat: frac(h_sat),
+        s_sat: frac(s_sat),
+        cp_sat: frac(cp_sat),
+        plugin_sat: (sc.event == Event::Violation && listed)
+            .then(|| frac(rows.iter().filter(|r| r.plugin >= p_ref).count() as u64)),
+        p_ref,
         p_ref_interval: reference.interval,
         target_sat: 1.0 - sc.delta,
     }
@@ -512,7 +670,7 @@ pub fn replay_blocks(seed: u64, groups: u64, refs: u64, wanted: u64) -> Vec<std:
 /// [`replay_blocks`]) on the f64 reference backend (Clarabel) and compares event labels and
 /// margins with `backend`'s (after its near-threshold re-simulation). The sample is the same on
 /// every machine; its Clopper–Pearson bound counts the distinct rollouts replayed.
-pub fn replay_check(backend: &dyn Backend, cert: &Certificate, plan: ReplayPlan) -> Result<ReplayCheck, BackendError> {
+pub fn replay_check(backend: &dyn Backend, cert: &Certificate, plan: ReplayPlan) -> Result<ReplayCheck, Error> {
     let sc = &cert.config;
     let scorer = Scorer::with_values(sc, &cert.normalizer_values).refining(backend.is_f32());
     let reference = crate::backend::ReferenceBackend::default();
@@ -556,5 +714,8 @@ pub fn apply_strict(cert: &mut Certificate, q: f64) {
         r.cp = (r.cp + q).min(1.0);
         r.set_satisfaction(cert.reference.p_ref);
     }
-    cert.summary = summarize(&cert.config, &cert.groups, &cert.reference);
+    // The plug-in bound is not widened (it bounds another event), so its mean carries over.
+    let outcomes = Outcomes { histogram: cert.outcomes.clone(), plugin_sum: 0 };
+    let plugin = cert.summary.plugin;
+    cert.summary = Summary { plugin, ..summarize(&cert.config, &outcomes, &cert.groups, &cert.reference, q) };
 }

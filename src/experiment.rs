@@ -3,6 +3,7 @@
 
 use crate::backend::{Backend, BackendError};
 use crate::certificate::{certify_with, for_each_group, rollouts_needed, Certificate, Counts, Scorer, Summary};
+use crate::error::Error;
 use crate::scenario::{Normalizer, Scenario};
 use crate::stats;
 use serde::Serialize;
@@ -45,7 +46,7 @@ pub fn table1_scenarios(base: &Scenario) -> Vec<Scenario> {
 }
 
 /// Runs Table I on top of `base` (its N and w̄ are replaced by the grid).
-pub fn table1(backend: &dyn Backend, base: &Scenario, progress: &mut dyn FnMut(u64)) -> Result<Table1, BackendError> {
+pub fn table1(backend: &dyn Backend, base: &Scenario, progress: &mut dyn FnMut(u64)) -> Result<Table1, Error> {
     let mut rows = Vec::new();
     let mut certificates = Vec::new();
     for sc in table1_scenarios(base) {
@@ -137,12 +138,13 @@ pub fn table2(
     base: &Scenario,
     rollouts: usize,
     progress: &mut dyn FnMut(u64),
-) -> Result<Vec<Table2Row>, BackendError> {
+) -> Result<Vec<Table2Row>, Error> {
     let mut rows = Vec::new();
     for &agents in &TABLE2_AGENTS {
         let mut baseline: Option<(Vec<f64>, Vec<f64>)> = None;
         for &psi in &TABLE2_PSI {
             let sc = Scenario { agents, psi, w_bar: TABLE2_W_BAR, ..base.clone() };
+            sc.validate()?;
             backend.check(&sc)?;
             let mut counts = Counts::default();
             let scorer = Scorer::new(backend, &sc, &mut counts)?;

@@ -94,7 +94,9 @@ impl fmt::Display for Normalizer {
             Normalizer::Calibrated => f.write_str("calibrated"),
             Normalizer::Group => f.write_str("group"),
             Normalizer::Rollout => f.write_str("rollout"),
-            Normalizer::Fixed(v) => write!(f, "{v}"),
+            // Scientific outside [1e-4, 1e6): `{}` would print 1e300 with 300 digits.
+            Normalizer::Fixed(v) if (1e-4..1e6).contains(&v.abs()) => write!(f, "{v}"),
+            Normalizer::Fixed(v) => write!(f, "{v:e}"),
         }
     }
 }
@@ -262,19 +264,44 @@ fn type_err(key: &str, v: &toml::Value, expected: &str) -> ScenarioError {
     ScenarioError::Type { key: key.into(), value: show(v), expected: expected.into() }
 }
 
+/// The documented range of a key, for messages.
+fn allowed(key: &str) -> String {
+    let a = KEYS.iter().find(|k| k.key == key).map_or("in range", |k| k.allowed);
+    if a.starts_with("integer") {
+        format!("an {a}")
+    } else {
+        a.into()
+    }
+}
+
 fn as_f64(key: &str, v: &toml::Value) -> Result<f64, ScenarioError> {
     match v {
         toml::Value::Float(x) => Ok(*x),
         toml::Value::Integer(i) => Ok(*i as f64),
+        // TOML refuses a literal beyond f64 (`--set w_bar=1e309` arrives as a string).
+        toml::Value::String(t) if t.parse::<f64>().is_ok_and(f64::is_infinite) => Err(ScenarioError::OutOfRange {
+            key: key.into(),
+            value: t.clone(),
+            allowed: format!(
+                "{} (the value overflows f64, whose largest finite number is {:e})",
+                allowed(key),
+                f64::MAX
+            ),
+        }),
         _ => Err(type_err(key, v, "a number")),
     }
 }
 
 fn as_count(key: &str, v: &toml::Value) -> Result<u64, ScenarioError> {
+    let range = || ScenarioError::OutOfRange { key: key.into(), value: show(v), allowed: allowed(key) };
     match v {
         toml::Value::Integer(i) if *i >= 0 => Ok(*i as u64),
-        toml::Value::Integer(_) => {
-            Err(ScenarioError::OutOfRange { key: key.into(), value: show(v), allowed: "a non-negative integer".into() })
+        toml::Value::Integer(_) => Err(range()),
+        // Digits beyond TOML's 64-bit integers (`--set seed=9223372036854775808`).
+        toml::Value::String(t)
+            if !t.is_empty() && t.trim_start_matches(['+', '-']).bytes().all(|b| b.is_ascii_digit()) =>
+        {
+            Err(ScenarioError::OutOfRange { key: key.into(), value: t.clone(), allowed: allowed(key) })
         }
         _ => Err(type_err(key, v, "an integer")),
     }
@@ -399,7 +426,15 @@ impl Scenario {
     pub fn apply_file(&mut self, path: &Path) -> Result<(), ScenarioError> {
         let file_err = |message: String| ScenarioError::File { path: path.display().to_string(), message };
         let text = std::fs::read_to_string(path).map_err(|e| file_err(e.to_string()))?;
-        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| file_err(e.message().to_string()))?;
+        // The full message: line, column, the line itself, and what is wrong (a duplicate key
+        // is named there too).
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let mut m = e.to_string().trim_end().to_string();
+            if let Some(key) = e.span().and_then(|r| text.get(r)).filter(|_| e.message().starts_with("duplicate key")) {
+                m.push_str(&format!(": `{key}` is set twice"));
+            }
+            file_err(m)
+        })?;
         self.apply_table(&table)
     }
 

@@ -1,17 +1,22 @@
 //! The mergeable reducer state of a run: what a shard, a checkpoint or a whole run holds, in
-//! O(groups) memory and never one entry per rollout. `run` fills one (resuming from a
+//! memory bounded by the batch and the distinct group outcomes, never one entry per rollout (and
+//! one row per group only up to `GROUP_LIST_LIMIT` groups). `run` fills one (resuming from a
 //! checkpoint if given), `finalize` merges any complete set of shards into the `Certificate`;
 //! an unsharded run is the single shard 0/1, so a merged certificate is byte-identical to it.
+//! State files carry a SHA-256 digest of their content and are checked field by field when read.
 
-use crate::backend::{Backend, BackendError};
+use crate::backend::Backend;
 use crate::certificate::{
-    for_each_group, for_each_rollout, group_row, summarize, Certificate, Counts, GroupRow, Reference, Scorer,
-    P_REF_CONFIDENCE, REFERENCE_BASE,
+    for_each_group, for_each_rollout, score_group, summarize, Certificate, Counts, GroupBounds, GroupRow, Outcomes,
+    Reference, Scorer, GROUP_LIST_LIMIT, P_REF_CONFIDENCE, REFERENCE_BASE,
 };
 use crate::dynamics::RolloutSummary;
+use crate::error::Error;
 use crate::scenario::{Normalizer, Scenario};
 use crate::stats;
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::HashMap;
 use std::ops::Range;
 
 /// Which part of a run: shard `index` of `count` (0-based), as `--shard I/N` (1-based) says.
@@ -43,27 +48,38 @@ impl Shard {
     }
 }
 
-/// Why states cannot be merged or resumed.
+/// Why a state file cannot be read, resumed or merged; each names the file (or part) and, for
+/// an inconsistent one, the field.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum StateError {
     #[error("no parts to merge")]
     Empty,
-    #[error("part {0}: made by psicert {1}, this is psicert {2}")]
-    Version(usize, String, String),
-    #[error("part {0}: its config differs from part 1's; shards of one run share every key")]
-    Config(usize),
-    #[error("part {0}: made by backend {1}, part 1 by {2}; f32 and f64 backends give slightly different numbers, so one run uses one backend")]
-    Backend(usize, String, String),
-    #[error("part {0}: shard {1}/{2} does not belong with shard count {3}")]
-    ShardCount(usize, u64, u64, u64),
+    #[error("{file}: {message}")]
+    File { file: String, message: String },
+    #[error("{file}: {field} = {value}: {message}")]
+    Field { file: String, field: String, value: String, message: String },
+    #[error("{file}: made by psicert {found}, this is psicert {this}")]
+    Version { file: String, found: String, this: String },
+    #[error("{file}: its config differs from {first}'s; shards of one run share every key")]
+    Config { file: String, first: String },
+    #[error("{file}: made by backend {found}, {first} by {expected}; f32 and f64 backends give slightly different numbers, so one run uses one backend")]
+    Backend { file: String, found: String, first: String, expected: String },
+    #[error("{file}: shard {index}/{count} does not belong with shard count {expected}")]
+    ShardCount { file: String, index: u64, count: u64, expected: u64 },
     #[error("shard {0}/{1} is missing")]
     Missing(u64, u64),
-    #[error("shard {0}/{1} appears twice")]
-    Duplicate(u64, u64),
-    #[error("shard {0}/{1} is incomplete ({2} of {3} groups, {4} of {5} reference rollouts); resume it with --resume")]
-    Incomplete(u64, u64, u64, u64, u64, u64),
-    #[error("{0}")]
-    Invalid(String),
+    #[error("{file}: shard {index}/{count} appears twice (also in {other})")]
+    Duplicate { file: String, index: u64, count: u64, other: String },
+    #[error("{file}: shard {index}/{count} is incomplete ({groups} of {total_groups} groups, {reference} of {total_reference} reference rollouts); resume it with --resume")]
+    Incomplete {
+        file: String,
+        index: u64,
+        count: u64,
+        groups: u64,
+        total_groups: u64,
+        reference: u64,
+        total_reference: u64,
+    },
 }
 
 /// The reducer state of one shard of a run.
@@ -82,7 +98,10 @@ pub struct RunState {
     /// This shard's groups and the next one to run.
     pub groups: Range<u64>,
     pub next_group: u64,
+    /// One row per finished group, when the run lists its groups (at most `GROUP_LIST_LIMIT`).
     pub rows: Vec<GroupRow>,
+    /// Every finished group's outcome and plug-in bound.
+    pub outcomes: Outcomes,
     /// This shard's part of the reference batch (offsets from its base) and the next to run.
     pub reference: Range<u64>,
     pub next_reference: u64,
@@ -93,11 +112,15 @@ pub struct RunState {
 
 impl RunState {
     /// The scenario this state was made for.
-    pub fn scenario(&self) -> Result<Scenario, StateError> {
-        let table: toml::Table =
-            self.config.parse().map_err(|e: toml::de::Error| StateError::Invalid(e.to_string()))?;
+    pub fn scenario(&self, file: &str) -> Result<Scenario, StateError> {
+        let bad =
+            |m: String| StateError::Field {
+                file: file.into(), field: "config".into(), value: "…".into(), message: m
+            };
+        let table: toml::Table = self.config.parse().map_err(|e: toml::de::Error| bad(e.to_string()))?;
         let mut sc = Scenario::default();
-        sc.apply_table(&table).map_err(|e| StateError::Invalid(e.to_string()))?;
+        sc.apply_table(&table).map_err(|e| bad(e.to_string()))?;
+        sc.validate().map_err(|e| bad(e.to_string()))?;
         Ok(sc)
     }
 
@@ -109,26 +132,92 @@ impl RunState {
 /// Rollouts between two calls of the checkpoint callback, by default.
 pub const DEFAULT_STEP: u64 = 1 << 16;
 
-/// Runs shard `shard` of `sc` on `backend`, starting from `resume` if given, and calls
-/// `checkpoint` with the state after every `step` rollouts or so (whole groups). The
-/// calibration batch is recomputed (it is deterministic and small) rather than stored.
+/// A finished group as the per-group hook sees it: its row, its rollouts, their scores Z_p.
+pub type GroupHook<'a> = dyn FnMut(&GroupRow, &[RolloutSummary], &[f64]) -> Result<(), Error> + 'a;
+
+/// The state after every `step` rollouts or so: a checkpoint to write.
+pub type CheckpointHook<'a> = dyn FnMut(&RunState) -> std::io::Result<()> + 'a;
+
+/// What a run reports as it goes; any hook may be left out.
+#[derive(Default)]
+pub struct Hooks<'a> {
+    /// The state after every `step` rollouts or so (whole groups): a checkpoint to write.
+    pub checkpoint: Option<&'a mut CheckpointHook<'a>>,
+    /// Each finished group, in order (per-group and per-rollout rows are streamed from here).
+    pub group: Option<&'a mut GroupHook<'a>>,
+    /// n, as each n further rollouts are done.
+    pub progress: Option<&'a mut dyn FnMut(u64)>,
+}
+
+/// Runs shard `shard` of `sc` on `backend`, starting from `resume` if given (which must be a
+/// state of this run, with the normaliser this run's calibration batch gives), and reports
+/// through `hooks`. The calibration batch is recomputed (it is deterministic and small) rather
+/// than stored.
 pub fn run(
     backend: &dyn Backend,
     sc: &Scenario,
     shard: Shard,
-    resume: Option<RunState>,
+    resume: Option<(String, RunState)>,
     step: u64,
-    checkpoint: &mut dyn FnMut(&RunState) -> std::io::Result<()>,
-    progress: &mut dyn FnMut(u64),
-) -> Result<RunState, BackendError> {
+    mut hooks: Hooks,
+) -> Result<RunState, Error> {
+    sc.validate()?;
     backend.check(sc)?;
+    if shard.count == 0 || shard.index >= shard.count {
+        return Err(Error::Output(format!("shard {}/{}: expected I/N with 1 ≤ I ≤ N", shard.index + 1, shard.count)));
+    }
+    let mut progress = |n: u64| {
+        if let Some(p) = hooks.progress.as_mut() {
+            p(n)
+        }
+    };
     let mut calibration_counts = Counts::default();
     let scorer = Scorer::new(backend, sc, &mut calibration_counts)?;
     progress(calibration_counts.rollouts);
     let p = sc.per_group as u64;
     let (groups_per_step, reference_per_step) = ((step / p).max(1), step.max(1));
     let mut st = match resume {
-        Some(st) => st,
+        Some((file, st)) => {
+            st.check(&file)?;
+            let field = |field: &str, value: String, message: &str| StateError::Field {
+                file: file.clone(),
+                field: field.into(),
+                value,
+                message: message.into(),
+            };
+            let config = sc.to_toml();
+            if st.config != config {
+                let (theirs, ours) = st.config.lines().zip(config.lines()).find(|(a, b)| a != b).unwrap_or(("…", "…"));
+                let message =
+                    format!("this run has {ours}: the config differs (give the same --preset, --config and --set)");
+                return Err(field("config", theirs.into(), &message).into());
+            }
+            if st.shard != shard {
+                let this = format!("this run is shard {}/{}", shard.index + 1, shard.count);
+                return Err(field("shard", format!("{}/{}", st.shard.index + 1, st.shard.count), &this).into());
+            }
+            if st.backend != backend.name() {
+                let this = format!("this run uses backend {}", backend.name());
+                return Err(field("backend", st.backend.clone(), &this).into());
+            }
+            if st.normalizer_values != scorer.normalizer_values() {
+                return Err(field(
+                    "normalizer_values",
+                    format!("{:?}", st.normalizer_values),
+                    "differs from this run's calibration batch",
+                )
+                .into());
+            }
+            if st.calibration_counts != calibration_counts {
+                return Err(field(
+                    "calibration_counts",
+                    format!("{:?}", st.calibration_counts),
+                    "differs from this run's calibration batch",
+                )
+                .into());
+            }
+            st
+        }
         None => {
             let groups = shard.part(sc.groups as u64);
             let reference = shard.part(sc.reference_rollouts as u64);
@@ -143,6 +232,7 @@ pub fn run(
                 next_group: groups.start,
                 groups,
                 rows: Vec::new(),
+                outcomes: Outcomes::default(),
                 next_reference: reference.start,
                 reference,
                 reference_events: 0,
@@ -150,20 +240,46 @@ pub fn run(
             }
         }
     };
-    let io = |e: std::io::Error| BackendError::Checkpoint(e.to_string());
+    let io = |e: std::io::Error| Error::Output(format!("writing the checkpoint: {e}"));
+    let listed = sc.groups <= GROUP_LIST_LIMIT;
+    // The bounds of a group depend on its outcome alone: computed once per distinct outcome.
+    let mut bounds: HashMap<(u64, usize), GroupBounds> = HashMap::new();
 
     while st.next_group < st.groups.end {
         let last = st.groups.end.min(st.next_group + groups_per_step);
+        let mut failed = None;
         for_each_group(backend, sc, st.next_group..last, |g, batch| {
+            if failed.is_some() {
+                return;
+            }
             let refined = scorer.prepare(batch);
-            let row = group_row(sc, &scorer, g, batch);
-            st.counts.merge(&row.counts);
+            let z = scorer.scores(batch);
+            let score = score_group(sc, &scorer, batch, &z);
+            let b = *bounds
+                .entry((score.events, score.support))
+                .or_insert_with(|| GroupBounds::new(score.events, score.support, p, sc.delta));
+            let row = GroupRow::new(g, &score, &b);
+            if let Some(hook) = hooks.group.as_mut() {
+                if let Err(e) = hook(&row, batch, &z) {
+                    failed = Some(e);
+                    return;
+                }
+            }
+            st.counts.merge(&score.counts);
             st.counts.refined_f64 += refined;
-            st.rows.push(row);
+            st.outcomes.add(&score);
+            if listed {
+                st.rows.push(row);
+            }
         })?;
+        if let Some(e) = failed {
+            return Err(e);
+        }
         progress((last - st.next_group) * p);
         st.next_group = last;
-        checkpoint(&st).map_err(io)?;
+        if let Some(c) = hooks.checkpoint.as_mut() {
+            c(&st).map_err(io)?;
+        }
     }
 
     let score = |batch: &mut [RolloutSummary], st: &mut RunState| {
@@ -190,68 +306,299 @@ pub fn run(
         score(&mut batch, &mut st);
         progress(n);
         st.next_reference += n;
-        checkpoint(&st).map_err(io)?;
+        if let Some(c) = hooks.checkpoint.as_mut() {
+            c(&st).map_err(io)?;
+        }
     }
     Ok(st)
 }
 
+/// Rollouts a run of shard `shard` of `sc` simulates (calibration, its groups, its part of the
+/// reference batch), less what `resume` already did: the total its progress reports.
+pub fn rollouts_left(sc: &Scenario, shard: Shard, resume: Option<&RunState>) -> u64 {
+    let calibration = if sc.normalizer == Normalizer::Calibrated { sc.calibration_rollouts as u64 } else { 0 };
+    let (groups, reference) = (shard.part(sc.groups as u64), shard.part(sc.reference_rollouts as u64));
+    let (g0, r0) = resume.map_or((groups.start, reference.start), |st| (st.next_group, st.next_reference));
+    calibration + (groups.end - g0.min(groups.end)) * sc.per_group as u64 + (reference.end - r0.min(reference.end))
+}
+
 /// Whether `sc` can be sharded or checkpointed: the reference batch must be scorable in parts.
-pub fn check_splittable(sc: &Scenario) -> Result<(), String> {
+pub fn check_splittable(sc: &Scenario) -> Result<(), crate::scenario::ScenarioError> {
     if sc.normalizer == Normalizer::Group {
-        return Err(
-            "normalizer = \"group\": the reference batch is normalised by its own maximum, so it cannot be split \
-                    into shards or checkpoints; use \"calibrated\" (the default), \"rollout\" or a number"
+        return Err(crate::scenario::ScenarioError::OutOfRange {
+            key: "normalizer".into(),
+            value: "\"group\"".into(),
+            allowed: "\"calibrated\" (the default), \"rollout\" or a number to shard or checkpoint a run: the group \
+                      normaliser scores the reference batch by its own maximum, so that batch cannot be split"
                 .into(),
-        );
+        });
     }
     Ok(())
 }
 
-/// Merges a complete set of shard states (any order) into the certificate.
-pub fn finalize(parts: &[RunState]) -> Result<Certificate, StateError> {
-    let first = parts.first().ok_or(StateError::Empty)?;
-    let n = first.shard.count;
-    let mut seen = vec![false; n as usize];
-    for (k, part) in parts.iter().enumerate() {
-        if part.psicert_version != env!("CARGO_PKG_VERSION") {
-            return Err(StateError::Version(k + 1, part.psicert_version.clone(), env!("CARGO_PKG_VERSION").into()));
+impl RunState {
+    /// Checks that the state is one psicert could have written for its own config: every range
+    /// and count consistent, every group exactly once, every row's bounds what its events give.
+    /// Returns the scenario. `file` names the state in errors.
+    pub fn check(&self, file: &str) -> Result<Scenario, StateError> {
+        let bad = |field: &str, value: &dyn std::fmt::Display, message: String| StateError::Field {
+            file: file.into(),
+            field: field.into(),
+            value: value.to_string(),
+            message,
+        };
+        if self.psicert_version != env!("CARGO_PKG_VERSION") {
+            return Err(StateError::Version {
+                file: file.into(),
+                found: self.psicert_version.clone(),
+                this: env!("CARGO_PKG_VERSION").into(),
+            });
         }
-        if part.backend != first.backend {
-            return Err(StateError::Backend(k + 1, part.backend.clone(), first.backend.clone()));
+        let sc = self.scenario(file)?;
+        let sh = self.shard;
+        if sh.count == 0 || sh.index >= sh.count {
+            return Err(bad("shard", &format!("{}/{}", sh.index + 1, sh.count), "must be I/N with 1 ≤ I ≤ N".into()));
         }
-        if part.config != first.config || part.normalizer_values != first.normalizer_values {
-            return Err(StateError::Config(k + 1));
-        }
-        if part.shard.count != n || part.shard.index >= n {
-            return Err(StateError::ShardCount(k + 1, part.shard.index + 1, part.shard.count, n));
-        }
-        if std::mem::replace(&mut seen[part.shard.index as usize], true) {
-            return Err(StateError::Duplicate(part.shard.index + 1, n));
-        }
-        if !part.complete() {
-            return Err(StateError::Incomplete(
-                part.shard.index + 1,
-                n,
-                part.next_group - part.groups.start,
-                part.groups.end - part.groups.start,
-                part.next_reference - part.reference.start,
-                part.reference.end - part.reference.start,
+        let range = |r: &Range<u64>| format!("{}..{}", r.start, r.end);
+        let (groups, reference) = (sh.part(sc.groups as u64), sh.part(sc.reference_rollouts as u64));
+        if self.groups != groups {
+            return Err(bad(
+                "groups",
+                &range(&self.groups),
+                format!("shard {}/{} holds groups {}", sh.index + 1, sh.count, range(&groups)),
             ));
         }
+        if self.reference != reference {
+            return Err(bad(
+                "reference",
+                &range(&self.reference),
+                format!("shard {}/{} holds reference rollouts {}", sh.index + 1, sh.count, range(&reference)),
+            ));
+        }
+        let within = |v: u64, r: &Range<u64>| r.start <= v && v <= r.end;
+        if !within(self.next_group, &groups) {
+            return Err(bad("next_group", &self.next_group, format!("must be in {}..={}", groups.start, groups.end)));
+        }
+        if !within(self.next_reference, &reference) {
+            return Err(bad(
+                "next_reference",
+                &self.next_reference,
+                format!("must be in {}..={}", reference.start, reference.end),
+            ));
+        }
+        let (done_groups, done_reference) = (self.next_group - groups.start, self.next_reference - reference.start);
+        let pairs = match sc.normalizer {
+            Normalizer::Calibrated | Normalizer::Fixed(_) => sc.pairs(),
+            Normalizer::Group | Normalizer::Rollout => 0,
+        };
+        let h = &self.normalizer_values;
+        if h.len() != pairs
+            || h.iter().any(|v| v.is_nan())
+            || matches!(sc.normalizer, Normalizer::Fixed(f) if h.iter().any(|&v| v != f))
+        {
+            return Err(bad(
+                "normalizer_values",
+                &format!("{h:?}"),
+                format!("must be {pairs} values, the normaliser {} gives", sc.normalizer),
+            ));
+        }
+        let steps = sc.steps as u64;
+        let counts_ok = |field: &str, c: &Counts, rollouts: u64| {
+            let n = c.rollouts;
+            let fine = n == rollouts
+                && c.rollouts_with_solver_failures <= n.min(c.solver_failures)
+                && c.solver_failures <= n.saturating_mul(steps)
+                && c.nonfinite <= n
+                && c.init_failed <= n
+                && c.refined_f64 <= n;
+            if fine {
+                Ok(())
+            } else {
+                Err(bad(
+                    field,
+                    &format!("{c:?}"),
+                    format!("must count {rollouts} rollouts, no part of them more than all"),
+                ))
+            }
+        };
+        let calibration = if sc.normalizer == Normalizer::Calibrated { sc.calibration_rollouts as u64 } else { 0 };
+        counts_ok("calibration_counts", &self.calibration_counts, calibration)?;
+        let p = sc.per_group as u64;
+        counts_ok("counts", &self.counts, done_groups * p + done_reference)?;
+        if self.reference_events > done_reference {
+            return Err(bad(
+                "reference_events",
+                &self.reference_events,
+                format!("must be ≤ the {done_reference} reference rollouts done"),
+            ));
+        }
+        let o = &self.outcomes;
+        if o.groups() != done_groups {
+            return Err(bad("outcomes", &o.groups(), format!("must count the {done_groups} groups done")));
+        }
+        let sorted = o.histogram.windows(2).all(|w| (w[0].events, w[0].support) < (w[1].events, w[1].support));
+        if !sorted || o.histogram.iter().any(|e| e.events > p || e.support > 1 || e.groups == 0) {
+            return Err(bad(
+                "outcomes",
+                &"…",
+                format!("each entry must have events ≤ P = {p}, support 0 or 1, groups ≥ 1, in order"),
+            ));
+        }
+        if o.plugin_sum > u128::from(done_groups) << 64 {
+            return Err(bad("outcomes.plugin_sum", &o.plugin_sum, "must be at most one per group".into()));
+        }
+        let listed = sc.groups <= GROUP_LIST_LIMIT;
+        if !listed && !self.rows.is_empty() {
+            return Err(bad(
+                "rows",
+                &self.rows.len(),
+                format!("a run of more than {GROUP_LIST_LIMIT} groups lists none"),
+            ));
+        }
+        if listed {
+            if self.rows.len() as u64 != done_groups {
+                return Err(bad(
+                    "rows",
+                    &self.rows.len(),
+                    format!("must hold one row for each of the {done_groups} groups done"),
+                ));
+            }
+            let mut from_rows = Outcomes::default();
+            for (k, r) in self.rows.iter().enumerate() {
+                let field = |name: &str| format!("rows[{k}].{name}");
+                if r.group as u64 != groups.start + k as u64 {
+                    return Err(bad(
+                        &field("group"),
+                        &r.group,
+                        format!("must be {} (each group once, in order)", groups.start + k as u64),
+                    ));
+                }
+                if r.events > p || r.support > 1 {
+                    return Err(bad(&field("events"), &r.events, format!("must be ≤ P = {p} (support 0 or 1)")));
+                }
+                let b = GroupBounds::new(r.events, r.support, p, sc.delta);
+                let derived = [
+                    ("p_hat", r.p_hat, b.p_hat),
+                    ("variance", r.variance, b.variance),
+                    ("eps_b", r.eps_b, b.eps_b),
+                    ("bound_b", r.bound_b, b.bound_b()),
+                    ("eps_h", r.eps_h, b.eps_h),
+                    ("bound_h", r.bound_h, b.bound_h()),
+                    ("eps_s", r.eps_s, b.eps_s),
+                    ("cp", r.cp, b.cp),
+                ];
+                for (name, got, want) in derived {
+                    if got.to_bits() != want.to_bits() {
+                        return Err(bad(
+                            &field(name),
+                            &got,
+                            format!("disagrees with the row's events = {} (which give {want})", r.events),
+                        ));
+                    }
+                }
+                if r.b_sat || r.h_sat || r.s_sat || r.cp_sat {
+                    return Err(bad(
+                        &field("cp_sat"),
+                        &r.cp_sat,
+                        "satisfaction is set only once p_ref is known".into(),
+                    ));
+                }
+                counts_ok(&field("counts"), &r.counts, p)?;
+                from_rows.add(&crate::certificate::GroupScore {
+                    events: r.events,
+                    support: r.support,
+                    z_min: r.z_min,
+                    plugin_h_min: r.plugin_h_min,
+                    plugin_sigma2: r.plugin_sigma2,
+                    plugin_c: r.plugin_c,
+                    plugin: r.plugin,
+                    counts: r.counts,
+                });
+            }
+            if from_rows != self.outcomes {
+                return Err(bad("outcomes", &"…", "disagree with the rows".into()));
+            }
+        }
+        Ok(sc)
     }
-    if let Some(missing) = seen.iter().position(|s| !s) {
-        return Err(StateError::Missing(missing as u64 + 1, n));
+
+    fn done(&self) -> (u64, u64) {
+        (self.next_group - self.groups.start, self.next_reference - self.reference.start)
     }
-    let sc = first.scenario()?;
-    let mut ordered: Vec<&RunState> = parts.iter().collect();
+}
+
+/// Merges a complete set of shard states (any order), each named for errors, into the
+/// certificate.
+pub fn finalize(parts: &[(String, RunState)]) -> Result<Certificate, Error> {
+    let (first_name, first) = parts.first().ok_or(StateError::Empty)?;
+    let n = first.shard.count;
+    let mut seen: Vec<Option<&str>> = vec![None; n as usize];
+    let mut scenario = None;
+    for (name, part) in parts {
+        let sc = part.check(name)?;
+        if part.backend != first.backend {
+            return Err(StateError::Backend {
+                file: name.clone(),
+                found: part.backend.clone(),
+                first: first_name.clone(),
+                expected: first.backend.clone(),
+            }
+            .into());
+        }
+        if part.config != first.config
+            || part.normalizer_values != first.normalizer_values
+            || part.calibration_counts != first.calibration_counts
+        {
+            return Err(StateError::Config { file: name.clone(), first: first_name.clone() }.into());
+        }
+        if part.shard.count != n {
+            return Err(StateError::ShardCount {
+                file: name.clone(),
+                index: part.shard.index + 1,
+                count: part.shard.count,
+                expected: n,
+            }
+            .into());
+        }
+        if let Some(other) = seen[part.shard.index as usize].replace(name) {
+            return Err(StateError::Duplicate {
+                file: name.clone(),
+                index: part.shard.index + 1,
+                count: n,
+                other: other.into(),
+            }
+            .into());
+        }
+        if !part.complete() {
+            let (groups, reference) = part.done();
+            return Err(StateError::Incomplete {
+                file: name.clone(),
+                index: part.shard.index + 1,
+                count: n,
+                groups,
+                total_groups: part.groups.end - part.groups.start,
+                reference,
+                total_reference: part.reference.end - part.reference.start,
+            }
+            .into());
+        }
+        scenario = Some(sc);
+    }
+    if let Some(missing) = seen.iter().position(|s| s.is_none()) {
+        return Err(StateError::Missing(missing as u64 + 1, n).into());
+    }
+    let sc = scenario.expect("at least one part");
+    let mut ordered: Vec<&RunState> = parts.iter().map(|(_, p)| p).collect();
     ordered.sort_by_key(|p| p.shard.index);
 
     let mut counts = first.calibration_counts;
-    let mut rows = Vec::with_capacity(sc.groups);
+    let mut rows = Vec::new();
+    let mut outcomes = Outcomes::default();
     let mut events = 0;
     for part in &ordered {
         counts.merge(&part.counts);
         rows.extend(part.rows.iter().cloned());
+        outcomes.merge(&part.outcomes);
         events += part.reference_events;
     }
     let n_ref = sc.reference_rollouts as u64;
@@ -277,23 +624,58 @@ pub fn finalize(parts: &[RunState]) -> Result<Certificate, StateError> {
         backend: first.backend.clone(),
         adapter: adapters.join(" + "),
         seed: sc.seed,
-        summary: summarize(&sc, &rows, &reference),
-        config: sc,
+        summary: summarize(&sc, &outcomes, &rows, &reference, 0.0),
         normalizer_values: first.normalizer_values.clone(),
         reference,
+        outcomes: outcomes.histogram,
+        groups_listed: sc.groups <= GROUP_LIST_LIMIT,
         groups: rows,
+        config: sc,
         counts,
         replay_check: None,
     })
 }
 
-/// Reads a state file (a shard's output or a checkpoint).
-pub fn read(path: &std::path::Path) -> Result<RunState, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: not a psicert state file ({e})", path.display()))
+/// The format a state file declares.
+const FORMAT: &str = "psicert-state-1";
+
+/// A state file: the state, and the SHA-256 digest of its exact text.
+#[derive(Deserialize)]
+struct StateFile<'a> {
+    format: String,
+    sha256: String,
+    #[serde(borrow)]
+    state: &'a serde_json::value::RawValue,
 }
 
-/// A state as the JSON that `read` takes back.
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Reads a state file (a shard's output or a checkpoint): verifies its digest, then checks its
+/// fields ([`RunState::check`]).
+pub fn read(path: &std::path::Path) -> Result<RunState, StateError> {
+    let file = path.display().to_string();
+    let err = |message: String| StateError::File { file: file.clone(), message };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let f: StateFile = serde_json::from_str(&text).map_err(|e| err(format!("not a psicert state file ({e})")))?;
+    if f.format != FORMAT {
+        return Err(err(format!("format {:?}: this psicert reads {FORMAT:?}", f.format)));
+    }
+    let digest = sha256_hex(f.state.get().as_bytes());
+    if digest != f.sha256 {
+        return Err(err(format!(
+            "the content does not match its digest (sha256 {digest}, recorded {}): the file was changed or damaged after psicert wrote it",
+            f.sha256
+        )));
+    }
+    let st: RunState = serde_json::from_str(f.state.get()).map_err(|e| err(format!("not a psicert state ({e})")))?;
+    st.check(&file)?;
+    Ok(st)
+}
+
+/// A state as the file `read` takes back: the state's JSON and its digest.
 pub fn to_json(st: &RunState) -> String {
-    serde_json::to_string(st).expect("a state serialises") + "\n"
+    let body = serde_json::to_string(st).expect("a state serialises");
+    format!("{{\"format\":\"{FORMAT}\",\"sha256\":\"{}\",\"state\":{body}}}\n", sha256_hex(body.as_bytes()))
 }

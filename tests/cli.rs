@@ -250,3 +250,226 @@ fn bench_times_the_backends_asked_for() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("no wgpu adapter"));
 }
+
+/// The small run the file tests use: quick, every output kind.
+const QUICK: [&str; 10] = [
+    "--backend",
+    "cpu",
+    "--set",
+    "groups=5",
+    "--set",
+    "reference_rollouts=200",
+    "--set",
+    "calibration_rollouts=50",
+    "--set",
+    "steps=5",
+];
+
+fn run_with(extra: &[&str]) -> Output {
+    let mut args = vec!["run"];
+    args.extend(QUICK);
+    args.extend(extra);
+    psicert(&args)
+}
+
+/// A symlink is written through to its target (the link stays a link); a device and a FIFO
+/// are written in place, never replaced by a regular file.
+#[test]
+fn outputs_go_through_symlinks_and_into_devices() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tmpdir("links");
+    let (target, link) = (dir.join("target.json"), dir.join("link.json"));
+    std::fs::write(&target, "old").unwrap();
+    std::os::unix::fs::symlink("target.json", &link).unwrap();
+    ok(&run_with(&["-q", "--out", link.to_str().unwrap()]));
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the link was replaced");
+    assert!(std::fs::read_to_string(&target).unwrap().contains("\"psicert_version\""), "the target was not written");
+
+    ok(&run_with(&["-q", "--out", "/dev/null", "--rollouts-csv", "/dev/null"]));
+    assert!(std::fs::metadata("/dev/null").unwrap().file_type().is_char_device(), "/dev/null was replaced");
+
+    let fifo = dir.join("out.fifo");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    ok(&run_with(&["-q", "--out", fifo.to_str().unwrap()]));
+    assert!(reader.join().unwrap().contains("\"psicert_version\""));
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo(), "the FIFO was replaced");
+}
+
+/// Two outputs that are one file, or an output that is an input, are refused before any work.
+#[test]
+fn output_collisions_are_refused_before_any_work() {
+    let dir = tmpdir("collide");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let (x, cfg) = (p("x"), p("c.toml"));
+    std::fs::write(&cfg, "w_bar = 0.02\n").unwrap();
+    for extra in [
+        vec!["--out", &x, "--rollouts-csv", &x],
+        vec!["--out", &x, "--checkpoint", &x],
+        vec!["--out", &x, "--trace", "2", &x],
+        vec!["--rollouts-csv", &x, "--trace", "2", &x],
+        vec!["--out", &x, "--groups-csv", &x],
+        vec!["--config", &cfg, "--out", &cfg],
+    ] {
+        let o = run_with(&extra);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains("are the same file"), "{extra:?}: {err}");
+        assert!(!err.contains("rollouts on backend"), "{extra:?}: refused only after starting: {err}");
+    }
+    assert!(!std::path::Path::new(&x).exists());
+    assert_eq!(std::fs::read_to_string(&cfg).unwrap(), "w_bar = 0.02\n");
+    // A hard link is the same file under another name.
+    std::fs::write(p("a"), "a").unwrap();
+    std::fs::hard_link(p("a"), p("b")).unwrap();
+    let o = run_with(&["--out", &p("a"), "--rollouts-csv", &p("b")]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("are the same file"));
+    // merge may not overwrite a part.
+    let parts: Vec<String> = (1..=2).map(|i| p(&format!("part{i}.json"))).collect();
+    for (i, part) in parts.iter().enumerate() {
+        let shard = format!("{}/2", i + 1);
+        ok(&run_with(&["-q", "--shard", &shard, "--out", part]));
+    }
+    let before = std::fs::read(&parts[0]).unwrap();
+    let o = psicert(&["merge", &parts[0], &parts[1], "--out", &parts[0]]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("are the same file"));
+    assert_eq!(std::fs::read(&parts[0]).unwrap(), before, "merge overwrote its input");
+}
+
+/// Every output's folder is checked before the first rollout, and a failed command leaves no
+/// output behind: not the outputs that could be written, not on a full stdout, not a folder.
+#[test]
+fn a_failed_command_leaves_no_outputs() {
+    let dir = tmpdir("allornone");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let okj = p("ok.json");
+    let o = run_with(&["--out", &okj, "--rollouts-csv", &p("nodir/r.csv")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--rollouts-csv") && err.contains("nodir"), "{err}");
+    assert!(!err.contains("done in"), "checked only after the run: {err}");
+    assert!(!std::path::Path::new(&okj).exists());
+
+    let full = std::fs::File::options().write(true).open("/dev/full").unwrap();
+    let mut args = vec!["run", "-q", "--out", &okj];
+    args.extend(QUICK);
+    let o = bin().args(&args).stdout(full).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("stdout"), "{err}");
+    assert!(!std::path::Path::new(&okj).exists(), "--out written although stdout failed");
+
+    // One of reproduce's files blocked (a folder in its place): none of them is written.
+    let rp = p("rp");
+    std::fs::create_dir_all(dir.join("rp/table2.csv")).unwrap();
+    let mut args = vec!["reproduce", "all", "-q", "--out-dir", &rp, "--rollouts", "10"];
+    args.extend(QUICK);
+    let o = psicert(&args);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("table2.csv"));
+    assert_eq!(std::fs::read_dir(&rp).unwrap().count(), 1, "reproduce wrote some of its files");
+    // A missing --out-dir is made, and removed again when the command fails.
+    let full = std::fs::File::options().write(true).open("/dev/full").unwrap();
+    let fresh = p("fresh/sub");
+    let mut args = vec!["reproduce", "table2", "-q", "--out-dir", &fresh, "--rollouts", "10"];
+    args.extend(QUICK);
+    let o = bin().args(&args).stdout(full).output().unwrap();
+    assert!(!o.status.success());
+    assert!(!dir.join("fresh").exists(), "a failed reproduce left its folder");
+    // No temporary files anywhere.
+    let names: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.contains("tmp")), "{names:?}");
+}
+
+/// An interrupted run (SIGINT) removes the temporary files of its streamed outputs.
+#[test]
+fn an_interrupted_run_leaves_nothing() {
+    let dir = tmpdir("sigint");
+    let csv = dir.join("r.csv");
+    let mut args = vec!["run", "-q", "--rollouts-csv", csv.to_str().unwrap(), "--set", "groups=100000"];
+    args.extend(&QUICK[..2]);
+    let mut child = bin().args(&args).spawn().unwrap();
+    // Wait until the CSV's temporary file exists (the run is streaming into it).
+    let start = std::time::Instant::now();
+    while std::fs::read_dir(&dir).unwrap().count() == 0 {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended too soon");
+        assert!(start.elapsed().as_secs() < 60);
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+/// A closed stdout (`| head -1`) ends any command quietly, with status 0.
+#[test]
+fn a_closed_pipe_is_a_quiet_exit() {
+    use std::io::{BufRead, BufReader};
+    for args in [
+        vec!["replay", "--set", "steps=5000", "--rollout", "5"],
+        vec!["keys"],
+        vec!["plan", "--target", "0.1", "--delta", "0.1"],
+    ] {
+        let mut child = bin()
+            .args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut first).unwrap();
+        // The reader is dropped here: the pipe is closed with output still to come.
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success() && !err.contains("panicked"), "{args:?}: {:?} {err}", o.status);
+    }
+}
+
+/// Messages name the key, the value and the range, in the cases that used to be vague.
+#[test]
+fn messages_say_what_is_wrong() {
+    let dir = tmpdir("messages");
+    assert_fails(&["run", "--set", "w_bar=1e309"], &["w_bar = 1e309", "overflows f64"]);
+    assert_fails(&["run", "--set", "seed=9223372036854775808"], &["seed = 9223372036854775808", "0..=2^63−1"]);
+    let dup = dir.join("dup.toml");
+    std::fs::write(&dup, "w_bar = 0.1\npsi = 2\nw_bar = 0.2\n").unwrap();
+    assert_fails(&["run", "--config", dup.to_str().unwrap()], &["line 3", "`w_bar` is set twice"]);
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "w_bar = 0.1\npsi = = 2\n").unwrap();
+    assert_fails(&["run", "--config", bad.to_str().unwrap()], &["line 2, column 7"]);
+    assert_fails(&["replay", "--rollout", "1", "--backend", "gpu"], &["--backend gpu:"]);
+    let o = psicert(&["replay", "--rollout", "9223372036854775808"]);
+    ok(&o);
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("reference rollout 0 "),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let part = dir.join("part.json");
+    let o = run_with(&["--shard", "2/4", "--out", part.to_str().unwrap()]);
+    ok(&o);
+    // Shard 2/4 of 5 groups × 50 and 200 reference rollouts: 50 calibration + 1 group + 50.
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("150 rollouts (shard 2/4)"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = bin().args(["plan", "--target", "0.1", "--delta", "0.1"]).env("PSICERT_SIMD", "avx9").output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("PSICERT_SIMD=avx9"));
+    let o = run_with(&["-q", "--set", "w_bar=1e300"]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).lines().all(|l| l.chars().count() < 200));
+}
+
+/// The library refuses what the command line refuses, with an error instead of a panic.
+#[test]
+fn the_library_validates_its_scenario() {
+    use psicert::{certify, CpuBackend, Scenario};
+    for sc in [Scenario { agents: 1, ..Scenario::default() }, Scenario { per_group: 1, ..Scenario::default() }] {
+        let err = certify(&CpuBackend, &sc).unwrap_err();
+        assert!(matches!(err, psicert::Error::Scenario(_)), "{err}");
+    }
+}

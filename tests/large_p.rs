@@ -420,3 +420,136 @@ fn shards_of_different_backends_do_not_merge() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// Runs `run` as shards 1..=n, one after another, into part1.json … partN.json (paths by `p`).
+fn run_shards(run: &[&str], n: usize, p: &dyn Fn(&str) -> String) -> Vec<String> {
+    let parts: Vec<String> = (1..=n).map(|i| p(&format!("part{i}.json"))).collect();
+    for (i, part) in parts.iter().enumerate() {
+        let shard = format!("{}/{n}", i + 1);
+        let mut a = run.to_vec();
+        a.extend(["--shard", &shard, "--out", part]);
+        ok(&psicert(&a));
+    }
+    parts
+}
+
+/// Rewrites a state file with `edit` applied and a fresh digest, as a deliberate editor could.
+fn edit_state(path: &str, edit: impl FnOnce(&mut serde_json::Value)) {
+    let file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut state = file["state"].clone();
+    edit(&mut state);
+    let st: psicert::state::RunState = serde_json::from_value(state).unwrap();
+    std::fs::write(path, psicert::state::to_json(&st)).unwrap();
+}
+
+/// Checkpoints and shard parts carry a digest and are checked field by field: an altered or
+/// inconsistent one is refused with its file and field named, exit status 2.
+#[test]
+fn altered_state_files_are_refused() {
+    let dir = tmpdir("tamper");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let run: Vec<&str> =
+        "run --backend cpu -q --set groups=40 --set reference_rollouts=2000 --set calibration_rollouts=100"
+            .split(' ')
+            .collect();
+    let cp = p("a.ckpt");
+    let mut a = run.clone();
+    a.extend(["--checkpoint", &cp, "--checkpoint-every", "500"]);
+    ok(&psicert(&a));
+    let pristine = std::fs::read_to_string(&cp).unwrap();
+    let resume = |extra: &[&str]| {
+        let mut r = run.clone();
+        r.extend(["--resume", cp.as_str()]);
+        r.extend(extra);
+        psicert(&r)
+    };
+    ok(&resume(&[]));
+
+    // An edit by hand breaks the digest.
+    let n = psicert::state::read(cp.as_ref()).unwrap().reference_events;
+    std::fs::write(&cp, pristine.replace(&format!("\"reference_events\":{n}"), "\"reference_events\":1000000000"))
+        .unwrap();
+    let o = resume(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.contains(&cp) && err.contains("does not match its digest"), "{err}");
+
+    // Consistent digests over inconsistent content: each edit is named by its field.
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(Edit, &str)> = vec![
+        (Box::new(|s| s["reference_events"] = 1_000_000_000.into()), "reference_events = 1000000000"),
+        (Box::new(|s| s["rows"][3]["events"] = (s["rows"][3]["events"].as_u64().unwrap() + 1).into()), "rows[3].p_hat"),
+        (Box::new(|s| s["rows"][3]["events"] = 51.into()), "rows[3].events = 51"),
+        (
+            Box::new(|s| {
+                s["rows"].as_array_mut().unwrap().remove(7);
+            }),
+            "rows = 39",
+        ),
+        (
+            Box::new(|s| {
+                let r = s["rows"][2].clone();
+                s["rows"].as_array_mut().unwrap().insert(2, r);
+            }),
+            "rows = 41",
+        ),
+        (Box::new(|s| s["counts"]["rollouts"] = 7.into()), "counts ="),
+        (Box::new(|s| s["next_group"] = 400.into()), "next_group = 400: must be in 0..=40"),
+        (Box::new(|s| s["normalizer_values"][0] = 1.5.into()), "normalizer_values"),
+        (Box::new(|s| s["outcomes"]["histogram"][0]["groups"] = 1000.into()), "outcomes"),
+    ];
+    for (edit, needle) in cases {
+        std::fs::write(&cp, &pristine).unwrap();
+        edit_state(&cp, edit);
+        let o = resume(&[]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{needle}: {err}");
+        assert!(err.contains(&cp) && err.contains(needle), "expected {needle:?}: {err}");
+    }
+
+    // The same checks on shard parts in merge.
+    let parts = run_shards(&run, 2, &p);
+    ok(&psicert(&["merge", &parts[0], &parts[1]]));
+    edit_state(&parts[1], |s| s["rows"][0]["events"] = (s["rows"][0]["events"].as_u64().unwrap() + 1).into());
+    let o = psicert(&["merge", &parts[0], &parts[1]]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.code() == Some(2) && err.contains(&parts[1]) && err.contains("rows[0].p_hat"), "{err}");
+}
+
+/// Past `GROUP_LIST_LIMIT` groups nothing grows with G: the certificate and the state keep the
+/// outcome histogram, `--groups-csv` streams the rows, and shards still merge byte for byte.
+#[test]
+fn many_groups_keep_no_list() {
+    let dir = tmpdir("manygroups");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let g = psicert::certificate::GROUP_LIST_LIMIT + 2000;
+    let groups = format!("groups={g}");
+    let sets = format!("run --backend cpu -q --set {groups} --set per_group=2 --set steps=2 --set reference_rollouts=3000 --set calibration_rollouts=100");
+    let run: Vec<&str> = sets.split(' ').collect();
+    let (whole, csv) = (p("whole.json"), p("groups.csv"));
+    let mut a = run.clone();
+    a.extend(["--out", &whole, "--groups-csv", &csv]);
+    ok(&psicert(&a));
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&whole).unwrap()).unwrap();
+    assert_eq!(cert["groups_listed"], false);
+    assert!(cert["groups"].as_array().unwrap().is_empty());
+    let hist = cert["outcomes"].as_array().unwrap();
+    assert_eq!(hist.iter().map(|o| o["groups"].as_u64().unwrap()).sum::<u64>(), g as u64);
+    assert!(std::fs::metadata(&whole).unwrap().len() < 20_000);
+    // The streamed rows agree with the histogram and the summary.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let rows: Vec<Vec<&str>> =
+        text.lines().filter(|l| !l.starts_with('#')).skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), g);
+    let events: u64 = rows.iter().map(|r| r[1].parse::<u64>().unwrap()).sum();
+    let hist_events: u64 = hist.iter().map(|o| o["events"].as_u64().unwrap() * o["groups"].as_u64().unwrap()).sum();
+    assert_eq!(events, hist_events);
+    let mean_cp = rows.iter().map(|r| r[10].parse::<f64>().unwrap()).sum::<f64>() / g as f64;
+    assert!((mean_cp - cert["summary"]["cp"].as_f64().unwrap()).abs() < 1e-12);
+    // Shards of it merge to the same bytes; their states hold no rows.
+    let parts = run_shards(&run, 3, &p);
+    assert!(parts.iter().all(|part| std::fs::metadata(part).unwrap().len() < 20_000));
+    let merged = p("merged.json");
+    ok(&psicert(&["merge", &parts[2], &parts[0], &parts[1], "--out", &merged]));
+    assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&merged).unwrap());
+}

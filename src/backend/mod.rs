@@ -26,9 +26,6 @@ pub enum BackendError {
     NoAdapter,
     #[error("gpu: {0}")]
     Gpu(String),
-    /// A run could not write its checkpoint.
-    #[error("writing the checkpoint: {0}")]
-    Checkpoint(String),
 }
 
 /// A way to run rollouts.

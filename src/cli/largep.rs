@@ -8,8 +8,9 @@ use crate::dynamics::RolloutSummary;
 use crate::qp::closed::MAX_AGENTS;
 use crate::report;
 use crate::state;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::Args;
+use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -48,9 +49,12 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
         Some(BackendChoice::Reference) => Box::new(ReferenceBackend::default()),
         Some(BackendChoice::Cpu) | None if sc.agents <= MAX_AGENTS => Box::new(CpuBackend),
         None => Box::new(ReferenceBackend::default()),
-        Some(other) => bail!("--backend {other:?}: replay runs in f64, on cpu or reference"),
+        Some(other) => bail!("--backend {}: replay runs in f64, on cpu or reference", super::choice_name(other)),
     };
     backend.check(&sc)?;
+    let mut files = report::OutputSet::new();
+    args.scenario.inputs(&mut files)?;
+    let csv_out = args.csv.as_deref().map(|p| files.add("--csv", p)).transpose()?;
     // The normaliser this rollout is scored with in a run.
     let mut counts = crate::certificate::Counts::default();
     let norm: Option<Vec<f64>> = match sc.normalizer {
@@ -93,14 +97,15 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     let collision = first(&|_, d, dp| (d < sc.d_safe).then_some(dp));
     let margin = first(&|ht, _, _| ht.iter().zip(&norm).position(|(&v, &n)| v / n.max(crate::stats::EPS_N) < sc.theta));
     let z = crate::stats::margin_score(summary.violated, summary.pairs.iter().map(|p| p.hmin), norm.iter().copied());
-    if let Some(path) = &args.csv {
-        report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--csv {}", path.display()))?;
+    if let Some(id) = csv_out {
+        files.write(id, csv.as_bytes())?;
     }
-    println!(
-        "rollout {} (group {} of P = {}), seed {}, backend {}",
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "rollout {} ({}), seed {}, backend {}",
         args.rollout,
-        args.rollout / sc.per_group as u64,
-        sc.per_group,
+        rollout_place(&sc, args.rollout),
         sc.seed,
         backend.name()
     );
@@ -108,25 +113,40 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     for p in 0..pairs.len() {
         head.push_str(&format!(" {:>12}", format!("h̃_{}", name(p))));
     }
-    println!("{head}");
+    let _ = writeln!(out, "{head}");
     for (k, d, dp, ht) in &steps {
         let mut line = format!("{k:>5} {d:>10.5} {:>5}", name(*dp));
         for v in ht {
             line.push_str(&format!(" {v:>12.5}"));
         }
-        println!("{line}");
+        let _ = writeln!(out, "{line}");
     }
     let show = |e: Option<(usize, usize)>| {
         e.map_or("never".to_string(), |(k, p)| format!("first at step {k}, pair {}", name(p)))
     };
-    println!("violation (h̃ < 0):           {}", show(violation));
-    println!("collision (distance < {}):   {}", sc.d_safe, show(collision));
-    println!("margin event (h̃/H < θ = {}): {}", sc.theta, show(margin));
-    println!(
+    let _ = writeln!(out, "violation (h̃ < 0):           {}", show(violation));
+    let _ = writeln!(out, "collision (distance < {}):   {}", report::sig(sc.d_safe), show(collision));
+    let _ = writeln!(out, "margin event (h̃/H < θ = {}): {}", report::sig(sc.theta), show(margin));
+    let _ = writeln!(
+        out,
         "Z = {z:.6}; min distance {:.6}; solver failures {}; non-finite {}; init failed {}",
         summary.min_distance, summary.solver_failures, summary.nonfinite, summary.init_failed
     );
+    files.commit(out.as_bytes())?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// Where a global rollout index lies in a run: a group, the calibration batch or the reference
+/// batch (SPEC §5's index ranges).
+fn rollout_place(sc: &crate::scenario::Scenario, p: u64) -> String {
+    use crate::certificate::{CALIBRATION_BASE, REFERENCE_BASE};
+    if p >= REFERENCE_BASE {
+        format!("reference rollout {} of the reference batch", p - REFERENCE_BASE)
+    } else if p >= CALIBRATION_BASE {
+        format!("calibration rollout {} of the calibration batch", p - CALIBRATION_BASE)
+    } else {
+        format!("group {} of P = {}", p / sc.per_group as u64, sc.per_group)
+    }
 }
 
 fn check_target(target: f64, delta: f64) -> Result<()> {
@@ -157,15 +177,16 @@ pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
     use crate::sequential::{first_look, n_bernstein, n_clopper_pearson, n_hoeffding, PLAN_LIMIT};
     let show = |n: Option<u64>| n.map_or(format!("more than 10^{}", PLAN_LIMIT.ilog10()), |n| n.to_string());
     let (k, e, d) = (args.allow, args.target, args.delta);
-    println!(
-        "rollouts needed to certify P[event] < {} with confidence 1 - delta, delta = {}, and at most {k} event(s):",
+    let mut out = format!(
+        "rollouts needed to certify P[event] < {} with confidence 1 - delta, delta = {}, and at most {k} event(s):\n",
         report::sig(e),
         report::sig(d)
     );
-    println!("  {:<34} {:>20}", "Clopper-Pearson (exact)", show(n_clopper_pearson(k, e, d)));
-    println!("  {:<34} {:>20}", "empirical Bernstein (Theorem 3)", show(n_bernstein(k, e, d)));
-    println!("  {:<34} {:>20}", "Hoeffding", show(n_hoeffding(k, e, d)));
-    println!("  {:<34} {:>20}", "sequential certify, first look", show(first_look(e, d)));
+    let _ = writeln!(out, "  {:<34} {:>20}", "Clopper-Pearson (exact)", show(n_clopper_pearson(k, e, d)));
+    let _ = writeln!(out, "  {:<34} {:>20}", "empirical Bernstein (Theorem 3)", show(n_bernstein(k, e, d)));
+    let _ = writeln!(out, "  {:<34} {:>20}", "Hoeffding", show(n_hoeffding(k, e, d)));
+    let _ = writeln!(out, "  {:<34} {:>20}", "sequential certify, first look", show(first_look(e, d)));
+    super::print(&out)?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -195,7 +216,10 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         bail!("--max-rollouts 0: must be ≥ 1");
     }
     let sc = args.scenario.resolve()?;
-    state::check_splittable(&sc).map_err(anyhow::Error::msg)?;
+    state::check_splittable(&sc)?;
+    let mut files = report::OutputSet::new();
+    args.scenario.inputs(&mut files)?;
+    let out = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
     let backend = args.engine.open(&sc)?;
     let quiet = args.engine.quiet;
     let mut counts = crate::certificate::Counts::default();
@@ -221,7 +245,7 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         })?;
         events += count_events(&scorer, &mut batch, &mut counts);
         bar.inc(to - from);
-        Ok::<u64, crate::backend::BackendError>(events)
+        Ok::<u64, crate::Error>(events)
     })?;
     drop(bar);
     let prov = report::Provenance::new(backend.as_ref(), &sc);
@@ -230,21 +254,22 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         "config": sc, "normalizer_values": scorer.normalizer_values(), "event": sc.event,
         "sequential": seq, "counts": counts,
     });
-    if let Some(path) = &args.out {
-        report::write_atomic(path, (serde_json::to_string_pretty(&json)? + "\n").as_bytes())
-            .with_context(|| format!("--out {}", path.display()))?;
+    if let Some(id) = out {
+        files.write(id, (serde_json::to_string_pretty(&json)? + "\n").as_bytes())?;
     }
-    println!("{}", prov.line());
-    println!(
+    let mut text = format!("{}\n", prov.line());
+    let _ = writeln!(
+        text,
         "target: P[{:?} event] < {} with confidence 1 - delta, delta = {}; budget {} rollouts",
         sc.event,
         report::sig(seq.target),
         report::sig(seq.delta),
         seq.max_rollouts
     );
-    println!("{:>12} {:>10} {:>12} {:>12} {:>12}", "rollouts", "events", "delta spent", "lower", "upper");
+    let _ = writeln!(text, "{:>12} {:>10} {:>12} {:>12} {:>12}", "rollouts", "events", "delta spent", "lower", "upper");
     for l in &seq.looks {
-        println!(
+        let _ = writeln!(
+            text,
             "{:>12} {:>10} {:>12.3e} {:>12} {:>12}",
             l.rollouts,
             l.events,
@@ -253,10 +278,12 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
             report::bound_text(l.upper, 4, true, true)
         );
     }
-    println!(
+    let _ = writeln!(
+        text,
         "decision: {:?} after {} rollouts ({} events); solver failures {}, non-finite {}, init failed {}",
         seq.decision, seq.rollouts_used, seq.events, counts.solver_failures, counts.nonfinite, counts.init_failed
     );
+    files.commit(text.as_bytes())?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -272,13 +299,19 @@ fn count_events(scorer: &Scorer, batch: &mut Vec<RolloutSummary>, counts: &mut C
 }
 
 pub fn merge(args: &MergeArgs) -> Result<ExitCode> {
-    let parts = args.parts.iter().map(|p| state::read(p)).collect::<Result<Vec<_>, _>>().map_err(anyhow::Error::msg)?;
-    let cert = state::finalize(&parts)?;
-    if let Some(path) = &args.out {
-        report::write_atomic(path, report::certificate_json(&cert).as_bytes())
-            .with_context(|| format!("--out {}", path.display()))?;
+    let mut files = report::OutputSet::new();
+    for p in &args.parts {
+        files.input("merge", p)?;
     }
-    use std::io::Write;
-    std::io::stdout().write_all(report::table(&cert).as_bytes())?;
+    let out = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
+    let mut parts = Vec::new();
+    for p in &args.parts {
+        parts.push((p.display().to_string(), state::read(p)?));
+    }
+    let cert = state::finalize(&parts)?;
+    if let Some(id) = out {
+        files.write(id, report::certificate_json(&cert).as_bytes())?;
+    }
+    files.commit(report::table(&cert).as_bytes())?;
     Ok(ExitCode::SUCCESS)
 }

@@ -2,9 +2,9 @@
 
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
-use crate::certificate::{rollouts_needed, Scorer};
+use crate::dynamics::RolloutSummary;
 use crate::qp::closed::MAX_AGENTS;
-use crate::report;
+use crate::report::{self, OutputSet};
 use crate::scenario::{Scenario, KEYS};
 use crate::state::{self, Shard};
 use anyhow::{bail, Context, Result};
@@ -133,9 +133,13 @@ pub struct RunArgs {
     /// Write the certificate (config, seed, backend, version, every bound) as JSON.
     #[arg(long, value_name = "FILE.json")]
     pub out: Option<PathBuf>,
-    /// Write one CSV row per rollout of the groups (SPEC §7).
+    /// Write one CSV row per rollout of the groups (SPEC §7), streamed as they finish.
     #[arg(long, value_name = "FILE")]
     pub rollouts_csv: Option<PathBuf>,
+    /// Write one CSV row per group (events and every bound), streamed as they finish: the
+    /// per-group list of a run too large for the certificate to hold one.
+    #[arg(long, value_name = "FILE")]
+    pub groups_csv: Option<PathBuf>,
     /// Write the trajectories of the first K rollouts of group 0 as CSV (SPEC §7).
     #[arg(long, num_args = 2, value_names = ["K", "FILE"])]
     pub trace: Option<Vec<String>>,
@@ -187,6 +191,14 @@ impl Preset {
 }
 
 impl ScenarioArgs {
+    /// Registers the files these arguments read (`--config`), which no output may overwrite.
+    pub fn inputs(&self, outs: &mut OutputSet) -> Result<()> {
+        if let Some(path) = &self.config {
+            outs.input("--config", path)?;
+        }
+        Ok(())
+    }
+
     /// The scenario these arguments describe, validated.
     pub fn resolve(&self) -> Result<Scenario> {
         let mut sc = Scenario::preset(self.preset.unwrap_or(Preset::Paper).name())?;
@@ -259,9 +271,9 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         args.shard.as_deref().map(Shard::parse).transpose().map_err(anyhow::Error::msg)?.unwrap_or(Shard::WHOLE);
     let split = shard != Shard::WHOLE || args.checkpoint.is_some() || args.resume.is_some();
     if split {
-        state::check_splittable(&sc).map_err(anyhow::Error::msg)?;
-        if args.rollouts_csv.is_some() || args.trace.is_some() {
-            bail!("--rollouts-csv and --trace go with whole runs, not with --shard, --checkpoint or --resume");
+        state::check_splittable(&sc)?;
+        if args.rollouts_csv.is_some() || args.groups_csv.is_some() || args.trace.is_some() {
+            bail!("--rollouts-csv, --groups-csv and --trace go with whole runs, not with --shard, --checkpoint or --resume");
         }
     }
     if shard != Shard::WHOLE && args.out.is_none() {
@@ -271,73 +283,93 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     if args.checkpoint_every == 0 {
         bail!("--checkpoint-every 0: must be ≥ 1");
     }
-    let quiet = args.engine.quiet;
-    let backend = args.engine.open(&sc)?;
-    let resume = match &args.resume {
-        Some(path) => {
-            let st = state::read(path).map_err(anyhow::Error::msg)?;
-            if st.config != sc.to_toml() {
-                bail!("--resume {}: the checkpoint's config differs from this run's (give the same --preset, --config and --set)", path.display());
-            }
-            if st.shard != shard {
-                bail!("--resume {}: the checkpoint is shard {}/{}", path.display(), st.shard.index + 1, st.shard.count);
-            }
-            if st.backend != backend.name() {
-                bail!(
-                    "--resume {}: the checkpoint was made by backend {}, not {}",
-                    path.display(),
-                    st.backend,
-                    backend.name()
-                );
-            }
-            Some(st)
+    // Every output is checked (its folder writable, no two the same file, none an input)
+    // before any work, and they appear together at the end or not at all.
+    let mut outs = OutputSet::new();
+    args.scenario.inputs(&mut outs)?;
+    let checkpoint_path = args.checkpoint.clone().or_else(|| args.resume.clone());
+    match (&args.checkpoint, &args.resume) {
+        (Some(c), Some(r)) => {
+            outs.input("--resume", r)?;
+            outs.add_live("--checkpoint", c)?;
         }
+        (None, Some(r)) => outs.add_live("--resume", r)?,
+        (Some(c), None) => outs.add_live("--checkpoint", c)?,
+        (None, None) => {}
+    }
+    let out = args.out.as_deref().map(|p| outs.add("--out", p)).transpose()?;
+    let rollouts_csv = args.rollouts_csv.as_deref().map(|p| outs.add("--rollouts-csv", p)).transpose()?;
+    let groups_csv = args.groups_csv.as_deref().map(|p| outs.add("--groups-csv", p)).transpose()?;
+    let trace_out = trace.as_ref().map(|(_, p)| outs.add("--trace", p)).transpose()?;
+    let resume = match &args.resume {
+        Some(path) => Some((path.display().to_string(), state::read(path)?)),
         None => None,
     };
-    let total = rollouts_needed(&sc);
+
+    let quiet = args.engine.quiet;
+    let backend = args.engine.open(&sc)?;
+    let total = state::rollouts_left(&sc, shard, resume.as_ref().map(|(_, st)| st));
     if !quiet {
         eprintln!(
-            "psicert: {total} rollouts on backend {} ({}, {} CPU threads)",
+            "psicert: {total} rollouts{} on backend {} ({}, {} CPU threads)",
+            if shard == Shard::WHOLE { String::new() } else { format!(" (shard {}/{})", shard.index + 1, shard.count) },
             backend.name(),
             backend.adapter(),
             rayon::current_num_threads()
         );
     }
+    let prov = report::Provenance::new(backend.as_ref(), &sc);
+    if let Some(id) = rollouts_csv {
+        outs.write(id, (prov.csv_comment() + &report::rollouts_csv_header(sc.agents)).as_bytes())?;
+    }
+    if let Some(id) = groups_csv {
+        outs.write(id, (prov.csv_comment() + report::GROUPS_CSV_HEADER).as_bytes())?;
+    }
     let started = std::time::Instant::now();
     let mut bar = Progress::new(total, "certify", quiet);
-    let checkpoint_path = args.checkpoint.clone().or_else(|| args.resume.clone());
-    let st = state::run(
-        backend.as_ref(),
-        &sc,
-        shard,
-        resume,
-        args.checkpoint_every,
-        &mut |st| match &checkpoint_path {
-            Some(p) => report::write_atomic(p, state::to_json(st).as_bytes())
-                .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display()))),
-            None => Ok(()),
-        },
-        &mut |n| bar.inc(n),
-    )?;
+    let mut checkpoint = |st: &state::RunState| match &checkpoint_path {
+        Some(p) => report::write_atomic(p, state::to_json(st).as_bytes())
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display()))),
+        None => Ok(()),
+    };
+    let mut progress = |n| bar.inc(n);
+    let mut stream = |row: &crate::certificate::GroupRow, batch: &[RolloutSummary], z: &[f64]| {
+        let failed = |e: report::files::FileError| crate::Error::Output(e.describe());
+        if let Some(id) = rollouts_csv {
+            let mut rows = String::new();
+            report::rollouts_csv_rows(&mut rows, row.group, batch, z);
+            outs.write(id, rows.as_bytes()).map_err(failed)?;
+        }
+        if let Some(id) = groups_csv {
+            outs.write(id, report::groups_csv_row(row).as_bytes()).map_err(failed)?;
+        }
+        Ok(())
+    };
+    let streams = rollouts_csv.is_some() || groups_csv.is_some();
+    let hooks = state::Hooks {
+        checkpoint: Some(&mut checkpoint),
+        group: if streams { Some(&mut stream) } else { None },
+        progress: Some(&mut progress),
+    };
+    let st = state::run(backend.as_ref(), &sc, shard, resume, args.checkpoint_every, hooks)?;
     drop(bar);
     if !quiet {
         eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
     }
     if shard != Shard::WHOLE {
-        let path = args.out.as_ref().expect("checked above");
-        report::write_atomic(path, state::to_json(&st).as_bytes())
-            .with_context(|| format!("--out {}", path.display()))?;
-        println!(
-            "shard {}/{}: {} groups, {} reference rollouts → {} (combine all shards with `psicert merge`)",
+        outs.write(out.expect("checked above"), state::to_json(&st).as_bytes())?;
+        let text = format!(
+            "shard {}/{}: {} groups, {} reference rollouts → {} (combine all shards with `psicert merge`)\n",
             shard.index + 1,
             shard.count,
-            st.rows.len(),
+            st.groups.end - st.groups.start,
             st.reference.end - st.reference.start,
-            path.display()
+            args.out.as_ref().expect("checked above").display()
         );
+        outs.commit(text.as_bytes())?;
         return Ok(ExitCode::SUCCESS);
     }
-    let mut cert = state::finalize(&[st])?;
+    let mut cert = state::finalize(&[("the run".into(), st)])?;
     if let (true, Some(plan)) = (backend.is_f32(), replay) {
         let check = crate::certificate::replay_check(backend.as_ref(), &cert, plan)?;
         if plan.strict {
@@ -345,26 +377,17 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         }
         cert.replay_check = Some(check);
     }
-
-    // Outputs are written only once everything is computed, each atomically.
-    if let Some(path) = &args.out {
-        report::write_atomic(path, report::certificate_json(&cert).as_bytes())
-            .with_context(|| format!("--out {}", path.display()))?;
+    if let Some(id) = out {
+        outs.write(id, report::certificate_json(&cert).as_bytes())?;
     }
-    if let Some(path) = &args.rollouts_csv {
-        let scorer = Scorer::with_values(&sc, &cert.normalizer_values).refining(backend.is_f32());
-        let csv = report::rollouts_csv(backend.as_ref(), &sc, &scorer)?;
-        report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--rollouts-csv {}", path.display()))?;
-    }
-    if let Some((k, path)) = &trace {
-        let mut csv = report::Provenance::new(backend.as_ref(), &sc).csv_comment() + &report::trace_header(sc.dim);
+    if let (Some(id), Some((k, _))) = (trace_out, &trace) {
+        let mut csv = prov.csv_comment() + &report::trace_header(sc.dim);
         for p in 0..*k as u64 {
             backend.trace(&sc, p, &mut |view| report::trace_rows(&mut csv, p, sc.dim, &view));
         }
-        report::write_atomic(path, csv.as_bytes()).with_context(|| format!("--trace {}", path.display()))?;
+        outs.write(id, csv.as_bytes())?;
     }
-    use std::io::Write;
-    std::io::stdout().write_all(report::table(&cert).as_bytes())?;
+    outs.commit(report::table(&cert).as_bytes())?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -459,7 +482,6 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
         }
     }
     crate::bench::add_ratios(&mut rows);
-    use std::io::Write;
     let out = if args.json {
         serde_json::to_string_pretty(&serde_json::json!({
             "psicert_version": env!("CARGO_PKG_VERSION"), "threads": rayon::current_num_threads(), "rows": rows,
@@ -467,7 +489,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     } else {
         crate::bench::table(&rows)
     };
-    std::io::stdout().write_all(out.as_bytes())?;
+    print(&out)?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -521,10 +543,28 @@ fn adapters(check: bool) -> Result<String> {
     Ok(out)
 }
 
+/// The name `--backend` knows a choice by.
+pub fn choice_name(c: BackendChoice) -> String {
+    c.to_possible_value().map_or_else(|| format!("{c:?}"), |v| v.get_name().to_string())
+}
+
+/// Writes a command's text to stdout; a failure says it was stdout (a closed pipe is left to
+/// `main`, which exits quietly).
+pub fn print(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes()).and_then(|_| out.flush()).map_err(|e| report::files::FileError::Stdout(e).into())
+}
+
 /// Parses the arguments and runs the command.
 pub fn main() -> Result<ExitCode> {
     let cli = Cli::parse();
-    use std::io::Write;
+    use crate::dynamics::lanes::Simd;
+    if let Some(w) = Simd::from_env().map_err(anyhow::Error::msg)? {
+        if !Simd::available().contains(&w) {
+            eprintln!("psicert: PSICERT_SIMD: this CPU lacks {}; using {}", w.name(), Simd::chosen().name());
+        }
+    }
     match &cli.command {
         Command::Run(args) => run(args),
         Command::Bench(args) => bench(args),
@@ -534,17 +574,8 @@ pub fn main() -> Result<ExitCode> {
         Command::Replay(args) => largep::replay(args),
         Command::Reproduce(args) => reproduce::reproduce(args),
         Command::PlotTrace(args) => reproduce::plot_trace(args),
-        Command::Keys => {
-            std::io::stdout().write_all(keys().as_bytes())?;
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Adapters { check } => {
-            std::io::stdout().write_all(adapters(*check)?.as_bytes())?;
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Config(args) => {
-            std::io::stdout().write_all(args.resolve()?.to_toml().as_bytes())?;
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Keys => print(&keys()).map(|_| ExitCode::SUCCESS),
+        Command::Adapters { check } => print(&adapters(*check)?).map(|_| ExitCode::SUCCESS),
+        Command::Config(args) => print(&args.resolve()?.to_toml()).map(|_| ExitCode::SUCCESS),
     }
 }

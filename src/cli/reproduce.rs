@@ -3,12 +3,13 @@
 use super::{EngineArgs, Progress, ScenarioArgs};
 use crate::backend::Backend;
 use crate::experiment::{self, Table1, Table2Row, TABLE2_ROLLOUTS};
+use crate::report::files::OutputId;
 use crate::report::plot::{self, Panel, Series, PALETTE};
-use crate::report::{self, tables, Provenance};
+use crate::report::{tables, OutputSet, Provenance};
 use crate::scenario::Scenario;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use std::io::Write;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -48,20 +49,45 @@ pub struct PlotTraceArgs {
     pub d_safe: f64,
 }
 
-fn write(dir: &Path, name: &str, bytes: &[u8], written: &mut Vec<PathBuf>) -> Result<()> {
-    let path = dir.join(name);
-    report::write_atomic(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
-    written.push(path);
-    Ok(())
+/// The files `reproduce` writes into `--out-dir`: registered (and checked) before any work,
+/// committed together at the end.
+struct Files {
+    set: OutputSet,
+    dir: PathBuf,
+    ids: Vec<(&'static str, OutputId)>,
 }
 
-fn table1_figures(
-    t: &Table1,
-    backend: &dyn Backend,
-    prov: &Provenance,
-    dir: &Path,
-    written: &mut Vec<PathBuf>,
-) -> Result<()> {
+impl Files {
+    fn new(dir: &Path, inputs: &ScenarioArgs, which: Which) -> Result<Self> {
+        let mut set = OutputSet::new();
+        inputs.inputs(&mut set)?;
+        set.folder("--out-dir", dir)?;
+        let mut names = Vec::new();
+        if matches!(which, Which::Table1 | Which::All) {
+            names.extend(TABLE1_FILES);
+        }
+        if matches!(which, Which::Table2 | Which::All) {
+            names.extend(TABLE2_FILES);
+        }
+        let mut ids = Vec::new();
+        for name in names {
+            ids.push((name, set.add("--out-dir", &dir.join(name))?));
+        }
+        Ok(Self { set, dir: dir.to_path_buf(), ids })
+    }
+
+    fn put(&mut self, name: &str, bytes: &[u8]) -> Result<()> {
+        let id = self.ids.iter().find(|(n, _)| *n == name).expect("registered file").1;
+        Ok(self.set.write(id, bytes)?)
+    }
+}
+
+/// What Table I and Table II write.
+const TABLE1_FILES: [&str; 6] =
+    ["table1.txt", "table1.md", "table1.csv", "table1.json", "fig_table1_bounds.png", "fig_z_distribution.png"];
+const TABLE2_FILES: [&str; 5] = ["table2.txt", "table2.md", "table2.csv", "table2.json", "fig_psi_sensitivity.png"];
+
+fn table1_figures(t: &Table1, backend: &dyn Backend, prov: &Provenance, files: &mut Files) -> Result<()> {
     let mut panels = Vec::new();
     let mut z_series = Vec::new();
     let mut theta = 0.0;
@@ -97,10 +123,9 @@ fn table1_figures(
             z_series.push(Series::new(format!("N = {agents} ({} rollouts)", z.len()), pts, PALETTE[k]));
         }
     }
-    let path = dir.join("fig_table1_bounds.png");
-    plot::write_figure(&path, "Table I: bounds against w_bar, with the reference rate p_ref", &panels, &prov.line())?;
-    written.push(path);
-    if !z_series.is_empty() {
+    let title = "Table I: bounds against w_bar, with the reference rate p_ref";
+    files.put("fig_table1_bounds.png", &plot::figure_png(title, &panels, &prov.line())?)?;
+    {
         let panel = Panel {
             title: "empirical CDF of Z_p over the groups, w_bar = 0.03".into(),
             x_label: "margin-aware score Z".into(),
@@ -109,14 +134,13 @@ fn table1_figures(
             vlines: vec![(theta, format!("θ = {theta}"))],
             steps: true,
         };
-        let path = dir.join("fig_z_distribution.png");
-        plot::write_figure(&path, "Distribution of the margin-aware score", &[panel], &prov.line())?;
-        written.push(path);
+        let png = plot::figure_png("Distribution of the margin-aware score", &[panel], &prov.line())?;
+        files.put("fig_z_distribution.png", &png)?;
     }
     Ok(())
 }
 
-fn table2_figure(rows: &[Table2Row], prov: &Provenance, dir: &Path, written: &mut Vec<PathBuf>) -> Result<()> {
+fn table2_figure(rows: &[Table2Row], prov: &Provenance, files: &mut Files) -> Result<()> {
     let mut rate = Vec::new();
     let mut dist = Vec::new();
     for (k, &agents) in experiment::TABLE2_AGENTS.iter().enumerate() {
@@ -146,10 +170,8 @@ fn table2_figure(rows: &[Table2Row], prov: &Provenance, dir: &Path, written: &mu
             ..Panel::default()
         },
     ];
-    let path = dir.join("fig_psi_sensitivity.png");
     let title = format!("Table II: ψ-sensitivity, w_bar = 0.03, {n} rollouts per ψ (common random numbers)");
-    plot::write_figure(&path, &title, &panels, &prov.line())?;
-    written.push(path);
+    files.put("fig_psi_sensitivity.png", &plot::figure_png(&title, &panels, &prov.line())?)?;
     Ok(())
 }
 
@@ -162,10 +184,8 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
     // Open (and check) the backend for the largest N of the grids.
     let backend = args.engine.open(&Scenario { agents: 3, ..base.clone() })?;
     let prov = Provenance::new(backend.as_ref(), &base);
-    std::fs::create_dir_all(&args.out_dir).with_context(|| format!("--out-dir {}", args.out_dir.display()))?;
-    let dir = args.out_dir.as_path();
-    let mut written = Vec::new();
-    let mut stdout = std::io::stdout();
+    let mut files = Files::new(&args.out_dir, &args.scenario, args.which)?;
+    let mut stdout = String::new();
     writeln!(stdout, "{}", prov.line())?;
 
     if matches!(args.which, Which::Table1 | Which::All) {
@@ -179,16 +199,16 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
         );
         let text = head.clone() + &tables::table1_text(&t);
         write!(stdout, "\n{text}")?;
-        write(dir, "table1.txt", format!("{}\n{text}", prov.line()).as_bytes(), &mut written)?;
+        files.put("table1.txt", format!("{}\n{text}", prov.line()).as_bytes())?;
         let md = format!("### {}\n{}\n{}", head.trim(), prov.markdown(), tables::table1_markdown(&t));
-        write(dir, "table1.md", md.as_bytes(), &mut written)?;
-        write(dir, "table1.csv", (prov.csv_comment() + &tables::table1_csv(&t)).as_bytes(), &mut written)?;
+        files.put("table1.md", md.as_bytes())?;
+        files.put("table1.csv", (prov.csv_comment() + &tables::table1_csv(&t)).as_bytes())?;
         let json = serde_json::json!({
             "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": prov.seed,
             "config": base, "rows": t.rows, "certificates": t.certificates,
         });
-        write(dir, "table1.json", (serde_json::to_string_pretty(&json)? + "\n").as_bytes(), &mut written)?;
-        table1_figures(&t, backend.as_ref(), &prov, dir, &mut written)?;
+        files.put("table1.json", (serde_json::to_string_pretty(&json)? + "\n").as_bytes())?;
+        table1_figures(&t, backend.as_ref(), &prov, &mut files)?;
     }
 
     if matches!(args.which, Which::Table2 | Which::All) {
@@ -205,23 +225,24 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
         );
         let text = head.clone() + &tables::table2_text(&rows);
         write!(stdout, "\n{text}")?;
-        write(dir, "table2.txt", format!("{}\n{text}", prov.line()).as_bytes(), &mut written)?;
+        files.put("table2.txt", format!("{}\n{text}", prov.line()).as_bytes())?;
         let md = format!("### {}\n{}\n{}", head.trim(), prov.markdown(), tables::table2_markdown(&rows));
-        write(dir, "table2.md", md.as_bytes(), &mut written)?;
-        write(dir, "table2.csv", (prov.csv_comment() + &tables::table2_csv(&rows)).as_bytes(), &mut written)?;
+        files.put("table2.md", md.as_bytes())?;
+        files.put("table2.csv", (prov.csv_comment() + &tables::table2_csv(&rows)).as_bytes())?;
         let json = serde_json::json!({
             "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": prov.seed,
             "config": base, "w_bar": experiment::TABLE2_W_BAR, "rollouts_per_psi": args.rollouts,
             "confidence": experiment::CONFIDENCE, "rows": rows,
         });
-        write(dir, "table2.json", (serde_json::to_string_pretty(&json)? + "\n").as_bytes(), &mut written)?;
-        table2_figure(&rows, &prov, dir, &mut written)?;
+        files.put("table2.json", (serde_json::to_string_pretty(&json)? + "\n").as_bytes())?;
+        table2_figure(&rows, &prov, &mut files)?;
     }
 
     writeln!(stdout, "\nwrote:")?;
-    for p in &written {
-        writeln!(stdout, "  {}", p.display())?;
+    for (name, _) in &files.ids {
+        writeln!(stdout, "  {}", files.dir.join(name).display())?;
     }
+    files.set.commit(stdout.as_bytes())?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -236,7 +257,10 @@ pub fn plot_trace(args: &PlotTraceArgs) -> Result<ExitCode> {
     let title = format!("{} rollout(s) from {}", rollouts.len().min(6), args.trace.display());
     let png = plot::trace_png(&rollouts, args.d_safe, &title, &provenance.join("\n"))?;
     let out = args.out.clone().unwrap_or_else(|| args.trace.with_extension("png"));
-    report::write_atomic(&out, &png).with_context(|| format!("writing {}", out.display()))?;
-    println!("wrote {}", out.display());
+    let mut files = OutputSet::new();
+    files.input("plot-trace", &args.trace)?;
+    let id = files.add("--out", &out)?;
+    files.write(id, &png)?;
+    files.commit(format!("wrote {}\n", out.display()).as_bytes())?;
     Ok(ExitCode::SUCCESS)
 }

@@ -51,19 +51,28 @@ impl Simd {
         v
     }
 
-    /// The level `run` uses: the best available, or `PSICERT_SIMD` (avx512, avx2, portable)
-    /// where that is available — for benchmarking the fallbacks on one machine.
+    /// The level `PSICERT_SIMD` asks for (avx512, avx2, portable), if it is set; an error names
+    /// an unknown value.
+    pub fn from_env() -> Result<Option<Simd>, String> {
+        match std::env::var("PSICERT_SIMD") {
+            Err(_) => Ok(None),
+            Ok(v) => match v.as_str() {
+                "avx512" => Ok(Some(Simd::Avx512)),
+                "avx2" => Ok(Some(Simd::Avx2)),
+                "portable" => Ok(Some(Simd::Portable)),
+                other => Err(format!("PSICERT_SIMD={other}: expected avx512, avx2 or portable")),
+            },
+        }
+    }
+
+    /// The level `run` uses: the best available, or `PSICERT_SIMD` where that is available —
+    /// for benchmarking the fallbacks on one machine (the command line reports a value it
+    /// cannot honour).
     pub fn chosen() -> Simd {
         static CHOSEN: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
         *CHOSEN.get_or_init(|| {
             let available = Simd::available();
-            let wanted = std::env::var("PSICERT_SIMD").ok().and_then(|v| match v.as_str() {
-                "avx512" => Some(Simd::Avx512),
-                "avx2" => Some(Simd::Avx2),
-                "portable" => Some(Simd::Portable),
-                _ => None,
-            });
-            wanted.filter(|w| available.contains(w)).unwrap_or(available[0])
+            Simd::from_env().ok().flatten().filter(|w| available.contains(w)).unwrap_or(available[0])
         })
     }
 

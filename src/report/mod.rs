@@ -3,15 +3,16 @@
 //! Every file is written atomically (temp file in the same folder, fsync, rename), so an
 //! interrupted run leaves either the old file or the new one, never half of one.
 
+pub mod files;
 pub mod plot;
 pub mod tables;
 
-use crate::certificate::{Certificate, Scorer};
+pub use files::{write_atomic, OutputSet};
+
+use crate::certificate::Certificate;
 use crate::dynamics::{pair_list, RolloutSummary, StepView};
 use crate::scenario::Scenario;
 use std::fmt::Write as _;
-use std::io::Write;
-use std::path::Path;
 
 /// What made an output: recorded in every file psicert writes (JSON fields, `#` lines at the
 /// top of CSV files, a paragraph in Markdown, a text chunk in PNG).
@@ -67,6 +68,17 @@ pub fn sig(x: f64) -> String {
     }
 }
 
+/// `x` with `decimals` digits after the point, or in scientific form where that would print
+/// too many digits or none that are not zero (a column stays narrow for w̄ = 1e300 or 1e-9).
+pub fn short(x: f64, decimals: usize) -> String {
+    let tiny = 0.5 * 10f64.powi(-(decimals as i32));
+    if x == 0.0 || !x.is_finite() || (tiny..1e6).contains(&x.abs()) {
+        format!("{x:.decimals$}")
+    } else {
+        format!("{x:.decimals$e}")
+    }
+}
+
 /// `x` with `decimals` digits after the point (in scientific form when `sci`), rounded away
 /// from the side a bound must not err to: up for an upper bound, down for a lower one, so a
 /// printed bound is never tighter than the computed one.
@@ -80,26 +92,6 @@ pub fn bound_text(x: f64, decimals: usize, sci: bool, up: bool) -> String {
     let exponent = if sci && x != 0.0 { x.abs().log10().floor() as i32 } else { 0 };
     let step = 10f64.powi(exponent - decimals as i32);
     fmt(if up { shown + step } else { shown - step })
-}
-
-/// Writes `bytes` to `path` atomically.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
 
 /// The certificate as pretty JSON.
@@ -120,7 +112,17 @@ pub fn table(cert: &Certificate) -> String {
     let _ = writeln!(
         out,
         "N = {}, n = {}, K = {}, dt = {}, psi = {}, G = {} groups × P = {}, theta = {}, delta = {}, event = {:?}, normalizer = {}",
-        c.agents, c.dim, c.steps, c.dt, c.psi, c.groups, c.per_group, c.theta, c.delta, c.event, c.normalizer
+        c.agents,
+        c.dim,
+        c.steps,
+        sig(c.dt),
+        sig(c.psi),
+        c.groups,
+        c.per_group,
+        sig(c.theta),
+        sig(c.delta),
+        c.event,
+        c.normalizer
     );
     let _ = writeln!(out, "{}", tables::text_line(&tables::TABLE1_COLUMNS));
     let _ = writeln!(out, "{}", tables::text_line(&tables::table1_cells(s, cert.counts.solver_failures)));
@@ -193,19 +195,37 @@ pub fn rollouts_csv_rows(out: &mut String, group: usize, batch: &[RolloutSummary
     }
 }
 
-/// The whole per-rollout CSV of a run's groups (recomputed from the same indices: a rollout is a
-/// pure function of its index).
-pub fn rollouts_csv(
-    backend: &dyn crate::backend::Backend,
-    sc: &Scenario,
-    scorer: &Scorer,
-) -> Result<String, crate::backend::BackendError> {
-    let mut out = Provenance::new(backend, sc).csv_comment() + &rollouts_csv_header(sc.agents);
-    crate::certificate::for_each_group(backend, sc, 0..sc.groups as u64, |g, batch| {
-        scorer.prepare(batch);
-        rollouts_csv_rows(&mut out, g, batch, &scorer.scores(batch))
-    })?;
-    Ok(out)
+/// The per-group CSV header (`--groups-csv`): a row's fields as the certificate names them, less
+/// the satisfaction flags (p_ref is known only at the end; compare with the certificate's).
+pub const GROUPS_CSV_HEADER: &str = "group,events,p_hat,variance,eps_b,bound_b,eps_h,bound_h,support,eps_s,cp,plugin,plugin_h_min,plugin_sigma2,plugin_c,z_min,rollouts,solver_failures,rollouts_with_solver_failures,nonfinite,init_failed\n";
+
+/// One group's row of the per-group CSV; floats use `{:?}`, which round-trips.
+pub fn groups_csv_row(r: &crate::certificate::GroupRow) -> String {
+    let c = &r.counts;
+    format!(
+        "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{},{},{}\n",
+        r.group,
+        r.events,
+        r.p_hat,
+        r.variance,
+        r.eps_b,
+        r.bound_b,
+        r.eps_h,
+        r.bound_h,
+        r.support,
+        r.eps_s,
+        r.cp,
+        r.plugin,
+        r.plugin_h_min,
+        r.plugin_sigma2,
+        r.plugin_c,
+        r.z_min,
+        c.rollouts,
+        c.solver_failures,
+        c.rollouts_with_solver_failures,
+        c.nonfinite,
+        c.init_failed
+    )
 }
 
 /// The trajectory CSV header (SPEC §7).

@@ -3,7 +3,6 @@
 //! which the rasteriser places badly: figures say p_hat and w_bar.
 
 use plotters::prelude::*;
-use std::path::Path;
 use std::sync::Once;
 
 /// Size of every figure, in pixels.
@@ -181,9 +180,9 @@ pub fn render(title: &str, panels: &[Panel], size: (u32, u32), provenance: &str)
     encode(&buf, size, provenance)
 }
 
-/// Renders and writes a figure atomically.
-pub fn write_figure(path: &Path, title: &str, panels: &[Panel], provenance: &str) -> std::io::Result<()> {
-    super::write_atomic(path, &render(title, panels, FIG_SIZE, provenance)?)
+/// Renders a figure as PNG bytes (with the provenance in a text chunk).
+pub fn figure_png(title: &str, panels: &[Panel], provenance: &str) -> std::io::Result<Vec<u8>> {
+    render(title, panels, FIG_SIZE, provenance)
 }
 
 /// One rollout of a trace CSV: per agent, its (x0, x1) path.

@@ -21,7 +21,7 @@ const WIDTHS: [usize; 12] = [5, 6, 6, 6, 6, 6, 6, 6, 7, 6, 28, 6];
 /// The formatted cells of one Table I row (`fails`: solver-failure steps).
 pub fn table1_cells(s: &Summary, fails: u64) -> [String; 12] {
     [
-        format!("{:.2}", s.w_bar),
+        super::short(s.w_bar, 2),
         format!("{:.3}", s.p_hat),
         format!("{:.3}", s.eps_b),
         format!("{:.3}", s.eps_h),
