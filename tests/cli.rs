@@ -468,8 +468,13 @@ fn messages_say_what_is_wrong() {
 #[test]
 fn the_library_validates_its_scenario() {
     use psicert::{certify, CpuBackend, Scenario};
+    use psicert::backend::{Backend, BackendError};
     for sc in [Scenario { agents: 1, ..Scenario::default() }, Scenario { per_group: 1, ..Scenario::default() }] {
         let err = certify(&CpuBackend, &sc).unwrap_err();
         assert!(matches!(err, psicert::Error::Scenario(_)), "{err}");
     }
+    // A backend called directly refuses too.
+    let one = Scenario { agents: 1, ..Scenario::default() };
+    assert!(matches!(CpuBackend.run(&one, 0..10), Err(BackendError::Scenario(_))));
+    assert!(matches!(psicert::ReferenceBackend::default().run(&one, 0..10), Err(BackendError::Scenario(_))));
 }

@@ -26,6 +26,9 @@ pub enum BackendError {
     NoAdapter,
     #[error("gpu: {0}")]
     Gpu(String),
+    /// The scenario is not a valid one: every backend checks, so a library call errs, never panics.
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
 }
 
 /// A way to run rollouts.
@@ -66,8 +69,9 @@ pub trait Backend: Sync {
     }
 }
 
-/// The closed form (cpu and gpu backends) handles N ≤ 3.
+/// The closed form (cpu and gpu backends) handles N ≤ 3 of the scenarios `validate` accepts.
 pub(crate) fn check_closed_form(backend: &'static str, sc: &Scenario, hint: &'static str) -> Result<(), BackendError> {
+    sc.validate()?;
     let max = crate::qp::closed::MAX_AGENTS;
     if sc.agents > max {
         return Err(BackendError::Agents { backend, agents: sc.agents, min: 2, max, hint });

@@ -22,11 +22,12 @@ impl Backend for ReferenceBackend {
         rayon_adapter()
     }
 
-    fn check(&self, _sc: &Scenario) -> Result<(), BackendError> {
-        Ok(()) // every N that `Scenario::validate` accepts
+    fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
+        Ok(sc.validate()?) // every N that `Scenario::validate` accepts
     }
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
+        self.check(sc)?;
         Ok(range.into_par_iter().map_with(self.solver.clone(), |s, p| simulate(sc, p, s, None)).collect())
     }
 
