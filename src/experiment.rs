@@ -2,9 +2,11 @@
 //! (ψ-sensitivity with common random numbers), on any backend and either preset.
 
 use crate::backend::{Backend, BackendError};
-use crate::certificate::{certify_with, for_each_group, rollouts_needed, Certificate, Counts, Scorer, Summary};
+use crate::certificate::{Certificate, Summary};
 use crate::error::Error;
+use crate::run::{certify_with, for_each_group, rollouts_needed};
 use crate::scenario::{Normalizer, Scenario};
+use crate::score::{Counts, Scorer};
 use crate::stats;
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
@@ -64,13 +66,14 @@ pub fn table1_rollouts(base: &Scenario) -> u64 {
 
 /// Z_p of every rollout of the groups of a certificate's scenario (for the Z distribution).
 pub fn group_scores(backend: &dyn Backend, cert: &Certificate) -> Result<Vec<f64>, BackendError> {
-    let scorer = Scorer::with_values(&cert.config, &cert.normalizer_values).refining(backend.is_f32());
+    let scorer = Scorer::with_values(&cert.config, &cert.normalizer_values, backend);
     let mut z = Vec::with_capacity(cert.config.groups * cert.config.per_group);
-    for_each_group(backend, &cert.config, 0..cert.config.groups as u64, |_, batch| {
-        scorer.prepare(batch);
-        z.extend(scorer.scores(batch))
+    let mut failed = None;
+    for_each_group(backend, &cert.config, 0..cert.config.groups as u64, |_, batch| match scorer.score(batch) {
+        Ok(s) => z.extend(s.z),
+        Err(e) => failed = Some(e),
     })?;
-    Ok(z)
+    failed.map_or(Ok(z), Err)
 }
 
 /// A two-sided interval.
@@ -151,14 +154,12 @@ pub fn table2(
             progress(counts.rollouts);
             let mut batch = backend.run(&sc, 0..rollouts as u64)?;
             progress(rollouts as u64);
-            counts.refined_f64 += scorer.prepare(&mut batch);
-            let z = scorer.scores(&batch);
-            let x: Vec<f64> = batch.iter().zip(&z).map(|(s, &z)| f64::from(u8::from(scorer.event(s, z)))).collect();
+            let scored = scorer.score(&mut batch)?;
+            counts.merge(&scored.counts);
+            counts.refined_f64 += scored.refined;
+            let x: Vec<f64> = scored.x.iter().map(|&e| f64::from(u8::from(e))).collect();
             let d: Vec<f64> = batch.iter().map(|s| s.min_distance).collect();
-            for s in &batch {
-                counts.add(s);
-            }
-            let events = x.iter().sum::<f64>() as u64;
+            let events = scored.events;
             let (lo, hi) = stats::clopper_pearson_interval(events, rollouts as u64, 1.0 - CONFIDENCE);
             let (mean_d, mean_ci) = mean_interval(&d);
             let (x0, d0) = baseline.get_or_insert_with(|| (x.clone(), d.clone()));

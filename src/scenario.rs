@@ -101,6 +101,9 @@ impl fmt::Display for Normalizer {
     }
 }
 
+/// The most agents a scenario may have (every pair a constraint: 496 pairs at 32).
+pub const MAX_AGENTS: usize = 32;
+
 /// Side of the `paper` preset's box: the mean distance of two uniform points in a square of side
 /// L is ≈ 0.5214 L, so L = 13.4 puts the 2-agent mean minimum distance near the paper's ≈ 7
 /// (Table II); with `nominal = "zero"` the agents barely move, so the minimum distance is close to
@@ -501,7 +504,7 @@ impl Scenario {
             }
         };
 
-        int_range("agents", self.agents, 2, crate::dynamics::MAX_AGENTS)?;
+        int_range("agents", self.agents, 2, MAX_AGENTS)?;
         int_range("dim", self.dim, 2, 3)?;
         int_range("steps", self.steps, 1, 1_000_000)?;
         positive("dt", self.dt)?;

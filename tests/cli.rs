@@ -467,8 +467,8 @@ fn messages_say_what_is_wrong() {
 /// The library refuses what the command line refuses, with an error instead of a panic.
 #[test]
 fn the_library_validates_its_scenario() {
-    use psicert::{certify, CpuBackend, Scenario};
     use psicert::backend::{Backend, BackendError};
+    use psicert::{certify, CpuBackend, Scenario};
     for sc in [Scenario { agents: 1, ..Scenario::default() }, Scenario { per_group: 1, ..Scenario::default() }] {
         let err = certify(&CpuBackend, &sc).unwrap_err();
         assert!(matches!(err, psicert::Error::Scenario(_)), "{err}");

@@ -2,7 +2,7 @@
 //! and different seeds give different rollouts.
 
 use psicert::backend::{Backend, CpuBackend, ReferenceBackend};
-use psicert::certificate::certify;
+use psicert::certify;
 use psicert::report::certificate_json;
 use psicert::scenario::Scenario;
 

@@ -420,16 +420,16 @@ fn band_refinement_and_replay_check() {
         ..Scenario::preset("crossing").unwrap()
     };
     let cert = psicert::certify(&gpu, &sc).unwrap();
-    let scorer = psicert::certificate::Scorer::with_values(&sc, &cert.normalizer_values).refining(true);
+    let scorer = psicert::score::Scorer::with_values(&sc, &cert.normalizer_values, &gpu);
     let mut batch = gpu.run(&sc, 0..1000).unwrap();
     let cpu = CpuBackend.run(&sc, 0..1000).unwrap();
     let flagged: Vec<usize> = (0..batch.len()).filter(|&k| scorer.in_band(&batch[k])).collect();
-    assert_eq!(scorer.prepare(&mut batch), flagged.len() as u64);
+    assert_eq!(scorer.prepare(&mut batch).unwrap(), flagged.len() as u64);
     for k in flagged {
         assert_eq!(format!("{:?}", batch[k]), format!("{:?}", cpu[k]), "rollout {k} not re-simulated in f64");
     }
-    let plan = psicert::certificate::ReplayPlan { sample: 64, strict: true };
-    let check = psicert::certificate::replay_check(&gpu, &cert, plan).unwrap();
+    let plan = psicert::replay::ReplayPlan { sample: 64, strict: true };
+    let check = psicert::replay::replay_check(&gpu, &cert, plan).unwrap();
     assert_eq!(check.sample, 64);
     assert_eq!(check.disagreements, 0);
     assert!(check.max_margin_difference <= psicert::backend::gpu::F32_TOLERANCE, "{}", check.max_margin_difference);

@@ -4,8 +4,8 @@
 mod common;
 use common::*;
 
+use psicert::run::Shard;
 use psicert::sequential::{self, Decision};
-use psicert::state::Shard;
 use rand::prelude::*;
 use rand::rngs::StdRng;
 use std::process::{Command, Stdio};
@@ -117,7 +117,7 @@ fn resume_after_kill_equals_the_uninterrupted_run() {
     let mut a = run.clone();
     a.extend(["--checkpoint", &cp, "--checkpoint-every", "4000", "--out", &resumed]);
     kill_at_checkpoint(bin().args(&a).stdout(Stdio::null()).spawn().unwrap(), cp.as_ref(), Duration::ZERO);
-    let st = psicert::state::read(cp.as_ref()).unwrap();
+    let st = psicert::run::read(cp.as_ref()).unwrap();
     assert!(!st.complete(), "killed too late to test anything");
     assert!(!std::path::Path::new(&resumed).exists());
     // Resume, and kill that one too, later on.
@@ -229,7 +229,7 @@ fn plan_at_the_extremes() {
 /// groups and the reference batch, and its bound counts what it replayed.
 #[test]
 fn replay_check_samples_distinct_rollouts() {
-    use psicert::certificate::{replay_blocks, REFERENCE_BASE};
+    use psicert::{replay::replay_blocks, score::REFERENCE_BASE};
     for (groups, refs, wanted) in
         [(5000u64, 100_000u64, 256u64), (2200, 500, 10_000), (100, 37, 99_999_999_999), (31, 0, 5), (64, 64, 128)]
     {
@@ -249,8 +249,8 @@ fn replay_check_samples_distinct_rollouts() {
     // A request beyond the run's size replays each of its rollouts once.
     let sc = psicert::Scenario { groups: 4, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() };
     let cert = psicert::certify(&psicert::CpuBackend, &sc).unwrap();
-    let plan = psicert::certificate::ReplayPlan { sample: 10_000, strict: false };
-    let check = psicert::certificate::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();
+    let plan = psicert::replay::ReplayPlan { sample: 10_000, strict: false };
+    let check = psicert::replay::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();
     assert_eq!((check.requested, check.sample), (10_000, 70));
     assert_eq!(check.disagreement_upper, psicert::stats::clopper_pearson_upper(check.disagreements, 70, sc.delta));
 }
@@ -438,8 +438,8 @@ fn edit_state(path: &str, edit: impl FnOnce(&mut serde_json::Value)) {
     let file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let mut state = file["state"].clone();
     edit(&mut state);
-    let st: psicert::state::RunState = serde_json::from_value(state).unwrap();
-    std::fs::write(path, psicert::state::to_json(&st)).unwrap();
+    let st: psicert::run::RunState = serde_json::from_value(state).unwrap();
+    std::fs::write(path, psicert::run::to_json(&st)).unwrap();
 }
 
 /// Checkpoints and shard parts carry a digest and are checked field by field: an altered or
@@ -466,7 +466,7 @@ fn altered_state_files_are_refused() {
     ok(&resume(&[]));
 
     // An edit by hand breaks the digest.
-    let n = psicert::state::read(cp.as_ref()).unwrap().reference_events;
+    let n = psicert::run::read(cp.as_ref()).unwrap().reference_events;
     std::fs::write(&cp, pristine.replace(&format!("\"reference_events\":{n}"), "\"reference_events\":1000000000"))
         .unwrap();
     let o = resume(&[]);

@@ -60,7 +60,7 @@ fn int64_variants_validate() {
 #[test]
 fn header_carries_the_rust_constants() {
     let h = header();
-    assert!(h.contains(&format!("const MAX_AGENTS: u32 = {}u;", psicert::qp::closed::MAX_AGENTS)));
+    assert!(h.contains(&format!("const MAX_AGENTS: u32 = {}u;", psicert::qp::closed::CLOSED_FORM_AGENTS)));
     assert!(h.contains(&format!("const MAX_NOISE_ATTEMPTS: u32 = {}u;", psicert::rng::MAX_NOISE_ATTEMPTS)));
     assert!(h.contains("override WORKGROUP_SIZE: u32;"));
     // No shader file defines what the header generates.

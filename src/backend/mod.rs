@@ -39,10 +39,15 @@ pub trait Backend: Sync {
     fn adapter(&self) -> String;
     /// Rejects scenarios this backend cannot run (before any work is done).
     fn check(&self, sc: &Scenario) -> Result<(), BackendError>;
-    /// True when the dynamics run in f32 (the gpu backend): rollouts near a threshold are then
+    /// The relative tolerance of this backend's margins against the f64 ones: 0 for the f64
+    /// backends; for an f32 one (the gpu backend) rollouts within it of a threshold are
     /// re-simulated in f64 before they are labelled, and `run` offers a replay check.
+    fn tolerance(&self) -> f64 {
+        0.0
+    }
+    /// True when the dynamics run in f32.
     fn is_f32(&self) -> bool {
-        false
+        self.tolerance() > 0.0
     }
     /// The summaries of rollouts `range`, in index order.
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError>;
@@ -72,7 +77,7 @@ pub trait Backend: Sync {
 /// The closed form (cpu and gpu backends) handles N ≤ 3 of the scenarios `validate` accepts.
 pub(crate) fn check_closed_form(backend: &'static str, sc: &Scenario, hint: &'static str) -> Result<(), BackendError> {
     sc.validate()?;
-    let max = crate::qp::closed::MAX_AGENTS;
+    let max = crate::qp::closed::CLOSED_FORM_AGENTS;
     if sc.agents > max {
         return Err(BackendError::Agents { backend, agents: sc.agents, min: 2, max, hint });
     }

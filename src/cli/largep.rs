@@ -3,11 +3,11 @@
 
 use super::{BackendChoice, EngineArgs, Progress, ScenarioArgs};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
-use crate::certificate::{Counts, Scorer};
 use crate::dynamics::RolloutSummary;
-use crate::qp::closed::MAX_AGENTS;
+use crate::qp::closed::CLOSED_FORM_AGENTS as MAX_AGENTS;
 use crate::report;
-use crate::state;
+use crate::run as state;
+use crate::score::{Counts, Scorer};
 use anyhow::{bail, Result};
 use clap::Args;
 use std::fmt::Write as _;
@@ -56,13 +56,13 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     args.scenario.inputs(&mut files)?;
     let csv_out = args.csv.as_deref().map(|p| files.add("--csv", p)).transpose()?;
     // The normaliser this rollout is scored with in a run.
-    let mut counts = crate::certificate::Counts::default();
+    let mut counts = crate::score::Counts::default();
     let norm: Option<Vec<f64>> = match sc.normalizer {
         crate::scenario::Normalizer::Group => {
             let p = sc.per_group as u64;
             let g = args.rollout / p;
             let batch = backend.run(&sc, g * p..(g + 1) * p)?;
-            Some(crate::certificate::batch_hmax(sc.pairs(), &batch))
+            Some(crate::score::batch_hmax(sc.pairs(), &batch))
         }
         crate::scenario::Normalizer::Rollout => None,
         _ => Some(Scorer::new(backend.as_ref(), &sc, &mut counts)?.normalizer_values()),
@@ -139,7 +139,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
 /// Where a global rollout index lies in a run: a group, the calibration batch or the reference
 /// batch (SPEC §5's index ranges).
 fn rollout_place(sc: &crate::scenario::Scenario, p: u64) -> String {
-    use crate::certificate::{CALIBRATION_BASE, REFERENCE_BASE};
+    use crate::score::{CALIBRATION_BASE, REFERENCE_BASE};
     if p >= REFERENCE_BASE {
         format!("reference rollout {} of the reference batch", p - REFERENCE_BASE)
     } else if p >= CALIBRATION_BASE {
@@ -222,7 +222,7 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     let out = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
     let backend = args.engine.open(&sc)?;
     let quiet = args.engine.quiet;
-    let mut counts = crate::certificate::Counts::default();
+    let mut counts = crate::score::Counts::default();
     let scorer = Scorer::new(backend.as_ref(), &sc, &mut counts)?;
     let reach = crate::sequential::first_look(args.target, args.delta);
     if !quiet && reach.is_none_or(|n| n > args.max_rollouts) {
@@ -236,14 +236,20 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
     let seq = crate::sequential::certify(args.target, args.delta, args.max_rollouts, |from, to| {
         let mut batch = Vec::new();
-        let mut events = 0;
-        crate::certificate::for_each_rollout(backend.as_ref(), &sc, from, to - from, |s| {
+        let (mut events, mut failed) = (0, None);
+        crate::run::for_each_rollout(backend.as_ref(), &sc, from, to - from, |s| {
             batch.push(s);
-            if batch.len() >= 1 << 16 {
-                events += count_events(&scorer, &mut batch, &mut counts);
+            if batch.len() >= 1 << 16 && failed.is_none() {
+                match count_events(&scorer, &mut batch, &mut counts) {
+                    Ok(e) => events += e,
+                    Err(e) => failed = Some(e),
+                }
             }
         })?;
-        events += count_events(&scorer, &mut batch, &mut counts);
+        if let Some(e) = failed {
+            return Err(e.into());
+        }
+        events += count_events(&scorer, &mut batch, &mut counts)?;
         bar.inc(to - from);
         Ok::<u64, crate::Error>(events)
     })?;
@@ -287,15 +293,17 @@ pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Events of a batch (near-threshold f32 rollouts re-simulated first), counted into `counts`;
-/// empties the batch.
-fn count_events(scorer: &Scorer, batch: &mut Vec<RolloutSummary>, counts: &mut Counts) -> u64 {
-    counts.refined_f64 += scorer.prepare(batch);
-    let z = scorer.scores(batch);
-    let events = batch.iter().zip(z).filter(|(s, z)| scorer.event(s, *z)).count() as u64;
-    batch.iter().for_each(|s| counts.add(s));
+/// Events of a batch, counted into `counts`; empties the batch.
+fn count_events(
+    scorer: &Scorer,
+    batch: &mut Vec<RolloutSummary>,
+    counts: &mut Counts,
+) -> crate::score::ScoreResult<u64> {
+    let scored = scorer.score(batch)?;
+    counts.merge(&scored.counts);
+    counts.refined_f64 += scored.refined;
     batch.clear();
-    events
+    Ok(scored.events)
 }
 
 pub fn merge(args: &MergeArgs) -> Result<ExitCode> {

@@ -3,10 +3,10 @@
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
-use crate::qp::closed::MAX_AGENTS;
+use crate::qp::closed::CLOSED_FORM_AGENTS as MAX_AGENTS;
 use crate::report::{self, OutputSet};
+use crate::run::{self as state, Shard};
 use crate::scenario::{Scenario, KEYS};
-use crate::state::{self, Shard};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -279,7 +279,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     if shard != Shard::WHOLE && args.out.is_none() {
         bail!("--shard {}: give --out PART.json for the shard's state", args.shard.as_deref().unwrap_or_default());
     }
-    let replay = crate::certificate::ReplayPlan::parse(&args.replay_check).map_err(anyhow::Error::msg)?;
+    let replay = crate::replay::ReplayPlan::parse(&args.replay_check).map_err(anyhow::Error::msg)?;
     if args.checkpoint_every == 0 {
         bail!("--checkpoint-every 0: must be ≥ 1");
     }
@@ -371,7 +371,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     }
     let mut cert = state::finalize(&[("the run".into(), st)])?;
     if let (true, Some(plan)) = (backend.is_f32(), replay) {
-        let check = crate::certificate::replay_check(backend.as_ref(), &cert, plan)?;
+        let check = crate::replay::replay_check(backend.as_ref(), &cert, plan)?;
         if plan.strict {
             crate::certificate::apply_strict(&mut cert, check.disagreement_upper);
         }

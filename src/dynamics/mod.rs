@@ -7,7 +7,7 @@ pub mod lanes;
 
 use crate::qp::{dot, sub, PairConstraint, Qp, QpSolver, Vec3};
 use crate::rng::{sample_initial_into, InitShape, Stream};
-use crate::scenario::{Init, NoiseForm, Nominal, Scenario};
+use crate::scenario::{Init, NoiseForm, Nominal, Scenario, MAX_AGENTS};
 use serde::Serialize;
 
 /// Extremes of h̃_ij(x_k, u_k) over k = 0 … K−1 for one pair.
@@ -221,8 +221,6 @@ pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
     pair_list(agents).into_iter().map(|(i, j)| PairConstraint { i, j, c: [0.0; 3], b: 0.0 }).collect()
 }
 
-/// Most agents of any backend (`Scenario::validate` caps `agents` here).
-pub const MAX_AGENTS: usize = 32;
 const MAX_PAIRS: usize = MAX_AGENTS * (MAX_AGENTS - 1) / 2;
 
 /// Runs rollout `index` of `sc` with `solver`; `observer` sees every step (used by `--trace`).

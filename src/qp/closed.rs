@@ -25,9 +25,9 @@ use super::{Qp, QpSolver, Vec3};
 use crate::simd::{dot, lanes, mask, sub};
 
 /// Most agents the closed form handles (three pairs).
-pub const MAX_AGENTS: usize = 3;
+pub const CLOSED_FORM_AGENTS: usize = 3;
 /// Most constraints: N(N−1)/2 at N = 3.
-pub const MAX_PAIRS: usize = 3;
+pub const CLOSED_FORM_PAIRS: usize = 3;
 /// Gram determinants below this fraction of the product of the diagonal count as singular.
 const SINGULAR: f64 = 1e-12;
 /// Relative round-off allowed on a constraint or a multiplier sign.
@@ -401,7 +401,7 @@ fn solve_lanes_with<const A: usize, const P: usize, const D: usize, const L: usi
 
 /// `solve_lanes` on one lane, for a QP given the scalar way.
 fn solve_one<const P: usize, const D: usize>(qp: &Qp, u: &mut [Vec3]) -> bool {
-    let mut u_nom = [[[0.0; 1]; D]; MAX_AGENTS];
+    let mut u_nom = [[[0.0; 1]; D]; CLOSED_FORM_AGENTS];
     for (i, v) in qp.u_nom.iter().enumerate() {
         for e in 0..D {
             u_nom[i][e][0] = v[e];
@@ -417,8 +417,9 @@ fn solve_one<const P: usize, const D: usize>(qp: &Qp, u: &mut [Vec3]) -> bool {
         }
         b[p][0] = con.b;
     }
-    let mut out = [[[0.0; 1]; D]; MAX_AGENTS];
-    let solved = solve_lanes::<MAX_AGENTS, P, D, 1>(&LaneQp { pairs, u_nom: &u_nom, c: &c, b: &b }, 1, &mut out);
+    let mut out = [[[0.0; 1]; D]; CLOSED_FORM_AGENTS];
+    let solved =
+        solve_lanes::<CLOSED_FORM_AGENTS, P, D, 1>(&LaneQp { pairs, u_nom: &u_nom, c: &c, b: &b }, 1, &mut out);
     u.copy_from_slice(qp.u_nom);
     for (i, v) in u.iter_mut().enumerate() {
         for e in 0..D {
@@ -433,7 +434,7 @@ impl ClosedForm {
     /// into `u`. Returns false only when round-off left no candidate that meets every
     /// constraint; `u` then holds the least-violating candidate.
     pub fn solve_into(&self, qp: &Qp, u: &mut [Vec3]) -> bool {
-        debug_assert!(qp.u_nom.len() <= MAX_AGENTS && u.len() == qp.u_nom.len());
+        debug_assert!(qp.u_nom.len() <= CLOSED_FORM_AGENTS && u.len() == qp.u_nom.len());
         match (qp.constraints.len(), qp.dim) {
             (0, _) => {
                 u.copy_from_slice(qp.u_nom);
@@ -445,7 +446,7 @@ impl ClosedForm {
             (2, _) => solve_one::<2, 3>(qp, u),
             (3, 2) => solve_one::<3, 2>(qp, u),
             (3, _) => solve_one::<3, 3>(qp, u),
-            (m, _) => panic!("closed form: {m} constraints (at most {MAX_PAIRS})"),
+            (m, _) => panic!("closed form: {m} constraints (at most {CLOSED_FORM_PAIRS})"),
         }
     }
 }
@@ -484,7 +485,7 @@ mod tests {
                     ((r >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 4.0 * (k as f64 + 1.0)
                 }
             };
-            let mut u_nom = [[[0.0; L]; 3]; MAX_AGENTS];
+            let mut u_nom = [[[0.0; L]; 3]; CLOSED_FORM_AGENTS];
             let mut c = [[[0.0; L]; 3]; 1];
             let mut b = [[0.0; L]; 1];
             for l in 0..L {
@@ -495,14 +496,14 @@ mod tests {
                 }
                 b[0][l] = value(2);
             }
-            let qp = LaneQp::<MAX_AGENTS, 1, 3, L> { pairs: [(0, 1)], u_nom: &u_nom, c: &c, b: &b };
+            let qp = LaneQp::<CLOSED_FORM_AGENTS, 1, 3, L> { pairs: [(0, 1)], u_nom: &u_nom, c: &c, b: &b };
             let todo = (next() as u32) & 0xff;
-            let (mut fast, mut slow) = ([[[0.0; L]; 3]; MAX_AGENTS], [[[0.0; L]; 3]; MAX_AGENTS]);
+            let (mut fast, mut slow) = ([[[0.0; L]; 3]; CLOSED_FORM_AGENTS], [[[0.0; L]; 3]; CLOSED_FORM_AGENTS]);
             let solved_fast = solve_lanes_with(&qp, todo, &mut fast, true);
             let solved_slow = solve_lanes_with(&qp, todo, &mut slow, false);
             assert_eq!(solved_fast, solved_slow, "round {round}");
             seen_unsolved += usize::from(solved_fast & 0xff != 0xff);
-            for a in 0..MAX_AGENTS {
+            for a in 0..CLOSED_FORM_AGENTS {
                 for e in 0..3 {
                     for l in 0..L {
                         assert_eq!(

@@ -3,7 +3,7 @@
 //! the constants, which reach WGSL through a generated header or as `override` constants.
 
 use crate::dynamics::RolloutSummary;
-use crate::qp::closed::{MAX_AGENTS, MAX_PAIRS};
+use crate::qp::closed::{CLOSED_FORM_AGENTS as MAX_AGENTS, CLOSED_FORM_PAIRS as MAX_PAIRS};
 use crate::rng::{MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS};
 use crate::scenario::{Init, NoiseForm, Nominal, Scenario};
 use bytemuck::{Pod, Zeroable};

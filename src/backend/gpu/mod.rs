@@ -127,8 +127,8 @@ impl Backend for GpuBackend {
         self.adapter.clone()
     }
 
-    fn is_f32(&self) -> bool {
-        true
+    fn tolerance(&self) -> f64 {
+        F32_TOLERANCE
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {

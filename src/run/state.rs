@@ -1,86 +1,21 @@
 //! The mergeable reducer state of a run: what a shard, a checkpoint or a whole run holds, in
-//! memory bounded by the batch and the distinct group outcomes, never one entry per rollout (and
-//! one row per group only up to `GROUP_LIST_LIMIT` groups). `run` fills one (resuming from a
-//! checkpoint if given), `finalize` merges any complete set of shards into the `Certificate`;
-//! an unsharded run is the single shard 0/1, so a merged certificate is byte-identical to it.
-//! State files carry a SHA-256 digest of their content and are checked field by field when read.
+//! memory bounded by the batch and the distinct group outcomes (one row per group only up to
+//! `GROUP_LIST_LIMIT` groups); `finalize` merges a complete set of shards into the
+//! `Certificate`, so an unsharded run (the single shard 1/1) and its merged shards are
+//! byte-identical. State files carry a SHA-256 digest of their content and are checked field by
+//! field when read (docs/design.md §6).
 
-use crate::backend::Backend;
+use super::Shard;
 use crate::certificate::{
-    for_each_group, for_each_rollout, score_group, summarize, Certificate, Counts, GroupBounds, GroupRow, Outcomes,
-    Reference, Scorer, GROUP_LIST_LIMIT, P_REF_CONFIDENCE, REFERENCE_BASE,
+    summarize, Certificate, GroupBounds, GroupRow, Outcomes, Reference, GROUP_LIST_LIMIT, P_REF_CONFIDENCE,
 };
-use crate::dynamics::RolloutSummary;
-use crate::error::Error;
+use crate::error::{Error, StateError};
 use crate::scenario::{Normalizer, Scenario};
+use crate::score::{Counts, GroupScore};
 use crate::stats;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use std::collections::HashMap;
 use std::ops::Range;
-
-/// Which part of a run: shard `index` of `count` (0-based), as `--shard I/N` (1-based) says.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Shard {
-    pub index: u64,
-    pub count: u64,
-}
-
-impl Shard {
-    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
-
-    /// Parses `I/N` with 1 ≤ I ≤ N (the form job arrays count in).
-    pub fn parse(text: &str) -> Result<Self, String> {
-        let bad = || format!("--shard {text}: expected I/N with 1 ≤ I ≤ N, e.g. 3/8");
-        let (i, n) = text.split_once('/').ok_or_else(bad)?;
-        let (i, n): (u64, u64) = (i.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
-        if n == 0 || i == 0 || i > n {
-            return Err(bad());
-        }
-        Ok(Shard { index: i - 1, count: n })
-    }
-
-    /// This shard's part of `0 .. total`: [⌊I·T/N⌋, ⌊(I+1)·T/N⌋), so the parts tile it exactly
-    /// whether or not N divides T.
-    pub fn part(&self, total: u64) -> Range<u64> {
-        let at = |i: u64| (u128::from(total) * u128::from(i) / u128::from(self.count)) as u64;
-        at(self.index)..at(self.index + 1)
-    }
-}
-
-/// Why a state file cannot be read, resumed or merged; each names the file (or part) and, for
-/// an inconsistent one, the field.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum StateError {
-    #[error("no parts to merge")]
-    Empty,
-    #[error("{file}: {message}")]
-    File { file: String, message: String },
-    #[error("{file}: {field} = {value}: {message}")]
-    Field { file: String, field: String, value: String, message: String },
-    #[error("{file}: made by psicert {found}, this is psicert {this}")]
-    Version { file: String, found: String, this: String },
-    #[error("{file}: its config differs from {first}'s; shards of one run share every key")]
-    Config { file: String, first: String },
-    #[error("{file}: made by backend {found}, {first} by {expected}; f32 and f64 backends give slightly different numbers, so one run uses one backend")]
-    Backend { file: String, found: String, first: String, expected: String },
-    #[error("{file}: shard {index}/{count} does not belong with shard count {expected}")]
-    ShardCount { file: String, index: u64, count: u64, expected: u64 },
-    #[error("shard {0}/{1} is missing")]
-    Missing(u64, u64),
-    #[error("{file}: shard {index}/{count} appears twice (also in {other})")]
-    Duplicate { file: String, index: u64, count: u64, other: String },
-    #[error("{file}: shard {index}/{count} is incomplete ({groups} of {total_groups} groups, {reference} of {total_reference} reference rollouts); resume it with --resume")]
-    Incomplete {
-        file: String,
-        index: u64,
-        count: u64,
-        groups: u64,
-        total_groups: u64,
-        reference: u64,
-        total_reference: u64,
-    },
-}
 
 /// The reducer state of one shard of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -127,199 +62,6 @@ impl RunState {
     pub fn complete(&self) -> bool {
         self.next_group == self.groups.end && self.next_reference == self.reference.end
     }
-}
-
-/// Rollouts between two calls of the checkpoint callback, by default.
-pub const DEFAULT_STEP: u64 = 1 << 16;
-
-/// A finished group as the per-group hook sees it: its row, its rollouts, their scores Z_p.
-pub type GroupHook<'a> = dyn FnMut(&GroupRow, &[RolloutSummary], &[f64]) -> Result<(), Error> + 'a;
-
-/// The state after every `step` rollouts or so: a checkpoint to write.
-pub type CheckpointHook<'a> = dyn FnMut(&RunState) -> std::io::Result<()> + 'a;
-
-/// What a run reports as it goes; any hook may be left out.
-#[derive(Default)]
-pub struct Hooks<'a> {
-    /// The state after every `step` rollouts or so (whole groups): a checkpoint to write.
-    pub checkpoint: Option<&'a mut CheckpointHook<'a>>,
-    /// Each finished group, in order (per-group and per-rollout rows are streamed from here).
-    pub group: Option<&'a mut GroupHook<'a>>,
-    /// n, as each n further rollouts are done.
-    pub progress: Option<&'a mut dyn FnMut(u64)>,
-}
-
-/// Runs shard `shard` of `sc` on `backend`, starting from `resume` if given (which must be a
-/// state of this run, with the normaliser this run's calibration batch gives), and reports
-/// through `hooks`. The calibration batch is recomputed (it is deterministic and small) rather
-/// than stored.
-pub fn run(
-    backend: &dyn Backend,
-    sc: &Scenario,
-    shard: Shard,
-    resume: Option<(String, RunState)>,
-    step: u64,
-    mut hooks: Hooks,
-) -> Result<RunState, Error> {
-    sc.validate()?;
-    backend.check(sc)?;
-    if shard.count == 0 || shard.index >= shard.count {
-        return Err(Error::Output(format!("shard {}/{}: expected I/N with 1 ≤ I ≤ N", shard.index + 1, shard.count)));
-    }
-    let mut progress = |n: u64| {
-        if let Some(p) = hooks.progress.as_mut() {
-            p(n)
-        }
-    };
-    let mut calibration_counts = Counts::default();
-    let scorer = Scorer::new(backend, sc, &mut calibration_counts)?;
-    progress(calibration_counts.rollouts);
-    let p = sc.per_group as u64;
-    let (groups_per_step, reference_per_step) = ((step / p).max(1), step.max(1));
-    let mut st = match resume {
-        Some((file, st)) => {
-            st.check(&file)?;
-            let field = |field: &str, value: String, message: &str| StateError::Field {
-                file: file.clone(),
-                field: field.into(),
-                value,
-                message: message.into(),
-            };
-            let config = sc.to_toml();
-            if st.config != config {
-                let (theirs, ours) = st.config.lines().zip(config.lines()).find(|(a, b)| a != b).unwrap_or(("…", "…"));
-                let message =
-                    format!("this run has {ours}: the config differs (give the same --preset, --config and --set)");
-                return Err(field("config", theirs.into(), &message).into());
-            }
-            if st.shard != shard {
-                let this = format!("this run is shard {}/{}", shard.index + 1, shard.count);
-                return Err(field("shard", format!("{}/{}", st.shard.index + 1, st.shard.count), &this).into());
-            }
-            if st.backend != backend.name() {
-                let this = format!("this run uses backend {}", backend.name());
-                return Err(field("backend", st.backend.clone(), &this).into());
-            }
-            if st.normalizer_values != scorer.normalizer_values() {
-                return Err(field(
-                    "normalizer_values",
-                    format!("{:?}", st.normalizer_values),
-                    "differs from this run's calibration batch",
-                )
-                .into());
-            }
-            if st.calibration_counts != calibration_counts {
-                return Err(field(
-                    "calibration_counts",
-                    format!("{:?}", st.calibration_counts),
-                    "differs from this run's calibration batch",
-                )
-                .into());
-            }
-            st
-        }
-        None => {
-            let groups = shard.part(sc.groups as u64);
-            let reference = shard.part(sc.reference_rollouts as u64);
-            RunState {
-                psicert_version: env!("CARGO_PKG_VERSION").into(),
-                backend: backend.name().into(),
-                adapter: backend.adapter(),
-                config: sc.to_toml(),
-                shard,
-                normalizer_values: scorer.normalizer_values(),
-                calibration_counts,
-                next_group: groups.start,
-                groups,
-                rows: Vec::new(),
-                outcomes: Outcomes::default(),
-                next_reference: reference.start,
-                reference,
-                reference_events: 0,
-                counts: Counts::default(),
-            }
-        }
-    };
-    let io = |e: std::io::Error| Error::Output(format!("writing the checkpoint: {e}"));
-    let listed = sc.groups <= GROUP_LIST_LIMIT;
-    // The bounds of a group depend on its outcome alone: computed once per distinct outcome.
-    let mut bounds: HashMap<(u64, usize), GroupBounds> = HashMap::new();
-
-    while st.next_group < st.groups.end {
-        let last = st.groups.end.min(st.next_group + groups_per_step);
-        let mut failed = None;
-        for_each_group(backend, sc, st.next_group..last, |g, batch| {
-            if failed.is_some() {
-                return;
-            }
-            let refined = scorer.prepare(batch);
-            let z = scorer.scores(batch);
-            let score = score_group(sc, &scorer, batch, &z);
-            let b = *bounds
-                .entry((score.events, score.support))
-                .or_insert_with(|| GroupBounds::new(score.events, score.support, p, sc.delta));
-            let row = GroupRow::new(g, &score, &b);
-            if let Some(hook) = hooks.group.as_mut() {
-                if let Err(e) = hook(&row, batch, &z) {
-                    failed = Some(e);
-                    return;
-                }
-            }
-            st.counts.merge(&score.counts);
-            st.counts.refined_f64 += refined;
-            st.outcomes.add(&score);
-            if listed {
-                st.rows.push(row);
-            }
-        })?;
-        if let Some(e) = failed {
-            return Err(e);
-        }
-        progress((last - st.next_group) * p);
-        st.next_group = last;
-        if let Some(c) = hooks.checkpoint.as_mut() {
-            c(&st).map_err(io)?;
-        }
-    }
-
-    let score = |batch: &mut [RolloutSummary], st: &mut RunState| {
-        st.counts.refined_f64 += scorer.prepare(batch);
-        let z = scorer.scores(batch);
-        for (s, z) in batch.iter().zip(z) {
-            st.counts.add(s);
-            st.reference_events += u64::from(scorer.event(s, z));
-        }
-    };
-    if sc.normalizer == Normalizer::Group {
-        // The group normaliser of the reference batch is its own maximum: hold it all.
-        let mut all = Vec::new();
-        let (start, n) = (st.next_reference, st.reference.end - st.next_reference);
-        for_each_rollout(backend, sc, REFERENCE_BASE + start, n, |s| all.push(s))?;
-        score(&mut all, &mut st);
-        progress(n);
-        st.next_reference = st.reference.end;
-    }
-    while st.next_reference < st.reference.end {
-        let n = (st.reference.end - st.next_reference).min(reference_per_step);
-        let mut batch = Vec::with_capacity(n as usize);
-        for_each_rollout(backend, sc, REFERENCE_BASE + st.next_reference, n, |s| batch.push(s))?;
-        score(&mut batch, &mut st);
-        progress(n);
-        st.next_reference += n;
-        if let Some(c) = hooks.checkpoint.as_mut() {
-            c(&st).map_err(io)?;
-        }
-    }
-    Ok(st)
-}
-
-/// Rollouts a run of shard `shard` of `sc` simulates (calibration, its groups, its part of the
-/// reference batch), less what `resume` already did: the total its progress reports.
-pub fn rollouts_left(sc: &Scenario, shard: Shard, resume: Option<&RunState>) -> u64 {
-    let calibration = if sc.normalizer == Normalizer::Calibrated { sc.calibration_rollouts as u64 } else { 0 };
-    let (groups, reference) = (shard.part(sc.groups as u64), shard.part(sc.reference_rollouts as u64));
-    let (g0, r0) = resume.map_or((groups.start, reference.start), |st| (st.next_group, st.next_reference));
-    calibration + (groups.end - g0.min(groups.end)) * sc.per_group as u64 + (reference.end - r0.min(reference.end))
 }
 
 /// Whether `sc` can be sharded or checkpointed: the reference batch must be scorable in parts.
@@ -504,7 +246,7 @@ impl RunState {
                     ));
                 }
                 counts_ok(&field("counts"), &r.counts, p)?;
-                from_rows.add(&crate::certificate::GroupScore {
+                from_rows.add(&GroupScore {
                     events: r.events,
                     support: r.support,
                     z_min: r.z_min,

@@ -1,0 +1,119 @@
+//! The replay check of an f32 run (docs/design.md §4): a seeded sample of distinct rollouts
+//! replayed on the f64 reference backend, and the bound on the label disagreement rate.
+
+use crate::backend::Backend;
+use crate::certificate::{Certificate, ReplayCheck};
+use crate::dynamics::RolloutSummary;
+use crate::error::Error;
+use crate::score::{Scorer, REFERENCE_BASE};
+use crate::stats;
+
+/// Consecutive rollouts replayed per random start.
+const REPLAY_BLOCK: u64 = 32;
+
+/// How a run checks an f32 backend against f64 (`--replay-check`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ReplayPlan {
+    pub sample: u64,
+    pub strict: bool,
+}
+
+impl ReplayPlan {
+    pub const DEFAULT_SAMPLE: u64 = 256;
+
+    /// `off`, `N`, `strict` or `strict:N`.
+    pub fn parse(text: &str) -> Result<Option<Self>, String> {
+        let bad = || format!("--replay-check {text}: expected off, N, strict or strict:N (N ≥ 1)");
+        let num = |s: &str| s.parse::<u64>().ok().filter(|&n| n >= 1).ok_or_else(bad);
+        Ok(match text {
+            "off" => None,
+            "strict" => Some(Self { sample: Self::DEFAULT_SAMPLE, strict: true }),
+            t if t.starts_with("strict:") => Some(Self { sample: num(&t[7..])?, strict: true }),
+            t => Some(Self { sample: num(t)?, strict: false }),
+        })
+    }
+}
+
+/// The blocks a replay check replays: `wanted` distinct rollouts (at most the run's) in blocks of
+/// `REPLAY_BLOCK` consecutive indices. The blocks tile the groups' range and the reference
+/// batch's (the last block of each may be shorter), and are visited in the seeded order
+/// b ↦ (a·b + c) mod B, a permutation of the B blocks (a coprime to B), so no rollout is
+/// replayed twice. The choice depends on the seed only, never on outcomes, so the replayed
+/// rollouts are i.i.d. like any others. Returns global index ranges, in replay order.
+pub fn replay_blocks(seed: u64, groups: u64, refs: u64, wanted: u64) -> Vec<std::ops::Range<u64>> {
+    let (bg, br) = (groups.div_ceil(REPLAY_BLOCK), refs.div_ceil(REPLAY_BLOCK));
+    let blocks = bg + br;
+    if blocks == 0 {
+        return Vec::new();
+    }
+    // a and c from their own Philox counter (rollout index 2⁶⁴ − 1, which no batch uses).
+    let r = crate::rng::philox4x32_10([u32::MAX, u32::MAX, 0, 3 << 28], [seed as u32, (seed >> 32) as u32]);
+    let (u, v) = ((u64::from(r[0]) << 32) | u64::from(r[1]), (u64::from(r[2]) << 32) | u64::from(r[3]));
+    let gcd = |mut x: u64, mut y: u64| {
+        while y != 0 {
+            (x, y) = (y, x % y);
+        }
+        x
+    };
+    // A stride in 1 ..= B − 1 coprime to B (1 always is, so the search ends).
+    let mut a = if blocks > 1 { 1 + u % (blocks - 1) } else { 1 };
+    while gcd(a, blocks) != 1 {
+        a = a % (blocks - 1) + 1;
+    }
+    let c = v % blocks;
+    let mut out = Vec::new();
+    let mut left = wanted.min(groups + refs);
+    for i in 0..blocks {
+        if left == 0 {
+            break;
+        }
+        let b = ((u128::from(a) * u128::from(i) + u128::from(c)) % u128::from(blocks)) as u64;
+        let range = if b < bg {
+            b * REPLAY_BLOCK..((b + 1) * REPLAY_BLOCK).min(groups)
+        } else {
+            let j = b - bg;
+            REFERENCE_BASE + j * REPLAY_BLOCK..REFERENCE_BASE + ((j + 1) * REPLAY_BLOCK).min(refs)
+        };
+        let take = (range.end - range.start).min(left);
+        out.push(range.start..range.start + take);
+        left -= take;
+    }
+    out
+}
+
+/// Replays a seeded sample of the run's distinct rollouts (groups and reference batch; see
+/// [`replay_blocks`]) on the f64 reference backend (Clarabel) and compares event labels and
+/// margins with `backend`'s (after its near-threshold re-simulation). The sample is the same on
+/// every machine; its Clopper–Pearson bound counts the distinct rollouts replayed.
+pub fn replay_check(backend: &dyn Backend, cert: &Certificate, plan: ReplayPlan) -> Result<ReplayCheck, Error> {
+    let sc = &cert.config;
+    let reference = crate::backend::ReferenceBackend::default();
+    let fast_scorer = Scorer::with_values(sc, &cert.normalizer_values, backend);
+    let exact_scorer = Scorer::with_values(sc, &cert.normalizer_values, &reference);
+    let (groups, refs) = ((sc.groups * sc.per_group) as u64, sc.reference_rollouts as u64);
+    let (mut disagreements, mut worst, mut replayed) = (0u64, 0.0f64, 0u64);
+    // Each rollout is labelled on its own (as a batch of one), the same way on both engines.
+    let label = |scorer: &Scorer, s: &mut RolloutSummary| scorer.score(std::slice::from_mut(s)).map(|x| x.x[0]);
+    for range in replay_blocks(sc.seed, groups, refs, plan.sample) {
+        let mut fast = backend.run(sc, range.clone())?;
+        let mut exact = reference.run(sc, range.clone())?;
+        replayed += range.end - range.start;
+        for (f, e) in fast.iter_mut().zip(exact.iter_mut()) {
+            disagreements += u64::from(label(&fast_scorer, f)? != label(&exact_scorer, e)?);
+            for (x, y) in f.pairs.iter().zip(&e.pairs) {
+                if x.hmin.is_finite() && y.hmin.is_finite() {
+                    worst = worst.max((x.hmin - y.hmin).abs() / (1.0 + y.hmin.abs()));
+                }
+            }
+        }
+    }
+    Ok(ReplayCheck {
+        requested: plan.sample,
+        sample: replayed,
+        disagreements,
+        max_margin_difference: worst,
+        disagreement_upper: stats::clopper_pearson_upper(disagreements, replayed, sc.delta),
+        delta: sc.delta,
+        strict: plan.strict,
+    })
+}
