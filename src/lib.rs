@@ -6,9 +6,12 @@
 //! drawn from one Philox stream); [`certify`] scores them and computes every bound of SPEC §5
 //! into a [`Certificate`]; `report` writes it out.
 
+#![warn(missing_docs)]
+
 pub mod backend;
 pub mod bench;
 pub mod certificate;
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod dynamics;
 pub mod error;

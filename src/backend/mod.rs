@@ -89,3 +89,6 @@ pub(crate) fn check_closed_form(backend: &'static str, sc: &Scenario, hint: &'st
 pub(crate) fn rayon_adapter() -> String {
     "CPU (rayon)".into()
 }
+
+#[cfg(test)]
+mod tests;

@@ -69,3 +69,6 @@ impl Qp<'_> {
 pub trait QpSolver {
     fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool;
 }
+
+#[cfg(test)]
+mod tests;

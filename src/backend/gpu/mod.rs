@@ -165,3 +165,8 @@ impl Backend for GpuBackend {
         })
     }
 }
+
+#[cfg(test)]
+mod shader_tests;
+#[cfg(test)]
+mod tests;

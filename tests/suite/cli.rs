@@ -1,7 +1,6 @@
 //! The `psicert` binary end to end: outputs and their contracts (SPEC §7), and bad input.
 
-mod common;
-use common::*;
+use crate::common::*;
 
 use std::process::{Command, Output};
 

@@ -1,5 +1,4 @@
 //! Helpers shared by the tests that drive the `psicert` binary.
-#![allow(dead_code)] // each test binary uses its own subset
 
 use std::path::PathBuf;
 use std::process::{Command, Output};

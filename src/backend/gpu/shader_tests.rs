@@ -1,7 +1,7 @@
 //! Every WGSL file parsed and validated by naga — no adapter needed — and the WGSL struct
 //! layouts checked against their `#[repr(C)]` Rust mirrors.
 
-use psicert::backend::gpu::layout::*;
+use crate::backend::gpu::layout::*;
 use wgpu::naga;
 
 fn validate(name: &str, source: &str) -> naga::Module {
@@ -51,17 +51,17 @@ fn checks_module_validates_and_layouts_match() {
 #[test]
 fn int64_variants_validate() {
     let caps = naga::valid::Capabilities::SHADER_INT64;
-    let r = validate_with("rollout module (int64)", &psicert::backend::gpu::layout::rollout_module_for(true), caps);
+    let r = validate_with("rollout module (int64)", &crate::backend::gpu::layout::rollout_module_for(true), caps);
     assert!(r.entry_points.iter().any(|e| e.name == "rollout"));
-    let c = validate_with("checks module (int64)", &psicert::backend::gpu::layout::checks_module_for(true), caps);
+    let c = validate_with("checks module (int64)", &crate::backend::gpu::layout::checks_module_for(true), caps);
     assert!(c.entry_points.iter().any(|e| e.name == "philox_kat"));
 }
 
 #[test]
 fn header_carries_the_rust_constants() {
     let h = header();
-    assert!(h.contains(&format!("const MAX_AGENTS: u32 = {}u;", psicert::qp::closed::CLOSED_FORM_AGENTS)));
-    assert!(h.contains(&format!("const MAX_NOISE_ATTEMPTS: u32 = {}u;", psicert::rng::MAX_NOISE_ATTEMPTS)));
+    assert!(h.contains(&format!("const MAX_AGENTS: u32 = {}u;", crate::qp::closed::CLOSED_FORM_AGENTS)));
+    assert!(h.contains(&format!("const MAX_NOISE_ATTEMPTS: u32 = {}u;", crate::rng::MAX_NOISE_ATTEMPTS)));
     assert!(h.contains("override WORKGROUP_SIZE: u32;"));
     // No shader file defines what the header generates.
     for src in [INT32_WGSL, INT64_WGSL, RNG_WGSL, QP_WGSL, DYNAMICS_WGSL, CHECKS_WGSL] {

@@ -1,8 +1,7 @@
 //! `psicert reproduce` and `psicert plot-trace` on a reduced size: every file, the expected
 //! columns, the formula-determined numbers exact, and figures that are valid PNGs.
 
-mod common;
-use common::*;
+use crate::common::*;
 
 use std::path::Path;
 

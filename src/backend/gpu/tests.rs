@@ -2,14 +2,14 @@
 //! Without an adapter these tests say so and pass, unless PSICERT_REQUIRE_GPU=1 (CI sets it),
 //! where they fail.
 
-use psicert::backend::gpu::layout::{GpuKatCase, GpuQpCase};
-use psicert::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions};
-use psicert::backend::{Backend, CpuBackend};
-use psicert::dynamics::{pair_constraints, pair_terms};
-use psicert::qp::{ClosedForm, Qp, Vec3};
-use psicert::rng::philox4x32_10;
-use psicert::scenario::Scenario;
-use psicert::RolloutSummary;
+use crate::backend::gpu::layout::{GpuKatCase, GpuQpCase};
+use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions};
+use crate::backend::{Backend, CpuBackend};
+use crate::dynamics::{pair_constraints, pair_terms};
+use crate::qp::{ClosedForm, Qp, Vec3};
+use crate::rng::philox4x32_10;
+use crate::scenario::Scenario;
+use crate::RolloutSummary;
 use rand::prelude::*;
 use rand::rngs::StdRng;
 use std::sync::OnceLock;
@@ -46,11 +46,11 @@ fn backend(batch: u32) -> Option<GpuBackend> {
 fn philox_known_answers_on_the_adapter() {
     let Some((device, queue, _)) = gpu() else { return };
     let mut cases: Vec<GpuKatCase> = Vec::new();
-    for line in include_str!("fixtures/philox4x32_10_kat.txt").lines().filter(|l| !l.starts_with('#')) {
+    for line in include_str!("../../../tests/fixtures/philox4x32_10_kat.txt").lines().filter(|l| !l.starts_with('#')) {
         let f: Vec<u32> = line.split_whitespace().skip(2).map(|h| u32::from_str_radix(h, 16).unwrap()).collect();
         cases.push(GpuKatCase { ctr: [f[0], f[1], f[2], f[3]], key: [f[4], f[5]], _pad: [0; 2] });
     }
-    let expected_kat: Vec<[u32; 4]> = include_str!("fixtures/philox4x32_10_kat.txt")
+    let expected_kat: Vec<[u32; 4]> = include_str!("../../../tests/fixtures/philox4x32_10_kat.txt")
         .lines()
         .filter(|l| !l.starts_with('#'))
         .map(|l| {
@@ -102,7 +102,7 @@ fn noise_acceptance_matches_the_cpu_exactly() {
     let emulated = checks::ball_check_emulated(device, queue, &cases).unwrap();
     let mut boundary = 0;
     for ((m, g), e) in cases.iter().zip(&got).zip(&emulated) {
-        let want = psicert::rng::inside_unit_ball(&[m[0], m[1], m[2]]);
+        let want = crate::rng::inside_unit_ball(&[m[0], m[1], m[2]]);
         assert_eq!(*g == 1, want, "m = {m:?}");
         assert_eq!(*e == 1, want, "m = {m:?} (int32.wgsl)");
         let s: i64 = m[..3].iter().map(|&v| i64::from(v) * i64::from(v)).sum();
@@ -113,7 +113,7 @@ fn noise_acceptance_matches_the_cpu_exactly() {
 
 /// f32 (GPU) vs f64 (CPU): |h_gpu − h_cpu| ≤ PARITY_TOL · (1 + |h_cpu|) for hmin and hmax of
 /// every pair (measured worst on lavapipe: 1.2e-5). Stated in the README.
-const PARITY_TOL: f64 = psicert::backend::gpu::F32_TOLERANCE;
+const PARITY_TOL: f64 = crate::backend::gpu::F32_TOLERANCE;
 
 fn within(x: f64, y: f64) -> bool {
     (x - y).abs() <= PARITY_TOL * (1.0 + y.abs())
@@ -167,7 +167,7 @@ fn rollouts_match_the_cpu_backend() {
 #[test]
 fn every_kernel_specialisation_matches_the_cpu_backend() {
     let Some(backend_gpu) = backend(4096) else { return };
-    use psicert::scenario::{Init, NoiseForm, Nominal};
+    use crate::scenario::{Init, NoiseForm, Nominal};
     for (agents, dim, nominal, init, noise_form) in [
         (3, 3, Nominal::Goal, Init::Circle, NoiseForm::Displacement),
         (2, 3, Nominal::Zero, Init::Box, NoiseForm::Velocity),
@@ -199,8 +199,8 @@ fn table1_statistics_match_the_cpu_backend() {
             reference_rollouts: 10_000,
             ..Scenario::preset(name).unwrap()
         };
-        let g = psicert::certify(&gpu, &sc).unwrap();
-        let c = psicert::certify(&CpuBackend, &sc).unwrap();
+        let g = crate::certify(&gpu, &sc).unwrap();
+        let c = crate::certify(&CpuBackend, &sc).unwrap();
         let (a, b) = (&g.summary, &c.summary);
         let ctx = format!("{name} N={agents}");
         // A group's p̂ moves by 1/P per flipped rollout; allow one flip per group and a few in p_ref.
@@ -244,7 +244,7 @@ fn batch_size_does_not_change_results() {
 /// batches small enough that re-runs overlap the next batch and far into the index space.
 #[test]
 fn zero_nominal_fast_kernel_is_the_full_kernel() {
-    use psicert::scenario::NoiseForm;
+    use crate::scenario::NoiseForm;
     let Some((device, queue, info)) = gpu() else { return };
     let make = |speculate| {
         let opts = GpuOptions { batch: 1500, speculate, ..GpuOptions::default() };
@@ -291,7 +291,7 @@ fn in_shader_qp_matches_the_closed_form() {
     let Some((device, queue, _)) = gpu() else { return };
     let mut rng = StdRng::seed_from_u64(3);
     let mut cases: Vec<GpuQpCase> = vec![];
-    let mut qps: Vec<(Vec<Vec3>, Vec<psicert::qp::PairConstraint>)> = vec![];
+    let mut qps: Vec<(Vec<Vec3>, Vec<crate::qp::PairConstraint>)> = vec![];
     for k in 0..8192 {
         let (agents, dim) = (2 + k % 2, 2 + (k / 2) % 2);
         let sc = Scenario { agents, dim, psi: rng.random_range(0.0..10.0), ..Scenario::default() };
@@ -389,8 +389,8 @@ fn more_than_three_agents_is_a_clear_error() {
 #[test]
 fn a_shader_that_fails_to_compile_is_an_error() {
     let Some((device, _, _)) = gpu() else { return };
-    let broken = psicert::backend::gpu::layout::rollout_module().replace("fn run_rollout(", "fn run_rollout((");
-    let err = psicert::backend::gpu::compute_pipeline(device, &broken, "rollout", &[], 64).unwrap_err().to_string();
+    let broken = crate::backend::gpu::layout::rollout_module().replace("fn run_rollout(", "fn run_rollout((");
+    let err = crate::backend::gpu::compute_pipeline(device, &broken, "rollout", &[], 64).unwrap_err().to_string();
     assert!(err.contains("failed to compile"), "{err}");
 }
 
@@ -419,8 +419,8 @@ fn band_refinement_and_replay_check() {
         reference_rollouts: 5000,
         ..Scenario::preset("crossing").unwrap()
     };
-    let cert = psicert::certify(&gpu, &sc).unwrap();
-    let scorer = psicert::score::Scorer::with_values(&sc, &cert.normalizer_values, &gpu);
+    let cert = crate::certify(&gpu, &sc).unwrap();
+    let scorer = crate::score::Scorer::with_values(&sc, &cert.normalizer_values, &gpu);
     let mut batch = gpu.run(&sc, 0..1000).unwrap();
     let cpu = CpuBackend.run(&sc, 0..1000).unwrap();
     let flagged: Vec<usize> = (0..batch.len()).filter(|&k| scorer.in_band(&batch[k])).collect();
@@ -428,13 +428,13 @@ fn band_refinement_and_replay_check() {
     for k in flagged {
         assert_eq!(format!("{:?}", batch[k]), format!("{:?}", cpu[k]), "rollout {k} not re-simulated in f64");
     }
-    let plan = psicert::replay::ReplayPlan { sample: 64, strict: true };
-    let check = psicert::replay::replay_check(&gpu, &cert, plan).unwrap();
+    let plan = crate::replay::ReplayPlan { sample: 64, strict: true };
+    let check = crate::replay::replay_check(&gpu, &cert, plan).unwrap();
     assert_eq!(check.sample, 64);
     assert_eq!(check.disagreements, 0);
-    assert!(check.max_margin_difference <= psicert::backend::gpu::F32_TOLERANCE, "{}", check.max_margin_difference);
+    assert!(check.max_margin_difference <= crate::backend::gpu::F32_TOLERANCE, "{}", check.max_margin_difference);
     let mut strict = cert.clone();
-    psicert::certificate::apply_strict(&mut strict, check.disagreement_upper);
+    crate::certificate::apply_strict(&mut strict, check.disagreement_upper);
     assert!((strict.summary.eps_h - cert.summary.eps_h - check.disagreement_upper).abs() < 1e-12);
     assert!(strict.summary.cp >= cert.summary.cp);
 }

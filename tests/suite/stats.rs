@@ -46,7 +46,7 @@ fn pairwise_variance_closed_form() {
 /// bounds are never on the wrong side of the exact value and within 1e-9 relative of it.
 #[test]
 fn clopper_pearson_against_high_precision_values() {
-    let text = include_str!("fixtures/clopper_pearson.csv");
+    let text = include_str!("../fixtures/clopper_pearson.csv");
     let (mut cases, mut worst_upper, mut worst_lower) = (0, (0.0f64, String::new()), (0.0f64, String::new()));
     for line in text.lines().filter(|l| !l.starts_with('#') && !l.starts_with("c,")) {
         let f: Vec<&str> = line.split(',').collect();

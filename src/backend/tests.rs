@@ -2,11 +2,11 @@
 //! reference (Clarabel), Theorem 1 forward invariance, the classical-barrier special case, and
 //! failure counting.
 
-use psicert::backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
-use psicert::dynamics::lanes::Simd;
-use psicert::dynamics::{pair_constraints, pair_terms, simulate, RolloutSummary};
-use psicert::qp::{Qp, QpSolver, Vec3};
-use psicert::scenario::Scenario;
+use crate::backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
+use crate::dynamics::lanes::Simd;
+use crate::dynamics::{pair_constraints, pair_terms, simulate, RolloutSummary};
+use crate::qp::{Qp, QpSolver, Vec3};
+use crate::scenario::Scenario;
 
 fn preset(name: &str, agents: usize) -> Scenario {
     Scenario { agents, ..Scenario::preset(name).unwrap() }
@@ -95,13 +95,13 @@ fn classical_barrier_special_case() {
     }
     // And h̃ = h along a rollout: hmin is the smallest h.
     let sc = Scenario { psi: 0.0, robust_margin: false, ..preset("crossing", 2) };
-    let s = simulate(&sc, 3, &mut psicert::qp::ClosedForm, None);
+    let s = simulate(&sc, 3, &mut crate::qp::ClosedForm, None);
     let mut min_h = f64::INFINITY;
     let mut steps = 0;
     simulate(
         &sc,
         3,
-        &mut psicert::qp::ClosedForm,
+        &mut crate::qp::ClosedForm,
         Some(&mut |v| {
             if v.u.is_some() {
                 let d: f64 = (0..3).map(|k| (v.x[0][k] - v.x[1][k]).powi(2)).sum();
@@ -162,13 +162,13 @@ fn lane_batched_loop_is_the_scalar_loop() {
             for dim in [2, 3] {
                 cases.push(Scenario { dim, ..preset(name, agents) });
             }
-            cases.push(Scenario { noise_form: psicert::scenario::NoiseForm::Displacement, ..preset(name, agents) });
+            cases.push(Scenario { noise_form: crate::scenario::NoiseForm::Displacement, ..preset(name, agents) });
             cases.push(Scenario { w_bar: 0.3, robust_margin: false, ..preset(name, agents) });
         }
     }
     // Unstable nominal control (|1 − kp·dt| = 1e8 per step): some rollouts overflow to ∞ at
     // different steps, others collapse onto one point (QP failures, still finite).
-    let unstable = Scenario { nominal: psicert::scenario::Nominal::Goal, kp: 1e9, v_max: 1e300, ..preset("paper", 3) };
+    let unstable = Scenario { nominal: crate::scenario::Nominal::Goal, kp: 1e9, v_max: 1e300, ..preset("paper", 3) };
     // A box too small for the separation: some configurations fail to draw.
     let cramped = Scenario { box_lo: 0.0, box_hi: 1.5, min_separation: 1.0, ..preset("paper", 3) };
     cases.push(unstable.clone());
@@ -181,11 +181,11 @@ fn lane_batched_loop_is_the_scalar_loop() {
         sc.validate().unwrap();
         let range = 1_000..1_000 + 203;
         let want: Vec<RolloutSummary> =
-            range.clone().map(|p| simulate(sc, p, &mut psicert::qp::ClosedForm, None)).collect();
+            range.clone().map(|p| simulate(sc, p, &mut crate::qp::ClosedForm, None)).collect();
         // Every instruction-set level this CPU has (AVX-512, AVX2, baseline).
         for simd in Simd::available() {
             let mut lanes = Vec::new();
-            psicert::dynamics::lanes::run_with(simd, sc, range.clone(), &mut lanes);
+            crate::dynamics::lanes::run_with(simd, sc, range.clone(), &mut lanes);
             assert_eq!(lanes.len(), 203);
             for (got, want) in lanes.iter().zip(&want) {
                 assert_eq!(got, want, "{simd:?} N={} n={} rollout {}", sc.agents, sc.dim, want.index);
@@ -194,11 +194,11 @@ fn lane_batched_loop_is_the_scalar_loop() {
         }
     }
     let mut out = Vec::new();
-    psicert::dynamics::lanes::run(&unstable, 0..64, &mut out);
+    crate::dynamics::lanes::run(&unstable, 0..64, &mut out);
     let nonfinite = out.iter().filter(|s| s.nonfinite).count();
     assert!(nonfinite > 0 && nonfinite < 64, "the unstable case must overflow in some rollouts: {nonfinite}");
     out.clear();
-    psicert::dynamics::lanes::run(&cramped, 0..64, &mut out);
+    crate::dynamics::lanes::run(&cramped, 0..64, &mut out);
     let failed = out.iter().filter(|s| s.init_failed).count();
     assert!(failed > 0 && failed < 64, "the cramped case must fail some draws, not all: {failed}");
 }

@@ -1,10 +1,10 @@
 //! The closed-form QP against Clarabel (SPEC §2): random instances per (N, n), including
 //! near-collinear and near-coincident agents, and instances taken from real rollout states.
 
-use psicert::dynamics::{pair_constraints, pair_terms, simulate};
-use psicert::qp::closed::{solve_lanes, LaneQp};
-use psicert::qp::{ClarabelQp, ClosedForm, PairConstraint, Qp, Vec3};
-use psicert::scenario::Scenario;
+use crate::dynamics::{pair_constraints, pair_terms, simulate};
+use crate::qp::closed::{solve_lanes, LaneQp};
+use crate::qp::{ClarabelQp, ClosedForm, PairConstraint, Qp, Vec3};
+use crate::scenario::Scenario;
 use rand::prelude::*;
 use rand::rngs::StdRng;
 
@@ -24,7 +24,7 @@ fn check(qp: &Qp) -> Result<(), String> {
         return Err("closed form reported failure".into());
     }
     let status = ClarabelQp::default().solve_status(qp, &mut cl);
-    if status != psicert::qp::reference::SolverStatus::Solved {
+    if status != crate::qp::reference::SolverStatus::Solved {
         return Err(format!("Clarabel status {status:?}"));
     }
     // Every constraint holds to 1e-9, relative to the constraint's own scale.

@@ -1,0 +1,14 @@
+//! The test suite of the public API and the command line, one binary: a module per part of the
+//! library it checks, and `cli` for the `psicert` binary end to end. Internals are tested beside
+//! their code (`cargo test` runs both).
+
+mod common;
+
+mod cli;
+mod determinism;
+mod experiment;
+mod replay;
+mod rng;
+mod run;
+mod sequential;
+mod stats;
