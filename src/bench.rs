@@ -10,17 +10,25 @@ use std::time::Instant;
 /// One backend's figures in one run of `psicert bench`.
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchRow {
+    /// The backend's name.
     pub backend: String,
+    /// What ran it.
     pub adapter: String,
+    /// The preset timed.
     pub preset: String,
+    /// N.
     pub agents: usize,
     /// Rollouts per repetition.
     pub rollouts: u64,
+    /// K, steps per rollout.
     pub steps: usize,
+    /// Timed repetitions (the median is reported).
     pub repetitions: usize,
     /// Median wall time of a repetition, seconds.
     pub seconds: f64,
+    /// Rollouts per second (median).
     pub rollouts_per_s: f64,
+    /// Rollout-steps per second (median).
     pub rollout_steps_per_s: f64,
     /// Peak resident set size during this backend's repetitions, MiB (Linux; None elsewhere).
     pub peak_mib: Option<f64>,

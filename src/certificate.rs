@@ -13,6 +13,7 @@ pub const P_REF_CONFIDENCE: f64 = 0.95;
 /// One group's statistics: the rows behind Table I.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GroupRow {
+    /// The group's index k (rollouts kP … (k+1)P − 1).
     pub group: usize,
     /// Events c_k among the group's P rollouts.
     pub events: u64,
@@ -22,12 +23,15 @@ pub struct GroupRow {
     pub variance: f64,
     /// Empirical Bernstein ε_B and bound B_k = p̂_k + ε_B.
     pub eps_b: f64,
+    /// B_k = p̂_k + ε_B, an upper bound on P[event].
     pub bound_b: f64,
     /// Hoeffding ε_H and bound H_k = p̂_k + ε_H.
     pub eps_h: f64,
+    /// H_k = p̂_k + ε_H, an upper bound on P[event].
     pub bound_h: f64,
     /// Support constraints d_k and the scenario bound S_k = ε_S.
     pub support: usize,
+    /// ε_S = (d_k + ln(1/δ))/P: bounds P[Z < the group's optimum], not P[event].
     pub eps_s: f64,
     /// One-sided Clopper–Pearson upper bound.
     pub cp: f64,
@@ -35,46 +39,69 @@ pub struct GroupRow {
     pub plugin: f64,
     /// Plug-in constants: h_min, σ², c.
     pub plugin_h_min: f64,
+    /// σ² of Theorem 2 (docs/design.md §5).
     pub plugin_sigma2: f64,
+    /// c of Theorem 2: the largest observed one-step change of h̃.
     pub plugin_c: f64,
     /// Each bound ≥ p_ref.
     pub b_sat: bool,
+    /// H_k ≥ p_ref.
     pub h_sat: bool,
+    /// ε_S ≥ p_ref.
     pub s_sat: bool,
+    /// CP ≥ p_ref.
     pub cp_sat: bool,
     /// Smallest Z_p of the group.
     pub z_min: f64,
+    /// The group's counts.
     pub counts: Counts,
 }
 
 /// The reference batch: the event probability that the bounds are judged against.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Reference {
+    /// P_ref, the reference rollouts.
     pub rollouts: u64,
+    /// Events among them.
     pub events: u64,
+    /// p_ref = events / P_ref.
     pub p_ref: f64,
     /// Two-sided Clopper–Pearson interval at `confidence`.
     pub interval: (f64, f64),
+    /// The interval's confidence (0.95).
     pub confidence: f64,
 }
 
 /// Averages over groups and satisfaction fractions: one row of Table I.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Summary {
+    /// The run's w̄.
     pub w_bar: f64,
+    /// Mean of p̂_k.
     pub p_hat: f64,
+    /// Mean of ε_B.
     pub eps_b: f64,
+    /// Mean of ε_H.
     pub eps_h: f64,
+    /// Mean of ε_S.
     pub eps_s: f64,
+    /// Mean of the Clopper–Pearson upper bounds.
     pub cp: f64,
+    /// Mean of the plug-in Theorem 2 bounds.
     pub plugin: f64,
+    /// Fraction of groups with B_k ≥ p_ref.
     pub b_sat: f64,
+    /// Fraction with H_k ≥ p_ref.
     pub h_sat: f64,
+    /// Fraction with ε_S ≥ p_ref.
     pub s_sat: f64,
+    /// Fraction with CP ≥ p_ref.
     pub cp_sat: f64,
     /// Theorem 2's satisfaction; only meaningful for `event = "violation"`, else None.
     pub plugin_sat: Option<f64>,
+    /// The reference rate.
     pub p_ref: f64,
+    /// Its two-sided 95% Clopper–Pearson interval.
     pub p_ref_interval: (f64, f64),
     /// Satisfaction that a valid bound reaches up to sampling error.
     pub target_sat: f64,
@@ -83,14 +110,21 @@ pub struct Summary {
 /// Everything one run established, recorded with what made it.
 #[derive(Clone, Debug, Serialize)]
 pub struct Certificate {
+    /// The psicert that made it.
     pub psicert_version: &'static str,
+    /// The backend's name.
     pub backend: String,
+    /// What ran it (device, driver; the CPU and its SIMD level).
     pub adapter: String,
+    /// The Philox key.
     pub seed: u64,
+    /// Every key of the run.
     pub config: Scenario,
     /// Per-pair normaliser H_ij for the calibrated or fixed normaliser (empty otherwise).
     pub normalizer_values: Vec<f64>,
+    /// Table I's row: means and satisfaction.
     pub summary: Summary,
+    /// The reference batch.
     pub reference: Reference,
     /// How many groups had each (events, support constraints): the summary's source.
     pub outcomes: Vec<Outcome>,
@@ -117,6 +151,7 @@ pub struct ReplayCheck {
     pub max_margin_difference: f64,
     /// One-sided Clopper–Pearson upper bound on the disagreement rate at `delta`.
     pub disagreement_upper: f64,
+    /// The level of `disagreement_upper`.
     pub delta: f64,
     /// Whether `disagreement_upper` was added to every bound (union bound: the bounds then hold
     /// for the f64 system with confidence 1 − δ − `delta`).
@@ -131,17 +166,24 @@ pub const GROUP_LIST_LIMIT: usize = 10_000;
 /// given P and δ, so that a histogram of those two numbers carries every summary.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GroupBounds {
+    /// p̂ = c/P.
     pub p_hat: f64,
+    /// σ̂² = c(P − c)/(P(P − 1)).
     pub variance: f64,
+    /// Empirical Bernstein ε_B.
     pub eps_b: f64,
+    /// Hoeffding ε_H.
     pub eps_h: f64,
+    /// The scenario quantity ε_S.
     pub eps_s: f64,
+    /// One-sided Clopper–Pearson upper bound.
     pub cp: f64,
     /// Added to every bound (the strict replay check's disagreement bound), else 0.
     pub extra: f64,
 }
 
 impl GroupBounds {
+    /// The bounds of a group of `p` rollouts with `events` events and `support` support constraints.
     pub fn new(events: u64, support: usize, p: u64, delta: f64) -> Self {
         let variance = stats::pairwise_variance(events, p);
         Self {
@@ -167,10 +209,12 @@ impl GroupBounds {
         }
     }
 
+    /// B = p̂ + ε_B.
     pub fn bound_b(&self) -> f64 {
         self.p_hat + self.eps_b
     }
 
+    /// H = p̂ + ε_H.
     pub fn bound_h(&self) -> f64 {
         self.p_hat + self.eps_h
     }
@@ -218,8 +262,11 @@ impl GroupRow {
 /// support constraints.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Outcome {
+    /// Events c of the groups counted.
     pub events: u64,
+    /// Their support constraints d.
     pub support: usize,
+    /// How many groups had (c, d).
     pub groups: u64,
 }
 
@@ -229,6 +276,7 @@ pub struct Outcome {
 /// in any order to the same bits.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Outcomes {
+    /// Groups by (events, support), in that order.
     pub histogram: Vec<Outcome>,
     /// Σ over the groups of the plug-in bound, in units of 2⁻⁶⁴ (integers add exactly); written
     /// as a decimal string, since JSON numbers beyond 2⁶⁴ do not survive every reader.
@@ -273,6 +321,7 @@ impl Outcomes {
         self.plugin_sum += (s.plugin.clamp(0.0, 1.0) * PLUGIN_UNIT).round() as u128;
     }
 
+    /// Adds another shard's outcomes.
     pub fn merge(&mut self, other: &Outcomes) {
         for o in &other.histogram {
             self.count(o.events, o.support, o.groups);

@@ -18,38 +18,127 @@ pub enum Error {
     /// Writing what a run streams out as it goes (a checkpoint, per-group or per-rollout rows).
     #[error("{0}")]
     Output(String),
+    /// A value given as text (`--shard`, `--replay-check`) that does not parse.
+    #[error(transparent)]
+    Parse(#[from] ParseError),
 }
+
+/// A value given as text that does not parse; the message names the flag and the form expected.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("{0}")]
+pub struct ParseError(pub String);
 
 /// Why a state file cannot be read, resumed or merged; each names the file (or part) and, for
 /// an inconsistent one, the field.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum StateError {
+    /// `merge` was given no parts.
     #[error("no parts to merge")]
     Empty,
+    /// The file cannot be read, is not a state file, or fails its digest.
     #[error("{file}: {message}")]
-    File { file: String, message: String },
+    File {
+        /// The state file (or part) at fault.
+        /// The state file (or part) at fault.
+        file: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A field is inconsistent with the rest of the state or with its config.
     #[error("{file}: {field} = {value}: {message}")]
-    Field { file: String, field: String, value: String, message: String },
+    Field {
+        /// The state file (or part) at fault.
+        /// The state file (or part) at fault.
+        file: String,
+        /// The field at fault.
+        field: String,
+        /// Its value.
+        value: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// Made by another psicert version (its numbers may differ).
     #[error("{file}: made by psicert {found}, this is psicert {this}")]
-    Version { file: String, found: String, this: String },
+    Version {
+        /// The state file (or part) at fault.
+        /// The state file (or part) at fault.
+        file: String,
+        /// What the file holds.
+        found: String,
+        /// This psicert's version.
+        this: String,
+    },
+    /// Its config differs from the first part's.
     #[error("{file}: its config differs from {first}'s; shards of one run share every key")]
-    Config { file: String, first: String },
+    Config {
+        /// The state file (or part) at fault.
+        /// The state file (or part) at fault.
+        file: String,
+        /// The first part.
+        first: String,
+    },
+    /// Made by another backend than the first part.
     #[error("{file}: made by backend {found}, {first} by {expected}; f32 and f64 backends give slightly different numbers, so one run uses one backend")]
-    Backend { file: String, found: String, first: String, expected: String },
+    Backend {
+        /// The state file (or part) at fault.
+        /// The state file (or part) at fault.
+        file: String,
+        /// What the file holds.
+        found: String,
+        /// The first part.
+        first: String,
+        /// What the first part holds.
+        expected: String,
+    },
+    /// Its shard count differs from the first part's.
     #[error("{file}: shard {index}/{count} does not belong with shard count {expected}")]
-    ShardCount { file: String, index: u64, count: u64, expected: u64 },
+    ShardCount {
+        /// The state file (or part) at fault.
+        /// The state file (or part) at fault.
+        file: String,
+        /// The shard, 1-based.
+        /// The shard, 1-based.
+        index: u64,
+        /// Its shard count.
+        /// Its shard count.
+        count: u64,
+        /// What the first part holds.
+        expected: u64,
+    },
+    /// Shard `.0` of `.1` is not among the parts.
     #[error("shard {0}/{1} is missing")]
     Missing(u64, u64),
+    /// A shard given twice.
     #[error("{file}: shard {index}/{count} appears twice (also in {other})")]
-    Duplicate { file: String, index: u64, count: u64, other: String },
+    Duplicate {
+        /// The state file (or part) at fault.
+        /// The state file (or part) at fault.
+        file: String,
+        /// The shard, 1-based.
+        /// The shard, 1-based.
+        index: u64,
+        /// Its shard count.
+        /// Its shard count.
+        count: u64,
+        /// The other file holding the same shard.
+        other: String,
+    },
+    /// A shard whose run has not finished.
     #[error("{file}: shard {index}/{count} is incomplete ({groups} of {total_groups} groups, {reference} of {total_reference} reference rollouts); resume it with --resume")]
     Incomplete {
+        /// The state file (or part) at fault.
         file: String,
+        /// The shard, 1-based.
         index: u64,
+        /// Its shard count.
         count: u64,
+        /// Groups done.
         groups: u64,
+        /// Groups of the shard.
         total_groups: u64,
+        /// Reference rollouts done.
         reference: u64,
+        /// Reference rollouts of the shard.
         total_reference: u64,
     },
 }

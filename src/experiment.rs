@@ -13,10 +13,13 @@ use statrs::distribution::{ContinuousCDF, StudentsT};
 
 /// Table I's grid (SPEC §6).
 pub const TABLE1_AGENTS: [usize; 2] = [2, 3];
+/// w̄ of Table I's rows.
 pub const TABLE1_W_BAR: [f64; 3] = [0.01, 0.03, 0.05];
 /// Table II's grid (SPEC §6).
 pub const TABLE2_AGENTS: [usize; 2] = [2, 3];
+/// w̄ of Table II.
 pub const TABLE2_W_BAR: f64 = 0.03;
+/// ψ of Table II's rows.
 pub const TABLE2_PSI: [f64; 6] = [0.0, 2.0, 4.0, 6.0, 8.0, 10.0];
 /// The paper's rollouts per ψ.
 pub const TABLE2_ROLLOUTS: usize = 100;
@@ -26,16 +29,22 @@ pub const CONFIDENCE: f64 = 0.95;
 /// One row of Table I: a certificate's summary at (N, w̄).
 #[derive(Clone, Debug, Serialize)]
 pub struct Table1Row {
+    /// N.
     pub agents: usize,
+    /// w̄.
     pub w_bar: f64,
+    /// The run's Table I row.
     pub summary: Summary,
+    /// The run's counts.
     pub counts: Counts,
 }
 
 /// Table I with the certificate behind every row.
 #[derive(Clone, Debug, Serialize)]
 pub struct Table1 {
+    /// The rows, N then w̄.
     pub rows: Vec<Table1Row>,
+    /// The full certificate of each row.
     pub certificates: Vec<Certificate>,
 }
 
@@ -79,11 +88,14 @@ pub fn group_scores(backend: &dyn Backend, cert: &Certificate) -> Result<Vec<f64
 /// A two-sided interval.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Interval {
+    /// Lower end.
     pub lo: f64,
+    /// Upper end.
     pub hi: f64,
 }
 
 impl Interval {
+    /// Whether 0 lies outside the interval (a supported difference).
     pub fn excludes_zero(&self) -> bool {
         self.lo > 0.0 || self.hi < 0.0
     }
@@ -105,25 +117,38 @@ pub fn mean_interval(xs: &[f64]) -> (f64, Interval) {
 /// One row of Table II: one (N, ψ) over the same rollout indices as every other ψ.
 #[derive(Clone, Debug, Serialize)]
 pub struct Table2Row {
+    /// N.
     pub agents: usize,
+    /// ψ.
     pub psi: f64,
+    /// Rollouts of the row (the same indices for every ψ).
     pub rollouts: usize,
+    /// Events among them.
     pub events: u64,
     /// p̂_v and its two-sided Clopper–Pearson interval.
     pub rate: f64,
+    /// 95% Clopper–Pearson interval of the rate.
     pub rate_ci: Interval,
     /// Mean per-rollout minimum distance and its t-interval; the smallest one.
     pub mean_min_distance: f64,
+    /// 95% t-interval of the mean minimum distance.
     pub mean_min_distance_ci: Interval,
+    /// The smallest minimum distance.
     pub smallest_min_distance: f64,
     /// Paired difference against ψ = 0 (same rollouts): rate and mean distance, with
     /// t-intervals; `*_supported` when the interval excludes 0.
     pub rate_diff: f64,
+    /// 95% t-interval of the paired rate difference.
     pub rate_diff_ci: Interval,
+    /// Whether that interval excludes 0.
     pub rate_diff_supported: bool,
+    /// Paired difference of the mean minimum distance against ψ = 0.
     pub distance_diff: f64,
+    /// Its 95% t-interval.
     pub distance_diff_ci: Interval,
+    /// Whether that interval excludes 0.
     pub distance_diff_supported: bool,
+    /// The row's counts.
     pub counts: Counts,
 }
 

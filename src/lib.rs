@@ -1,10 +1,27 @@
 //! psicert: Monte Carlo PAC safety certificates for multi-agent systems under a ψ-weighted CBF
-//! safety filter (Margapuri, Kazanjian, Kosaraju), following `SPEC.md`.
+//! safety filter (Margapuri, Kazanjian, Kosaraju); docs/design.md holds the mathematics.
 //!
-//! The pipeline: a [`Scenario`] fixes every parameter; a [`Backend`] turns ranges of global
-//! rollout indices into [`RolloutSummary`] records (each rollout a pure function of its index,
-//! drawn from one Philox stream); [`certify`] scores them and computes every bound of SPEC §5
-//! into a [`Certificate`]; `report` writes it out.
+//! The pipeline, one room each, imports pointing down: a [`Scenario`] fixes every parameter; a
+//! [`Backend`] turns ranges of global rollout indices into [`RolloutSummary`] records (each
+//! rollout a pure function of its index, drawn from one Philox stream; `backend`, `dynamics`,
+//! `qp`, `rng`); `score` turns them into scores and events; `run` drives a run — groups, then
+//! the reference batch, in shards and checkpoints — and `certificate` holds the bounds of the
+//! finished run; `sequential`, `replay` and `experiment` build on them; `report` writes files.
+//!
+//! ```
+//! use psicert::{certify, CpuBackend, Scenario};
+//!
+//! // The paper's setting, smaller: 10 groups of 50 rollouts, 2 000 reference rollouts.
+//! let sc = Scenario { groups: 10, reference_rollouts: 2_000, calibration_rollouts: 500, ..Scenario::default() };
+//! let cert = certify(&CpuBackend, &sc)?;
+//! // Clopper–Pearson is exact, so every group's bound is at least its event rate.
+//! assert!(cert.groups.iter().all(|g| g.cp >= g.p_hat));
+//! assert!(cert.summary.p_ref > 0.0 && cert.summary.p_ref < 1.0);
+//! # Ok::<(), psicert::Error>(())
+//! ```
+//!
+//! With `default-features = false` the crate leaves out the command line (`cli`), its figures
+//! and its file handling, and with them clap, indicatif and plotters.
 
 #![warn(missing_docs)]
 
@@ -24,7 +41,7 @@ pub mod run;
 pub mod scenario;
 pub mod score;
 pub mod sequential;
-pub mod simd;
+pub(crate) mod simd;
 pub mod stats;
 
 pub use backend::{Backend, BackendError, CpuBackend, ReferenceBackend};

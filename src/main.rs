@@ -6,8 +6,6 @@ fn main() -> ExitCode {
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
         std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     }
-    // An interrupted command removes its temporary files instead of leaving them behind.
-    psicert::report::files::remove_temporaries_on_signal();
     match psicert::cli::main() {
         Ok(code) => code,
         Err(e) => {

@@ -4,7 +4,7 @@
 use crate::backend::Backend;
 use crate::certificate::{Certificate, ReplayCheck};
 use crate::dynamics::RolloutSummary;
-use crate::error::Error;
+use crate::error::{Error, ParseError};
 use crate::score::{Scorer, REFERENCE_BASE};
 use crate::stats;
 
@@ -14,23 +14,34 @@ const REPLAY_BLOCK: u64 = 32;
 /// How a run checks an f32 backend against f64 (`--replay-check`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ReplayPlan {
+    /// Rollouts to replay (at most the run's).
     pub sample: u64,
+    /// Add the disagreement bound to every bound.
     pub strict: bool,
 }
 
 impl ReplayPlan {
+    /// The sample of `--replay-check` when none is given.
     pub const DEFAULT_SAMPLE: u64 = 256;
+}
+
+/// `--replay-check`: a plan, or none (`off`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ReplayChoice(pub Option<ReplayPlan>);
+
+impl std::str::FromStr for ReplayChoice {
+    type Err = ParseError;
 
     /// `off`, `N`, `strict` or `strict:N`.
-    pub fn parse(text: &str) -> Result<Option<Self>, String> {
-        let bad = || format!("--replay-check {text}: expected off, N, strict or strict:N (N ≥ 1)");
+    fn from_str(text: &str) -> Result<Self, ParseError> {
+        let bad = || ParseError(format!("{text}: expected off, N, strict or strict:N (N ≥ 1)"));
         let num = |s: &str| s.parse::<u64>().ok().filter(|&n| n >= 1).ok_or_else(bad);
-        Ok(match text {
+        Ok(ReplayChoice(match text {
             "off" => None,
-            "strict" => Some(Self { sample: Self::DEFAULT_SAMPLE, strict: true }),
-            t if t.starts_with("strict:") => Some(Self { sample: num(&t[7..])?, strict: true }),
-            t => Some(Self { sample: num(t)?, strict: false }),
-        })
+            "strict" => Some(ReplayPlan { sample: ReplayPlan::DEFAULT_SAMPLE, strict: true }),
+            t if t.starts_with("strict:") => Some(ReplayPlan { sample: num(&t[7..])?, strict: true }),
+            t => Some(ReplayPlan { sample: num(t)?, strict: false }),
+        }))
     }
 }
 

@@ -60,6 +60,7 @@ pub struct Stream {
 }
 
 impl Stream {
+    /// The stream of rollout `rollout` under `seed`.
     pub fn new(seed: u64, rollout: u64) -> Self {
         Self { key: [seed as u32, (seed >> 32) as u32], p: [rollout as u32, (rollout >> 32) as u32] }
     }
@@ -159,6 +160,7 @@ pub struct Streams<const L: usize> {
 }
 
 impl<const L: usize> Streams<L> {
+    /// The streams of `rollouts`, one per lane.
     pub fn new(seed: u64, rollouts: &[u64; L]) -> Self {
         Self {
             key: [seed as u32, (seed >> 32) as u32],
@@ -282,15 +284,25 @@ pub fn inside_unit_ball(m: &[i32; 3]) -> bool {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum InitShape {
     /// Uniform in [lo, hi]^dim; goals likewise, independently.
-    Box { lo: f32, hi: f32 },
+    Box {
+        /// Lower corner (every coordinate).
+        lo: f32,
+        /// Upper corner.
+        hi: f32,
+    },
     /// Uniform on the circle (dim 2) or sphere (dim 3) of this radius; goal = −start.
-    Circle { radius: f32 },
+    Circle {
+        /// R.
+        radius: f32,
+    },
 }
 
 /// A sampled initial configuration, in f32 exactly as drawn.
 #[derive(Clone, Debug, PartialEq)]
 pub struct InitialConfig {
+    /// Starts per agent.
     pub positions: Vec<[f32; 3]>,
+    /// Goals per agent.
     pub goals: Vec<[f32; 3]>,
     /// False when no valid configuration was found within `MAX_INIT_ATTEMPTS`.
     pub ok: bool,
@@ -407,14 +419,13 @@ mod tests {
     }
 
     #[test]
-    fn lane_philox_is_scalar_philox() {
-        let c0 = [0, 1, 7, u32::MAX];
-        let c1 = [3, 0, u32::MAX, 9];
-        let c3 = [0x0370_7344, 0, 1 << 31, 77];
-        let r = philox4x32_lanes(10, &c0, &c1, 0x243f_6a88, &c3, [5, 6]);
-        for l in 0..4 {
-            let s = philox4x32_10([c0[l], c1[l], 0x243f_6a88, c3[l]], [5, 6]);
-            assert_eq!([r[0][l], r[1][l], r[2][l], r[3][l]], s);
+    fn lane_philox_gives_the_known_answers() {
+        // Independent values (Random123's vectors), in every lane of a batch of four.
+        for (ctr, key, expected) in KAT_VECTORS {
+            let r = philox4x32_lanes(10, &[ctr[0]; 4], &[ctr[1]; 4], ctr[2], &[ctr[3]; 4], key);
+            for l in 0..4 {
+                assert_eq!([r[0][l], r[1][l], r[2][l], r[3][l]], expected, "lane {l}");
+            }
         }
     }
 

@@ -10,16 +10,46 @@ use std::path::Path;
 /// A rejected configuration: the message names the key, the value, and what is allowed.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ScenarioError {
+    /// A key that is not one of `KEYS`.
     #[error("unknown key `{key}`; known keys: {known}")]
-    UnknownKey { key: String, known: String },
+    UnknownKey {
+        /// The key.
+        key: String,
+        /// Every known key.
+        known: String,
+    },
+    /// A value outside its range.
     #[error("{key} = {value}: must be {allowed}")]
-    OutOfRange { key: String, value: String, allowed: String },
+    OutOfRange {
+        /// The key.
+        key: String,
+        /// The value as given.
+        value: String,
+        /// What is allowed.
+        allowed: String,
+    },
+    /// A value of the wrong type.
     #[error("{key} = {value}: expected {expected}")]
-    Type { key: String, value: String, expected: String },
+    Type {
+        /// The key.
+        key: String,
+        /// The value as given.
+        value: String,
+        /// The type expected.
+        expected: String,
+    },
+    /// A preset name that does not exist.
     #[error("unknown preset `{0}`; presets: paper, crossing")]
     UnknownPreset(String),
+    /// A config file that cannot be read or parsed.
     #[error("config file {path}: {message}")]
-    File { path: String, message: String },
+    File {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// `--set` text without `=`.
     #[error("--set {0}: expected key=value")]
     Assignment(String),
 }
@@ -48,7 +78,9 @@ pub enum Nominal {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Init {
+    /// Uniform in a box; goals drawn likewise.
     Box,
+    /// On a circle (sphere for n = 3); goals antipodal.
     Circle,
 }
 
@@ -113,40 +145,71 @@ pub const PAPER_BOX_SIDE: f64 = 13.4;
 /// A complete, validated-on-demand parameter set. Field names are the config keys.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Scenario {
+    /// N, the number of agents.
     pub agents: usize,
+    /// n, the dimension of each agent's state.
     pub dim: usize,
+    /// K, the horizon in steps.
     pub steps: usize,
+    /// Δt.
     pub dt: f64,
+    /// d_s in h = ‖x_i − x_j‖² − d_s².
     pub d_safe: f64,
+    /// w̄, the disturbance bound.
     pub w_bar: f64,
+    /// Where the disturbance enters the step.
     pub noise_form: NoiseForm,
+    /// ψ, the weight of the propagation term.
     pub psi: f64,
+    /// a, the slope of α(s) = a s.
     pub alpha: f64,
+    /// ε of A_ij.
     pub epsilon: f64,
+    /// Whether γ_ij = 4 w̄ r enters the constraint.
     pub robust_margin: bool,
+    /// The nominal controller.
     pub nominal: Nominal,
+    /// k_p of the goal controller.
     pub kp: f64,
+    /// Saturation norm of the goal controller.
     pub v_max: f64,
+    /// How starts and goals are drawn.
     pub init: Init,
+    /// Lower corner of the box.
     pub box_lo: f64,
+    /// Upper corner of the box.
     pub box_hi: f64,
+    /// R of the circle or sphere.
     pub radius: f64,
+    /// Least distance between any two starts (and box goals).
     pub min_separation: f64,
+    /// The Philox key.
     pub seed: u64,
+    /// G, the number of groups.
     pub groups: usize,
+    /// P, rollouts per group.
     pub per_group: usize,
+    /// θ of the margin event Z < θ.
     pub theta: f64,
+    /// δ of every bound.
     pub delta: f64,
+    /// Which outcome is X_p.
     pub event: Event,
+    /// The normaliser H_ij of Z_p.
     pub normalizer: Normalizer,
+    /// Size of the calibration batch.
     pub calibration_rollouts: usize,
+    /// P_ref, size of the reference batch.
     pub reference_rollouts: usize,
 }
 
 /// One documented key: its name, default (as written in TOML), allowed values and meaning.
 pub struct KeyDoc {
+    /// The key as written in TOML and `--set`.
     pub key: &'static str,
+    /// The allowed values.
     pub allowed: &'static str,
+    /// What it sets.
     pub meaning: &'static str,
 }
 

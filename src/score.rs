@@ -31,6 +31,7 @@ pub struct Counts {
 }
 
 impl Counts {
+    /// Counts one rollout.
     pub fn add(&mut self, s: &RolloutSummary) {
         self.rollouts += 1;
         self.solver_failures += u64::from(s.solver_failures);
@@ -39,6 +40,7 @@ impl Counts {
         self.init_failed += u64::from(s.init_failed);
     }
 
+    /// Adds another set of counts.
     pub fn merge(&mut self, o: &Counts) {
         self.rollouts += o.rollouts;
         self.solver_failures += o.solver_failures;
@@ -82,10 +84,15 @@ pub type ScoreResult<T> = Result<T, BackendError>;
 /// how many of its f32 rollouts were re-simulated in f64 first.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scored {
+    /// Z_p of each rollout.
     pub z: Vec<f64>,
+    /// X_p of each rollout.
     pub x: Vec<bool>,
+    /// Σ X_p.
     pub events: u64,
+    /// The batch's counts (without the f64 re-simulations).
     pub counts: Counts,
+    /// f32 rollouts re-simulated in f64 before they were labelled.
     pub refined: u64,
 }
 
@@ -157,6 +164,7 @@ impl<'a> Scorer<'a> {
         Ok(Scored { events: x.iter().filter(|&&e| e).count() as u64, z, x, counts, refined })
     }
 
+    /// H_ij of a calibrated or fixed normaliser (empty otherwise).
     pub fn normalizer_values(&self) -> Vec<f64> {
         self.fixed.clone().unwrap_or_default()
     }
@@ -216,9 +224,13 @@ pub struct GroupScore {
     pub z_min: f64,
     /// Plug-in constants of Theorem 2 (h_min, σ², c) and its bound.
     pub plugin_h_min: f64,
+    /// σ² of Theorem 2 (docs/design.md §5).
     pub plugin_sigma2: f64,
+    /// The largest observed change of h̃ in one step.
     pub plugin_c: f64,
+    /// The plug-in Theorem 2 bound.
     pub plugin: f64,
+    /// The group's counts.
     pub counts: Counts,
 }
 

@@ -27,27 +27,40 @@ pub enum Decision {
 /// One look at the data.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Look {
+    /// Rollouts seen.
     pub rollouts: u64,
+    /// Events among them.
     pub events: u64,
     /// δ spent at this look (both sides together).
     pub delta: f64,
+    /// Lower Clopper–Pearson bound at δ_j/2.
     pub lower: f64,
+    /// Upper bound at δ_j/2.
     pub upper: f64,
 }
 
 /// The whole record of a sequential run.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Sequential {
+    /// The procedure, in words.
     pub procedure: &'static str,
+    /// ε.
     pub target: f64,
+    /// δ.
     pub delta: f64,
+    /// The budget.
     pub max_rollouts: u64,
+    /// Every look, in order.
     pub looks: Vec<Look>,
+    /// The decision.
     pub decision: Decision,
+    /// Rollouts at the deciding look.
     pub rollouts_used: u64,
+    /// Events then.
     pub events: u64,
 }
 
+/// The procedure as recorded in the JSON.
 pub const PROCEDURE: &str = "Clopper-Pearson at geometric checkpoints n_j = n_0 2^j, delta_j = delta / 2^(j+1), \
                              split evenly between the upper and the lower one-sided bound (union bound)";
 

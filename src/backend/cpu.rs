@@ -10,6 +10,7 @@ use std::ops::Range;
 /// Rollouts per rayon task.
 const BLOCK: u64 = 512;
 
+/// rayon over blocks of rollouts, each run by the lane-batched f64 loop (N ≤ 3).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct CpuBackend;
 

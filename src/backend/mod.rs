@@ -20,10 +20,24 @@ pub const STREAM_CHUNK: u64 = 1 << 16;
 /// Why a backend cannot run a scenario.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum BackendError {
+    /// The backend does not support this many agents.
     #[error("agents = {agents}: the {backend} backend supports {min}..={max} agents{hint}")]
-    Agents { backend: &'static str, agents: usize, min: usize, max: usize, hint: &'static str },
+    Agents {
+        /// The backend's name.
+        backend: &'static str,
+        /// The scenario's N.
+        agents: usize,
+        /// The fewest agents the backend runs.
+        min: usize,
+        /// The most.
+        max: usize,
+        /// What to use instead.
+        hint: &'static str,
+    },
+    /// `--backend gpu` with no wgpu adapter.
     #[error("--backend gpu: no wgpu adapter found (install a Vulkan driver; `mesa-vulkan-drivers` gives the software adapter lavapipe); `psicert adapters` lists what wgpu sees")]
     NoAdapter,
+    /// The device, a shader or a buffer failed.
     #[error("gpu: {0}")]
     Gpu(String),
     /// The scenario is not a valid one: every backend checks, so a library call errs, never panics.

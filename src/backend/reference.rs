@@ -8,6 +8,7 @@ use crate::scenario::Scenario;
 use rayon::prelude::*;
 use std::ops::Range;
 
+/// The same f64 loop with Clarabel solving every step's QP: any N, slow; the referee.
 #[derive(Clone, Debug, Default)]
 pub struct ReferenceBackend {
     solver: ClarabelQp,

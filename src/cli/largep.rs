@@ -18,31 +18,31 @@ use std::process::ExitCode;
 type StepTest<'a> = &'a dyn Fn(&[f64], f64, usize) -> Option<usize>;
 
 #[derive(Args, Debug)]
-pub struct MergeArgs {
+pub(crate) struct MergeArgs {
     /// Shard states written by `psicert run --shard I/N --out PART`, in any order.
     #[arg(required = true, value_name = "PARTS")]
-    pub parts: Vec<PathBuf>,
+    pub(crate) parts: Vec<PathBuf>,
     /// Write the merged certificate as JSON.
     #[arg(long, value_name = "FILE.json")]
-    pub out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
-pub struct ReplayArgs {
+pub(crate) struct ReplayArgs {
     #[command(flatten)]
-    pub scenario: ScenarioArgs,
+    pub(crate) scenario: ScenarioArgs,
     /// The global rollout index p (groups start at 0; the reference batch at 2^63).
     #[arg(long, value_name = "P")]
-    pub rollout: u64,
+    pub(crate) rollout: u64,
     /// f64 engine for the replay: the closed form (cpu) or Clarabel (reference; default for N > 3).
     #[arg(long, value_enum)]
-    pub backend: Option<BackendChoice>,
+    pub(crate) backend: Option<BackendChoice>,
     /// Also write the trajectory CSV (the --trace format) to FILE.
     #[arg(long, value_name = "FILE")]
-    pub csv: Option<PathBuf>,
+    pub(crate) csv: Option<PathBuf>,
 }
 
-pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
+pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     use crate::dynamics::{pair_constraints, pair_list, pair_terms};
     let sc = args.scenario.resolve()?;
     let backend: Box<dyn Backend> = match args.backend {
@@ -160,19 +160,19 @@ fn check_target(target: f64, delta: f64) -> Result<()> {
 }
 
 #[derive(Args, Debug)]
-pub struct PlanArgs {
+pub(crate) struct PlanArgs {
     /// The probability ε to certify P[event] below.
     #[arg(long, value_name = "EPS")]
-    pub target: f64,
+    pub(crate) target: f64,
     /// Confidence parameter δ (the certificate holds with probability 1 − δ).
     #[arg(long, value_name = "D")]
-    pub delta: f64,
+    pub(crate) delta: f64,
     /// Events allowed among the rollouts.
     #[arg(long, value_name = "K", default_value_t = 0)]
-    pub allow: u64,
+    pub(crate) allow: u64,
 }
 
-pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
+pub(crate) fn plan(args: &PlanArgs) -> Result<ExitCode> {
     check_target(args.target, args.delta)?;
     use crate::sequential::{first_look, n_bernstein, n_clopper_pearson, n_hoeffding, PLAN_LIMIT};
     let show = |n: Option<u64>| n.map_or(format!("more than 10^{}", PLAN_LIMIT.ilog10()), |n| n.to_string());
@@ -191,26 +191,26 @@ pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
 }
 
 #[derive(Args, Debug)]
-pub struct CertifyArgs {
+pub(crate) struct CertifyArgs {
     #[command(flatten)]
-    pub scenario: ScenarioArgs,
+    pub(crate) scenario: ScenarioArgs,
     #[command(flatten)]
-    pub engine: EngineArgs,
+    pub(crate) engine: EngineArgs,
     /// The probability ε to certify P[event] below.
     #[arg(long, value_name = "EPS")]
-    pub target: f64,
+    pub(crate) target: f64,
     /// Confidence parameter δ, spent across the checkpoints.
     #[arg(long, value_name = "D")]
-    pub delta: f64,
+    pub(crate) delta: f64,
     /// Budget of rollouts.
     #[arg(long, value_name = "M", default_value_t = 100_000_000)]
-    pub max_rollouts: u64,
+    pub(crate) max_rollouts: u64,
     /// Write the sequential certificate as JSON.
     #[arg(long, value_name = "FILE.json")]
-    pub out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
 }
 
-pub fn certify(args: &CertifyArgs) -> Result<ExitCode> {
+pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     check_target(args.target, args.delta)?;
     if args.max_rollouts == 0 {
         bail!("--max-rollouts 0: must be ≥ 1");
@@ -306,7 +306,7 @@ fn count_events(
     Ok(scored.events)
 }
 
-pub fn merge(args: &MergeArgs) -> Result<ExitCode> {
+pub(crate) fn merge(args: &MergeArgs) -> Result<ExitCode> {
     let mut files = report::OutputSet::new();
     for p in &args.parts {
         files.input("merge", p)?;

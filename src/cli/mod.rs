@@ -4,6 +4,7 @@ use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
 use crate::qp::closed::CLOSED_FORM_AGENTS as MAX_AGENTS;
+use crate::report::files::OutputId;
 use crate::report::{self, OutputSet};
 use crate::run::{self as state, Shard};
 use crate::scenario::{Scenario, KEYS};
@@ -16,7 +17,7 @@ mod largep;
 mod progress;
 mod reproduce;
 
-pub use progress::Progress;
+use progress::Progress;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -24,13 +25,13 @@ pub use progress::Progress;
     version,
     about = "Monte Carlo PAC safety certificates for multi-agent systems under a ψ-weighted CBF safety filter"
 )]
-pub struct Cli {
+pub(crate) struct Cli {
     #[command(subcommand)]
-    pub command: Command,
+    pub(crate) command: Command,
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {
+pub(crate) enum Command {
     /// Run G groups of P rollouts and print the certificate in the paper's Table I layout.
     Run(RunArgs),
     /// Reproduce the paper's Table I and II, with intervals, figures and every file.
@@ -61,20 +62,20 @@ pub enum Command {
 
 /// Where the scenario comes from: a preset, then a file on top, then `--set` on top of both.
 #[derive(Args, Debug, Clone)]
-pub struct ScenarioArgs {
+pub(crate) struct ScenarioArgs {
     /// Built-in scenario to start from (default: paper).
     #[arg(long, value_enum)]
-    pub preset: Option<Preset>,
+    pub(crate) preset: Option<Preset>,
     /// TOML file of config keys, applied over the preset.
     #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Override one key, e.g. `--set w_bar=0.05` (repeatable; see `psicert keys`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
+    pub(crate) set: Vec<String>,
 }
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
-pub enum Preset {
+pub(crate) enum Preset {
     /// SPEC §6: box start, zero nominal control, the paper's Table I setting.
     Paper,
     /// Agents on a circle swap to antipodal goals: the CBF is active and ψ matters.
@@ -82,7 +83,7 @@ pub enum Preset {
 }
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
-pub enum BackendChoice {
+pub(crate) enum BackendChoice {
     /// A hardware GPU if there is one, else cpu (reference for N > 3); never the software adapter.
     Auto,
     /// WGSL kernel on a wgpu adapter, f32, closed-form QP in-shader (N ≤ 3).
@@ -95,83 +96,89 @@ pub enum BackendChoice {
 
 /// What runs the rollouts, shared by every command that runs any.
 #[derive(Args, Debug, Clone, Copy)]
-pub struct EngineArgs {
+pub(crate) struct EngineArgs {
     /// Which engine runs the rollouts.
     #[arg(long, value_enum, default_value = "auto")]
-    pub backend: BackendChoice,
+    pub(crate) backend: BackendChoice,
     #[command(flatten)]
-    pub gpu: GpuArgs,
+    pub(crate) gpu: GpuArgs,
     /// Worker threads of the CPU backends (default: one per core).
     #[arg(long, value_name = "N")]
-    pub threads: Option<usize>,
+    pub(crate) threads: Option<usize>,
     /// Print nothing on stderr but errors (no notes, no progress bar).
     #[arg(long, short)]
-    pub quiet: bool,
+    pub(crate) quiet: bool,
 }
 
 impl EngineArgs {
     /// Sets the thread count and opens the backend for `sc` (checked against it).
     pub fn open(&self, sc: &Scenario) -> Result<Box<dyn Backend>> {
-        if let Some(n) = self.threads {
-            if n == 0 {
-                bail!("--threads 0: must be ≥ 1");
-            }
-            rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
-        }
+        set_threads(self.threads)?;
         let backend = backend_for(self.backend, sc, &self.gpu, self.quiet)?;
         backend.check(sc)?;
         Ok(backend)
     }
 }
 
+/// `--threads N`: the worker threads of the CPU backends (every command the same rule).
+fn set_threads(threads: Option<usize>) -> Result<()> {
+    if let Some(n) = threads {
+        if n == 0 {
+            bail!("--threads 0: must be ≥ 1");
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
+    }
+    Ok(())
+}
+
 #[derive(Args, Debug)]
-pub struct RunArgs {
+pub(crate) struct RunArgs {
     #[command(flatten)]
-    pub scenario: ScenarioArgs,
+    pub(crate) scenario: ScenarioArgs,
     #[command(flatten)]
-    pub engine: EngineArgs,
+    pub(crate) engine: EngineArgs,
     /// Write the certificate (config, seed, backend, version, every bound) as JSON.
     #[arg(long, value_name = "FILE.json")]
-    pub out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
     /// Write one CSV row per rollout of the groups (SPEC §7), streamed as they finish.
     #[arg(long, value_name = "FILE")]
-    pub rollouts_csv: Option<PathBuf>,
+    pub(crate) rollouts_csv: Option<PathBuf>,
     /// Write one CSV row per group (events and every bound), streamed as they finish: the
     /// per-group list of a run too large for the certificate to hold one.
     #[arg(long, value_name = "FILE")]
-    pub groups_csv: Option<PathBuf>,
+    pub(crate) groups_csv: Option<PathBuf>,
     /// Write the trajectories of the first K rollouts of group 0 as CSV (SPEC §7).
     #[arg(long, num_args = 2, value_names = ["K", "FILE"])]
-    pub trace: Option<Vec<String>>,
+    pub(crate) trace: Option<Vec<String>>,
     /// Run only shard I of N (1-based: groups and reference rollouts split into N disjoint
     /// ranges); --out then gets the shard's state, for `psicert merge`.
     #[arg(long, value_name = "I/N")]
-    pub shard: Option<String>,
+    pub(crate) shard: Option<Shard>,
     /// Write the run's state to FILE atomically every --checkpoint-every rollouts.
     #[arg(long, value_name = "FILE")]
-    pub checkpoint: Option<PathBuf>,
+    pub(crate) checkpoint: Option<PathBuf>,
     /// Continue the run whose checkpoint is FILE (and keep checkpointing to it).
     #[arg(long, value_name = "FILE")]
-    pub resume: Option<PathBuf>,
+    pub(crate) resume: Option<PathBuf>,
     /// Rollouts between checkpoints.
     #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
-    pub checkpoint_every: u64,
+    pub(crate) checkpoint_every: u64,
     /// After an f32 (gpu) run, replay a seeded sample of its rollouts in f64 and report the
     /// disagreement: `off`, `N` (sample size), `strict` or `strict:N` (add the disagreement
     /// bound to every bound).
     #[arg(long, value_name = "N|strict|off", default_value = "256")]
-    pub replay_check: String,
+    pub(crate) replay_check: crate::replay::ReplayChoice,
 }
 
 /// Tunables of the gpu backend.
 #[derive(Args, Debug, Clone, Copy)]
-pub struct GpuArgs {
+pub(crate) struct GpuArgs {
     /// Rollouts per GPU batch (memory is O(batch); capped by the adapter's limits).
     #[arg(long, value_name = "N", default_value_t = GpuOptions::default().batch)]
-    pub gpu_batch: u32,
+    pub(crate) gpu_batch: u32,
     /// Invocations per workgroup of the rollout kernel.
     #[arg(long, value_name = "N", default_value_t = GpuOptions::default().workgroup)]
-    pub workgroup: u32,
+    pub(crate) workgroup: u32,
 }
 
 impl GpuArgs {
@@ -214,7 +221,12 @@ impl ScenarioArgs {
 }
 
 /// The backend a choice names; `auto` explains on stderr what it took and why.
-pub fn backend_for(choice: BackendChoice, sc: &Scenario, gpu: &GpuArgs, quiet: bool) -> Result<Box<dyn Backend>> {
+pub(crate) fn backend_for(
+    choice: BackendChoice,
+    sc: &Scenario,
+    gpu: &GpuArgs,
+    quiet: bool,
+) -> Result<Box<dyn Backend>> {
     let note = |msg: String| {
         if !quiet {
             eprintln!("psicert: --backend auto: {msg}");
@@ -250,62 +262,87 @@ pub fn backend_for(choice: BackendChoice, sc: &Scenario, gpu: &GpuArgs, quiet: b
     })
 }
 
-fn parse_trace(trace: &[String]) -> Result<(usize, PathBuf)> {
+/// `--trace K FILE` (two values, as SPEC §7 writes it): K checked against P.
+fn parse_trace(trace: &[String], per_group: usize) -> Result<(usize, PathBuf)> {
     let k: usize = trace[0]
         .parse()
         .ok()
-        .filter(|&k| k >= 1)
-        .with_context(|| format!("--trace {}: K must be an integer ≥ 1", trace[0]))?;
+        .filter(|k| (1..=per_group).contains(k))
+        .with_context(|| format!("--trace {}: K must be an integer in 1..=per_group = {per_group}", trace[0]))?;
     Ok((k, PathBuf::from(&trace[1])))
 }
 
-fn run(args: &RunArgs) -> Result<ExitCode> {
-    let sc = args.scenario.resolve()?;
-    let trace = args.trace.as_deref().map(parse_trace).transpose()?;
-    if let Some((k, _)) = &trace {
-        if *k > sc.per_group {
-            bail!("--trace {k}: K must be in 1..=per_group = {}", sc.per_group);
+/// The outputs of `run`, registered (and checked) before any work.
+struct RunOutputs {
+    set: OutputSet,
+    out: Option<OutputId>,
+    rollouts_csv: Option<OutputId>,
+    groups_csv: Option<OutputId>,
+    trace: Option<(usize, OutputId)>,
+    /// Where checkpoints go: `--checkpoint`, else the `--resume` file itself.
+    checkpoint: Option<PathBuf>,
+}
+
+impl RunOutputs {
+    fn register(args: &RunArgs, sc: &Scenario) -> Result<Self> {
+        let mut set = OutputSet::new();
+        args.scenario.inputs(&mut set)?;
+        match (&args.checkpoint, &args.resume) {
+            (Some(c), Some(r)) => {
+                set.input("--resume", r)?;
+                set.add_live("--checkpoint", c)?;
+            }
+            (None, Some(r)) => set.add_live("--resume", r)?,
+            (Some(c), None) => set.add_live("--checkpoint", c)?,
+            (None, None) => {}
         }
+        let mut add = |flag: &str, p: &Option<PathBuf>| p.as_deref().map(|p| set.add(flag, p)).transpose();
+        let (out, rollouts_csv, groups_csv) = (
+            add("--out", &args.out)?,
+            add("--rollouts-csv", &args.rollouts_csv)?,
+            add("--groups-csv", &args.groups_csv)?,
+        );
+        let trace = match args.trace.as_deref() {
+            Some(t) => {
+                let (k, path) = parse_trace(t, sc.per_group)?;
+                Some((k, set.add("--trace", &path)?))
+            }
+            None => None,
+        };
+        let checkpoint = args.checkpoint.clone().or_else(|| args.resume.clone());
+        Ok(Self { set, out, rollouts_csv, groups_csv, trace, checkpoint })
     }
-    let shard =
-        args.shard.as_deref().map(Shard::parse).transpose().map_err(anyhow::Error::msg)?.unwrap_or(Shard::WHOLE);
+}
+
+/// Checks the flags of `run` against each other and the scenario.
+fn check_run_flags(args: &RunArgs, sc: &Scenario, shard: Shard) -> Result<()> {
     let split = shard != Shard::WHOLE || args.checkpoint.is_some() || args.resume.is_some();
     if split {
-        state::check_splittable(&sc)?;
+        state::check_splittable(sc)?;
         if args.rollouts_csv.is_some() || args.groups_csv.is_some() || args.trace.is_some() {
             bail!("--rollouts-csv, --groups-csv and --trace go with whole runs, not with --shard, --checkpoint or --resume");
         }
     }
     if shard != Shard::WHOLE && args.out.is_none() {
-        bail!("--shard {}: give --out PART.json for the shard's state", args.shard.as_deref().unwrap_or_default());
+        bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
     }
-    let replay = crate::replay::ReplayPlan::parse(&args.replay_check).map_err(anyhow::Error::msg)?;
     if args.checkpoint_every == 0 {
         bail!("--checkpoint-every 0: must be ≥ 1");
     }
+    Ok(())
+}
+
+fn run(args: &RunArgs) -> Result<ExitCode> {
+    let sc = args.scenario.resolve()?;
+    let shard = args.shard.unwrap_or(Shard::WHOLE);
+    check_run_flags(args, &sc, shard)?;
     // Every output is checked (its folder writable, no two the same file, none an input)
     // before any work, and they appear together at the end or not at all.
-    let mut outs = OutputSet::new();
-    args.scenario.inputs(&mut outs)?;
-    let checkpoint_path = args.checkpoint.clone().or_else(|| args.resume.clone());
-    match (&args.checkpoint, &args.resume) {
-        (Some(c), Some(r)) => {
-            outs.input("--resume", r)?;
-            outs.add_live("--checkpoint", c)?;
-        }
-        (None, Some(r)) => outs.add_live("--resume", r)?,
-        (Some(c), None) => outs.add_live("--checkpoint", c)?,
-        (None, None) => {}
-    }
-    let out = args.out.as_deref().map(|p| outs.add("--out", p)).transpose()?;
-    let rollouts_csv = args.rollouts_csv.as_deref().map(|p| outs.add("--rollouts-csv", p)).transpose()?;
-    let groups_csv = args.groups_csv.as_deref().map(|p| outs.add("--groups-csv", p)).transpose()?;
-    let trace_out = trace.as_ref().map(|(_, p)| outs.add("--trace", p)).transpose()?;
+    let mut outs = RunOutputs::register(args, &sc)?;
     let resume = match &args.resume {
         Some(path) => Some((path.display().to_string(), state::read(path)?)),
         None => None,
     };
-
     let quiet = args.engine.quiet;
     let backend = args.engine.open(&sc)?;
     let total = state::rollouts_left(&sc, shard, resume.as_ref().map(|(_, st)| st));
@@ -318,30 +355,92 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             rayon::current_num_threads()
         );
     }
-    let prov = report::Provenance::new(backend.as_ref(), &sc);
-    if let Some(id) = rollouts_csv {
-        outs.write(id, (prov.csv_comment() + &report::rollouts_csv_header(sc.agents)).as_bytes())?;
-    }
-    if let Some(id) = groups_csv {
-        outs.write(id, (prov.csv_comment() + report::GROUPS_CSV_HEADER).as_bytes())?;
-    }
     let started = std::time::Instant::now();
-    let mut bar = Progress::new(total, "certify", quiet);
-    let mut checkpoint = |st: &state::RunState| match &checkpoint_path {
-        Some(p) => report::write_atomic(p, state::to_json(st).as_bytes())
-            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display()))),
+    let st = execute(args, &sc, backend.as_ref(), shard, resume, total, &mut outs)?;
+    if !quiet {
+        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+    }
+    if shard != Shard::WHOLE {
+        outs.set.write(outs.out.expect("checked: a shard has --out"), state::to_json(&st).as_bytes())?;
+        let text = format!(
+            "shard {}/{}: {} groups, {} reference rollouts → {} (combine all shards with `psicert merge`)\n",
+            shard.index + 1,
+            shard.count,
+            st.groups.end - st.groups.start,
+            st.reference.end - st.reference.start,
+            args.out.as_ref().expect("checked: a shard has --out").display()
+        );
+        outs.set.commit(text.as_bytes())?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let mut cert = state::finalize(&[("the run".into(), st)])?;
+    if let (true, Some(plan)) = (backend.is_f32(), args.replay_check.0) {
+        let check = crate::replay::replay_check(backend.as_ref(), &cert, plan)?;
+        if plan.strict {
+            crate::certificate::apply_strict(&mut cert, check.disagreement_upper);
+        }
+        cert.replay_check = Some(check);
+    }
+    if let Some(id) = outs.out {
+        outs.set.write(id, report::certificate_json(&cert).as_bytes())?;
+    }
+    if let Some((k, id)) = outs.trace {
+        let mut csv = report::Provenance::new(backend.as_ref(), &sc).csv_comment() + &report::trace_header(sc.dim);
+        for p in 0..k as u64 {
+            backend.trace(&sc, p, &mut |view| report::trace_rows(&mut csv, p, sc.dim, &view));
+        }
+        outs.set.write(id, csv.as_bytes())?;
+    }
+    outs.set.commit(report::table(&cert).as_bytes())?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The run itself: the state, with checkpoints written and the per-group and per-rollout CSVs
+/// streamed as groups finish, and a progress bar over `total` rollouts.
+fn execute(
+    args: &RunArgs,
+    sc: &Scenario,
+    backend: &dyn Backend,
+    shard: Shard,
+    resume: Option<(String, state::RunState)>,
+    total: u64,
+    outs: &mut RunOutputs,
+) -> Result<state::RunState> {
+    let prov = report::Provenance::new(backend, sc);
+    if let Some(id) = outs.rollouts_csv {
+        outs.set.write(id, (prov.csv_comment() + &report::rollouts_csv_header(sc.agents)).as_bytes())?;
+    }
+    if let Some(id) = outs.groups_csv {
+        outs.set.write(id, (prov.csv_comment() + report::GROUPS_CSV_HEADER).as_bytes())?;
+    }
+    let mut bar = Progress::new(total, "certify", args.engine.quiet);
+    let path = outs.checkpoint.clone();
+    let mut written = 0u64;
+    let fault = fault_point();
+    let mut checkpoint = |st: &state::RunState| match &path {
+        Some(p) => {
+            report::write_atomic(p, state::to_json(st).as_bytes())
+                .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display())))?;
+            written += 1;
+            if fault == Some(written) {
+                // The deterministic stand-in for a crash (tests): right after the k-th checkpoint.
+                std::process::abort();
+            }
+            Ok(())
+        }
         None => Ok(()),
     };
     let mut progress = |n| bar.inc(n);
+    let (rollouts_csv, groups_csv, set) = (outs.rollouts_csv, outs.groups_csv, &mut outs.set);
     let mut stream = |row: &crate::certificate::GroupRow, batch: &[RolloutSummary], z: &[f64]| {
         let failed = |e: report::files::FileError| crate::Error::Output(e.describe());
         if let Some(id) = rollouts_csv {
             let mut rows = String::new();
             report::rollouts_csv_rows(&mut rows, row.group, batch, z);
-            outs.write(id, rows.as_bytes()).map_err(failed)?;
+            set.write(id, rows.as_bytes()).map_err(failed)?;
         }
         if let Some(id) = groups_csv {
-            outs.write(id, report::groups_csv_row(row).as_bytes()).map_err(failed)?;
+            set.write(id, report::groups_csv_row(row).as_bytes()).map_err(failed)?;
         }
         Ok(())
     };
@@ -351,97 +450,75 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         group: if streams { Some(&mut stream) } else { None },
         progress: Some(&mut progress),
     };
-    let st = state::run(backend.as_ref(), &sc, shard, resume, args.checkpoint_every, hooks)?;
-    drop(bar);
-    if !quiet {
-        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
-    }
-    if shard != Shard::WHOLE {
-        outs.write(out.expect("checked above"), state::to_json(&st).as_bytes())?;
-        let text = format!(
-            "shard {}/{}: {} groups, {} reference rollouts → {} (combine all shards with `psicert merge`)\n",
-            shard.index + 1,
-            shard.count,
-            st.groups.end - st.groups.start,
-            st.reference.end - st.reference.start,
-            args.out.as_ref().expect("checked above").display()
-        );
-        outs.commit(text.as_bytes())?;
-        return Ok(ExitCode::SUCCESS);
-    }
-    let mut cert = state::finalize(&[("the run".into(), st)])?;
-    if let (true, Some(plan)) = (backend.is_f32(), replay) {
-        let check = crate::replay::replay_check(backend.as_ref(), &cert, plan)?;
-        if plan.strict {
-            crate::certificate::apply_strict(&mut cert, check.disagreement_upper);
-        }
-        cert.replay_check = Some(check);
-    }
-    if let Some(id) = out {
-        outs.write(id, report::certificate_json(&cert).as_bytes())?;
-    }
-    if let (Some(id), Some((k, _))) = (trace_out, &trace) {
-        let mut csv = prov.csv_comment() + &report::trace_header(sc.dim);
-        for p in 0..*k as u64 {
-            backend.trace(&sc, p, &mut |view| report::trace_rows(&mut csv, p, sc.dim, &view));
-        }
-        outs.write(id, csv.as_bytes())?;
-    }
-    outs.commit(report::table(&cert).as_bytes())?;
-    Ok(ExitCode::SUCCESS)
+    Ok(state::run(backend, sc, shard, resume, args.checkpoint_every, hooks)?)
+}
+
+/// `PSICERT_ABORT_AFTER_CHECKPOINT=k`: abort the process right after its k-th checkpoint, the
+/// deterministic crash the resume tests use beside a real SIGKILL.
+fn fault_point() -> Option<u64> {
+    std::env::var("PSICERT_ABORT_AFTER_CHECKPOINT").ok().and_then(|v| v.parse().ok())
 }
 
 #[derive(Args, Debug)]
-pub struct BenchArgs {
+pub(crate) struct BenchArgs {
     /// Rollouts per repetition (K = 50 steps each unless --set steps=…).
     #[arg(long, value_name = "P", default_value_t = 1 << 17)]
-    pub rollouts: u64,
+    pub(crate) rollouts: u64,
     /// Agents (repeatable; default 2 and 3).
     #[arg(long, value_name = "N")]
-    pub agents: Vec<usize>,
+    pub(crate) agents: Vec<usize>,
     /// Presets to time (repeatable; default both).
     #[arg(long, value_enum)]
-    pub preset: Vec<Preset>,
+    pub(crate) preset: Vec<Preset>,
     /// Timed repetitions after the warm-up; the median is reported.
     #[arg(long, value_name = "R", default_value_t = 5)]
-    pub reps: usize,
+    pub(crate) reps: usize,
     /// Also time the reference backend (Clarabel), on at most 2 000 rollouts and one repetition.
     #[arg(long)]
-    pub reference: bool,
-    /// Time only these backends (repeatable: cpu, gpu, reference; default cpu and gpu, plus
-    /// reference with --reference). Ratios need the cpu backend in the same run.
-    #[arg(long = "backend", value_name = "NAME", value_parser = ["cpu", "gpu", "reference"])]
-    pub backends: Vec<String>,
+    pub(crate) reference: bool,
+    /// Time only these backends (repeatable; default cpu and gpu, plus reference with
+    /// --reference). Ratios need the cpu backend in the same run.
+    #[arg(long = "backend", value_enum, value_name = "NAME")]
+    pub(crate) backends: Vec<Timed>,
     /// Override config keys of every timed scenario.
     #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
+    pub(crate) set: Vec<String>,
     /// Print JSON instead of the table.
     #[arg(long)]
-    pub json: bool,
+    pub(crate) json: bool,
     #[command(flatten)]
-    pub gpu: GpuArgs,
+    pub(crate) gpu: GpuArgs,
     /// Worker threads of the CPU backends (default: one per core).
     #[arg(long, value_name = "N")]
-    pub threads: Option<usize>,
+    pub(crate) threads: Option<usize>,
+}
+
+/// A backend `bench` can time.
+#[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
+pub(crate) enum Timed {
+    /// The f64 SIMD backend.
+    Cpu,
+    /// The WGSL kernel.
+    Gpu,
+    /// Clarabel per step.
+    Reference,
 }
 
 fn bench(args: &BenchArgs) -> Result<ExitCode> {
-    if let Some(n) = args.threads {
-        rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global().context("--threads")?;
-    }
+    set_threads(args.threads)?;
     if args.rollouts == 0 {
         bail!("--rollouts 0: must be ≥ 1");
     }
     let agents = if args.agents.is_empty() { vec![2, 3] } else { args.agents.clone() };
     let presets = if args.preset.is_empty() { vec![Preset::Paper, Preset::Crossing] } else { args.preset.clone() };
-    let wanted = |name: &str| {
+    let wanted = |t: Timed| {
         if args.backends.is_empty() {
-            name != "reference" || args.reference
+            t != Timed::Reference || args.reference
         } else {
-            args.backends.iter().any(|b| b == name)
+            args.backends.contains(&t)
         }
     };
-    let gpu_backend = if !wanted("gpu") {
+    let gpu_backend = if !wanted(Timed::Gpu) {
         None
     } else {
         match GpuBackend::new(args.gpu.options()) {
@@ -465,14 +542,14 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
             let mut backends: Vec<(&dyn Backend, u64, usize)> = Vec::new();
             let reference = ReferenceBackend::default();
             if n <= MAX_AGENTS {
-                if wanted("cpu") {
+                if wanted(Timed::Cpu) {
                     backends.push((&CpuBackend, args.rollouts, args.reps));
                 }
                 if let Some(g) = &gpu_backend {
                     backends.push((g, args.rollouts, args.reps));
                 }
             }
-            if wanted("reference") || (n > MAX_AGENTS && args.backends.is_empty()) {
+            if wanted(Timed::Reference) || (n > MAX_AGENTS && args.backends.is_empty()) {
                 backends.push((&reference, args.rollouts.min(2000), 1));
             }
             for (b, p, reps) in backends {
@@ -544,13 +621,13 @@ fn adapters(check: bool) -> Result<String> {
 }
 
 /// The name `--backend` knows a choice by.
-pub fn choice_name(c: BackendChoice) -> String {
+pub(crate) fn choice_name(c: BackendChoice) -> String {
     c.to_possible_value().map_or_else(|| format!("{c:?}"), |v| v.get_name().to_string())
 }
 
 /// Writes a command's text to stdout; a failure says it was stdout (a closed pipe is left to
 /// `main`, which exits quietly).
-pub fn print(text: &str) -> Result<()> {
+pub(crate) fn print(text: &str) -> Result<()> {
     use std::io::Write;
     let mut out = std::io::stdout().lock();
     out.write_all(text.as_bytes()).and_then(|_| out.flush()).map_err(|e| report::files::FileError::Stdout(e).into())
@@ -558,6 +635,8 @@ pub fn print(text: &str) -> Result<()> {
 
 /// Parses the arguments and runs the command.
 pub fn main() -> Result<ExitCode> {
+    // An interrupted command removes its temporary files instead of leaving them behind.
+    report::files::remove_temporaries_on_signal();
     let cli = Cli::parse();
     use crate::dynamics::lanes::Simd;
     if let Some(w) = Simd::from_env().map_err(anyhow::Error::msg)? {

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 /// How long a run goes before its bar appears.
 const SHOW_AFTER: Duration = Duration::from_secs(2);
 
-pub struct Progress {
+pub(crate) struct Progress {
     bar: ProgressBar,
     enabled: bool,
     shown: bool,
@@ -17,7 +17,7 @@ pub struct Progress {
 
 impl Progress {
     /// A bar over `total` rollouts labelled `what`.
-    pub fn new(total: u64, what: &str, quiet: bool) -> Self {
+    pub(crate) fn new(total: u64, what: &str, quiet: bool) -> Self {
         let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden());
         bar.set_style(
             ProgressStyle::with_template("{msg} [{bar:24}] {human_pos}/{human_len} {rate} ETA {eta}")
@@ -31,7 +31,7 @@ impl Progress {
         Self { bar, enabled: !quiet && std::io::stderr().is_terminal(), shown: false, started: Instant::now() }
     }
 
-    pub fn inc(&mut self, n: u64) {
+    pub(crate) fn inc(&mut self, n: u64) {
         if self.enabled && !self.shown && self.started.elapsed() >= SHOW_AFTER {
             self.bar.set_draw_target(ProgressDrawTarget::stderr_with_hz(4));
             self.shown = true;

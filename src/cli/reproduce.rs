@@ -14,39 +14,39 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
-pub enum Which {
+pub(crate) enum Which {
     Table1,
     Table2,
     All,
 }
 
 #[derive(Args, Debug)]
-pub struct ReproduceArgs {
+pub(crate) struct ReproduceArgs {
     /// Which experiment.
     #[arg(value_enum, default_value = "all")]
-    pub which: Which,
+    pub(crate) which: Which,
     #[command(flatten)]
-    pub scenario: ScenarioArgs,
+    pub(crate) scenario: ScenarioArgs,
     #[command(flatten)]
-    pub engine: EngineArgs,
+    pub(crate) engine: EngineArgs,
     /// Folder for every table, figure and JSON file (created if missing).
     #[arg(long, value_name = "DIR", default_value = "reproduce")]
-    pub out_dir: PathBuf,
+    pub(crate) out_dir: PathBuf,
     /// Rollouts per ψ in Table II (the paper: 100).
     #[arg(long, value_name = "N", default_value_t = TABLE2_ROLLOUTS)]
-    pub rollouts: usize,
+    pub(crate) rollouts: usize,
 }
 
 #[derive(Args, Debug)]
-pub struct PlotTraceArgs {
+pub(crate) struct PlotTraceArgs {
     /// A trace CSV written by `psicert run --trace K FILE`.
-    pub trace: PathBuf,
+    pub(crate) trace: PathBuf,
     /// The PNG to write (default: the trace's name with .png).
     #[arg(long, value_name = "FILE.png")]
-    pub out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
     /// Safety distance d_s: discs of this diameter are drawn at the closest approach.
     #[arg(long, value_name = "D", default_value_t = 1.0)]
-    pub d_safe: f64,
+    pub(crate) d_safe: f64,
 }
 
 /// The files `reproduce` writes into `--out-dir`: registered (and checked) before any work,
@@ -175,7 +175,7 @@ fn table2_figure(rows: &[Table2Row], prov: &Provenance, files: &mut Files) -> Re
     Ok(())
 }
 
-pub fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
+pub(crate) fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
     let base = args.scenario.resolve()?;
     if args.rollouts < 2 {
         bail!("--rollouts {}: must be ≥ 2", args.rollouts);
@@ -246,7 +246,7 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-pub fn plot_trace(args: &PlotTraceArgs) -> Result<ExitCode> {
+pub(crate) fn plot_trace(args: &PlotTraceArgs) -> Result<ExitCode> {
     if !(args.d_safe.is_finite() && args.d_safe > 0.0) {
         bail!("--d-safe {}: must be > 0", args.d_safe);
     }

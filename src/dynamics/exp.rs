@@ -118,12 +118,20 @@ mod tests {
     }
 
     #[test]
-    fn lanes_are_the_scalar_function() {
-        let x = [-0.0, -1e-300, -0.5, -3.7, -100.0, -707.99, -708.01, f64::NAN];
+    fn lanes_match_libm() {
+        // Against the platform's exp (an independent implementation), lane by lane: within two
+        // ulps where libm's result is normal, flushed to 0 below e^(−708).
+        let x = [-0.0, -1e-300, -0.5, -3.7, -100.0, -707.99, -708.01, -1e4];
         let y = super::exp_lanes(&x);
         for l in 0..8 {
-            assert_eq!(y[l].to_bits(), exp(x[l]).to_bits(), "lane {l}");
+            let want = x[l].exp();
+            if x[l] < -708.0 {
+                assert_eq!(y[l], 0.0, "lane {l}");
+            } else {
+                assert!((y[l] - want).abs() <= 2.0 * f64::EPSILON * want, "lane {l}: {} vs {want}", y[l]);
+            }
         }
+        assert!(super::exp_lanes(&[f64::NAN; 8])[3].is_nan());
     }
 
     #[test]

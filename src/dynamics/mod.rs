@@ -2,8 +2,8 @@
 //! h̃, and the noisy state update, in f64. Generic over the QP solver, so the `cpu` (closed form)
 //! and `reference` (Clarabel) backends run the very same loop.
 
-pub mod exp;
-pub mod lanes;
+pub(crate) mod exp;
+pub(crate) mod lanes;
 
 use crate::qp::{dot, sub, PairConstraint, Qp, QpSolver, Vec3};
 use crate::rng::{sample_initial_into, InitShape, Stream};
@@ -13,7 +13,9 @@ use serde::Serialize;
 /// Extremes of h̃_ij(x_k, u_k) over k = 0 … K−1 for one pair.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct PairExtremes {
+    /// min_k h̃_ij.
     pub hmin: f64,
+    /// max_k h̃_ij.
     pub hmax: f64,
 }
 
@@ -22,7 +24,14 @@ pub struct PairExtremes {
 /// beyond (the reference backend's N ≤ 32). Derefs to a slice.
 #[derive(Clone, Debug)]
 pub enum Pairs {
-    Inline { len: u8, items: [PairExtremes; 3] },
+    /// Up to three pairs, in place.
+    Inline {
+        /// Pairs in use.
+        len: u8,
+        /// The pairs; the first `len` hold values.
+        items: [PairExtremes; 3],
+    },
+    /// Any number of pairs.
     Heap(Vec<PairExtremes>),
 }
 
@@ -146,9 +155,13 @@ impl RolloutSummary {
 
 /// What an observer sees at each step k (for `--trace`); `u` and `u_nom` are None at k = K.
 pub struct StepView<'a> {
+    /// k.
     pub step: usize,
+    /// x_k, per agent.
     pub x: &'a [Vec3],
+    /// u_k, the QP's solution applied.
     pub u: Option<&'a [Vec3]>,
+    /// The nominal control at k.
     pub u_nom: Option<&'a [Vec3]>,
 }
 

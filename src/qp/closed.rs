@@ -43,9 +43,13 @@ type Lanes<const L: usize> = [f64; L];
 /// One QP per lane: P constraints c_pᵀ(u_i − u_j) ≥ b_p with (i, j) = `pairs[p]` on every lane,
 /// A agent slots, D dimensions.
 pub struct LaneQp<'a, const A: usize, const P: usize, const D: usize, const L: usize> {
+    /// The constrained pairs (i, j).
     pub pairs: [(usize, usize); P],
+    /// u_nom per agent, dimension and lane.
     pub u_nom: &'a [[Lanes<L>; D]; A],
+    /// c_ij per pair.
     pub c: &'a [[Lanes<L>; D]; P],
+    /// b_ij per pair.
     pub b: &'a [Lanes<L>; P],
 }
 

@@ -9,7 +9,7 @@
 //! backend and the twin of `shaders/qp.wgsl`); `reference` hands it to Clarabel for any N.
 
 pub mod closed;
-pub mod reference;
+pub(crate) mod reference;
 
 pub use closed::ClosedForm;
 pub use reference::ClarabelQp;
@@ -17,11 +17,13 @@ pub use reference::ClarabelQp;
 /// A vector of one agent; components at or beyond `dim` are zero.
 pub type Vec3 = [f64; 3];
 
+/// aᵀb, summed from the first coordinate.
 #[inline]
 pub fn dot(a: &Vec3, b: &Vec3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
+/// a − b.
 #[inline]
 pub fn sub(a: &Vec3, b: &Vec3) -> Vec3 {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -30,9 +32,13 @@ pub fn sub(a: &Vec3, b: &Vec3) -> Vec3 {
 /// One pair constraint c_pᵀ(u_i − u_j) ≥ b_p.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PairConstraint {
+    /// Agent i.
     pub i: usize,
+    /// Agent j (> i).
     pub j: usize,
+    /// c_ij = 2d + aψA_ij.
     pub c: Vec3,
+    /// b_ij = −a h_ij + γ_ij.
     pub b: f64,
 }
 
@@ -47,8 +53,11 @@ impl PairConstraint {
 /// One instance of the QP.
 #[derive(Clone, Copy, Debug)]
 pub struct Qp<'a> {
+    /// n, the dimension of each agent.
     pub dim: usize,
+    /// u_nom per agent.
     pub u_nom: &'a [Vec3],
+    /// One constraint per pair.
     pub constraints: &'a [PairConstraint],
 }
 
@@ -67,6 +76,7 @@ impl Qp<'_> {
 /// A QP solver. `solve` writes the solution into `u` (one entry per agent) and returns whether it
 /// solved the problem; on failure `u` still holds its best finite attempt, or `u_nom`.
 pub trait QpSolver {
+    /// Writes the solution into `u`; false when the QP was not solved (a counted solver failure).
     fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool;
 }
 

@@ -306,12 +306,6 @@ impl OutputSet {
         })
     }
 
-    /// The error of a failed write into an output, named by its flag and path.
-    pub fn error(&self, id: OutputId, e: io::Error) -> FileError {
-        let o = &self.outputs[id.0];
-        Self::io_err(&o.flag, &o.given, e)
-    }
-
     /// Finishes the command: flushes and syncs every output, writes `stdout`, then renames every
     /// temporary file onto its target. A closed stdout (`| head`) is not an error; any other
     /// failure removes the temporary files and leaves the targets as they were.

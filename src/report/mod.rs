@@ -4,13 +4,13 @@
 //! interrupted run leaves either the old file or the new one, never half of one.
 
 #[cfg(feature = "cli")]
-pub mod files;
+pub(crate) mod files;
 #[cfg(feature = "cli")]
 pub mod plot;
 pub mod tables;
 
 #[cfg(feature = "cli")]
-pub use files::{write_atomic, OutputSet};
+pub(crate) use files::{write_atomic, OutputSet};
 
 use crate::certificate::Certificate;
 use crate::dynamics::{pair_list, RolloutSummary, StepView};
@@ -21,15 +21,20 @@ use std::fmt::Write as _;
 /// top of CSV files, a paragraph in Markdown, a text chunk in PNG).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Provenance {
+    /// The psicert version.
     pub version: &'static str,
+    /// The backend's name.
     pub backend: String,
+    /// What ran it.
     pub adapter: String,
+    /// The seed.
     pub seed: u64,
     /// Every config key, `key = value; …`.
     pub config: String,
 }
 
 impl Provenance {
+    /// The provenance of a run of `sc` on `backend`.
     pub fn new(backend: &dyn crate::backend::Backend, sc: &Scenario) -> Self {
         Self {
             version: env!("CARGO_PKG_VERSION"),
@@ -56,6 +61,7 @@ impl Provenance {
         )
     }
 
+    /// A Markdown line.
     pub fn markdown(&self) -> String {
         format!("_Made by {}._ Config: `{}`\n", self.line(), self.config)
     }

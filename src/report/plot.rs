@@ -34,14 +34,20 @@ fn fonts() {
 /// One line of a panel, with optional vertical interval bars (x, lo, hi).
 #[derive(Clone, Debug)]
 pub struct Series {
+    /// Legend text.
     pub label: String,
+    /// (x, y) points.
     pub points: Vec<(f64, f64)>,
+    /// Error bars (x, lo, hi).
     pub bars: Vec<(f64, f64, f64)>,
+    /// Line color.
     pub color: RGBColor,
+    /// Dashed line.
     pub dashed: bool,
 }
 
 impl Series {
+    /// A solid series without bars.
     pub fn new(label: impl Into<String>, points: Vec<(f64, f64)>, color: RGBColor) -> Self {
         Self { label: label.into(), points, bars: Vec::new(), color, dashed: false }
     }
@@ -50,10 +56,15 @@ impl Series {
 /// One chart: axes, series, and labelled vertical marker lines.
 #[derive(Clone, Debug, Default)]
 pub struct Panel {
+    /// Panel title.
     pub title: String,
+    /// x-axis label.
     pub x_label: String,
+    /// y-axis label.
     pub y_label: String,
+    /// The series.
     pub series: Vec<Series>,
+    /// Vertical markers (x, label).
     pub vlines: Vec<(f64, String)>,
     /// Step charts (an empirical CDF) instead of straight segments.
     pub steps: bool,
@@ -188,7 +199,9 @@ pub fn figure_png(title: &str, panels: &[Panel], provenance: &str) -> std::io::R
 /// One rollout of a trace CSV: per agent, its (x0, x1) path.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TraceRollout {
+    /// The rollout index.
     pub rollout: u64,
+    /// Per agent, its (x0, x1) path.
     pub paths: Vec<Vec<(f64, f64)>>,
 }
 

@@ -92,6 +92,7 @@ pub fn table1_text(t: &Table1) -> String {
     )
 }
 
+/// Table I as Markdown, one block per N.
 pub fn table1_markdown(t: &Table1) -> String {
     blocks(
         &t.rows,
@@ -107,8 +108,10 @@ pub fn table1_markdown(t: &Table1) -> String {
     )
 }
 
+/// Table I's CSV header.
 pub const TABLE1_CSV_HEADER: &str = "agents,w_bar,p_hat,eps_b,eps_h,eps_s,b_sat,h_sat,s_sat,cp,cp_sat,plugin,p_ref,p_ref_lo,p_ref_hi,rollouts,solver_failures,nonfinite,init_failed";
 
+/// Table I as CSV.
 pub fn table1_csv(t: &Table1) -> String {
     let mut out = format!("{TABLE1_CSV_HEADER}\n");
     for r in &t.rows {
@@ -190,6 +193,7 @@ pub fn table2_text(rows: &[Table2Row]) -> String {
     out
 }
 
+/// Table II as Markdown.
 pub fn table2_markdown(rows: &[Table2Row]) -> String {
     let head = |out: &mut String, r: &Table2Row| {
         let _ = writeln!(out, "\n**{}** ({} rollouts per ψ)\n", agents_title(r.agents), r.rollouts);
@@ -227,8 +231,10 @@ pub fn table2_markdown(rows: &[Table2Row]) -> String {
     out
 }
 
+/// Table II's CSV header.
 pub const TABLE2_CSV_HEADER: &str = "agents,psi,rollouts,events,rate,rate_lo,rate_hi,mean_min_distance,mean_min_distance_lo,mean_min_distance_hi,smallest_min_distance,rate_diff,rate_diff_lo,rate_diff_hi,rate_diff_supported,distance_diff,distance_diff_lo,distance_diff_hi,distance_diff_supported";
 
+/// Table II as CSV.
 pub fn table2_csv(rows: &[Table2Row]) -> String {
     let mut out = format!("{TABLE2_CSV_HEADER}\n");
     for r in rows {

@@ -20,11 +20,15 @@ use std::ops::Range;
 /// The reducer state of one shard of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunState {
+    /// The psicert that made it: states of other versions are not merged.
     pub psicert_version: String,
+    /// The backend's name.
     pub backend: String,
+    /// What ran the backend.
     pub adapter: String,
     /// The whole config as TOML (every key).
     pub config: String,
+    /// Which part of the run.
     pub shard: Shard,
     /// H_ij of the calibrated or fixed normaliser (every shard computes the same).
     pub normalizer_values: Vec<f64>,
@@ -32,6 +36,7 @@ pub struct RunState {
     pub calibration_counts: Counts,
     /// This shard's groups and the next one to run.
     pub groups: Range<u64>,
+    /// The next group to run.
     pub next_group: u64,
     /// One row per finished group, when the run lists its groups (at most `GROUP_LIST_LIMIT`).
     pub rows: Vec<GroupRow>,
@@ -39,7 +44,9 @@ pub struct RunState {
     pub outcomes: Outcomes,
     /// This shard's part of the reference batch (offsets from its base) and the next to run.
     pub reference: Range<u64>,
+    /// The next reference rollout to run (an offset from the batch's base).
     pub next_reference: u64,
+    /// Events among the reference rollouts done.
     pub reference_events: u64,
     /// Counts of this shard's groups and reference rollouts.
     pub counts: Counts,
@@ -59,6 +66,7 @@ impl RunState {
         Ok(sc)
     }
 
+    /// Whether every group and reference rollout of the shard is done.
     pub fn complete(&self) -> bool {
         self.next_group == self.groups.end && self.next_reference == self.reference.end
     }

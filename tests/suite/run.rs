@@ -18,9 +18,9 @@ fn shard_parts_tile_the_range() {
         }
         assert_eq!(next, total);
     }
-    assert_eq!(Shard::parse("3/8"), Ok(Shard { index: 2, count: 8 }));
+    assert_eq!("3/8".parse::<Shard>(), Ok(Shard { index: 2, count: 8 }));
     for bad in ["0/3", "4/3", "3", "a/b", "1/0"] {
-        assert!(Shard::parse(bad).is_err(), "{bad}");
+        assert!(bad.parse::<Shard>().is_err(), "{bad}");
     }
 }
 
@@ -330,4 +330,33 @@ fn many_groups_keep_no_list() {
     let merged = p("merged.json");
     ok(&psicert(&["merge", &parts[2], &parts[0], &parts[1], "--out", &merged]));
     assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&merged).unwrap());
+}
+
+/// The deterministic crash beside the real one: `PSICERT_ABORT_AFTER_CHECKPOINT=3` aborts the
+/// run right after its third checkpoint, at a known place; resumed, it gives the bytes of the
+/// uninterrupted run.
+#[test]
+fn resume_after_an_abort_at_a_known_checkpoint() {
+    let dir = tmpdir("abort");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let (whole, cp, resumed) = (p("whole.json"), p("cp.json"), p("resumed.json"));
+    let run: Vec<&str> =
+        "run --backend cpu -q --set groups=40 --set reference_rollouts=5000 --set calibration_rollouts=200"
+            .split(' ')
+            .collect();
+    let mut w = run.clone();
+    w.extend(["--out", &whole]);
+    ok(&psicert(&w));
+    // 1000 rollouts a checkpoint: groups 0–19, 20–39, then reference rollouts 0–999.
+    let mut a = run.clone();
+    a.extend(["--checkpoint", &cp, "--checkpoint-every", "1000", "--out", &resumed]);
+    let o = bin().args(&a).env("PSICERT_ABORT_AFTER_CHECKPOINT", "3").output().unwrap();
+    assert!(!o.status.success());
+    assert!(!std::path::Path::new(&resumed).exists());
+    let st = psicert::run::read(cp.as_ref()).unwrap();
+    assert_eq!((st.next_group, st.next_reference), (40, 1000));
+    let mut r = run.clone();
+    r.extend(["--resume", &cp, "--checkpoint-every", "1000", "--out", &resumed]);
+    ok(&psicert(&r));
+    assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&resumed).unwrap());
 }

@@ -3,7 +3,9 @@
 //! CPU twins on the adapter itself.
 
 use super::engine::{compute_pipeline, grid, watch_errors};
-use super::layout::{checks_module_for, GpuKatCase, GpuQpAnswer, GpuQpCase};
+use super::layout::{checks_module_for, GpuKatCase};
+#[cfg(test)]
+use super::layout::{GpuQpAnswer, GpuQpCase};
 use crate::backend::BackendError;
 use bytemuck::Pod;
 
@@ -99,6 +101,7 @@ pub fn philox_kat(
 }
 
 /// `philox_kat` without 64-bit integers (int32.wgsl), whatever the device has.
+#[cfg(test)]
 pub fn philox_kat_emulated(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
@@ -108,11 +111,13 @@ pub fn philox_kat_emulated(
 }
 
 /// The shader's noise acceptance test Σ m_d² ≤ 2⁴⁶ on each (m_0, m_1, m_2, unused): 1 = inside.
+#[cfg(test)]
 pub fn ball_check(device: &wgpu::Device, queue: &wgpu::Queue, cases: &[[i32; 4]]) -> Result<Vec<u32>, BackendError> {
     run_entry(device, queue, "ball_check", 4, cases)
 }
 
 /// `ball_check` without 64-bit integers (int32.wgsl), whatever the device has.
+#[cfg(test)]
 pub fn ball_check_emulated(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
@@ -122,6 +127,7 @@ pub fn ball_check_emulated(
 }
 
 /// The in-shader closed-form QP on each instance.
+#[cfg(test)]
 pub fn qp_batch(
     device: &wgpu::Device,
     queue: &wgpu::Queue,

@@ -207,6 +207,7 @@ const SUMMARY: u64 = std::mem::size_of::<GpuSummary>() as u64;
 const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
 
 impl GpuEngine {
+    /// An engine on an existing device and queue (shaders compiled per scenario shape on first use).
     pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, opts: GpuOptions) -> Result<Self, BackendError> {
         let limits = device.limits();
         if opts.workgroup == 0 || opts.workgroup > limits.max_compute_invocations_per_workgroup {

@@ -143,7 +143,7 @@ fn widen(v: f32) -> f64 {
 
 impl GpuSummary {
     /// The backend-independent record of rollout `index` with `pairs` pairs.
-    pub fn to_summary(&self, index: u64, pairs: usize) -> RolloutSummary {
+    pub fn to_summary(self, index: u64, pairs: usize) -> RolloutSummary {
         const _: () = assert!(MAX_PAIRS == 3, "to_summary fills an inline Pairs of three");
         RolloutSummary {
             index,
@@ -197,6 +197,7 @@ pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 
 /// The rollout module: header, Philox and samplers, QP, and the kernel (entry point `rollout`),
 /// with Philox and the ball test in 32-bit integers (any device).
+#[cfg(test)]
 pub fn rollout_module() -> String {
     rollout_module_for(false)
 }
@@ -216,6 +217,7 @@ fn integer_kernels(int64: bool) -> &'static str {
 }
 
 /// Test entry points (`philox_kat`, `qp_batch`, `ball_check`) over the same rng and QP code.
+#[cfg(test)]
 pub fn checks_module() -> String {
     checks_module_for(false)
 }

@@ -2,11 +2,13 @@
 //! through fixed-size batches on any wgpu adapter — a real GPU, or the software Vulkan adapter
 //! (lavapipe) that CI and GPU-less machines use.
 
-pub mod checks;
+pub(crate) mod checks;
 mod engine;
-pub mod layout;
+pub(crate) mod layout;
 
-pub use engine::{compute_pipeline, GpuEngine, GpuOptions};
+#[cfg(test)]
+pub(crate) use engine::compute_pipeline;
+pub use engine::{GpuEngine, GpuOptions};
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
