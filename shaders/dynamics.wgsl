@@ -44,8 +44,6 @@ struct Summary {
     flags: u32,
 }
 
-const NOMINAL_GOAL: u32 = 0u;
-const NOISE_VELOCITY: u32 = 0u;
 
 // Specialisation constants, set per scenario when the engine builds the pipeline (engine.rs;
 // the params fields of the same names carry the same values): loops over agents, pairs and
@@ -95,11 +93,11 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
 
     var out: Summary;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        out.hmin[p] = 3.0e38;
-        out.hmax[p] = -3.0e38;
+        out.hmin[p] = BIG;
+        out.hmax[p] = -BIG;
     }
-    out.min_r2 = 3.0e38;
-    out.h0_min = 3.0e38;
+    out.min_r2 = BIG;
+    out.h0_min = BIG;
     out.max_r2 = 0.0;
     out.max_step_change = 0.0;
     out.solver_failures = 0u;

@@ -37,10 +37,10 @@ fn philox4x32_10(ctr: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
 fn inside_unit_ball(m: vec3<i32>) -> bool {
     let v = vec3<f32>(m);
     let s = dot(v, v);
-    if (s < 70368744177664.0 * (1.0 - 1.0e-5)) {
+    if (s < BALL_RADIUS2_F32 * (1.0 - 1.0e-5)) {
         return true;
     }
-    if (s > 70368744177664.0 * (1.0 + 1.0e-5)) {
+    if (s > BALL_RADIUS2_F32 * (1.0 + 1.0e-5)) {
         return false;
     }
     return inside_unit_ball_exact(m);
@@ -56,5 +56,5 @@ fn inside_unit_ball_exact(m: vec3<i32>) -> bool {
         hi = hi + sq.x + select(0u, 1u, new_lo < lo);
         lo = new_lo;
     }
-    return hi < 0x4000u || (hi == 0x4000u && lo == 0u);
+    return hi < BALL_RADIUS2_HI || (hi == BALL_RADIUS2_HI && lo <= BALL_RADIUS2_LO);
 }

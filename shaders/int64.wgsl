@@ -32,5 +32,5 @@ fn philox4x32_10(ctr: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
 fn inside_unit_ball(m: vec3<i32>) -> bool {
     let a = vec3<u32>(abs(m));
     let s = u64(a.x) * u64(a.x) + u64(a.y) * u64(a.y) + u64(a.z) * u64(a.z);
-    return s <= 0x400000000000lu;
+    return s <= (u64(BALL_RADIUS2_HI) << 32u) + u64(BALL_RADIUS2_LO);
 }

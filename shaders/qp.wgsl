@@ -15,14 +15,6 @@ struct QpResult {
     ok: bool,
 }
 
-fn pair_i(p: u32) -> u32 {
-    return select(0u, 1u, p == 2u);
-}
-
-fn pair_j(p: u32) -> u32 {
-    return select(2u, 1u, p == 0u);
-}
-
 fn same(a: u32, b: u32) -> f32 {
     return select(0.0, 1.0, a == b);
 }
@@ -147,7 +139,7 @@ fn qp_solve(q: Qp) -> QpResult {
         lam = select(vec3<f32>(0.0), lam, on);
         let diag = vec3<f32>(gram[0].x, gram[1].y, gram[2].z);
         let dual_ok = all(!on | (lam >= vec3<f32>(0.0)) | (lam * diag >= -QP_FEAS_TOL * scale));
-        var worst = 3.0e38;
+        var worst = BIG;
         var f = 0.0;
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             if (p >= q.m) { break; }

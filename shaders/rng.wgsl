@@ -1,14 +1,8 @@
 // The random streams and samplers of SPEC §4. CPU twin: src/rng.rs (bit-identical).
-// Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS; and
+// Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS, the Philox
+// constants, the TAG_* words and the INIT_* codes; and
 // philox4x32_10 and inside_unit_ball from int64.wgsl or int32.wgsl.
 
-const PHILOX_M0: u32 = 0xD2511F53u;
-const PHILOX_M1: u32 = 0xCD9E8D57u;
-const PHILOX_W0: u32 = 0x9E3779B9u;
-const PHILOX_W1: u32 = 0xBB67AE85u;
-const TAG_POSITION: u32 = 0x00000000u;
-const TAG_GOAL: u32 = 0x10000000u;
-const TAG_NOISE: u32 = 0x20000000u;
 
 // Uniform in [0, 1) from the top 24 bits: exact in f32.
 fn u01(x: u32) -> f32 {
@@ -86,8 +80,6 @@ fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) ->
     return w;
 }
 
-const INIT_BOX: u32 = 0u;
-const INIT_CIRCLE: u32 = 1u;
 
 struct InitialConfig {
     positions: array<vec3<f32>, MAX_AGENTS>,

@@ -5,10 +5,10 @@
 //! arithmetic is f32 so that the WGSL twin (`shaders/philox.wgsl`) can reproduce it bit for bit.
 
 /// Philox4x32 multipliers and Weyl key increments (Salmon et al., SC'11; Random123).
-const M0: u32 = 0xD251_1F53;
-const M1: u32 = 0xCD9E_8D57;
-const W0: u32 = 0x9E37_79B9;
-const W1: u32 = 0xBB67_AE85;
+pub(crate) const M0: u32 = 0xD251_1F53;
+pub(crate) const M1: u32 = 0xCD9E_8D57;
+pub(crate) const W0: u32 = 0x9E37_79B9;
+pub(crate) const W1: u32 = 0xBB67_AE85;
 
 /// Most attempts at a valid initial configuration (SPEC §4).
 pub const MAX_INIT_ATTEMPTS: u32 = 1000;
@@ -28,9 +28,11 @@ pub const KAT_VECTORS: [([u32; 4], [u32; 2], [u32; 4]); 3] = [
 ];
 
 /// Purpose tags in the top bits of counter word 3 (SPEC §4).
-const TAG_POSITION: u32 = 0 << 28;
-const TAG_GOAL: u32 = 1 << 28;
-const TAG_NOISE: u32 = 2 << 28;
+pub(crate) const TAG_POSITION: u32 = 0 << 28;
+pub(crate) const TAG_GOAL: u32 = 1 << 28;
+pub(crate) const TAG_NOISE: u32 = 2 << 28;
+/// The unit ball in the integer units of a noise candidate: Σ m_d² ≤ 2⁴⁶ (|m_d| < 2²³).
+pub(crate) const BALL_RADIUS2: i64 = 1 << 46;
 
 /// Philox4x32 with `rounds` rounds (any count, for the known-answer tests): the lane version on
 /// one lane, so there is one implementation of the rounds.
@@ -277,7 +279,7 @@ pub fn ball_coordinate(x: u32) -> i32 {
 /// compiler's fused multiply-add can flip an acceptance between CPU and GPU.
 #[inline]
 pub fn inside_unit_ball(m: &[i32; 3]) -> bool {
-    m.iter().map(|&x| i64::from(x) * i64::from(x)).sum::<i64>() <= 1 << 46
+    m.iter().map(|&x| i64::from(x) * i64::from(x)).sum::<i64>() <= BALL_RADIUS2
 }
 
 /// How initial positions (and goals) are drawn (SPEC §3).

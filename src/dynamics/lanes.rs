@@ -138,7 +138,8 @@ fn run_portable(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>)
 type Lanes<const L: usize> = [f64; L];
 
 /// The pairs (i, j), i < j, in SPEC §7 order, for A ≤ 3 agents.
-const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
+/// The pairs of N = 3 (N = 2 uses the first), in the one pair order.
+const PAIRS: [(usize, usize); 3] = super::pair_table::<3>(3);
 
 /// Per-lane accumulators of a rollout summary.
 struct Acc<const P: usize, const L: usize> {

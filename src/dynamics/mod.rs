@@ -165,9 +165,32 @@ pub struct StepView<'a> {
     pub u_nom: Option<&'a [Vec3]>,
 }
 
+/// Pair p of the first pairs in SPEC §7 order — (0,1), (0,2), …, (0,N−1), (1,2), … — as a
+/// constant table of `P` pairs of `agents` agents: the one source of the pair order (the lane
+/// loop's pairs, the shader's `pair_i`/`pair_j` in the generated header, the CSV columns).
+pub const fn pair_table<const P: usize>(agents: usize) -> [(usize, usize); P] {
+    let mut out = [(0, 1); P];
+    let mut p = 1;
+    while p < P {
+        out[p] = next_pair(out[p - 1], agents);
+        p += 1;
+    }
+    out
+}
+
+/// The pair after (i, j) in SPEC §7 order.
+const fn next_pair((i, j): (usize, usize), agents: usize) -> (usize, usize) {
+    if j + 1 < agents {
+        (i, j + 1)
+    } else {
+        (i + 1, i + 2)
+    }
+}
+
 /// The pairs (i, j), i < j, in SPEC §7 order.
 pub fn pair_list(agents: usize) -> Vec<(usize, usize)> {
-    (0..agents).flat_map(|i| (i + 1..agents).map(move |j| (i, j))).collect()
+    let pairs = agents * agents.saturating_sub(1) / 2;
+    std::iter::successors(Some((0, 1)), |&p| Some(next_pair(p, agents))).take(pairs).collect()
 }
 
 /// The init shape of a scenario, in the f32 the sampler uses.

@@ -17,6 +17,37 @@ fn validate_with(name: &str, source: &str, caps: naga::valid::Capabilities) -> n
     module
 }
 
+/// The (name, offset) of every member of WGSL struct `name`.
+fn members(module: &naga::Module, name: &str) -> Vec<(String, u32)> {
+    module
+        .types
+        .iter()
+        .find_map(|(_, ty)| match &ty.inner {
+            naga::TypeInner::Struct { members, .. } if ty.name.as_deref() == Some(name) => {
+                Some(members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset)).collect())
+            }
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("no struct {name}"))
+}
+
+/// Every WGSL member of `wgsl` lies where the Rust mirror's field of the same name does
+/// (padding members, named `_pad…`, may be split differently but must end where the next starts).
+fn offsets_match(module: &naga::Module, wgsl: &str, rust: &[(&str, usize)]) {
+    let m = members(module, wgsl);
+    for (name, offset) in m.iter().filter(|(n, _)| !n.starts_with("_pad")) {
+        let r = rust.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("{wgsl}.{name} has no Rust twin"));
+        assert_eq!(*offset as usize, r.1, "{wgsl}.{name}");
+    }
+    let named = rust.iter().filter(|(n, _)| !n.starts_with("_pad")).count();
+    assert_eq!(named, m.iter().filter(|(n, _)| !n.starts_with("_pad")).count(), "{wgsl}: fields differ");
+}
+
+/// (field, offset) of a Rust mirror.
+macro_rules! offsets {
+    ($t:ty: $($f:ident),*) => { [$((stringify!($f), std::mem::offset_of!($t, $f))),*] };
+}
+
 fn struct_size(module: &naga::Module, name: &str) -> u32 {
     module
         .types
@@ -33,6 +64,16 @@ fn rollout_module_validates_and_layouts_match() {
     let m = validate("rollout module", &rollout_module());
     assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
     assert_eq!(struct_size(&m, "Summary") as usize, std::mem::size_of::<GpuSummary>());
+    offsets_match(
+        &m,
+        "Params",
+        &offsets!(GpuParams: agents, dim, steps, count, base_lo, base_hi, seed_lo, seed_hi, nominal, init, noise_form, row_stride, dt, d_safe2, w_bar, psi, alpha, eps2, rho, kp, v_max, box_lo, box_hi, radius, min_separation, indexed),
+    );
+    offsets_match(
+        &m,
+        "Summary",
+        &offsets!(GpuSummary: hmin, hmax, min_r2, h0_min, max_r2, max_step_change, solver_failures, flags),
+    );
     assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
 }
 
@@ -42,6 +83,9 @@ fn checks_module_validates_and_layouts_match() {
     assert_eq!(struct_size(&m, "KatCase") as usize, std::mem::size_of::<GpuKatCase>());
     assert_eq!(struct_size(&m, "QpCase") as usize, std::mem::size_of::<GpuQpCase>());
     assert_eq!(struct_size(&m, "QpAnswer") as usize, std::mem::size_of::<GpuQpAnswer>());
+    offsets_match(&m, "KatCase", &offsets!(GpuKatCase: ctr, key));
+    offsets_match(&m, "QpCase", &offsets!(GpuQpCase: n, m, unom, c, b));
+    offsets_match(&m, "QpAnswer", &offsets!(GpuQpAnswer: u, ok));
     for entry in ["philox_kat", "qp_batch", "ball_check"] {
         assert!(m.entry_points.iter().any(|e| e.name == entry), "{entry}");
     }
@@ -63,10 +107,31 @@ fn header_carries_the_rust_constants() {
     assert!(h.contains(&format!("const MAX_AGENTS: u32 = {}u;", crate::qp::closed::CLOSED_FORM_AGENTS)));
     assert!(h.contains(&format!("const MAX_NOISE_ATTEMPTS: u32 = {}u;", crate::rng::MAX_NOISE_ATTEMPTS)));
     assert!(h.contains("override WORKGROUP_SIZE: u32;"));
+    assert!(h.contains(&format!("const PHILOX_M0: u32 = {:#x}u;", crate::rng::M0)));
+    assert!(h.contains(&format!("const TAG_NOISE: u32 = {:#x}u;", crate::rng::TAG_NOISE)));
+    // The pair functions follow the one pair table.
+    let pairs = crate::dynamics::pair_table::<3>(3);
+    let field = |line: &str| line.split('(').nth(2).unwrap().split('u').next().unwrap().parse::<usize>().unwrap();
+    let pi = field(h.lines().find(|l| l.starts_with("fn pair_i")).unwrap());
+    let pj = field(h.lines().find(|l| l.starts_with("fn pair_j")).unwrap());
+    for (p, &(i, j)) in pairs.iter().enumerate() {
+        assert_eq!(((pi >> (2 * p)) & 3, (pj >> (2 * p)) & 3), (i, j));
+    }
     // No shader file defines what the header generates.
+    let generated: Vec<String> = h
+        .lines()
+        .filter_map(|l| l.strip_prefix("const ").or(l.strip_prefix("override ")).or(l.strip_prefix("fn ")))
+        .map(|l| l.split([':', '(']).next().unwrap().trim().to_string())
+        .collect();
+    assert!(generated.len() >= 20, "{generated:?}");
     for src in [INT32_WGSL, INT64_WGSL, RNG_WGSL, QP_WGSL, DYNAMICS_WGSL, CHECKS_WGSL] {
-        for name in ["MAX_AGENTS:", "MAX_PAIRS:", "WORKGROUP_SIZE:", "QP_SINGULAR:", "FLAG_VIOLATED:"] {
-            assert!(!src.contains(&format!("const {name}")) && !src.contains(&format!("override {name}")));
+        for name in &generated {
+            for kind in ["const", "override", "fn"] {
+                assert!(
+                    !src.contains(&format!("{kind} {name}:")) && !src.contains(&format!("{kind} {name}(")),
+                    "{name}"
+                );
+            }
         }
     }
 }
