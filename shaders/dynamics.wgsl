@@ -1,5 +1,5 @@
 // The rollout kernel: one invocation per rollout, the whole horizon in registers (SPEC §1–3).
-// CPU twin: src/dynamics.rs (`simulate`), which runs the same loop in f64.
+// CPU twins: src/dynamics/mod.rs (`simulate`) and lanes.rs, which run the same loop in f64.
 // Layouts mirrored by `GpuParams` and `GpuSummary` in src/backend/gpu/layout.rs.
 
 struct Params {
@@ -69,6 +69,64 @@ fn is_finite3(v: vec3<f32>) -> bool {
     return all(e != vec3<u32>(0x7f800000u));
 }
 
+// One step of the closed loop, in pieces named as their twins in src/dynamics/ (mod.rs for
+// the scalar loop, lanes.rs for the lane loop): pair_terms, build_constraint, nominal_control,
+// the QP (qp.wgsl), htilde_extremes, state_update.
+
+struct PairTerms {
+    d: vec3<f32>,
+    r2: f32,
+    h: f32,
+}
+
+// d = x_i − x_j, r² = ‖d‖², h = r² − d_s².
+fn pair_terms(xi: vec3<f32>, xj: vec3<f32>, d_safe2: f32) -> PairTerms {
+    let d = xi - xj;
+    let r2 = dot(d, d);
+    return PairTerms(d, r2, r2 - d_safe2);
+}
+
+struct Constraint {
+    a: vec3<f32>,
+    c: vec3<f32>,
+    b: f32,
+}
+
+// A_ij = d / sqrt(r² + ε²) · exp(−r²), c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r. Where only b
+// is used (the fast kernel), the compiler drops the rest.
+fn build_constraint(t: PairTerms, P: Params) -> Constraint {
+    let s_a = exp(-t.r2) / sqrt(t.r2 + P.eps2);
+    return Constraint(s_a * t.d, (2.0 + P.alpha * P.psi * s_a) * t.d, -P.alpha * t.h + P.rho * 4.0 * P.w_bar * sqrt(t.r2));
+}
+
+// h̃ of pair p at step k into the rollout's extremes.
+fn htilde_extremes(out: ptr<function, Summary>, prev_ht: ptr<function, array<f32, MAX_PAIRS>>, k: u32, p: u32, ht: f32) {
+    (*out).hmin[p] = min((*out).hmin[p], ht);
+    (*out).hmax[p] = max((*out).hmax[p], ht);
+    if (k == 0u) {
+        (*out).h0_min = min((*out).h0_min, ht);
+    } else {
+        (*out).max_step_change = max((*out).max_step_change, abs(ht - (*prev_ht)[p]));
+    }
+    (*prev_ht)[p] = ht;
+}
+
+// x_{k+1} = x_k + Δt (u + w) (or Δt u + w) with the step's noise; false if a number is not finite.
+fn state_update(x: ptr<function, array<vec3<f32>, MAX_AGENTS>>, u: array<vec3<f32>, MAX_AGENTS>, noise: array<vec3<f32>, MAX_AGENTS>, n: u32, dt: f32) -> bool {
+    var finite = true;
+    for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
+        if (i >= n) { break; }
+        let w = noise[i];
+        if (NOISE_FORM == NOISE_VELOCITY) {
+            (*x)[i] = (*x)[i] + dt * (u[i] + w);
+        } else {
+            (*x)[i] = (*x)[i] + dt * u[i] + w;
+        }
+        finite = finite && is_finite3((*x)[i]) && is_finite3(u[i]);
+    }
+    return finite;
+}
+
 fn nominal_control(x: vec3<f32>, goal: vec3<f32>, kp: f32, v_max: f32) -> vec3<f32> {
     if (NOMINAL != NOMINAL_GOAL) {
         return vec3<f32>(0.0);
@@ -120,21 +178,20 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     var speculation_failed = false;
 
     for (var k = 0u; k <= P.steps; k = k + 1u) {
-        // Distances at x_k, then the constraints of step k (twin: pair_terms).
+        // Pair terms at x_k, then the constraints of step k.
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             if (p >= m) { break; }
-            let d = x[pair_i(p)] - x[pair_j(p)];
-            let r2 = dot(d, d);
-            out.min_r2 = min(out.min_r2, r2);
-            out.max_r2 = max(out.max_r2, r2);
-            h[p] = r2 - P.d_safe2;
+            let t = pair_terms(x[pair_i(p)], x[pair_j(p)], P.d_safe2);
+            out.min_r2 = min(out.min_r2, t.r2);
+            out.max_r2 = max(out.max_r2, t.r2);
+            h[p] = t.h;
+            let con = build_constraint(t, P);
             if (!SPECULATE) {
-                let s_a = exp(-r2) / sqrt(r2 + P.eps2);
-                a_vec[p] = s_a * d;
-                qp.c[p] = (2.0 + P.alpha * P.psi * s_a) * d;
+                a_vec[p] = con.a;
+                qp.c[p] = con.c;
             }
-            qp.b[p] = -P.alpha * h[p] + P.rho * 4.0 * P.w_bar * sqrt(r2);
-            needs_qp = needs_qp || qp.b[p] > 0.0 || !(r2 > 0.0);
+            qp.b[p] = con.b;
+            needs_qp = needs_qp || qp.b[p] > 0.0 || !(t.r2 > 0.0);
         }
         if (k == P.steps) {
             break;
@@ -161,28 +218,10 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             if (!SPECULATE) {
                 ht = h[p] + P.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
             }
-            out.hmin[p] = min(out.hmin[p], ht);
-            out.hmax[p] = max(out.hmax[p], ht);
-            if (k == 0u) {
-                out.h0_min = min(out.h0_min, ht);
-            } else {
-                out.max_step_change = max(out.max_step_change, abs(ht - prev_ht[p]));
-            }
-            prev_ht[p] = ht;
+            htilde_extremes(&out, &prev_ht, k, p, ht);
         }
-        var finite = true;
         let noise = stream_noise_step(stream, k, n, dim, P.w_bar);
-        for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
-            if (i >= n) { break; }
-            let w = noise[i];
-            if (NOISE_FORM == NOISE_VELOCITY) {
-                x[i] = x[i] + P.dt * (u[i] + w);
-            } else {
-                x[i] = x[i] + P.dt * u[i] + w;
-            }
-            finite = finite && is_finite3(x[i]) && is_finite3(u[i]);
-        }
-        if (!finite) {
+        if (!state_update(&x, u, noise, n, P.dt)) {
             nonfinite = true;
             break;
         }

@@ -4,7 +4,7 @@
 
 use crate::backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
 use crate::dynamics::lanes::Simd;
-use crate::dynamics::{pair_constraints, pair_terms, simulate, RolloutSummary};
+use crate::dynamics::{pair_constraints, simulate, step_terms, RolloutSummary};
 use crate::qp::{Qp, QpSolver, Vec3};
 use crate::scenario::Scenario;
 
@@ -83,7 +83,7 @@ fn classical_barrier_special_case() {
     let x: Vec<Vec3> = vec![[0.3, -1.0, 0.0], [1.1, 0.4, 0.0], [-0.8, 2.0, 0.0]];
     let mut cons = pair_constraints(3);
     let (mut a, mut h) = (vec![[0.0; 3]; 3], vec![0.0; 3]);
-    pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+    step_terms(&sc, &x, &mut cons, &mut a, &mut h);
     for (p, c) in cons.iter().enumerate() {
         let d: Vec<f64> = (0..3).map(|k| x[c.i][k] - x[c.j][k]).collect();
         let r2: f64 = d.iter().map(|v| v * v).sum();

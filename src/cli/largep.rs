@@ -43,7 +43,7 @@ pub(crate) struct ReplayArgs {
 }
 
 pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
-    use crate::dynamics::{pair_constraints, pair_list, pair_terms};
+    use crate::dynamics::{pair_constraints, pair_list, step_terms};
     let sc = args.scenario.resolve()?;
     let backend: Box<dyn Backend> = match args.backend {
         Some(BackendChoice::Reference) => Box::new(ReferenceBackend::default()),
@@ -75,7 +75,7 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     let mut steps: Vec<(usize, f64, usize, Vec<f64>)> = Vec::new();
     let summary = backend.trace(&sc, args.rollout, &mut |v| {
         report::trace_rows(&mut csv, args.rollout, sc.dim, &v);
-        pair_terms(&sc, v.x, &mut cons, &mut a, &mut h);
+        step_terms(&sc, v.x, &mut cons, &mut a, &mut h);
         // h = r² − d_s², so the distance of each pair is sqrt(h + d_s²).
         let dist: Vec<f64> = h.iter().map(|&hp| (hp + sc.d_safe * sc.d_safe).sqrt()).collect();
         let (dp, dmin) =

@@ -137,7 +137,6 @@ fn run_portable(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>)
 
 type Lanes<const L: usize> = [f64; L];
 
-/// The pairs (i, j), i < j, in SPEC §7 order, for A ≤ 3 agents.
 /// The pairs of N = 3 (N = 2 uses the first), in the one pair order.
 const PAIRS: [(usize, usize); 3] = super::pair_table::<3>(3);
 
@@ -176,6 +175,107 @@ impl<const P: usize, const L: usize> Acc<P, L> {
             max_step_change: self.max_step_change[l],
         }
     }
+}
+
+// The twins of the scalar loop's pieces (dynamics/mod.rs), one lane array per quantity.
+
+/// The scenario's numbers the step uses, once.
+struct StepConsts {
+    d_s2: f64,
+    eps2: f64,
+    alpha: f64,
+    psi: f64,
+    a_psi: f64,
+    /// ρ·4 w̄: b_ij's disturbance margin per unit of r.
+    margin: f64,
+    kp: f64,
+    v_max: f64,
+    dt: f64,
+}
+
+/// Pair terms (twin of `pair_terms`): d, r², h per lane.
+#[inline(always)]
+fn pair_terms<const D: usize, const L: usize>(
+    xi: &[Lanes<L>; D],
+    xj: &[Lanes<L>; D],
+    d_s2: f64,
+) -> ([Lanes<L>; D], Lanes<L>, Lanes<L>) {
+    let dv: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| xi[e][l] - xj[e][l]));
+    let r2 = dot(&dv, &dv);
+    (dv, r2, lanes::<L>(|l| r2[l] - d_s2))
+}
+
+/// A_ij, c_ij and b_ij per lane (twin of `build_constraint`).
+#[inline(always)]
+fn build_constraint<const D: usize, const L: usize>(
+    k: &StepConsts,
+    dv: &[Lanes<L>; D],
+    r2: &Lanes<L>,
+    h: &Lanes<L>,
+) -> ([Lanes<L>; D], [Lanes<L>; D], Lanes<L>) {
+    let ex = exp_lanes(&lanes::<L>(|l| -r2[l]));
+    let s_a = lanes::<L>(|l| ex[l] / (r2[l] + k.eps2).sqrt());
+    let s_c = lanes::<L>(|l| 2.0 + k.a_psi * s_a[l]);
+    let a: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| dv[e][l] * s_a[l]));
+    let c: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| dv[e][l] * s_c[l]));
+    (a, c, lanes::<L>(|l| -k.alpha * h[l] + k.margin * r2[l].sqrt()))
+}
+
+/// u_nom,i = sat_vmax(k_p (g_i − x_i)) per lane (twin of `nominal_control`, goal case).
+#[inline(always)]
+fn nominal_control<const D: usize, const L: usize>(
+    k: &StepConsts,
+    xi: &[Lanes<L>; D],
+    gi: &[Lanes<L>; D],
+) -> [Lanes<L>; D] {
+    let v: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| k.kp * (gi[e][l] - xi[e][l])));
+    let n2 = dot(&v, &v);
+    let n = lanes::<L>(|l| n2[l].sqrt());
+    let s = lanes::<L>(|l| k.v_max / n[l]);
+    per_dim(|e| lanes::<L>(|l| if n[l] > k.v_max { v[e][l] * s[l] } else { v[e][l] }))
+}
+
+impl<const P: usize, const L: usize> Acc<P, L> {
+    /// h̃ of pair p into its extremes (twin of `htilde_extremes`).
+    #[inline(always)]
+    fn htilde_extremes(&mut self, k: usize, p: usize, ht: Lanes<L>) {
+        self.hmin[p] = lanes::<L>(|l| self.hmin[p][l].min(ht[l]));
+        self.hmax[p] = lanes::<L>(|l| self.hmax[p][l].max(ht[l]));
+        if k == 0 {
+            self.h0_min = lanes::<L>(|l| self.h0_min[l].min(ht[l]));
+        } else {
+            let prev = &self.prev_ht[p];
+            self.max_step_change = lanes::<L>(|l| self.max_step_change[l].max((ht[l] - prev[l]).abs()));
+        }
+        self.prev_ht[p] = ht;
+    }
+}
+
+/// x_{k+1} per lane (twin of `state_update`); true in the lanes where a number is not finite.
+#[inline(always)]
+fn state_update<const A: usize, const D: usize, const L: usize>(
+    k: &StepConsts,
+    velocity_noise: bool,
+    x: &mut [[Lanes<L>; D]; A],
+    u: &[[Lanes<L>; D]; A],
+    noise: &[[[f32; L]; D]; A],
+) -> [bool; L] {
+    let mut bad = [false; L];
+    for i in 0..A {
+        for e in 0..D {
+            let (ue, we) = (u[i][e], lanes::<L>(|l| f64::from(noise[i][e][l])));
+            let step = if velocity_noise {
+                lanes::<L>(|l| k.dt * (ue[l] + we[l]))
+            } else {
+                lanes::<L>(|l| k.dt * ue[l] + we[l])
+            };
+            x[i][e] = lanes::<L>(|l| x[i][e][l] + step[l]);
+            for l in 0..L {
+                bad[l] |= !(x[i][e][l].is_finite() & ue[l].is_finite());
+            }
+        }
+    }
+    bad
 }
 
 /// Rollouts `first` … `first + count − 1` (count ≤ L) with A agents, P pairs, dimension D.
@@ -232,12 +332,19 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
         }
     }
 
-    let d_s2 = sc.d_safe * sc.d_safe;
-    let eps2 = sc.epsilon * sc.epsilon;
     let rho = if sc.robust_margin { 1.0 } else { 0.0 };
-    let margin = rho * 4.0 * sc.w_bar;
-    let a_psi = sc.alpha * sc.psi;
-    let (alpha, psi, dt, kp, v_max) = (sc.alpha, sc.psi, sc.dt, sc.kp, sc.v_max);
+    let kc = StepConsts {
+        d_s2: sc.d_safe * sc.d_safe,
+        eps2: sc.epsilon * sc.epsilon,
+        alpha: sc.alpha,
+        psi: sc.psi,
+        a_psi: sc.alpha * sc.psi,
+        margin: rho * 4.0 * sc.w_bar,
+        kp: sc.kp,
+        v_max: sc.v_max,
+        dt: sc.dt,
+    };
+    let d_s2 = kc.d_s2;
     let w_bar = sc.w_bar as f32;
     let goal_nominal = matches!(sc.nominal, Nominal::Goal);
     let velocity_noise = matches!(sc.noise_form, NoiseForm::Velocity);
@@ -270,50 +377,33 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
         let idle = !goal_nominal && k < sc.steps && {
             let mut busy = 0u32;
             for &(i, j) in &PAIRS[..P] {
-                let dv: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| x[i][e][l] - x[j][e][l]));
-                let r2 = dot(&dv, &dv);
-                busy |= mask::<L>(|l| {
-                    -alpha * (r2[l] - d_s2) + margin * r2[l].sqrt() > 0.0 || r2[l] <= 0.0 || r2[l].is_nan()
-                });
+                let (_, r2, h) = pair_terms(&x[i], &x[j], d_s2);
+                busy |=
+                    mask::<L>(|l| -kc.alpha * h[l] + kc.margin * r2[l].sqrt() > 0.0 || r2[l] <= 0.0 || r2[l].is_nan());
             }
             busy == 0
         };
-        // Pair terms at x_k (as `pair_terms`).
+        // Pair terms at x_k, then the constraints of step k.
         for p in 0..P {
             let (i, j) = PAIRS[p];
-            let dv: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| x[i][e][l] - x[j][e][l]));
-            let r2 = dot(&dv, &dv);
+            let (dv, r2, hp) = pair_terms(&x[i], &x[j], d_s2);
             acc.min_r2 = lanes::<L>(|l| acc.min_r2[l].min(r2[l]));
             acc.max_r2 = lanes::<L>(|l| acc.max_r2[l].max(r2[l]));
-            h[p] = lanes::<L>(|l| r2[l] - d_s2);
+            h[p] = hp;
             // After the last step only the distances count.
             if idle || k == sc.steps {
                 continue;
             }
-            let e = exp_lanes(&lanes::<L>(|l| -r2[l]));
-            let s_a = lanes::<L>(|l| e[l] / (r2[l] + eps2).sqrt());
-            let s_c = lanes::<L>(|l| 2.0 + a_psi * s_a[l]);
-            for e in 0..D {
-                a_vec[p][e] = lanes::<L>(|l| dv[e][l] * s_a[l]);
-                c_vec[p][e] = lanes::<L>(|l| dv[e][l] * s_c[l]);
-            }
-            b[p] = lanes::<L>(|l| -alpha * h[p][l] + margin * r2[l].sqrt());
+            (a_vec[p], c_vec[p], b[p]) = build_constraint(&kc, &dv, &r2, &hp);
         }
         if k == sc.steps {
             break;
         }
 
-        // Nominal control (as `nominal`).
         let mut u_nom = [[[0.0; L]; D]; A];
         if goal_nominal {
             for i in 0..A {
-                let v: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| kp * (goal[i][e][l] - x[i][e][l])));
-                let n2 = dot(&v, &v);
-                let n = lanes::<L>(|l| n2[l].sqrt());
-                let s = lanes::<L>(|l| v_max / n[l]);
-                for e in 0..D {
-                    u_nom[i][e] = lanes::<L>(|l| if n[l] > v_max { v[e][l] * s[l] } else { v[e][l] });
-                }
+                u_nom[i] = nominal_control(&kc, &x[i], &goal[i]);
             }
         }
 
@@ -331,7 +421,7 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
             }
         }
 
-        // h̃ and its extremes (as in `simulate`).
+        // h̃ = h + ψ A·(u_i − u_j), and its extremes.
         for p in 0..P {
             let (i, j) = PAIRS[p];
             let ht = if idle {
@@ -339,36 +429,13 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
             } else {
                 let du: [Lanes<L>; D] = per_dim(|e| lanes::<L>(|l| u[i][e][l] - u[j][e][l]));
                 let s = dot(&a_vec[p], &du);
-                lanes::<L>(|l| h[p][l] + psi * s[l])
+                lanes::<L>(|l| h[p][l] + kc.psi * s[l])
             };
-            acc.hmin[p] = lanes::<L>(|l| acc.hmin[p][l].min(ht[l]));
-            acc.hmax[p] = lanes::<L>(|l| acc.hmax[p][l].max(ht[l]));
-            if k == 0 {
-                acc.h0_min = lanes::<L>(|l| acc.h0_min[l].min(ht[l]));
-            } else {
-                let prev = &acc.prev_ht[p];
-                acc.max_step_change = lanes::<L>(|l| acc.max_step_change[l].max((ht[l] - prev[l]).abs()));
-            }
-            acc.prev_ht[p] = ht;
+            acc.htilde_extremes(k, p, ht);
         }
 
-        // State update with this step's noise.
         let noise = streams.noise_all::<A, D>(k as u32, w_bar);
-        let mut bad = [false; L];
-        for i in 0..A {
-            for e in 0..D {
-                let (ue, we) = (u[i][e], lanes::<L>(|l| f64::from(noise[i][e][l])));
-                let step = if velocity_noise {
-                    lanes::<L>(|l| dt * (ue[l] + we[l]))
-                } else {
-                    lanes::<L>(|l| dt * ue[l] + we[l])
-                };
-                x[i][e] = lanes::<L>(|l| x[i][e][l] + step[l]);
-                for l in 0..L {
-                    bad[l] |= !(x[i][e][l].is_finite() & ue[l].is_finite());
-                }
-            }
-        }
+        let bad = state_update(&kc, velocity_noise, &mut x, &u, &noise);
         let mut stopped = 0u32;
         for l in 0..L {
             stopped |= u32::from(running[l] & bad[l]) << l;

@@ -205,8 +205,32 @@ fn widen(v: &[f32; 3]) -> Vec3 {
     [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])]
 }
 
+// One step of the closed loop is the same recipe in the three implementations — this scalar
+// loop, the lane loop (lanes.rs) and the WGSL kernel (shaders/dynamics.wgsl) — with pieces of the
+// same names: `pair_terms` (d, r², h of a pair), `build_constraint` (A_ij, c_ij, b_ij),
+// `nominal_control`, the QP, `htilde_extremes` (h̃ and its extremes), `state_update`.
+
+/// Pair terms at a state: d = x_i − x_j, r² = ‖d‖², h = r² − d_s².
+#[inline(always)]
+fn pair_terms(xi: &Vec3, xj: &Vec3, d_s2: f64) -> (Vec3, f64, f64) {
+    let d = sub(xi, xj);
+    let r2 = dot(&d, &d);
+    (d, r2, r2 - d_s2)
+}
+
+/// A_ij = d / sqrt(r² + ε²) · exp(−r²) (paper eq. 3) and the pair's QP constraint
+/// c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r (docs/design.md §2).
+#[inline(always)]
+fn build_constraint(sc: &Scenario, d: &Vec3, r2: f64, h: f64) -> (Vec3, Vec3, f64) {
+    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
+    let s_a = exp::exp(-r2) / (r2 + sc.epsilon * sc.epsilon).sqrt();
+    // c = 2d + aψA is a positive multiple of d, so the QP stays feasible (Prop. 1).
+    let s_c = 2.0 + sc.alpha * sc.psi * s_a;
+    (d.map(|e| e * s_a), d.map(|e| e * s_c), -sc.alpha * h + rho * 4.0 * sc.w_bar * r2.sqrt())
+}
+
 /// u_nom,i = sat_vmax(k_p (g_i − x_i)) or 0 (SPEC §2).
-fn nominal(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
+fn nominal_control(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
     match sc.nominal {
         Nominal::Zero => [0.0; 3],
         Nominal::Goal => {
@@ -221,10 +245,9 @@ fn nominal(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
     }
 }
 
-/// The per-pair terms at state `x` (SPEC §1–2): h_ij into `h`, A_ij into `a_vec`, and the QP
-/// constraint c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r into `cons` (whose i, j are set).
-/// Returns the smallest and largest r² over the pairs.
-pub fn pair_terms(
+/// The terms of every pair at state `x`: h_ij into `h`, A_ij into `a_vec`, and the QP
+/// constraint c_ij, b_ij into `cons` (whose i, j are set). Returns the smallest and largest r².
+pub fn step_terms(
     sc: &Scenario,
     x: &[Vec3],
     cons: &mut [PairConstraint],
@@ -232,24 +255,58 @@ pub fn pair_terms(
     h: &mut [f64],
 ) -> (f64, f64) {
     let d_s2 = sc.d_safe * sc.d_safe;
-    let eps2 = sc.epsilon * sc.epsilon;
-    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
     for (p, c) in cons.iter_mut().enumerate() {
-        let d = sub(&x[c.i], &x[c.j]);
-        let r2 = dot(&d, &d);
+        let (d, r2, hp) = pair_terms(&x[c.i], &x[c.j], d_s2);
         lo = lo.min(r2);
         hi = hi.max(r2);
-        h[p] = r2 - d_s2;
-        // A_ij = d / sqrt(r² + ε²) · exp(−r²)  (paper eq. 3)
-        let s_a = exp::exp(-r2) / (r2 + eps2).sqrt();
-        a_vec[p] = d.map(|e| e * s_a);
-        // c = 2d + aψA is a positive multiple of d, so the QP stays feasible (Prop. 1).
-        let s_c = 2.0 + sc.alpha * sc.psi * s_a;
-        c.c = d.map(|e| e * s_c);
-        c.b = -sc.alpha * h[p] + rho * 4.0 * sc.w_bar * r2.sqrt();
+        h[p] = hp;
+        (a_vec[p], c.c, c.b) = build_constraint(sc, &d, r2, hp);
     }
     (lo, hi)
+}
+
+/// h̃_ij = h_ij + ψ A_ijᵀ (u_i − u_j) (paper eq. 2) of every pair, from the step's `terms`
+/// (constraints, h, A), into the rollout's extremes: hmin, hmax, the smallest h̃ at k = 0, the
+/// largest one-step change.
+#[inline(always)]
+fn htilde_extremes(
+    psi: f64,
+    k: usize,
+    (cons, h, a_vec): (&[PairConstraint], &[f64], &[Vec3]),
+    u: &[Vec3],
+    prev_ht: &mut [f64],
+    out: &mut RolloutSummary,
+) {
+    for (p, c) in cons.iter().enumerate() {
+        let ht = h[p] + psi * dot(&a_vec[p], &sub(&u[c.i], &u[c.j]));
+        let e = &mut out.pairs[p];
+        e.hmin = e.hmin.min(ht);
+        e.hmax = e.hmax.max(ht);
+        if k == 0 {
+            out.h0_min = out.h0_min.min(ht);
+        } else {
+            out.max_step_change = out.max_step_change.max((ht - prev_ht[p]).abs());
+        }
+        prev_ht[p] = ht;
+    }
+}
+
+/// x_{k+1} = x_k + Δt (u + w) (or Δt u + w) with step k's noise; false if a number is not finite.
+#[inline(always)]
+fn state_update(sc: &Scenario, stream: &Stream, k: usize, x: &mut [Vec3], u: &[Vec3]) -> bool {
+    let mut finite = true;
+    for i in 0..x.len() {
+        let w = widen(&stream.noise(k as u32, i as u32, sc.dim, sc.w_bar as f32));
+        for d in 0..sc.dim {
+            x[i][d] += match sc.noise_form {
+                NoiseForm::Velocity => sc.dt * (u[i][d] + w[d]),
+                NoiseForm::Displacement => sc.dt * u[i][d] + w[d],
+            };
+            finite &= x[i][d].is_finite() && u[i][d].is_finite();
+        }
+    }
+    finite
 }
 
 /// Empty constraints for every pair of `agents`, in SPEC §7 order.
@@ -325,12 +382,11 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
     let (a_vec, h, prev_ht) = (&mut a_vec[..n_pairs], &mut h[..n_pairs], &mut prev_ht[..n_pairs]);
 
     let d_s2 = sc.d_safe * sc.d_safe;
-    let w_bar = sc.w_bar as f32;
     let mut min_r2 = f64::INFINITY;
 
     for k in 0..=sc.steps {
         // Distances at x_k (checked for k = 0 … K), then the constraints of step k.
-        let (lo, hi) = pair_terms(sc, x, cons, a_vec, h);
+        let (lo, hi) = step_terms(sc, x, cons, a_vec, h);
         min_r2 = min_r2.min(lo);
         out.max_r2 = out.max_r2.max(hi);
         if k == sc.steps {
@@ -340,40 +396,17 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
             break;
         }
         for i in 0..n_agents {
-            u_nom[i] = nominal(sc, &x[i], &goals[i]);
+            u_nom[i] = nominal_control(sc, &x[i], &goals[i]);
         }
         let qp = Qp { dim: sc.dim, u_nom, constraints: cons };
         if !solver.solve(&qp, u) {
             out.solver_failures += 1;
         }
-        for (p, c) in cons.iter().enumerate() {
-            // h̃_ij = h_ij + ψ A_ijᵀ (u_i − u_j)  (paper eq. 2)
-            let ht = h[p] + sc.psi * dot(&a_vec[p], &sub(&u[c.i], &u[c.j]));
-            let e = &mut out.pairs[p];
-            e.hmin = e.hmin.min(ht);
-            e.hmax = e.hmax.max(ht);
-            if k == 0 {
-                out.h0_min = out.h0_min.min(ht);
-            } else {
-                out.max_step_change = out.max_step_change.max((ht - prev_ht[p]).abs());
-            }
-            prev_ht[p] = ht;
-        }
+        htilde_extremes(sc.psi, k, (cons, h, a_vec), u, prev_ht, &mut out);
         if let Some(obs) = observer.as_mut() {
             obs(StepView { step: k, x, u: Some(u), u_nom: Some(u_nom) });
         }
-        let mut finite = true;
-        for i in 0..n_agents {
-            let w = widen(&stream.noise(k as u32, i as u32, sc.dim, w_bar));
-            for d in 0..sc.dim {
-                x[i][d] += match sc.noise_form {
-                    NoiseForm::Velocity => sc.dt * (u[i][d] + w[d]),
-                    NoiseForm::Displacement => sc.dt * u[i][d] + w[d],
-                };
-                finite &= x[i][d].is_finite() && u[i][d].is_finite();
-            }
-        }
-        if !finite {
+        if !state_update(sc, &stream, k, x, u) {
             out.nonfinite = true;
             break;
         }

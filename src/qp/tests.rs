@@ -1,7 +1,7 @@
 //! The closed-form QP against Clarabel (SPEC §2): random instances per (N, n), including
 //! near-collinear and near-coincident agents, and instances taken from real rollout states.
 
-use crate::dynamics::{pair_constraints, pair_terms, simulate};
+use crate::dynamics::{pair_constraints, simulate, step_terms};
 use crate::qp::closed::{solve_lanes, LaneQp};
 use crate::qp::{ClarabelQp, ClosedForm, PairConstraint, Qp, Vec3};
 use crate::scenario::Scenario;
@@ -98,7 +98,7 @@ fn random_instances(n_agents: usize, dim: usize, seed: u64) {
         let x = positions(&mut rng, n_agents, dim);
         let mut cons = pair_constraints(n_agents);
         let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
-        pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+        step_terms(&sc, &x, &mut cons, &mut a, &mut h);
         let mut u_nom = vec![[0.0; 3]; n_agents];
         for v in u_nom.iter_mut() {
             for e in v.iter_mut().take(dim) {
@@ -192,7 +192,7 @@ fn collinear_squeeze() {
     let x = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
     let mut cons = pair_constraints(3);
     let (mut a, mut h) = ([[0.0; 3]; 3], [0.0; 3]);
-    pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+    step_terms(&sc, &x, &mut cons, &mut a, &mut h);
     let u_nom = [[5.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-5.0, 0.0, 0.0]];
     let qp = Qp { dim: 2, u_nom: &u_nom, constraints: &cons };
     check(&qp).unwrap();
@@ -221,7 +221,7 @@ fn instances_from_rollouts() {
                 for (x, u_nom) in &states {
                     let mut cons: Vec<PairConstraint> = pair_constraints(n_agents);
                     let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
-                    pair_terms(&sc, x, &mut cons, &mut a, &mut h);
+                    step_terms(&sc, x, &mut cons, &mut a, &mut h);
                     let qp = Qp { dim: sc.dim, u_nom, constraints: &cons };
                     active += usize::from(qp.min_slack(u_nom) < 0.0);
                     check(&qp).unwrap_or_else(|e| panic!("{preset} N={n_agents} rollout {p}: {e}"));

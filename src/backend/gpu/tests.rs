@@ -5,7 +5,7 @@
 use crate::backend::gpu::layout::{GpuKatCase, GpuQpCase};
 use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend};
-use crate::dynamics::{pair_constraints, pair_terms};
+use crate::dynamics::{pair_constraints, step_terms};
 use crate::qp::{ClosedForm, Qp, Vec3};
 use crate::rng::philox4x32_10;
 use crate::scenario::Scenario;
@@ -305,7 +305,7 @@ fn in_shader_qp_matches_the_closed_form() {
         }
         let mut cons = pair_constraints(agents);
         let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
-        pair_terms(&sc, &x, &mut cons, &mut a, &mut h);
+        step_terms(&sc, &x, &mut cons, &mut a, &mut h);
         let mut case = GpuQpCase { n: agents as u32, m: cons.len() as u32, ..Default::default() };
         for i in 0..agents {
             case.unom[i] = [u_nom[i][0] as f32, u_nom[i][1] as f32, u_nom[i][2] as f32, 0.0];
