@@ -80,9 +80,9 @@ fn crossing_activates_the_filter() {
 #[test]
 fn classical_barrier_special_case() {
     let sc = Scenario { agents: 3, psi: 0.0, robust_margin: false, alpha: 0.7, ..Scenario::default() };
-    let x: Vec<Vec3> = vec![[0.3, -1.0, 0.0], [1.1, 0.4, 0.0], [-0.8, 2.0, 0.0]];
+    let x: Vec<Vec3> = vec![Vec3::new(0.3, -1.0, 0.0), Vec3::new(1.1, 0.4, 0.0), Vec3::new(-0.8, 2.0, 0.0)];
     let mut cons = pair_constraints(3);
-    let (mut a, mut h) = (vec![[0.0; 3]; 3], vec![0.0; 3]);
+    let (mut a, mut h) = (vec![Vec3::ZERO; 3], vec![0.0; 3]);
     step_terms(&sc, &x, &mut cons, &mut a, &mut h);
     for (p, c) in cons.iter().enumerate() {
         let d: Vec<f64> = (0..3).map(|k| x[c.i][k] - x[c.j][k]).collect();

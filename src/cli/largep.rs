@@ -69,7 +69,7 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     };
     let pairs = pair_list(sc.agents);
     let mut cons = pair_constraints(sc.agents);
-    let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+    let (mut a, mut h) = (vec![crate::qp::Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
     let mut csv = report::Provenance::new(backend.as_ref(), &sc).csv_comment() + &report::trace_header(sc.dim);
     // Per step: (k, min distance and its pair, h̃ per pair).
     let mut steps: Vec<(usize, f64, usize, Vec<f64>)> = Vec::new();
@@ -84,7 +84,7 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
             Some(u) => cons
                 .iter()
                 .enumerate()
-                .map(|(p, c)| h[p] + sc.psi * crate::qp::dot(&a[p], &crate::qp::sub(&u[c.i], &u[c.j])))
+                .map(|(p, c)| h[p] + sc.psi * a[p].dot(u[c.i] - u[c.j]))
                 .collect(),
             None => Vec::new(),
         };

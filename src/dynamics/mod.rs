@@ -5,7 +5,7 @@
 pub(crate) mod exp;
 pub(crate) mod lanes;
 
-use crate::qp::{dot, sub, PairConstraint, Qp, QpSolver, Vec3};
+use crate::qp::{PairConstraint, Qp, QpSolver, Vec3};
 use crate::rng::{sample_initial_into, InitShape, Stream};
 use crate::scenario::{Init, NoiseForm, Nominal, Scenario, MAX_AGENTS};
 use serde::Serialize;
@@ -202,7 +202,7 @@ pub fn init_shape(sc: &Scenario) -> InitShape {
 }
 
 fn widen(v: &[f32; 3]) -> Vec3 {
-    [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])]
+    Vec3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))
 }
 
 // One step of the closed loop is the same recipe in the three implementations — this scalar
@@ -213,8 +213,8 @@ fn widen(v: &[f32; 3]) -> Vec3 {
 /// Pair terms at a state: d = x_i − x_j, r² = ‖d‖², h = r² − d_s².
 #[inline(always)]
 fn pair_terms(xi: &Vec3, xj: &Vec3, d_s2: f64) -> (Vec3, f64, f64) {
-    let d = sub(xi, xj);
-    let r2 = dot(&d, &d);
+    let d = *xi - *xj;
+    let r2 = d.dot(d);
     (d, r2, r2 - d_s2)
 }
 
@@ -226,19 +226,19 @@ fn build_constraint(sc: &Scenario, d: &Vec3, r2: f64, h: f64) -> (Vec3, Vec3, f6
     let s_a = exp::exp(-r2) / (r2 + sc.epsilon * sc.epsilon).sqrt();
     // c = 2d + aψA is a positive multiple of d, so the QP stays feasible (Prop. 1).
     let s_c = 2.0 + sc.alpha * sc.psi * s_a;
-    (d.map(|e| e * s_a), d.map(|e| e * s_c), -sc.alpha * h + rho * 4.0 * sc.w_bar * r2.sqrt())
+    (*d * s_a, *d * s_c, -sc.alpha * h + rho * 4.0 * sc.w_bar * r2.sqrt())
 }
 
 /// u_nom,i = sat_vmax(k_p (g_i − x_i)) or 0 (SPEC §2).
 fn nominal_control(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
     match sc.nominal {
-        Nominal::Zero => [0.0; 3],
+        Nominal::Zero => Vec3::ZERO,
         Nominal::Goal => {
-            let mut u = sub(goal, x).map(|e| sc.kp * e);
-            let n = dot(&u, &u).sqrt();
+            let mut u = (*goal - *x) * sc.kp;
+            let n = u.length();
             if n > sc.v_max {
                 let s = sc.v_max / n;
-                u = u.map(|e| e * s);
+                u *= s;
             }
             u
         }
@@ -279,7 +279,7 @@ fn htilde_extremes(
     out: &mut RolloutSummary,
 ) {
     for (p, c) in cons.iter().enumerate() {
-        let ht = h[p] + psi * dot(&a_vec[p], &sub(&u[c.i], &u[c.j]));
+        let ht = h[p] + psi * a_vec[p].dot(u[c.i] - u[c.j]);
         let e = &mut out.pairs[p];
         e.hmin = e.hmin.min(ht);
         e.hmax = e.hmax.max(ht);
@@ -311,7 +311,7 @@ fn state_update(sc: &Scenario, stream: &Stream, k: usize, x: &mut [Vec3], u: &[V
 
 /// Empty constraints for every pair of `agents`, in SPEC §7 order.
 pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
-    pair_list(agents).into_iter().map(|(i, j)| PairConstraint { i, j, c: [0.0; 3], b: 0.0 }).collect()
+    pair_list(agents).into_iter().map(|(i, j)| PairConstraint { i, j, c: Vec3::ZERO, b: 0.0 }).collect()
 }
 
 const MAX_PAIRS: usize = MAX_AGENTS * (MAX_AGENTS - 1) / 2;
@@ -356,17 +356,17 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
     }
     let mut out = RolloutSummary { init_failed: false, violated: false, ..RolloutSummary::init_failed(index, n_pairs) };
 
-    let mut x = [[0.0; 3]; A];
-    let mut goals = [[0.0; 3]; A];
+    let mut x = [Vec3::ZERO; A];
+    let mut goals = [Vec3::ZERO; A];
     for i in 0..n_agents {
         x[i] = widen(&start[i]);
         goals[i] = widen(&goal32[i]);
     }
     let (x, goals) = (&mut x[..n_agents], &goals[..n_agents]);
-    let mut u = [[0.0; 3]; A];
-    let mut u_nom = [[0.0; 3]; A];
+    let mut u = [Vec3::ZERO; A];
+    let mut u_nom = [Vec3::ZERO; A];
     let (u, u_nom) = (&mut u[..n_agents], &mut u_nom[..n_agents]);
-    let mut cons = [PairConstraint { i: 0, j: 0, c: [0.0; 3], b: 0.0 }; P];
+    let mut cons = [PairConstraint { i: 0, j: 0, c: Vec3::ZERO, b: 0.0 }; P];
     let mut p = 0;
     for i in 0..n_agents {
         for j in i + 1..n_agents {
@@ -376,7 +376,7 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
         }
     }
     let cons = &mut cons[..n_pairs];
-    let mut a_vec = [[0.0; 3]; P];
+    let mut a_vec = [Vec3::ZERO; P];
     let mut h = [0.0; P];
     let mut prev_ht = [0.0; P];
     let (a_vec, h, prev_ht) = (&mut a_vec[..n_pairs], &mut h[..n_pairs], &mut prev_ht[..n_pairs]);

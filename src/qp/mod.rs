@@ -14,20 +14,9 @@ pub(crate) mod reference;
 pub use closed::ClosedForm;
 pub use reference::ClarabelQp;
 
-/// A vector of one agent; components at or beyond `dim` are zero.
-pub type Vec3 = [f64; 3];
-
-/// aᵀb, summed from the first coordinate.
-#[inline]
-pub fn dot(a: &Vec3, b: &Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// a − b.
-#[inline]
-pub fn sub(a: &Vec3, b: &Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
+/// A vector of one agent; components at or beyond `dim` are zero. glam's `dot` sums from the
+/// first coordinate, the order the lane loop's `simd::dot` uses, so both round alike.
+pub type Vec3 = glam::DVec3;
 
 /// One pair constraint c_pᵀ(u_i − u_j) ≥ b_p.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -46,7 +35,7 @@ impl PairConstraint {
     /// c_pᵀ(u_i − u_j) − b_p: non-negative when the constraint holds.
     #[inline]
     pub fn slack(&self, u: &[Vec3]) -> f64 {
-        dot(&self.c, &sub(&u[self.i], &u[self.j])) - self.b
+        self.c.dot(u[self.i] - u[self.j]) - self.b
     }
 }
 
@@ -64,7 +53,7 @@ pub struct Qp<'a> {
 impl Qp<'_> {
     /// Σ_i ‖u_i − u_nom,i‖².
     pub fn objective(&self, u: &[Vec3]) -> f64 {
-        self.u_nom.iter().zip(u).map(|(a, b)| dot(&sub(a, b), &sub(a, b))).sum()
+        self.u_nom.iter().zip(u).map(|(a, b)| (*a - *b).length_squared()).sum()
     }
 
     /// The smallest slack over all constraints (negative when one is violated).

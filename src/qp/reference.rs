@@ -38,7 +38,7 @@ impl ClarabelQp {
         let (n_agents, dim, m) = (qp.u_nom.len(), qp.dim, qp.constraints.len());
         let nv = n_agents * dim;
         let P = CscMatrix::new(nv, nv, (0..=nv).collect(), (0..nv).collect(), vec![2.0; nv]);
-        let q: Vec<f64> = qp.u_nom.iter().flat_map(|v| v[..dim].iter().map(|x| -2.0 * x)).collect();
+        let q: Vec<f64> = qp.u_nom.iter().flat_map(|v| v.to_array()[..dim].iter().map(|x| -2.0 * x).collect::<Vec<_>>()).collect();
 
         // A column by column: variable (agent a, component d) appears in every pair touching a.
         let mut colptr = Vec::with_capacity(nv + 1);
@@ -75,8 +75,9 @@ impl ClarabelQp {
         let x = &solver.solution.x;
         if x.iter().all(|v| v.is_finite()) {
             for a in 0..n_agents {
-                u[a] = [0.0; 3];
-                u[a][..dim].copy_from_slice(&x[a * dim..(a + 1) * dim]);
+                let mut v = [0.0; 3];
+                v[..dim].copy_from_slice(&x[a * dim..(a + 1) * dim]);
+                u[a] = Vec3::from_array(v);
             }
         } else {
             u.copy_from_slice(qp.u_nom);

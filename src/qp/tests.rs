@@ -12,14 +12,14 @@ use rand::rngs::StdRng;
 const INSTANCES: usize = 10_000;
 
 fn norm(u: &[Vec3]) -> f64 {
-    u.iter().flat_map(|v| v.iter()).map(|x| x * x).sum::<f64>().sqrt()
+    u.iter().map(|v| v.length_squared()).sum::<f64>().sqrt()
 }
 
 /// Checks one instance; returns a description of the first failed property.
 fn check(qp: &Qp) -> Result<(), String> {
     let n = qp.u_nom.len();
-    let mut cf = vec![[0.0; 3]; n];
-    let mut cl = vec![[0.0; 3]; n];
+    let mut cf = vec![Vec3::ZERO; n];
+    let mut cl = vec![Vec3::ZERO; n];
     if !ClosedForm.solve_into(qp, &mut cf) {
         return Err("closed form reported failure".into());
     }
@@ -29,12 +29,12 @@ fn check(qp: &Qp) -> Result<(), String> {
     }
     // Every constraint holds to 1e-9, relative to the constraint's own scale.
     for c in qp.constraints {
-        let scale = 1.0 + c.b.abs() + (c.c.iter().map(|x| x * x).sum::<f64>()).sqrt() * norm(&cf);
+        let scale = 1.0 + c.b.abs() + c.c.length() * norm(&cf);
         if c.slack(&cf) < -1e-9 * scale {
             return Err(format!("constraint {}-{} violated by {:e}", c.i, c.j, c.slack(&cf)));
         }
     }
-    let diff: Vec<Vec3> = cf.iter().zip(&cl).map(|(a, b)| [a[0] - b[0], a[1] - b[1], a[2] - b[2]]).collect();
+    let diff: Vec<Vec3> = cf.iter().zip(&cl).map(|(a, b)| *a - *b).collect();
     if norm(&diff) > 1e-6 * (1.0 + norm(&cf)) {
         return Err(format!("‖u_cf − u_clarabel‖ = {:e}, ‖u‖ = {:e}", norm(&diff), norm(&cf)));
     }
@@ -47,13 +47,13 @@ fn check(qp: &Qp) -> Result<(), String> {
 
 /// Random positions: uniform, near-collinear, exactly collinear, or with a near-coincident pair.
 fn positions(rng: &mut StdRng, n_agents: usize, dim: usize) -> Vec<Vec3> {
-    let mut x = vec![[0.0; 3]; n_agents];
+    let mut x = vec![Vec3::ZERO; n_agents];
     let uniform = |rng: &mut StdRng| -> Vec3 {
         let mut v = [0.0; 3];
         for e in v.iter_mut().take(dim) {
             *e = rng.random_range(-3.0..3.0);
         }
-        v
+        Vec3::from_array(v)
     };
     match rng.random_range(0..4) {
         0 => x.iter_mut().for_each(|v| *v = uniform(rng)),
@@ -97,12 +97,12 @@ fn random_instances(n_agents: usize, dim: usize, seed: u64) {
         };
         let x = positions(&mut rng, n_agents, dim);
         let mut cons = pair_constraints(n_agents);
-        let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+        let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
         step_terms(&sc, &x, &mut cons, &mut a, &mut h);
-        let mut u_nom = vec![[0.0; 3]; n_agents];
+        let mut u_nom = vec![Vec3::ZERO; n_agents];
         for v in u_nom.iter_mut() {
-            for e in v.iter_mut().take(dim) {
-                *e = rng.random_range(-2.0..2.0);
+            for e in 0..dim {
+                v[e] = rng.random_range(-2.0..2.0);
             }
         }
         let qp = Qp { dim, u_nom: &u_nom, constraints: &cons };
@@ -150,7 +150,7 @@ fn lanes_agree<const A: usize, const P: usize, const D: usize>(instances: &[(Vec
         let qp = LaneQp { pairs, u_nom: &u_nom, c: &c, b: &bb };
         let solved = solve_lanes::<A, P, D, L>(&qp, todo, &mut u);
         for (l, (un, cons)) in chunk.iter().enumerate() {
-            let mut want = vec![[0.0; 3]; A];
+            let mut want = vec![Vec3::ZERO; A];
             let ok = if todo >> l & 1 == 0 {
                 want.copy_from_slice(un);
                 true
@@ -189,11 +189,11 @@ fn random_n3_dim3() {
 #[test]
 fn collinear_squeeze() {
     let sc = Scenario { agents: 3, psi: 0.0, alpha: 1.0, w_bar: 0.0, ..Scenario::default() };
-    let x = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
+    let x = [Vec3::ZERO, Vec3::X, 2.0 * Vec3::X];
     let mut cons = pair_constraints(3);
-    let (mut a, mut h) = ([[0.0; 3]; 3], [0.0; 3]);
+    let (mut a, mut h) = ([Vec3::ZERO; 3], [0.0; 3]);
     step_terms(&sc, &x, &mut cons, &mut a, &mut h);
-    let u_nom = [[5.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-5.0, 0.0, 0.0]];
+    let u_nom = [5.0 * Vec3::X, Vec3::ZERO, -5.0 * Vec3::X];
     let qp = Qp { dim: 2, u_nom: &u_nom, constraints: &cons };
     check(&qp).unwrap();
 }
@@ -220,7 +220,7 @@ fn instances_from_rollouts() {
                 );
                 for (x, u_nom) in &states {
                     let mut cons: Vec<PairConstraint> = pair_constraints(n_agents);
-                    let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+                    let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
                     step_terms(&sc, x, &mut cons, &mut a, &mut h);
                     let qp = Qp { dim: sc.dim, u_nom, constraints: &cons };
                     active += usize::from(qp.min_slack(u_nom) < 0.0);

@@ -247,7 +247,7 @@ pub fn trace_header(dim: usize) -> String {
 pub fn trace_rows(out: &mut String, rollout: u64, dim: usize, view: &StepView) {
     for (i, x) in view.x.iter().enumerate() {
         let _ = write!(out, "{rollout},{},{i}", view.step);
-        for v in &x[..dim] {
+        for v in &x.to_array()[..dim] {
             let _ = write!(out, ",{v:?}");
         }
         for vecs in [view.u, view.u_nom] {

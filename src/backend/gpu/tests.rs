@@ -295,8 +295,8 @@ fn in_shader_qp_matches_the_closed_form() {
     for k in 0..8192 {
         let (agents, dim) = (2 + k % 2, 2 + (k / 2) % 2);
         let sc = Scenario { agents, dim, psi: rng.random_range(0.0..10.0), ..Scenario::default() };
-        let mut x = vec![[0.0; 3]; agents];
-        let mut u_nom = vec![[0.0; 3]; agents];
+        let mut x = vec![Vec3::ZERO; agents];
+        let mut u_nom = vec![Vec3::ZERO; agents];
         for i in 0..agents {
             for d in 0..dim {
                 x[i][d] = rng.random_range(-2.0f32..2.0) as f64;
@@ -304,7 +304,7 @@ fn in_shader_qp_matches_the_closed_form() {
             }
         }
         let mut cons = pair_constraints(agents);
-        let (mut a, mut h) = (vec![[0.0; 3]; cons.len()], vec![0.0; cons.len()]);
+        let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
         step_terms(&sc, &x, &mut cons, &mut a, &mut h);
         let mut case = GpuQpCase { n: agents as u32, m: cons.len() as u32, ..Default::default() };
         for i in 0..agents {
@@ -312,7 +312,7 @@ fn in_shader_qp_matches_the_closed_form() {
         }
         for (p, c) in cons.iter_mut().enumerate() {
             // Round the instance to f32 so both solvers see the same problem.
-            c.c = c.c.map(|v| v as f32 as f64);
+            c.c = Vec3::from_array(c.c.to_array().map(|v| v as f32 as f64));
             c.b = c.b as f32 as f64;
             case.c[p] = [c.c[0] as f32, c.c[1] as f32, c.c[2] as f32, 0.0];
             case.b[p] = c.b as f32;
@@ -324,11 +324,11 @@ fn in_shader_qp_matches_the_closed_form() {
     let mut active = 0;
     for (k, ((u_nom, cons), ans)) in qps.iter().zip(&answers).enumerate() {
         let qp = Qp { dim: 3, u_nom, constraints: cons };
-        let mut u = vec![[0.0; 3]; u_nom.len()];
+        let mut u = vec![Vec3::ZERO; u_nom.len()];
         assert!(ClosedForm.solve_into(&qp, &mut u));
         active += usize::from(qp.min_slack(u_nom) < 0.0);
         assert_eq!(ans.ok, 1, "instance {k}: shader QP failed");
-        let norm: f64 = u.iter().flatten().map(|v| v * v).sum::<f64>().sqrt();
+        let norm: f64 = u.iter().map(|v| v.length_squared()).sum::<f64>().sqrt();
         let diff: f64 = u
             .iter()
             .zip(&ans.u)
@@ -358,12 +358,12 @@ fn degenerate_qps_fail_as_the_closed_form_does() {
             }
             let mut cons = pair_constraints(agents);
             for (p, c) in cons.iter_mut().enumerate() {
-                c.c = [0.0; 3];
+                c.c = Vec3::ZERO;
                 c.b = f64::from(b);
                 case.b[p] = b;
             }
-            let u_nom: Vec<Vec3> = (0..agents).map(|i| [0.1 * i as f32 as f64, -0.2f32 as f64, 0.0]).collect();
-            let mut u = vec![[0.0; 3]; agents];
+            let u_nom: Vec<Vec3> = (0..agents).map(|i| Vec3::new(0.1 * i as f32 as f64, -0.2f32 as f64, 0.0)).collect();
+            let mut u = vec![Vec3::ZERO; agents];
             let ok = ClosedForm.solve_into(&Qp { dim: 3, u_nom: &u_nom, constraints: &cons }, &mut u);
             assert_eq!(u, u_nom, "N = {agents}, b = {b}: the closed form left u_nom");
             cases.push(case);
