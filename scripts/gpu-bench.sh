@@ -13,11 +13,12 @@ prepare)
     grep -qx '/.gl/' .git/info/exclude 2>/dev/null || echo /.gl/ >> .git/info/exclude
     grep -qx '/.devbin/' .git/info/exclude 2>/dev/null || echo /.devbin/ >> .git/info/exclude
     cargo build --release --locked
-    cargo test --release --locked --no-run --test gpu_vs_cpu 2>&1 | tee /tmp/psicert-testbuild.log
+    # The gpu tests live beside their code, in the library's unit-test binary.
+    cargo test --release --locked --no-run --lib 2>&1 | tee /tmp/psicert-testbuild.log
     mkdir -p .devbin
     cp target/release/psicert .devbin/
-    test_bin=$(grep -o 'target/release/deps/gpu_vs_cpu-[0-9a-f]*' /tmp/psicert-testbuild.log | tail -n 1)
-    cp "$test_bin" .devbin/gpu_vs_cpu
+    test_bin=$(grep -o 'target/release/deps/psicert-[0-9a-f]*' /tmp/psicert-testbuild.log | tail -n 1)
+    cp "$test_bin" .devbin/unit_tests
     mkdir -p .gl /tmp/amd64/partial
     o='-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64'
     # shellcheck disable=SC2086
@@ -38,8 +39,8 @@ run)
     export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}" PSICERT_REQUIRE_GPU=1
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader || true
     .devbin/psicert adapters --check | tee "$out/adapters.txt"
-    # Parity: the GPU against the f64 cpu backend (tests/gpu_vs_cpu.rs), on this adapter.
-    (cd "$(pwd)" && .devbin/gpu_vs_cpu --test-threads 1 --nocapture) 2>&1 | tee "$out/parity.log" | tail -n 15
+    # Parity: the GPU against the f64 cpu backend (src/backend/gpu/tests.rs), on this adapter.
+    (cd "$(pwd)" && .devbin/unit_tests backend::gpu --test-threads 1 --nocapture) 2>&1 | tee "$out/parity.log" | tail -n 15
     # Throughput: every backend on the same rollouts; the GPU at several sizes and batches.
     for p in 131072 1048576 8388608; do
         .devbin/psicert bench --rollouts "$p" --reps 3 --gpu-batch 1048576 --json > "$out/bench-$p.json"

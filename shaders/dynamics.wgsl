@@ -1,4 +1,4 @@
-// The rollout kernel: one invocation per rollout, the whole horizon in registers (SPEC §1–3).
+// The rollout kernel: one invocation per rollout, the whole horizon in registers (docs/design.md §1–3).
 // CPU twins: src/dynamics/mod.rs (`simulate`) and lanes.rs, which run the same loop in f64.
 // Layouts mirrored by `GpuParams` and `GpuSummary` in src/backend/gpu/layout.rs.
 

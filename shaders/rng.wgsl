@@ -1,4 +1,4 @@
-// The random streams and samplers of SPEC §4. CPU twin: src/rng.rs (bit-identical).
+// The random streams and samplers of docs/design.md §4. CPU twin: src/rng.rs (bit-identical).
 // Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS, the Philox
 // constants, the TAG_* words and the INIT_* codes; and
 // philox4x32_10 and inside_unit_ball from int64.wgsl or int32.wgsl.
@@ -20,9 +20,6 @@ fn stream_uniforms(s: Stream, word2: u32, word3: u32) -> vec4<f32> {
     return vec4<f32>(u01(r.x), u01(r.y), u01(r.z), u01(r.w));
 }
 
-// Σ m_d² ≤ 2⁴⁶ decided exactly (CPU twin: inside_unit_ball). In f32 the sum is within a
-// relative 2⁻²¹ of the truth, so only a sum that close to 2⁴⁶ (one draw in ~10⁶) needs the
-// exact test in (hi, lo) words.
 // The noise of agents 0 … agents − 1 at `step` (CPU twin: Stream::noise, per agent; bit for
 // bit): uniform in the ball of radius w_bar by rejection, at most MAX_NOISE_ATTEMPTS attempts,
 // the last candidate scaled onto the sphere if every one is rejected.

@@ -1,4 +1,4 @@
-//! The bounds of a finished run (docs/design.md §1): each group's bounds from its outcome, the
+//! The bounds of a finished run (docs/design.md §5.1): each group's bounds from its outcome, the
 //! outcome histogram, the summary and satisfaction against p_ref. `Certificate` is the record
 //! every exporter writes.
 
@@ -23,15 +23,15 @@ pub struct GroupRow {
     pub variance: f64,
     /// Empirical Bernstein ε_B and bound B_k = p̂_k + ε_B.
     pub eps_b: f64,
-    /// B_k = p̂_k + ε_B, an upper bound on P[event].
+    /// B_k = p̂_k + ε_B, an upper bound on P\[event\].
     pub bound_b: f64,
     /// Hoeffding ε_H and bound H_k = p̂_k + ε_H.
     pub eps_h: f64,
-    /// H_k = p̂_k + ε_H, an upper bound on P[event].
+    /// H_k = p̂_k + ε_H, an upper bound on P\[event\].
     pub bound_h: f64,
     /// Support constraints d_k and the scenario bound S_k = ε_S.
     pub support: usize,
-    /// ε_S = (d_k + ln(1/δ))/P: bounds P[Z < the group's optimum], not P[event].
+    /// ε_S = (d_k + ln(1/δ))/P: bounds P\[Z < the group's optimum\], not P\[event\].
     pub eps_s: f64,
     /// One-sided Clopper–Pearson upper bound.
     pub cp: f64,
@@ -39,7 +39,7 @@ pub struct GroupRow {
     pub plugin: f64,
     /// Plug-in constants: h_min, σ², c.
     pub plugin_h_min: f64,
-    /// σ² of Theorem 2 (docs/design.md §5).
+    /// σ² of Theorem 2 (docs/design.md §5.3).
     pub plugin_sigma2: f64,
     /// c of Theorem 2: the largest observed one-step change of h̃.
     pub plugin_c: f64,
@@ -162,7 +162,7 @@ pub struct ReplayCheck {
 /// rows): their summary comes from the outcome histogram alone, whose size does not grow with G.
 pub const GROUP_LIST_LIMIT: usize = 10_000;
 
-/// The bounds of one group (SPEC §5): functions of its events and support constraints alone,
+/// The bounds of one group (docs/design.md §5): functions of its events and support constraints alone,
 /// given P and δ, so that a histogram of those two numbers carries every summary.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GroupBounds {
@@ -249,7 +249,7 @@ impl GroupRow {
         }
     }
 
-    /// A bound is satisfied when it is ≥ p_ref (SPEC §5).
+    /// A bound is satisfied when it is ≥ p_ref (docs/design.md §5).
     pub fn set_satisfaction(&mut self, p_ref: f64) {
         self.b_sat = self.bound_b >= p_ref;
         self.h_sat = self.bound_h >= p_ref;

@@ -1,4 +1,4 @@
-//! The paper's experiments (SPEC §6): Table I (bound satisfaction over N and w̄) and Table II
+//! The paper's experiments (docs/design.md §7): Table I (bound satisfaction over N and w̄) and Table II
 //! (ψ-sensitivity with common random numbers), on any backend and either preset.
 
 use crate::backend::{Backend, BackendError};
@@ -11,11 +11,11 @@ use crate::stats;
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
-/// Table I's grid (SPEC §6).
+/// Table I's grid (docs/design.md §7).
 pub const TABLE1_AGENTS: [usize; 2] = [2, 3];
 /// w̄ of Table I's rows.
 pub const TABLE1_W_BAR: [f64; 3] = [0.01, 0.03, 0.05];
-/// Table II's grid (SPEC §6).
+/// Table II's grid (docs/design.md §7).
 pub const TABLE2_AGENTS: [usize; 2] = [2, 3];
 /// w̄ of Table II.
 pub const TABLE2_W_BAR: f64 = 0.03;

@@ -1,4 +1,4 @@
-//! The replay check of an f32 run (docs/design.md §4): a seeded sample of distinct rollouts
+//! The replay check of an f32 run (docs/design.md §9): a seeded sample of distinct rollouts
 //! replayed on the f64 reference backend, and the bound on the label disagreement rate.
 
 use crate::backend::Backend;

@@ -1,8 +1,9 @@
-//! Philox4x32-10 and the samplers of SPEC §4.
+//! Philox4x32-10 and the samplers of docs/design.md §4.
 //!
 //! Every random number of a rollout is a pure function of `(seed, rollout index, purpose)`, so a
 //! rollout is the same on every backend, thread count, batch size and shard layout. All sampling
-//! arithmetic is f32 so that the WGSL twin (`shaders/philox.wgsl`) can reproduce it bit for bit.
+//! arithmetic is f32 so that the WGSL twins (`shaders/rng.wgsl`, with Philox in `int64.wgsl` or
+//! `int32.wgsl`) reproduce it bit for bit.
 
 /// Philox4x32 multipliers and Weyl key increments (Salmon et al., SC'11; Random123).
 pub(crate) const M0: u32 = 0xD251_1F53;
@@ -10,9 +11,9 @@ pub(crate) const M1: u32 = 0xCD9E_8D57;
 pub(crate) const W0: u32 = 0x9E37_79B9;
 pub(crate) const W1: u32 = 0xBB67_AE85;
 
-/// Most attempts at a valid initial configuration (SPEC §4).
+/// Most attempts at a valid initial configuration (docs/design.md §4).
 pub const MAX_INIT_ATTEMPTS: u32 = 1000;
-/// Most rejection-sampling attempts for one noise vector (SPEC §4).
+/// Most rejection-sampling attempts for one noise vector (docs/design.md §4).
 pub const MAX_NOISE_ATTEMPTS: u32 = 64;
 
 /// Random123's known-answer vectors for Philox4x32-10 (counter, key, expected output), also in
@@ -27,7 +28,7 @@ pub const KAT_VECTORS: [([u32; 4], [u32; 2], [u32; 4]); 3] = [
     ),
 ];
 
-/// Purpose tags in the top bits of counter word 3 (SPEC §4).
+/// Purpose tags in the top bits of counter word 3 (docs/design.md §4).
 pub(crate) const TAG_POSITION: u32 = 0 << 28;
 pub(crate) const TAG_GOAL: u32 = 1 << 28;
 pub(crate) const TAG_NOISE: u32 = 2 << 28;
@@ -48,7 +49,7 @@ pub fn philox4x32_10(ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
     philox4x32(10, ctr, key)
 }
 
-/// Uniform in [0, 1) from the top 24 bits: exact in f32 (SPEC §4).
+/// Uniform in [0, 1) from the top 24 bits: exact in f32 (docs/design.md §4).
 #[inline]
 pub fn u01(x: u32) -> f32 {
     (x >> 8) as f32 * (1.0 / 16_777_216.0)
@@ -87,7 +88,7 @@ impl Stream {
     }
 
     /// Noise of agent `agent` at step `step`: a uniform point in the unit ball of R^dim by
-    /// rejection (SPEC §4), scaled by `w_bar`. After `MAX_NOISE_ATTEMPTS` rejections (probability
+    /// rejection (docs/design.md §4), scaled by `w_bar`. After `MAX_NOISE_ATTEMPTS` rejections (probability
     /// below 1e-20) the last candidate is scaled onto the unit sphere, so the bound ‖w‖ ≤ w̄ holds.
     pub fn noise(&self, step: u32, agent: u32, dim: usize, w_bar: f32) -> [f32; 3] {
         let mut v = [0.0f32; 3];
@@ -282,7 +283,7 @@ pub fn inside_unit_ball(m: &[i32; 3]) -> bool {
     m.iter().map(|&x| i64::from(x) * i64::from(x)).sum::<i64>() <= BALL_RADIUS2
 }
 
-/// How initial positions (and goals) are drawn (SPEC §3).
+/// How initial positions (and goals) are drawn (docs/design.md §3).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum InitShape {
     /// Uniform in [lo, hi]^dim; goals likewise, independently.
@@ -319,7 +320,7 @@ fn separated(points: &[[f32; 3]], min_sep2: f32) -> bool {
     (0..points.len()).all(|i| (i + 1..points.len()).all(|j| dist2(&points[i], &points[j]) >= min_sep2))
 }
 
-/// A point of the circle (dim 2) or sphere (dim 3) of radius `r` from uniform lanes (SPEC §4).
+/// A point of the circle (dim 2) or sphere (dim 3) of radius `r` from uniform lanes (docs/design.md §4).
 pub fn sphere_point(lanes: [f32; 4], dim: usize, r: f32) -> [f32; 3] {
     let tau = std::f32::consts::TAU;
     if dim == 2 {
@@ -333,7 +334,7 @@ pub fn sphere_point(lanes: [f32; 4], dim: usize, r: f32) -> [f32; 3] {
     }
 }
 
-/// Draws the initial configuration of one rollout (SPEC §4). The whole configuration is redrawn
+/// Draws the initial configuration of one rollout (docs/design.md §4). The whole configuration is redrawn
 /// at each attempt. Box init requires both the starts and the goals to be `min_separation` apart
 /// (agents parked on one goal would fight over it); circle goals are the antipodes of the starts,
 /// so they are separated whenever the starts are.

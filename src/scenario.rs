@@ -1,4 +1,4 @@
-//! Every parameter of a run (SPEC §7), its default, its allowed range, and `validate()`.
+//! Every parameter of a run (docs/design.md §8), its default, its allowed range, and `validate()`.
 //!
 //! One flat set of keys serves the TOML file, `--set key=value`, and the config recorded in every
 //! output, so a certificate can be re-run from the config it carries.
@@ -54,7 +54,7 @@ pub enum ScenarioError {
     Assignment(String),
 }
 
-/// How the disturbance enters the discrete dynamics (SPEC §1).
+/// How the disturbance enters the discrete dynamics (docs/design.md §1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum NoiseForm {
@@ -64,7 +64,7 @@ pub enum NoiseForm {
     Displacement,
 }
 
-/// The nominal controller the safety filter corrects (SPEC §2).
+/// The nominal controller the safety filter corrects (docs/design.md §2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Nominal {
@@ -74,7 +74,7 @@ pub enum Nominal {
     Zero,
 }
 
-/// How starts and goals are drawn (SPEC §3).
+/// How starts and goals are drawn (docs/design.md §3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Init {
@@ -84,11 +84,11 @@ pub enum Init {
     Circle,
 }
 
-/// Which per-rollout outcome is the Bernoulli event X_p (SPEC §5).
+/// Which per-rollout outcome is the Bernoulli event X_p (docs/design.md §5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Event {
-    /// X = 1[Z < θ], the paper's margin-aware event.
+    /// X = 1\[Z < θ\], the paper's margin-aware event.
     Margin,
     /// X = 1[some h̃ < 0].
     Violation,
@@ -96,7 +96,7 @@ pub enum Event {
     Collision,
 }
 
-/// The per-pair normaliser H_ij of Z_p (SPEC §5).
+/// The per-pair normaliser H_ij of Z_p (docs/design.md §5).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Normalizer {
     /// Max of hmax_ij over an independent calibration batch: keeps the X_p i.i.d.
@@ -213,7 +213,7 @@ pub struct KeyDoc {
     pub meaning: &'static str,
 }
 
-/// The documentation of every key, in SPEC §7 order; `psicert keys` prints it with the defaults.
+/// The documentation of every key, in docs/design.md §8 order; `psicert keys` prints it with the defaults.
 pub const KEYS: &[KeyDoc] = &[
     KeyDoc { key: "agents", allowed: "integer 2..=32 (cpu, gpu: 2..=3)", meaning: "number of agents N" },
     KeyDoc { key: "dim", allowed: "2 or 3", meaning: "state dimension n of each agent" },
@@ -402,7 +402,7 @@ pub fn parse_cli_value(raw: &str) -> toml::Value {
 }
 
 impl Scenario {
-    /// A built-in preset (SPEC §6 and the README): `paper` or `crossing`.
+    /// A built-in preset (docs/design.md §7 and the README): `paper` or `crossing`.
     pub fn preset(name: &str) -> Result<Self, ScenarioError> {
         match name {
             "paper" => Ok(Scenario::default()),
@@ -510,7 +510,7 @@ impl Scenario {
         self.set(k.trim(), &parse_cli_value(v.trim()))
     }
 
-    /// The config as a TOML table with every key, in SPEC §7 order.
+    /// The config as a TOML table with every key, in docs/design.md §8 order.
     pub fn to_toml(&self) -> String {
         let value = serde_json::to_value(self).expect("a scenario serialises");
         let mut out = String::new();

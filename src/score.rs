@@ -1,4 +1,4 @@
-//! Scoring (docs/design.md §1): the normaliser H_ij (the calibration batch, or fixed, or per group
+//! Scoring (docs/design.md §5): the normaliser H_ij (the calibration batch, or fixed, or per group
 //! or rollout), the score Z_p, the event X_p and the counts — one scoring loop, [`Scorer::score`],
 //! for every caller.
 
@@ -8,9 +8,9 @@ use crate::scenario::{Event, NoiseForm, Normalizer, Scenario};
 use crate::stats;
 use serde::{Deserialize, Serialize};
 
-/// First index of the calibration batch (SPEC §5): disjoint from every group.
+/// First index of the calibration batch (docs/design.md §5): disjoint from every group.
 pub const CALIBRATION_BASE: u64 = 1 << 62;
-/// First index of the reference batch (SPEC §5).
+/// First index of the reference batch (docs/design.md §5).
 pub const REFERENCE_BASE: u64 = 1 << 63;
 /// Failures that a run counts instead of hiding.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -224,7 +224,7 @@ pub struct GroupScore {
     pub z_min: f64,
     /// Plug-in constants of Theorem 2 (h_min, σ², c) and its bound.
     pub plugin_h_min: f64,
-    /// σ² of Theorem 2 (docs/design.md §5).
+    /// σ² of Theorem 2 (docs/design.md §5.3).
     pub plugin_sigma2: f64,
     /// The largest observed change of h̃ in one step.
     pub plugin_c: f64,

@@ -16,9 +16,9 @@ use serde::Serialize;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Decision {
-    /// The upper bound fell below the target: P[event] < ε with confidence 1 − δ.
+    /// The upper bound fell below the target: P\[event\] < ε with confidence 1 − δ.
     Certified,
-    /// The lower bound rose above the target: P[event] > ε with confidence 1 − δ.
+    /// The lower bound rose above the target: P\[event\] > ε with confidence 1 − δ.
     Refuted,
     /// The budget ran out first.
     Inconclusive,

@@ -81,11 +81,7 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
         let (dp, dmin) =
             dist.iter().enumerate().fold((0, f64::INFINITY), |m, (p, &d)| if d < m.1 { (p, d) } else { m });
         let ht: Vec<f64> = match v.u {
-            Some(u) => cons
-                .iter()
-                .enumerate()
-                .map(|(p, c)| h[p] + sc.psi * a[p].dot(u[c.i] - u[c.j]))
-                .collect(),
+            Some(u) => cons.iter().enumerate().map(|(p, c)| h[p] + sc.psi * a[p].dot(u[c.i] - u[c.j])).collect(),
             None => Vec::new(),
         };
         steps.push((v.step, dmin, dp, ht));
@@ -137,7 +133,7 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
 }
 
 /// Where a global rollout index lies in a run: a group, the calibration batch or the reference
-/// batch (SPEC §5's index ranges).
+/// batch (docs/design.md §5's index ranges).
 fn rollout_place(sc: &crate::scenario::Scenario, p: u64) -> String {
     use crate::score::{CALIBRATION_BASE, REFERENCE_BASE};
     if p >= REFERENCE_BASE {

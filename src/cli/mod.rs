@@ -76,7 +76,7 @@ pub(crate) struct ScenarioArgs {
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub(crate) enum Preset {
-    /// SPEC §6: box start, zero nominal control, the paper's Table I setting.
+    /// docs/design.md §7: box start, zero nominal control, the paper's Table I setting.
     Paper,
     /// Agents on a circle swap to antipodal goals: the CBF is active and ψ matters.
     Crossing,
@@ -140,14 +140,14 @@ pub(crate) struct RunArgs {
     /// Write the certificate (config, seed, backend, version, every bound) as JSON.
     #[arg(long, value_name = "FILE.json")]
     pub(crate) out: Option<PathBuf>,
-    /// Write one CSV row per rollout of the groups (SPEC §7), streamed as they finish.
+    /// Write one CSV row per rollout of the groups (docs/design.md §8), streamed as they finish.
     #[arg(long, value_name = "FILE")]
     pub(crate) rollouts_csv: Option<PathBuf>,
     /// Write one CSV row per group (events and every bound), streamed as they finish: the
     /// per-group list of a run too large for the certificate to hold one.
     #[arg(long, value_name = "FILE")]
     pub(crate) groups_csv: Option<PathBuf>,
-    /// Write the trajectories of the first K rollouts of group 0 as CSV (SPEC §7).
+    /// Write the trajectories of the first K rollouts of group 0 as CSV (docs/design.md §8).
     #[arg(long, num_args = 2, value_names = ["K", "FILE"])]
     pub(crate) trace: Option<Vec<String>>,
     /// Run only shard I of N (1-based: groups and reference rollouts split into N disjoint
@@ -262,7 +262,7 @@ pub(crate) fn backend_for(
     })
 }
 
-/// `--trace K FILE` (two values, as SPEC §7 writes it): K checked against P.
+/// `--trace K FILE` (two values, as docs/design.md §8 writes it): K checked against P.
 fn parse_trace(trace: &[String], per_group: usize) -> Result<(usize, PathBuf)> {
     let k: usize = trace[0]
         .parse()

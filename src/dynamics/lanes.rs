@@ -6,7 +6,7 @@
 //!
 //! It computes exactly what `simulate` with `ClosedForm` computes, in the same order of
 //! operations (IEEE arithmetic without fused multiply-adds, so vector and scalar code round
-//! alike); tests/backends.rs checks that the summaries are equal.
+//! alike); the backend tests (src/backend/tests.rs) check that the summaries are equal.
 
 use super::exp::exp_lanes;
 use super::{init_shape, PairExtremes, RolloutSummary};
@@ -91,7 +91,7 @@ pub fn run(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
 }
 
 /// `run` compiled for `simd`, which must be in `Simd::available()` (every level gives the same
-/// bits; tests/backends.rs checks).
+/// bits; src/backend/tests.rs checks).
 pub fn run_with(simd: Simd, sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
     assert!((2..=3).contains(&sc.agents) && (2..=3).contains(&sc.dim), "lanes: N and n must be 2 or 3");
     assert!(Simd::available().contains(&simd), "{simd:?} is not available on this CPU");

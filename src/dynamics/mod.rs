@@ -1,4 +1,4 @@
-//! One rollout of the closed loop (SPEC §1–3): nominal control, the ψ-CBF constraints, the QP,
+//! One rollout of the closed loop (docs/design.md §1–3): nominal control, the ψ-CBF constraints, the QP,
 //! h̃, and the noisy state update, in f64. Generic over the QP solver, so the `cpu` (closed form)
 //! and `reference` (Clarabel) backends run the very same loop.
 
@@ -100,10 +100,10 @@ impl Serialize for Pairs {
     }
 }
 
-/// What one rollout reports (SPEC §3), identical in meaning on every backend.
+/// What one rollout reports (docs/design.md §3), identical in meaning on every backend.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RolloutSummary {
-    /// Global rollout index p (SPEC §4).
+    /// Global rollout index p (docs/design.md §4).
     pub index: u64,
     /// Per pair, in the order (0,1), (0,2), …, (1,2), …
     pub pairs: Pairs,
@@ -165,7 +165,7 @@ pub struct StepView<'a> {
     pub u_nom: Option<&'a [Vec3]>,
 }
 
-/// Pair p of the first pairs in SPEC §7 order — (0,1), (0,2), …, (0,N−1), (1,2), … — as a
+/// Pair p of the first pairs in docs/design.md §8 order — (0,1), (0,2), …, (0,N−1), (1,2), … — as a
 /// constant table of `P` pairs of `agents` agents: the one source of the pair order (the lane
 /// loop's pairs, the shader's `pair_i`/`pair_j` in the generated header, the CSV columns).
 pub const fn pair_table<const P: usize>(agents: usize) -> [(usize, usize); P] {
@@ -178,7 +178,7 @@ pub const fn pair_table<const P: usize>(agents: usize) -> [(usize, usize); P] {
     out
 }
 
-/// The pair after (i, j) in SPEC §7 order.
+/// The pair after (i, j) in docs/design.md §8 order.
 const fn next_pair((i, j): (usize, usize), agents: usize) -> (usize, usize) {
     if j + 1 < agents {
         (i, j + 1)
@@ -187,7 +187,7 @@ const fn next_pair((i, j): (usize, usize), agents: usize) -> (usize, usize) {
     }
 }
 
-/// The pairs (i, j), i < j, in SPEC §7 order.
+/// The pairs (i, j), i < j, in docs/design.md §8 order.
 pub fn pair_list(agents: usize) -> Vec<(usize, usize)> {
     let pairs = agents * agents.saturating_sub(1) / 2;
     std::iter::successors(Some((0, 1)), |&p| Some(next_pair(p, agents))).take(pairs).collect()
@@ -229,7 +229,7 @@ fn build_constraint(sc: &Scenario, d: &Vec3, r2: f64, h: f64) -> (Vec3, Vec3, f6
     (*d * s_a, *d * s_c, -sc.alpha * h + rho * 4.0 * sc.w_bar * r2.sqrt())
 }
 
-/// u_nom,i = sat_vmax(k_p (g_i − x_i)) or 0 (SPEC §2).
+/// u_nom,i = sat_vmax(k_p (g_i − x_i)) or 0 (docs/design.md §2).
 fn nominal_control(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
     match sc.nominal {
         Nominal::Zero => Vec3::ZERO,
@@ -309,7 +309,7 @@ fn state_update(sc: &Scenario, stream: &Stream, k: usize, x: &mut [Vec3], u: &[V
     finite
 }
 
-/// Empty constraints for every pair of `agents`, in SPEC §7 order.
+/// Empty constraints for every pair of `agents`, in docs/design.md §8 order.
 pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
     pair_list(agents).into_iter().map(|(i, j)| PairConstraint { i, j, c: Vec3::ZERO, b: 0.0 }).collect()
 }

@@ -1,5 +1,5 @@
 //! Exact solution of the pair-constrained QP for N ≤ 3 (at most three constraints) by
-//! enumerating active sets (SPEC §2). CPU twin of `shaders/qp.wgsl`.
+//! enumerating active sets (docs/design.md §2). CPU twin of `shaders/qp.wgsl`.
 //!
 //! Written once, over lanes (`solve_lanes`: one QP per lane of a rollout batch, every candidate
 //! active set evaluated on every lane without branches, then the winner picked per lane), and

@@ -1,4 +1,4 @@
-//! The ψ-weighted CBF quadratic program of SPEC §2, one per step:
+//! The ψ-weighted CBF quadratic program of docs/design.md §2, one per step:
 //!
 //! ```text
 //! minimise   Σ_i ‖u_i − u_nom,i‖²

@@ -38,7 +38,8 @@ impl ClarabelQp {
         let (n_agents, dim, m) = (qp.u_nom.len(), qp.dim, qp.constraints.len());
         let nv = n_agents * dim;
         let P = CscMatrix::new(nv, nv, (0..=nv).collect(), (0..nv).collect(), vec![2.0; nv]);
-        let q: Vec<f64> = qp.u_nom.iter().flat_map(|v| v.to_array()[..dim].iter().map(|x| -2.0 * x).collect::<Vec<_>>()).collect();
+        let q: Vec<f64> =
+            qp.u_nom.iter().flat_map(|v| v.to_array()[..dim].iter().map(|x| -2.0 * x).collect::<Vec<_>>()).collect();
 
         // A column by column: variable (agent a, component d) appears in every pair touching a.
         let mut colptr = Vec::with_capacity(nv + 1);

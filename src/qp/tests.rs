@@ -1,4 +1,4 @@
-//! The closed-form QP against Clarabel (SPEC §2): random instances per (N, n), including
+//! The closed-form QP against Clarabel (docs/design.md §2): random instances per (N, n), including
 //! near-collinear and near-coincident agents, and instances taken from real rollout states.
 
 use crate::dynamics::{pair_constraints, simulate, step_terms};
@@ -8,7 +8,7 @@ use crate::scenario::Scenario;
 use rand::prelude::*;
 use rand::rngs::StdRng;
 
-/// Instances per (N, n), as the issue asks.
+/// Instances per (N, n).
 const INSTANCES: usize = 10_000;
 
 fn norm(u: &[Vec3]) -> f64 {

@@ -173,7 +173,7 @@ pub fn table(cert: &Certificate) -> String {
     out
 }
 
-/// The per-rollout CSV header (SPEC §7).
+/// The per-rollout CSV header (docs/design.md §8).
 pub fn rollouts_csv_header(agents: usize) -> String {
     let mut h = String::from("rollout,group");
     for (i, j) in pair_list(agents) {
@@ -237,7 +237,7 @@ pub fn groups_csv_row(r: &crate::certificate::GroupRow) -> String {
     )
 }
 
-/// The trajectory CSV header (SPEC §7).
+/// The trajectory CSV header (docs/design.md §8).
 pub fn trace_header(dim: usize) -> String {
     let cols = |p: &str| (0..dim).map(|d| format!("{p}{d}")).collect::<Vec<_>>().join(",");
     format!("rollout,step,agent,{},{},{}\n", cols("x"), cols("u"), cols("unom"))

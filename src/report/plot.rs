@@ -205,7 +205,7 @@ pub struct TraceRollout {
     pub paths: Vec<Vec<(f64, f64)>>,
 }
 
-/// Parses the `--trace` CSV (SPEC §7); 3-D traces are projected on (x0, x1).
+/// Parses the `--trace` CSV (docs/design.md §8); 3-D traces are projected on (x0, x1).
 pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, String> {
     let mut lines = text.lines().filter(|l| !l.starts_with('#'));
     let header = lines.next().ok_or("empty trace file")?;

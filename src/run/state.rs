@@ -3,7 +3,7 @@
 //! `GROUP_LIST_LIMIT` groups); `finalize` merges a complete set of shards into the
 //! `Certificate`, so an unsharded run (the single shard 1/1) and its merged shards are
 //! byte-identical. State files carry a SHA-256 digest of their content and are checked field by
-//! field when read (docs/design.md §6).
+//! field when read (docs/design.md §8).
 
 use super::Shard;
 use crate::certificate::{

@@ -1,5 +1,5 @@
 //! The binomial tail P[Bin(n, p) ≤ k] over the whole domain (n up to 2⁵³, any k, any p in
-//! (0, 1)), and the Clopper–Pearson bounds solved from it (docs/design.md §2).
+//! (0, 1)), and the Clopper–Pearson bounds solved from it (docs/design.md §5.2).
 //!
 //! Everything is carried as a logarithm, so nothing underflows: the tail that lies away from the
 //! mean is the probability mass at its first point — Loader's saddle-point form, exact to a few
@@ -181,7 +181,7 @@ fn ln_1m_exp(l: f64) -> f64 {
 pub struct Tails {
     /// ln P[X ≤ k].
     pub ln_le: f64,
-    /// ln P[X > k].
+    /// ln P\[X > k\].
     pub ln_gt: f64,
     /// A bound on |error| of either logarithm (absolute, so a relative bound on the tails). Where
     /// the rounding inside an evaluation amounts to evaluating at p(1 + η), |η| a few ulps (n·p,

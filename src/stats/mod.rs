@@ -1,10 +1,10 @@
-//! Margins, events and bounds of SPEC §5 — pure functions, each citing its source.
+//! Margins, events and bounds of docs/design.md §5 — pure functions, each citing its source.
 
 mod binomial;
 
 pub use binomial::{certifies_ln, clopper_pearson_lower_ln, clopper_pearson_upper_ln, ln_tails, Tails};
 
-/// ε_n, the floor of the normaliser in Z_p (SPEC §5).
+/// ε_n, the floor of the normaliser in Z_p (docs/design.md §5).
 pub const EPS_N: f64 = 1e-9;
 
 /// The margin-aware score Z_p (paper eq. 9): 0 for a violating rollout, else

@@ -1,4 +1,4 @@
-//! The `psicert` binary end to end: outputs and their contracts (SPEC §7), and bad input.
+//! The `psicert` binary end to end: outputs and their contracts (docs/design.md §8), and bad input.
 
 use crate::common::*;
 

@@ -1,4 +1,4 @@
-//! SPEC §4: the same seed gives bit-identical summaries for any thread count and any batch split,
+//! docs/design.md §4: the same seed gives bit-identical summaries for any thread count and any batch split,
 //! and different seeds give different rollouts.
 
 use psicert::backend::{Backend, CpuBackend, ReferenceBackend};

@@ -1,5 +1,5 @@
 //! Philox4x32-10 against Random123's known-answer vectors, and value stability of the samplers
-//! (SPEC §4): a change of stream changes every certificate, so it must be caught here.
+//! (docs/design.md §4): a change of stream changes every certificate, so it must be caught here.
 
 use psicert::rng::*;
 
@@ -47,7 +47,7 @@ fn sampler_values_are_stable() {
     assert!(c.ok);
     assert_eq!(c.positions, vec![[4.80203, 5.4683466, 0.0], [11.398416, 11.162009, 0.0], [6.0173, 12.331612, 0.0]]);
     assert_eq!(c.goals, vec![[11.686842, 12.459021, 0.0], [4.508195, 0.8530739, 0.0], [1.0423559, 8.748001, 0.0]]);
-    // The circle uses cos/sin, which may differ by an ulp between platforms (SPEC §4).
+    // The circle uses cos/sin, which may differ by an ulp between platforms (docs/design.md §4).
     let c = sample_initial(&s, 3, 3, InitShape::Circle { radius: 2.0 }, 1.0);
     let expected =
         [[-1.6070051, 1.0471613, -0.5665581], [0.7102115, -1.236349, 1.4025123], [1.7451121, -0.95553803, -0.2037909]];

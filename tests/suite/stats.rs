@@ -1,4 +1,4 @@
-//! The bounds of SPEC §5: formula-determined values, the pairwise variance, Clopper–Pearson
+//! The bounds of docs/design.md §5: formula-determined values, the pairwise variance, Clopper–Pearson
 //! reference values, and coverage on synthetic data of known probability.
 
 use psicert::stats::*;
