@@ -639,7 +639,7 @@ pub fn main() -> Result<ExitCode> {
     report::files::remove_temporaries_on_signal();
     let cli = Cli::parse();
     use crate::dynamics::lanes::Simd;
-    if let Some(w) = Simd::from_env().map_err(anyhow::Error::msg)? {
+    if let Some(w) = Simd::from_env()? {
         if !Simd::available().contains(&w) {
             eprintln!("psicert: PSICERT_SIMD: this CPU lacks {}; using {}", w.name(), Simd::chosen().name());
         }

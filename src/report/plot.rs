@@ -2,6 +2,7 @@
 //! (no system fonts needed), and `png` encodes it. Labels avoid combining accents (p̂, w̄),
 //! which the rasteriser places badly: figures say p_hat and w_bar.
 
+use crate::error::ParseError;
 use plotters::prelude::*;
 use std::sync::Once;
 
@@ -206,16 +207,17 @@ pub struct TraceRollout {
 }
 
 /// Parses the `--trace` CSV (docs/design.md §8); 3-D traces are projected on (x0, x1).
-pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, String> {
+pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, ParseError> {
+    let fail = |m: String| ParseError(m);
     let mut lines = text.lines().filter(|l| !l.starts_with('#'));
-    let header = lines.next().ok_or("empty trace file")?;
+    let header = lines.next().ok_or_else(|| fail("empty trace file".into()))?;
     if !header.starts_with("rollout,step,agent,x0,x1") {
-        return Err(format!("not a psicert trace (header `{header}`)"));
+        return Err(fail(format!("not a psicert trace (header `{header}`)")));
     }
     let mut out: Vec<TraceRollout> = Vec::new();
     for (n, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
-        let bad = || format!("line {}: `{line}`", n + 2);
+        let bad = || fail(format!("line {}: `{line}`", n + 2));
         if f.len() < 5 {
             return Err(bad());
         }
@@ -232,7 +234,7 @@ pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, String> {
         r.paths[agent].push(p);
     }
     if out.is_empty() {
-        return Err("the trace has no rows".into());
+        return Err(fail("the trace has no rows".into()));
     }
     Ok(out)
 }
