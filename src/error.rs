@@ -1,6 +1,7 @@
 //! The crate's error: what a library call can fail with, each variant naming what was wrong.
 
 use crate::backend::BackendError;
+pub use crate::scenario::ParseError;
 use crate::scenario::ScenarioError;
 
 /// Why a run, a merge or a check could not be done.
@@ -22,11 +23,6 @@ pub enum Error {
     #[error(transparent)]
     Parse(#[from] ParseError),
 }
-
-/// A value given as text that does not parse; the message names the flag and the form expected.
-#[derive(Debug, thiserror::Error, PartialEq)]
-#[error("{0}")]
-pub struct ParseError(pub String);
 
 /// Why a state file cannot be read, resumed or merged; each names the file (or part) and, for
 /// an inconsistent one, the field.

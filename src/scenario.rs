@@ -54,6 +54,12 @@ pub enum ScenarioError {
     Assignment(String),
 }
 
+/// A value given as text that does not parse (a flag's argument, an environment variable); the
+/// message names it and the form expected.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("{0}")]
+pub struct ParseError(pub String);
+
 /// How the disturbance enters the discrete dynamics (docs/design.md §1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]

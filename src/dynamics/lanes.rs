@@ -53,7 +53,7 @@ impl Simd {
 
     /// The level `PSICERT_SIMD` asks for (avx512, avx2, portable), if it is set; an error names
     /// an unknown value.
-    pub fn from_env() -> Result<Option<Simd>, crate::error::ParseError> {
+    pub fn from_env() -> Result<Option<Simd>, crate::scenario::ParseError> {
         match std::env::var("PSICERT_SIMD") {
             Err(_) => Ok(None),
             Ok(v) => match v.as_str() {
@@ -61,7 +61,7 @@ impl Simd {
                 "avx2" => Ok(Some(Simd::Avx2)),
                 "portable" => Ok(Some(Simd::Portable)),
                 other => {
-                    Err(crate::error::ParseError(format!("PSICERT_SIMD={other}: expected avx512, avx2 or portable")))
+                    Err(crate::scenario::ParseError(format!("PSICERT_SIMD={other}: expected avx512, avx2 or portable")))
                 }
             },
         }
