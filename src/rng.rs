@@ -316,10 +316,6 @@ fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
     d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
-fn separated(points: &[[f32; 3]], min_sep2: f32) -> bool {
-    (0..points.len()).all(|i| (i + 1..points.len()).all(|j| dist2(&points[i], &points[j]) >= min_sep2))
-}
-
 /// A point of the circle (dim 2) or sphere (dim 3) of radius `r` from uniform lanes (docs/design.md §4).
 pub fn sphere_point(lanes: [f32; 4], dim: usize, r: f32) -> [f32; 3] {
     let tau = std::f32::consts::TAU;
@@ -362,7 +358,11 @@ pub fn sample_initial_into(
     goals: &mut [[f32; 3]],
 ) -> bool {
     let min_sep2 = min_separation * min_separation;
-    for attempt in 0..MAX_INIT_ATTEMPTS {
+    let box_goals = matches!(shape, InitShape::Box { .. });
+    // An attempt is abandoned at the first agent too close to an earlier one: the attempt
+    // accepted, and so every coordinate, is the one the whole-configuration rule accepts, for a
+    // fraction of the draws when most attempts fail (a large swarm on its circle).
+    'attempt: for attempt in 0..MAX_INIT_ATTEMPTS {
         for i in 0..positions.len() {
             let lanes = stream.position_lanes(attempt, i as u32);
             match shape {
@@ -378,11 +378,12 @@ pub fn sample_initial_into(
                     goals[i] = [-positions[i][0], -positions[i][1], -positions[i][2]];
                 }
             }
+            let close = |pts: &[[f32; 3]]| (0..i).any(|j| dist2(&pts[i], &pts[j]) < min_sep2);
+            if close(positions) || (box_goals && close(goals)) {
+                continue 'attempt;
+            }
         }
-        let goals_ok = matches!(shape, InitShape::Circle { .. }) || separated(goals, min_sep2);
-        if separated(positions, min_sep2) && goals_ok {
-            return true;
-        }
+        return true;
     }
     false
 }
@@ -390,6 +391,101 @@ pub fn sample_initial_into(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn separated(points: &[[f32; 3]], min_sep2: f32) -> bool {
+        (0..points.len()).all(|i| (i + 1..points.len()).all(|j| dist2(&points[i], &points[j]) >= min_sep2))
+    }
+
+    /// The rule of docs/design.md §4 as written: draw the whole configuration, then check it.
+    fn whole_configuration(s: &Stream, agents: usize, dim: usize, shape: InitShape, sep: f32) -> Option<InitialConfig> {
+        for attempt in 0..MAX_INIT_ATTEMPTS {
+            let mut c = InitialConfig { positions: vec![[0.0; 3]; agents], goals: vec![[0.0; 3]; agents], ok: true };
+            for i in 0..agents {
+                let lanes = s.position_lanes(attempt, i as u32);
+                match shape {
+                    InitShape::Box { lo, hi } => {
+                        let g = s.goal_lanes(attempt, i as u32);
+                        for d in 0..dim {
+                            c.positions[i][d] = lo + (hi - lo) * lanes[d];
+                            c.goals[i][d] = lo + (hi - lo) * g[d];
+                        }
+                    }
+                    InitShape::Circle { radius } => {
+                        c.positions[i] = sphere_point(lanes, dim, radius);
+                        c.goals[i] = c.positions[i].map(|x| -x);
+                    }
+                }
+            }
+            let goals_ok = matches!(shape, InitShape::Circle { .. }) || separated(&c.goals, sep * sep);
+            if separated(&c.positions, sep * sep) && goals_ok {
+                return Some(c);
+            }
+        }
+        None
+    }
+
+    /// The swarm preset's radius (docs/design.md §7) at N = 32: one draw succeeds with the
+    /// chance it was chosen for (exactly so on the circle; at least so on the sphere, whose
+    /// estimate is conservative), and no rollout of 20 000 fails to find its start.
+    #[test]
+    fn swarm_starts_are_found() {
+        const ROLLOUTS: u64 = 20_000;
+        for dim in [2, 3] {
+            let r = crate::scenario::swarm_radius(32, dim, 1.0) as f32;
+            let (mut first, mut failed) = (0u32, 0u32);
+            for p in 0..ROLLOUTS {
+                let s = Stream::new(5, p);
+                let pts: Vec<[f32; 3]> = (0..32).map(|i| sphere_point(s.position_lanes(0, i), dim, r)).collect();
+                first += u32::from(separated(&pts, 1.0));
+                let mut pos = [[0.0f32; 3]; 32];
+                let mut goals = [[0.0f32; 3]; 32];
+                failed += u32::from(!sample_initial_into(
+                    &s,
+                    dim,
+                    InitShape::Circle { radius: r },
+                    1.0,
+                    &mut pos,
+                    &mut goals,
+                ));
+            }
+            let rate = f64::from(first) / ROLLOUTS as f64;
+            // 0.02 ± 4.5 standard errors (σ ≈ 0.001) on the circle; within [0.02, 0.2] on the sphere.
+            let ok = if dim == 2 { (rate - 0.02).abs() < 0.0045 } else { (0.0155..0.2).contains(&rate) };
+            assert!(ok, "dim {dim}: one draw succeeds at rate {rate}");
+            assert_eq!(failed, 0, "dim {dim}: {failed} of {ROLLOUTS} rollouts found no start");
+        }
+    }
+
+    /// The sampler's early exit changes nothing: the same attempt, the same coordinates, the
+    /// same failures, at the swarm's radii and in a crowded box.
+    #[test]
+    fn early_exit_is_the_whole_configuration_rule() {
+        for (agents, dim) in [(3, 2), (8, 2), (8, 3), (32, 2), (32, 3)] {
+            let r = crate::scenario::swarm_radius(agents, dim, 1.0) as f32;
+            let side = if dim == 2 { 1.6 * agents as f32 } else { 0.9 * agents as f32 };
+            let shapes = [
+                InitShape::Circle { radius: r },
+                InitShape::Circle { radius: 0.8 * r },
+                InitShape::Box { lo: 0.0, hi: side },
+            ];
+            for (k, shape) in shapes.into_iter().enumerate() {
+                let mut failed = 0;
+                for p in 0..200 {
+                    let s = Stream::new(9, p);
+                    let got = sample_initial(&s, agents, dim, shape, 1.0);
+                    match whole_configuration(&s, agents, dim, shape, 1.0) {
+                        Some(want) => assert_eq!(got, want, "N={agents} dim={dim} {shape:?} rollout {p}"),
+                        None => {
+                            assert!(!got.ok, "N={agents} dim={dim} {shape:?} rollout {p}");
+                            failed += 1;
+                        }
+                    }
+                }
+                // The swarm's own radius must give configurations (0.8 R may be impossible).
+                assert!(k != 0 || failed < 20, "N={agents} dim={dim} {shape:?}: {failed} of 200 draws failed");
+            }
+        }
+    }
 
     #[test]
     fn u01_is_in_unit_interval() {

@@ -39,7 +39,7 @@ pub enum ScenarioError {
         expected: String,
     },
     /// A preset name that does not exist.
-    #[error("unknown preset `{0}`; presets: paper, crossing")]
+    #[error("unknown preset `{0}`; presets: paper, crossing, swarm")]
     UnknownPreset(String),
     /// A config file that cannot be read or parsed.
     #[error("config file {path}: {message}")]
@@ -142,6 +142,50 @@ impl fmt::Display for Normalizer {
 /// The most agents a scenario may have (every pair a constraint: 496 pairs at 32).
 pub const MAX_AGENTS: usize = 32;
 
+/// N of the `swarm` preset.
+pub const SWARM_AGENTS: usize = 8;
+
+/// The chance q that one draw of the swarm's starts is valid: a start costs 1/q = 50 draws on
+/// average, and all of the sampler's `MAX_INIT_ATTEMPTS` = 1000 fail with probability
+/// (1 − q)^1000 ≈ 2·10⁻⁹. (q = 0.007 would still keep failures under 10⁻³ at a ~15% smaller
+/// radius, for three times the draws.)
+const SWARM_DRAW_SUCCESS: f64 = 0.02;
+
+/// The least radius at which N uniform points on a circle (dim 2) or sphere (dim 3) are all
+/// `sep` apart with probability ≥ `SWARM_DRAW_SUCCESS` (docs/design.md §7). On the circle the
+/// chance is exact: N uniform points have every gap ≥ a with probability (1 − N a / 2πR)^(N−1),
+/// a = 2R asin(sep / 2R) the arc of a chord `sep`. On the sphere it is the Poisson estimate
+/// exp(−M sep² / 4R²), M = N(N−1)/2 pairs, each close with probability sep²/4R² (the cap's
+/// share of the sphere), raised by 10% for the dependence it ignores.
+pub fn swarm_radius(agents: usize, dim: usize, sep: f64) -> f64 {
+    let n = agents as f64;
+    let ln_q = SWARM_DRAW_SUCCESS.ln();
+    if dim == 3 {
+        let pairs = n * (n - 1.0) / 2.0;
+        return 1.1 * sep * (pairs / (4.0 * -ln_q)).sqrt().max(0.5);
+    }
+    let success = |r: f64| {
+        let arc = 2.0 * r * (sep / (2.0 * r)).min(1.0).asin();
+        let free = 1.0 - n * arc / (std::f64::consts::TAU * r);
+        if free <= 0.0 {
+            f64::NEG_INFINITY
+        } else {
+            (n - 1.0) * free.ln()
+        }
+    };
+    // Bisection: the chance grows with R.
+    let (mut lo, mut hi) = (sep / 2.0, sep * n * n);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if success(mid) >= ln_q {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    hi
+}
+
 /// Side of the `paper` preset's box: the mean distance of two uniform points in a square of side
 /// L is ≈ 0.5214 L, so L = 13.4 puts the 2-agent mean minimum distance near the paper's ≈ 7
 /// (Table II); with `nominal = "zero"` the agents barely move, so the minimum distance is close to
@@ -221,7 +265,7 @@ pub struct KeyDoc {
 
 /// The documentation of every key, in docs/design.md §8 order; `psicert keys` prints it with the defaults.
 pub const KEYS: &[KeyDoc] = &[
-    KeyDoc { key: "agents", allowed: "integer 2..=32 (cpu, gpu: 2..=3)", meaning: "number of agents N" },
+    KeyDoc { key: "agents", allowed: "integer 2..=32 (gpu: 2..=3)", meaning: "number of agents N" },
     KeyDoc { key: "dim", allowed: "2 or 3", meaning: "state dimension n of each agent" },
     KeyDoc { key: "steps", allowed: "integer 1..=1000000", meaning: "horizon K (steps of dt)" },
     KeyDoc { key: "dt", allowed: "0 < dt ≤ 10", meaning: "step Δt" },
@@ -408,7 +452,7 @@ pub fn parse_cli_value(raw: &str) -> toml::Value {
 }
 
 impl Scenario {
-    /// A built-in preset (docs/design.md §7 and the README): `paper` or `crossing`.
+    /// A built-in preset (docs/design.md §7 and the README): `paper`, `crossing` or `swarm`.
     pub fn preset(name: &str) -> Result<Self, ScenarioError> {
         match name {
             "paper" => Ok(Scenario::default()),
@@ -419,7 +463,46 @@ impl Scenario {
             "crossing" => {
                 Ok(Scenario { nominal: Nominal::Goal, init: Init::Circle, theta: 0.01, ..Scenario::default() })
             }
+            "swarm" => Ok(Scenario { agents: SWARM_AGENTS, ..Scenario::default() }.swarm()),
             other => Err(ScenarioError::UnknownPreset(other.into())),
+        }
+    }
+
+    /// The preset `name` with `edit` (a config file, `--set`s) applied over it. The swarm's
+    /// geometry follows the edited agents, dim, min_separation, steps and dt: the preset is
+    /// rebuilt for them and `edit` applied again, so a key the user sets always wins.
+    pub fn preset_edited(
+        name: &str,
+        edit: &mut dyn FnMut(&mut Scenario) -> Result<(), ScenarioError>,
+    ) -> Result<Self, ScenarioError> {
+        let mut sc = Scenario::preset(name)?;
+        edit(&mut sc)?;
+        if name == "swarm" {
+            sc = sc.swarm();
+            edit(&mut sc)?;
+        }
+        Ok(sc)
+    }
+
+    /// The `swarm` preset for this scenario's agents, dim, min_separation, steps and dt (the
+    /// circle swap of docs/design.md §7): starts uniform on a circle (a sphere for dim 3) of the
+    /// radius `swarm_radius` gives, goals the antipodes, the goal controller at
+    /// v_max = 2.5 R / (K Δt) — a straight crossing takes 80% of the horizon — and θ = 0.01.
+    pub fn swarm(&self) -> Scenario {
+        // Never below the crossing preset's R = 2 d: with few agents the swarm is that preset.
+        let radius = swarm_radius(self.agents, self.dim, self.min_separation).max(2.0 * self.min_separation);
+        Scenario {
+            agents: self.agents,
+            dim: self.dim,
+            min_separation: self.min_separation,
+            steps: self.steps,
+            dt: self.dt,
+            nominal: Nominal::Goal,
+            init: Init::Circle,
+            radius,
+            v_max: 2.5 * radius / (self.steps as f64 * self.dt),
+            theta: 0.01,
+            ..Scenario::default()
         }
     }
 

@@ -1,16 +1,22 @@
-//! The `cpu` backend: rayon over blocks of rollouts, each run by the lane-batched f64 loop
-//! (`dynamics::lanes`) with the closed-form QP (N ≤ 3).
+//! The `cpu` backend: rayon over blocks of rollouts. For N ≤ 3 each block runs in the
+//! lane-batched f64 loop (`dynamics::lanes`) with the closed-form QP; beyond, rollout by rollout
+//! in the scalar f64 loop with the dual active-set QP (`qp::dual`), one solver per worker.
 
 use super::{rayon_adapter, Backend, BackendError};
-use crate::dynamics::{lanes, RolloutSummary};
+use crate::dynamics::{lanes, simulate, RolloutSummary, StepView};
+use crate::qp::closed::CLOSED_FORM_AGENTS;
+use crate::qp::{ClosedForm, DualQp};
 use crate::scenario::Scenario;
 use rayon::prelude::*;
 use std::ops::Range;
 
-/// Rollouts per rayon task.
+/// Rollouts per rayon task (N ≤ 3).
 const BLOCK: u64 = 512;
+/// The least rollouts per rayon task for N > 3, each tens of µs or more.
+const SWARM_BLOCK: usize = 8;
 
-/// rayon over blocks of rollouts, each run by the lane-batched f64 loop (N ≤ 3).
+/// rayon over blocks of rollouts: the lane-batched closed form for N ≤ 3, the dual active-set
+/// QP beyond.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct CpuBackend;
 
@@ -26,11 +32,19 @@ impl Backend for CpuBackend {
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
-        super::check_closed_form("cpu", sc, " (closed-form QP); use --backend reference for more")
+        Ok(sc.validate()?) // every N that `Scenario::validate` accepts
     }
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         self.check(sc)?;
+        if sc.agents > CLOSED_FORM_AGENTS {
+            let n = (range.end - range.start) as usize;
+            return Ok((0..n)
+                .into_par_iter()
+                .with_min_len(SWARM_BLOCK)
+                .map_init(DualQp::default, |qp, k| simulate(sc, range.start + k as u64, qp, None))
+                .collect());
+        }
         // Blocks of lane batches: enough work per rayon task to hide its overhead.
         // (rayon's collect keeps the blocks in order.)
         let blocks = (range.end - range.start).div_ceil(BLOCK);
@@ -44,5 +58,13 @@ impl Backend for CpuBackend {
                 out
             })
             .collect())
+    }
+
+    fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
+        if sc.agents > CLOSED_FORM_AGENTS {
+            simulate(sc, index, &mut DualQp::default(), Some(observer))
+        } else {
+            simulate(sc, index, &mut ClosedForm, Some(observer))
+        }
     }
 }

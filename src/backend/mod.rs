@@ -88,16 +88,6 @@ pub trait Backend: Sync {
     }
 }
 
-/// The closed form (cpu and gpu backends) handles N ≤ 3 of the scenarios `validate` accepts.
-pub(crate) fn check_closed_form(backend: &'static str, sc: &Scenario, hint: &'static str) -> Result<(), BackendError> {
-    sc.validate()?;
-    let max = crate::qp::closed::CLOSED_FORM_AGENTS;
-    if sc.agents > max {
-        return Err(BackendError::Agents { backend, agents: sc.agents, min: 2, max, hint });
-    }
-    Ok(())
-}
-
 /// The CPU description shared by the rayon backends. The thread count is left out: it changes
 /// no result, and shards run with different counts must merge to the same certificate.
 pub(crate) fn rayon_adapter() -> String {

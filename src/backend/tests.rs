@@ -1,8 +1,8 @@
-//! The backends against each other and against the paper's claims: cpu (closed form) vs
-//! reference (Clarabel), Theorem 1 forward invariance, the classical-barrier special case, and
-//! failure counting.
+//! The backends against each other and against the paper's claims: cpu (closed form, and the
+//! dual QP beyond N = 3) vs reference (Clarabel), Theorem 1 forward invariance, the
+//! classical-barrier special case, and failure counting.
 
-use crate::backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
+use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::lanes::Simd;
 use crate::dynamics::{pair_constraints, simulate, step_terms, RolloutSummary};
 use crate::qp::{Qp, QpSolver, Vec3};
@@ -133,13 +133,92 @@ fn failures_are_counted() {
     assert_eq!(s.solver_failures, 1, "the rollout stops at the first non-finite state");
 }
 
+/// The swarm preset at N agents (dim 2 unless said).
+fn swarm(agents: usize) -> Scenario {
+    Scenario { agents, ..Scenario::default() }.swarm()
+}
+
+/// Beyond the closed form: cpu (the dual active-set QP) against reference (Clarabel) rollout by
+/// rollout. The two solvers agree per step to Clarabel's accuracy (~1e-8 in u at its 1e-10
+/// tolerance), and along 50 steps of a crowded swarm that difference grows (to 3e-8 here), so
+/// hmin, hmax and the distance are compared to 1e-6 relative, the event flags exactly unless
+/// the margin is within 1e-4 of its threshold.
 #[test]
-fn cpu_rejects_more_than_three_agents() {
-    let sc = Scenario { agents: 4, ..Scenario::default() };
+fn cpu_matches_reference_beyond_three_agents() {
+    let near = close;
+    let mut worst = 0.0f64;
+    for (agents, dim, rollouts) in [(4, 2, 40), (8, 2, 24), (8, 3, 16)] {
+        let sc = Scenario { dim, ..swarm(agents) };
+        let cpu = CpuBackend.run(&sc, 0..rollouts).unwrap();
+        let reference = ReferenceBackend::default().run(&sc, 0..rollouts).unwrap();
+        for (a, b) in cpu.iter().zip(&reference) {
+            let ctx = format!("swarm N={agents} dim={dim} rollout {}", a.index);
+            assert_eq!((a.solver_failures, b.solver_failures), (0, 0), "{ctx}: solver failures");
+            assert_eq!(a.init_failed, b.init_failed, "{ctx}");
+            for (p, q) in a.pairs.iter().zip(&b.pairs) {
+                assert!(near(p.hmin, q.hmin), "{ctx}: hmin {} vs {}", p.hmin, q.hmin);
+                assert!(near(p.hmax, q.hmax), "{ctx}: hmax {} vs {}", p.hmax, q.hmax);
+                worst = worst.max((p.hmin - q.hmin).abs() / (1.0 + p.hmin.abs()));
+            }
+            assert!(near(a.min_distance, b.min_distance), "{ctx}: min distance");
+            if a.hmin().abs() > 1e-4 {
+                assert_eq!(a.violated, b.violated, "{ctx}: violated");
+            }
+            if (a.min_distance - sc.d_safe).abs() > 1e-4 {
+                assert_eq!(a.collided, b.collided, "{ctx}: collided");
+            }
+        }
+    }
+    eprintln!("cpu vs reference beyond N = 3: largest relative hmin difference {worst:.2e}");
+}
+
+/// Theorem 1 for a swarm: with w̄ = 0, N = 8, h̃ never goes negative, and every QP is solved.
+/// The filter is really at work: most steps have an active constraint and agents come close.
+#[test]
+fn forward_invariance_swarm() {
+    for dim in [2, 3] {
+        let sc = Scenario { w_bar: 0.0, dim, ..swarm(8) };
+        let out = CpuBackend.run(&sc, 0..1000).unwrap();
+        let worst = out.iter().map(|s| s.hmin()).fold(f64::INFINITY, f64::min);
+        assert!(out.iter().all(|s| !s.violated), "dim {dim}: h̃ < 0 (worst {worst:e})");
+        assert!(out.iter().all(|s| s.solver_failures == 0 && !s.init_failed && !s.nonfinite));
+        let close_calls = out.iter().filter(|s| s.min_distance < 1.2).count();
+        assert!(close_calls > 900, "dim {dim}: only {close_calls} of 1000 rollouts came near d_s");
+        let mut dual = crate::qp::DualQp::default();
+        (0..20).for_each(|p| drop(simulate(&sc, p, &mut dual, None)));
+        assert!(dual.stats.active_solves > 20 * 40, "dim {dim}: the filter acted in {:?}", dual.stats);
+    }
+}
+
+/// The swarm's rollouts are a function of (config, index) alone: any split of the range, any
+/// thread count, and the scalar loop with a fresh solver give the same bits (the warm start
+/// is forgotten between rollouts).
+#[test]
+fn swarm_rollouts_ignore_batch_and_threads() {
+    let sc = swarm(8);
+    let whole = CpuBackend.run(&sc, 100..160).unwrap();
+    let mut parts = CpuBackend.run(&sc, 100..113).unwrap();
+    parts.extend(CpuBackend.run(&sc, 113..160).unwrap());
+    assert_eq!(whole, parts);
+    let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    assert_eq!(one_thread.install(|| CpuBackend.run(&sc, 100..160).unwrap()), whole);
+    // A solver that ran other rollouts first, in another order.
+    let mut dual = crate::qp::DualQp::default();
+    for p in (100..160).rev() {
+        let s = simulate(&sc, p, &mut dual, None);
+        assert_eq!(s, whole[(p - 100) as usize], "rollout {p}");
+        assert_eq!(s.min_distance.to_bits(), whole[(p - 100) as usize].min_distance.to_bits());
+    }
+}
+
+/// Beyond 32 agents every backend says which key and range.
+#[test]
+fn agents_beyond_32_are_rejected() {
+    let sc = swarm(33);
     let err = CpuBackend.run(&sc, 0..1).unwrap_err();
-    assert!(matches!(err, BackendError::Agents { agents: 4, max: 3, .. }));
-    assert!(err.to_string().contains("agents = 4"), "{err}");
-    assert!(ReferenceBackend::default().check(&sc).is_ok());
+    assert!(err.to_string().contains("agents = 33") && err.to_string().contains("2..=32"), "{err}");
+    assert!(ReferenceBackend::default().check(&sc).is_err());
+    assert!(CpuBackend.check(&swarm(32)).is_ok());
 }
 
 /// The `paper` preset's box is sized so that the 2-agent mean minimum distance is near the

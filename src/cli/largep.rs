@@ -4,7 +4,6 @@
 use super::{BackendChoice, EngineArgs, Progress, ScenarioArgs};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
-use crate::qp::closed::CLOSED_FORM_AGENTS as MAX_AGENTS;
 use crate::report;
 use crate::run as state;
 use crate::score::{Counts, Scorer};
@@ -34,7 +33,8 @@ pub(crate) struct ReplayArgs {
     /// The global rollout index p (groups start at 0; the reference batch at 2^63).
     #[arg(long, value_name = "P")]
     pub(crate) rollout: u64,
-    /// f64 engine for the replay: the closed form (cpu) or Clarabel (reference; default for N > 3).
+    /// f64 engine for the replay: cpu (default: the closed form, or the dual QP for N > 3) or
+    /// reference (Clarabel).
     #[arg(long, value_enum)]
     pub(crate) backend: Option<BackendChoice>,
     /// Also write the trajectory CSV (the --trace format) to FILE.
@@ -47,8 +47,7 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     let sc = args.scenario.resolve()?;
     let backend: Box<dyn Backend> = match args.backend {
         Some(BackendChoice::Reference) => Box::new(ReferenceBackend::default()),
-        Some(BackendChoice::Cpu) | None if sc.agents <= MAX_AGENTS => Box::new(CpuBackend),
-        None => Box::new(ReferenceBackend::default()),
+        Some(BackendChoice::Cpu) | None => Box::new(CpuBackend),
         Some(other) => bail!("--backend {}: replay runs in f64, on cpu or reference", super::choice_name(other)),
     };
     backend.check(&sc)?;

@@ -1,9 +1,9 @@
 //! The command line: clap arguments → a validated `Scenario` → a backend → exporters.
 
+use crate::backend::gpu::GPU_AGENTS;
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
-use crate::qp::closed::CLOSED_FORM_AGENTS as MAX_AGENTS;
 use crate::report::files::OutputId;
 use crate::report::{self, OutputSet};
 use crate::run::{self as state, Shard};
@@ -80,15 +80,17 @@ pub(crate) enum Preset {
     Paper,
     /// Agents on a circle swap to antipodal goals: the CBF is active and ψ matters.
     Crossing,
+    /// The circle swap for N agents (default 8), the circle's radius grown with N.
+    Swarm,
 }
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub(crate) enum BackendChoice {
-    /// A hardware GPU if there is one, else cpu (reference for N > 3); never the software adapter.
+    /// A hardware GPU if there is one and it runs N, else cpu; never the software adapter.
     Auto,
     /// WGSL kernel on a wgpu adapter, f32, closed-form QP in-shader (N ≤ 3).
     Gpu,
-    /// rayon over rollouts, f64, closed-form QP (N ≤ 3).
+    /// rayon over rollouts, f64: closed-form QP (N ≤ 3), dual active-set QP beyond (N ≤ 32).
     Cpu,
     /// rayon over rollouts, f64, Clarabel QP per step (any N; slow).
     Reference,
@@ -193,6 +195,7 @@ impl Preset {
         match self {
             Preset::Paper => "paper",
             Preset::Crossing => "crossing",
+            Preset::Swarm => "swarm",
         }
     }
 }
@@ -208,13 +211,12 @@ impl ScenarioArgs {
 
     /// The scenario these arguments describe, validated.
     pub fn resolve(&self) -> Result<Scenario> {
-        let mut sc = Scenario::preset(self.preset.unwrap_or(Preset::Paper).name())?;
-        if let Some(path) = &self.config {
-            sc.apply_file(path)?;
-        }
-        for a in &self.set {
-            sc.apply_assignment(a)?;
-        }
+        let sc = Scenario::preset_edited(self.preset.unwrap_or(Preset::Paper).name(), &mut |sc| {
+            if let Some(path) = &self.config {
+                sc.apply_file(path)?;
+            }
+            self.set.iter().try_for_each(|a| sc.apply_assignment(a))
+        })?;
         sc.validate()?;
         Ok(sc)
     }
@@ -236,9 +238,9 @@ pub(crate) fn backend_for(
         BackendChoice::Cpu => Box::new(CpuBackend),
         BackendChoice::Reference => Box::new(ReferenceBackend::default()),
         BackendChoice::Gpu => Box::new(GpuBackend::new(gpu.options())?),
-        BackendChoice::Auto if sc.agents > MAX_AGENTS => {
-            note(format!("agents = {} > {MAX_AGENTS}, so the reference backend (Clarabel)", sc.agents));
-            Box::new(ReferenceBackend::default())
+        BackendChoice::Auto if sc.agents > GPU_AGENTS => {
+            note(format!("cpu backend (agents = {} > {GPU_AGENTS}, beyond the gpu kernel)", sc.agents));
+            Box::new(CpuBackend)
         }
         BackendChoice::Auto => match GpuBackend::new(gpu.options()) {
             Ok(g) if !g.is_software() => {
@@ -473,7 +475,8 @@ pub(crate) struct BenchArgs {
     /// Timed repetitions after the warm-up; the median is reported.
     #[arg(long, value_name = "R", default_value_t = 5)]
     pub(crate) reps: usize,
-    /// Also time the reference backend (Clarabel), on at most 2 000 rollouts and one repetition.
+    /// Also time the reference backend (Clarabel), on one repetition of at most 2 000 rollouts
+    /// (6 000 / M for M pairs, at least 32).
     #[arg(long)]
     pub(crate) reference: bool,
     /// Time only these backends (repeatable; default cpu and gpu, plus reference with
@@ -502,6 +505,12 @@ pub(crate) enum Timed {
     Gpu,
     /// Clarabel per step.
     Reference,
+}
+
+/// The rollouts the reference backend is timed on: 2 000 for N ≤ 3, fewer as Clarabel's cost
+/// grows with the pairs (about 10 s on two cores at every N).
+fn reference_rollouts(pairs: usize) -> u64 {
+    (6000 / pairs as u64).clamp(32, 2000)
 }
 
 fn bench(args: &BenchArgs) -> Result<ExitCode> {
@@ -534,23 +543,24 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     for &preset in &presets {
         let name = preset.name();
         for &n in &agents {
-            let mut sc = Scenario { agents: n, ..Scenario::preset(name)? };
-            for a in &args.set {
-                sc.apply_assignment(a)?;
-            }
+            let sc = Scenario::preset_edited(name, &mut |sc| {
+                sc.agents = n;
+                args.set.iter().try_for_each(|a| sc.apply_assignment(a))
+            })?;
             sc.validate()?;
             let mut backends: Vec<(&dyn Backend, u64, usize)> = Vec::new();
             let reference = ReferenceBackend::default();
-            if n <= MAX_AGENTS {
-                if wanted(Timed::Cpu) {
-                    backends.push((&CpuBackend, args.rollouts, args.reps));
-                }
-                if let Some(g) = &gpu_backend {
-                    backends.push((g, args.rollouts, args.reps));
+            if wanted(Timed::Cpu) {
+                backends.push((&CpuBackend, args.rollouts, args.reps));
+            }
+            if let Some(g) = &gpu_backend {
+                match g.check(&sc) {
+                    Ok(()) => backends.push((g, args.rollouts, args.reps)),
+                    Err(e) => eprintln!("psicert bench: gpu skipped for {name} N = {n}: {e}"),
                 }
             }
-            if wanted(Timed::Reference) || (n > MAX_AGENTS && args.backends.is_empty()) {
-                backends.push((&reference, args.rollouts.min(2000), 1));
+            if wanted(Timed::Reference) {
+                backends.push((&reference, args.rollouts.min(reference_rollouts(sc.pairs())), 1));
             }
             for (b, p, reps) in backends {
                 eprintln!("psicert bench: {} {name} N = {n}, {p} rollouts × {reps}", b.name());

@@ -34,8 +34,9 @@ const INV_FACT: [f64; 14] = [
     1.6059043836821613e-10,
 ];
 
-/// e^x (see the module notes for its accuracy and range): `exp_lanes` on one lane.
+/// e^x of one value (`exp_lanes` on one lane), for the tests of accuracy and range.
 #[inline(always)]
+#[cfg(test)]
 pub fn exp(x: f64) -> f64 {
     exp_lanes(&[x])[0]
 }

@@ -220,10 +220,11 @@ fn pair_terms(xi: &Vec3, xj: &Vec3, d_s2: f64) -> (Vec3, f64, f64) {
 
 /// A_ij = d / sqrt(r² + ε²) · exp(−r²) (paper eq. 3) and the pair's QP constraint
 /// c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r (docs/design.md §2).
+/// `exp_r2` = exp(−r²), computed by the caller eight pairs at a time.
 #[inline(always)]
-fn build_constraint(sc: &Scenario, d: &Vec3, r2: f64, h: f64) -> (Vec3, Vec3, f64) {
+fn build_constraint(sc: &Scenario, d: &Vec3, r2: f64, h: f64, exp_r2: f64) -> (Vec3, Vec3, f64) {
     let rho = if sc.robust_margin { 1.0 } else { 0.0 };
-    let s_a = exp::exp(-r2) / (r2 + sc.epsilon * sc.epsilon).sqrt();
+    let s_a = exp_r2 / (r2 + sc.epsilon * sc.epsilon).sqrt();
     // c = 2d + aψA is a positive multiple of d, so the QP stays feasible (Prop. 1).
     let s_c = 2.0 + sc.alpha * sc.psi * s_a;
     (*d * s_a, *d * s_c, -sc.alpha * h + rho * 4.0 * sc.w_bar * r2.sqrt())
@@ -247,6 +248,8 @@ fn nominal_control(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
 
 /// The terms of every pair at state `x`: h_ij into `h`, A_ij into `a_vec`, and the QP
 /// constraint c_ij, b_ij into `cons` (whose i, j are set). Returns the smallest and largest r².
+/// The exps of eight pairs at a time go through `exp_lanes` (one vector instruction per stage;
+/// the same bits as `exp` of each), the one cost of a pair that grows with a swarm's M.
 pub fn step_terms(
     sc: &Scenario,
     x: &[Vec3],
@@ -254,14 +257,27 @@ pub fn step_terms(
     a_vec: &mut [Vec3],
     h: &mut [f64],
 ) -> (f64, f64) {
+    const L: usize = 8;
     let d_s2 = sc.d_safe * sc.d_safe;
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for (p, c) in cons.iter_mut().enumerate() {
-        let (d, r2, hp) = pair_terms(&x[c.i], &x[c.j], d_s2);
-        lo = lo.min(r2);
-        hi = hi.max(r2);
-        h[p] = hp;
-        (a_vec[p], c.c, c.b) = build_constraint(sc, &d, r2, hp);
+    let mut start = 0;
+    for chunk in cons.chunks_mut(L) {
+        let mut e = [0.0; L];
+        let mut terms = [(Vec3::ZERO, 0.0, 0.0); L];
+        for (l, c) in chunk.iter().enumerate() {
+            terms[l] = pair_terms(&x[c.i], &x[c.j], d_s2);
+            e[l] = -terms[l].1;
+        }
+        let e = exp::exp_lanes(&e);
+        for (l, c) in chunk.iter_mut().enumerate() {
+            let (d, r2, hp) = terms[l];
+            let p = start + l;
+            lo = lo.min(r2);
+            hi = hi.max(r2);
+            h[p] = hp;
+            (a_vec[p], c.c, c.b) = build_constraint(sc, &d, r2, hp, e[l]);
+        }
+        start += chunk.len();
     }
     (lo, hi)
 }
@@ -326,6 +342,8 @@ pub fn simulate<S: QpSolver + ?Sized>(
     // The state lives in fixed-size arrays (no allocation in the loop); small N gets small ones.
     if sc.agents <= 3 {
         simulate_in::<S, 3, 3>(sc, index, solver, observer)
+    } else if sc.agents <= 8 {
+        simulate_in::<S, 8, 28>(sc, index, solver, observer)
     } else {
         simulate_in::<S, MAX_AGENTS, MAX_PAIRS>(sc, index, solver, observer)
     }
@@ -340,6 +358,7 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
     let n_agents = sc.agents;
     let n_pairs = sc.pairs();
     let stream = Stream::new(sc.seed, index);
+    solver.new_rollout();
     let mut start = [[0.0f32; 3]; A];
     let mut goal32 = [[0.0f32; 3]; A];
     let ok = sample_initial_into(

@@ -6,12 +6,15 @@
 //! ```
 //!
 //! `closed` solves it exactly for N ≤ 3 by active-set enumeration (the hot path of the cpu
-//! backend and the twin of `shaders/qp.wgsl`); `reference` hands it to Clarabel for any N.
+//! backend and the twin of `shaders/qp.wgsl`); `dual` for any N (a dual method finished by the
+//! exact KKT solve of its active set, checked); `reference` hands it to Clarabel for any N.
 
 pub mod closed;
+pub mod dual;
 pub(crate) mod reference;
 
 pub use closed::ClosedForm;
+pub use dual::DualQp;
 pub use reference::ClarabelQp;
 
 /// A vector of one agent; components at or beyond `dim` are zero. glam's `dot` sums from the
@@ -67,6 +70,9 @@ impl Qp<'_> {
 pub trait QpSolver {
     /// Writes the solution into `u`; false when the QP was not solved (a counted solver failure).
     fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool;
+    /// Forgets what the last rollout left (a warm start): a rollout's numbers must not depend on
+    /// which rollouts the same solver ran before it.
+    fn new_rollout(&mut self) {}
 }
 
 #[cfg(test)]

@@ -233,3 +233,205 @@ fn instances_from_rollouts() {
     assert_eq!(checked, 2 * 2 * 20 * 50);
     assert!(active > 100, "only {active} rollout states had an active constraint");
 }
+
+/// The dual solver against Clarabel on one instance: u within 1e-6·(1 + ‖u‖), the KKT check
+/// passed, and the same active set wherever neither solver is near a tie (a multiplier and a
+/// slack both small). Returns ‖u_dual − u_clarabel‖ / (1 + ‖u‖) and counts, in `tally`, the
+/// referee's tolerance (1e-13 … 1e-10) and whether the multipliers were compared.
+fn dual_check(qp: &Qp, dual: &mut crate::qp::DualQp, tally: &mut [usize; 5]) -> Result<f64, String> {
+    use crate::qp::QpSolver;
+    let n = qp.u_nom.len();
+    let (mut ud, mut uc, mut z) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n], Vec::new());
+    if !dual.solve(qp, &mut ud) {
+        return Err("dual solver reported failure".into());
+    }
+    if !dual.kkt_holds(qp, &ud) {
+        return Err("KKT check fails on the accepted answer".into());
+    }
+    // The referee: Clarabel at the tightest tolerance it reaches (its u is about √tol from the
+    // optimum, so 1e-10 alone cannot referee at 1e-6 over many constraints).
+    let tight = [1e-13, 1e-12, 1e-11, 1e-10].into_iter().position(|tol| {
+        ClarabelQp::with_tolerance(tol).solve_with_duals(qp, &mut uc, &mut z)
+            == crate::qp::reference::SolverStatus::Solved
+    });
+    let Some(level) = tight else {
+        return Err("Clarabel solves at no tolerance".into());
+    };
+    tally[level] += 1;
+    let diff: Vec<Vec3> = ud.iter().zip(&uc).map(|(a, b)| *a - *b).collect();
+    let err = norm(&diff) / (1.0 + norm(&ud));
+    if err > 1e-6 {
+        return Err(format!(
+            "‖u_dual − u_clarabel‖ = {:e}, ‖u‖ = {:e}; objective {:e} vs {:e}, min slack {:e} vs {:e}, {} active, independence {:e}",
+            norm(&diff),
+            norm(&ud),
+            qp.objective(&ud),
+            qp.objective(&uc),
+            qp.min_slack(&ud),
+            qp.min_slack(&uc),
+            dual.active().len(),
+            dual.active_independence()
+        ));
+    }
+    // The active set: where the active normals are independent the multipliers are unique, and
+    // the two solvers' must agree (so a constraint active in one is active in the other unless
+    // its multiplier is itself near 0: a tie).
+    let lambda: Vec<f64> = dual.multipliers().collect();
+    let big = 1.0 + z.iter().fold(0.0f64, |a, &b| a.max(b));
+    if dual.active_independence() > 1e-4 {
+        tally[4] += 1;
+        for (m, c) in qp.constraints.iter().enumerate() {
+            if (lambda[m] - z[m]).abs() > 1e-5 * big {
+                return Err(format!("constraint {}-{}: λ = {:e} here, {:e} in Clarabel", c.i, c.j, lambda[m], z[m]));
+            }
+        }
+    }
+    // A constraint clearly slack has no multiplier in either.
+    for (m, c) in qp.constraints.iter().enumerate() {
+        let scale = 1.0 + c.b.abs() + c.c.length() * norm(&ud);
+        if c.slack(&ud) > 1e-5 * scale && (lambda[m] != 0.0 || z[m] > 1e-6 * big) {
+            return Err(format!("constraint {}-{} slack but λ = {:e}, {:e}", c.i, c.j, lambda[m], z[m]));
+        }
+    }
+    Ok(err)
+}
+
+/// Random and degenerate instances (collinear, near-coincident) at N agents: the dual solver
+/// matches Clarabel. Returns the largest relative error seen.
+fn dual_instances(n_agents: usize, dim: usize, count: usize, seed: u64) -> f64 {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut dual = crate::qp::DualQp::default();
+    let (mut worst, mut active, mut tally) = (0.0f64, 0, [0; 5]);
+    for k in 0..count {
+        let sc = Scenario {
+            agents: n_agents,
+            dim,
+            psi: rng.random_range(0.0..10.0),
+            alpha: rng.random_range(0.05..10.0),
+            w_bar: rng.random_range(0.0..0.1),
+            ..Scenario::default()
+        };
+        let x = positions(&mut rng, n_agents, dim);
+        let mut cons = pair_constraints(n_agents);
+        let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
+        step_terms(&sc, &x, &mut cons, &mut a, &mut h);
+        let u_nom: Vec<Vec3> = (0..n_agents)
+            .map(|_| {
+                let mut v = Vec3::ZERO;
+                for e in 0..dim {
+                    v[e] = rng.random_range(-2.0..2.0);
+                }
+                v
+            })
+            .collect();
+        let qp = Qp { dim, u_nom: &u_nom, constraints: &cons };
+        active += usize::from(qp.min_slack(&u_nom) < 0.0);
+        let err = dual_check(&qp, &mut dual, &mut tally)
+            .unwrap_or_else(|e| panic!("N={n_agents} dim={dim} instance {k}: {e}; x = {x:?}, u_nom = {u_nom:?}"));
+        worst = worst.max(err);
+    }
+    assert!(active > count / 2, "only {active} of {count} instances had an active constraint");
+    assert_eq!(dual.stats.failures, 0);
+    // The multipliers must be compared on most instances, not only where it is easy.
+    assert!(tally[4] > count / 2, "multipliers compared on only {} of {count}", tally[4]);
+    eprintln!(
+        "dual QP, N = {n_agents}, dim = {dim}: {count} instances, largest error {worst:.2e}, {:?}; refereed at 1e-13/12/11/10: {:?}, multipliers compared: {}",
+        dual.stats,
+        &tally[..4],
+        tally[4]
+    );
+    worst
+}
+
+#[test]
+fn dual_matches_clarabel_n4_n8() {
+    for dim in [2, 3] {
+        dual_instances(4, dim, 2000, 10 + dim as u64);
+        dual_instances(8, dim, 1000, 20 + dim as u64);
+    }
+}
+
+#[test]
+fn dual_matches_clarabel_n16_n32() {
+    for dim in [2, 3] {
+        dual_instances(16, dim, 300, 30 + dim as u64);
+        dual_instances(32, dim, 100, 40 + dim as u64);
+    }
+}
+
+/// At N ≤ 3 the dual solver agrees with the closed form (to round-off: they are different
+/// algorithms), so the fast backends' two solvers describe one QP.
+#[test]
+fn dual_matches_closed_form_small_n() {
+    use crate::qp::QpSolver;
+    let mut rng = StdRng::seed_from_u64(50);
+    let mut dual = crate::qp::DualQp::default();
+    for n_agents in [2, 3] {
+        for _ in 0..2000 {
+            let sc = Scenario { agents: n_agents, psi: rng.random_range(0.0..10.0), ..Scenario::default() };
+            let x = positions(&mut rng, n_agents, 2);
+            let mut cons = pair_constraints(n_agents);
+            let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
+            step_terms(&sc, &x, &mut cons, &mut a, &mut h);
+            let u_nom: Vec<Vec3> = (0..n_agents)
+                .map(|_| Vec3::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), 0.0))
+                .collect();
+            let qp = Qp { dim: 2, u_nom: &u_nom, constraints: &cons };
+            let (mut ud, mut uc) = (vec![Vec3::ZERO; n_agents], vec![Vec3::ZERO; n_agents]);
+            assert!(dual.solve(&qp, &mut ud));
+            assert!(ClosedForm.solve_into(&qp, &mut uc));
+            let diff: Vec<Vec3> = ud.iter().zip(&uc).map(|(a, b)| *a - *b).collect();
+            assert!(norm(&diff) <= 1e-9 * (1.0 + norm(&uc)), "x = {x:?}, u_nom = {u_nom:?}: {ud:?} vs {uc:?}");
+        }
+    }
+}
+
+/// A step whose KKT check cannot pass (a constraint with c = 0 and b > 0: infeasible) is a
+/// counted failure that reports false, never a silent u_nom.
+#[test]
+fn dual_infeasible_is_a_failure() {
+    use crate::qp::QpSolver;
+    let u_nom = [Vec3::ZERO; 4];
+    let mut cons = pair_constraints(4);
+    cons[0].b = 1.0;
+    cons[1].c = Vec3::X;
+    let qp = Qp { dim: 2, u_nom: &u_nom, constraints: &cons };
+    let mut dual = crate::qp::DualQp::default();
+    let mut u = [Vec3::ZERO; 4];
+    assert!(!dual.solve(&qp, &mut u));
+    assert_eq!(dual.stats.failures, 1);
+    assert!(u.iter().all(|v| v.is_finite()));
+}
+
+/// States visited by real swarm rollouts (N = 8 and 16, the filter active at nearly every
+/// step, the warm start in use): the dual solver against Clarabel.
+#[test]
+fn dual_on_swarm_rollouts() {
+    for (n_agents, rollouts) in [(8, 6), (16, 2)] {
+        let sc = Scenario { agents: n_agents, ..Scenario::default() }.swarm();
+        let mut states: Vec<(Vec<Vec3>, Vec<Vec3>)> = Vec::new();
+        for p in 0..rollouts {
+            simulate(
+                &sc,
+                p,
+                &mut crate::qp::DualQp::default(),
+                Some(&mut |v| {
+                    if let Some(u_nom) = v.u_nom {
+                        states.push((v.x.to_vec(), u_nom.to_vec()));
+                    }
+                }),
+            );
+        }
+        let (mut dual, mut tally, mut active) = (crate::qp::DualQp::default(), [0; 5], 0);
+        for (k, (x, u_nom)) in states.iter().enumerate() {
+            let mut cons = pair_constraints(n_agents);
+            let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
+            step_terms(&sc, x, &mut cons, &mut a, &mut h);
+            let qp = Qp { dim: sc.dim, u_nom, constraints: &cons };
+            active += usize::from(qp.min_slack(u_nom) < 0.0);
+            dual_check(&qp, &mut dual, &mut tally).unwrap_or_else(|e| panic!("N={n_agents} state {k}: {e}"));
+        }
+        assert_eq!(states.len(), rollouts as usize * sc.steps);
+        assert!(active > states.len() * 3 / 4, "N={n_agents}: only {active} of {} states active", states.len());
+    }
+}

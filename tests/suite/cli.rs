@@ -97,10 +97,7 @@ fn bad_input_is_rejected_clearly() {
     assert_fails(&["run", "--set", "dt=nan"], &["dt = NaN", "finite"]);
     assert_fails(&["run", "--set", "theta=1.5"], &["theta = 1.5", "(0, 1)"]);
     assert_fails(&["run", "--set", "agents=1"], &["agents = 1", "2..=32"]);
-    assert_fails(
-        &["run", "--backend", "cpu", "--set", "agents=4", "--out", o],
-        &["agents = 4", "cpu backend", "reference"],
-    );
+    assert_fails(&["run", "--backend", "cpu", "--set", "agents=33", "--out", o], &["agents = 33", "2..=32"]);
     assert_fails(&["run", "--set", "nominal=fast"], &["nominal", "\"goal\", \"zero\""]);
     assert_fails(&["run", "--set", "alpha=20"], &["alpha = 20", "1/dt"]);
     assert_fails(&["run", "--set", "groups"], &["--set groups", "key=value"]);

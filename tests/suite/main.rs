@@ -12,3 +12,4 @@ mod rng;
 mod run;
 mod sequential;
 mod stats;
+mod swarm;

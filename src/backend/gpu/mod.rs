@@ -16,6 +16,9 @@ use crate::scenario::Scenario;
 use std::ops::Range;
 use std::sync::Mutex;
 
+/// The most agents the kernel runs (its in-shader closed-form QP); `--backend cpu` runs up to 32.
+pub const GPU_AGENTS: usize = crate::qp::closed::CLOSED_FORM_AGENTS;
+
 /// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
 /// hmax of every pair (README, "GPU vs CPU tolerance"); also the width of the band around each
 /// threshold inside which a GPU rollout is re-simulated in f64 before it is labelled.
@@ -134,7 +137,12 @@ impl Backend for GpuBackend {
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
-        super::check_closed_form("gpu", sc, " (in-shader closed-form QP); use --backend reference for more")
+        sc.validate()?;
+        if sc.agents > GPU_AGENTS {
+            let hint = " (in-shader closed-form QP); --backend cpu runs up to 32";
+            return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint });
+        }
+        Ok(())
     }
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {

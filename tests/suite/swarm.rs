@@ -1,0 +1,153 @@
+//! Swarms end to end (N > 3, the dual QP on the cpu backend): `--backend auto` takes the fast
+//! backend, and every output grows with M = N(N−1)/2 — the CSV's pair columns, the JSON, the
+//! trace and its plot, replay, shard/merge, checkpoints and certify.
+
+use crate::common::*;
+
+const N: usize = 8;
+const M: usize = N * (N - 1) / 2;
+/// A small swarm run: 4 groups × 10, 20 steps.
+const SWARM: [&str; 16] = [
+    "--preset",
+    "swarm",
+    "-q",
+    "--set",
+    "groups=4",
+    "--set",
+    "per_group=10",
+    "--set",
+    "reference_rollouts=200",
+    "--set",
+    "calibration_rollouts=100",
+    "--set",
+    "steps=20",
+    "--set",
+    "w_bar=0.05",
+    "--threads=2",
+];
+
+fn args<'a>(command: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut a = vec![command];
+    a.extend(SWARM);
+    a.extend(extra);
+    a
+}
+
+#[test]
+fn swarm_outputs_grow_with_the_pairs() {
+    let dir = tmpdir("swarm");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let (json, csv, trace, cp) = (p("cert.json"), p("r.csv"), p("t.csv"), p("cp.json"));
+
+    // auto takes the cpu backend for N = 8, and says so.
+    let mut a = args("run", &["--out", &json, "--rollouts-csv", &csv, "--trace", "2", &trace]);
+    a.retain(|x| *x != "-q");
+    let o = psicert(&a);
+    ok(&o);
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--backend auto: cpu backend"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(cert["backend"], "cpu");
+    assert_eq!(cert["config"]["agents"], N);
+    assert_eq!(cert["normalizer_values"].as_array().unwrap().len(), M);
+    assert_eq!(cert["counts"]["solver_failures"], 0);
+    assert_eq!(cert["counts"]["init_failed"], 0);
+
+    // The CSV: hmin and hmax of every pair, in pair order.
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = rows.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let pairs: Vec<String> = (0..N).flat_map(|i| (i + 1..N).map(move |j| format!("{i}_{j}"))).collect();
+    let want: Vec<String> = ["rollout", "group"]
+        .into_iter()
+        .map(String::from)
+        .chain(pairs.iter().flat_map(|ij| [format!("hmin_{ij}"), format!("hmax_{ij}")]))
+        .chain(
+            ["min_distance", "violated", "collided", "solver_failures", "nonfinite", "init_failed", "z"]
+                .map(String::from),
+        )
+        .collect();
+    assert_eq!(header, want);
+    let body: Vec<&str> = lines.collect();
+    assert_eq!(body.len(), 40);
+    assert!(body.iter().all(|l| l.split(',').count() == want.len()));
+
+    // The trace: N agents × (K + 1) steps per rollout, and its plot.
+    let tr = std::fs::read_to_string(&trace).unwrap();
+    let tl: Vec<&str> = tr.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(tl.len(), 1 + 2 * 21 * N);
+    let png = p("t.png");
+    ok(&psicert(&["plot-trace", &trace, "--out", &png]));
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+
+    // replay reproduces a rollout's row: its min distance, to the digits printed.
+    let row5: Vec<&str> = body[5].split(',').collect();
+    let mut a = args("replay", &["--rollout", "5"]);
+    a.retain(|x| *x != "-q" && *x != "--threads=2");
+    let o = psicert(&a);
+    ok(&o);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains(&format!("h̃_{}-{}", N - 2, N - 1)), "replay lacks the last pair:\n{text}");
+    let min_distance: f64 = row5[2 + 2 * M].parse().unwrap();
+    assert!(text.contains(&format!("{min_distance:.5}")), "replay lacks min distance {min_distance:.5}:\n{text}");
+
+    // Shards merge to the whole run, byte for byte; so does a checkpointed run, and a resume
+    // from a checkpoint taken part way.
+    let parts = [p("s1.json"), p("s2.json")];
+    for (i, part) in parts.iter().enumerate() {
+        let shard = format!("{}/2", i + 1);
+        ok(&psicert(&args("run", &["--shard", &shard, "--out", part])));
+    }
+    let merged = p("merged.json");
+    ok(&psicert(&["merge", &parts[0], &parts[1], "--out", &merged]));
+    assert_eq!(std::fs::read(&json).unwrap(), std::fs::read(&merged).unwrap(), "merged swarm certificate differs");
+    let (checkpointed, resumed) = (p("checkpointed.json"), p("resumed.json"));
+    let o = bin()
+        .args(args("run", &["--checkpoint", &cp, "--checkpoint-every", "20", "--out", &checkpointed]))
+        .env("PSICERT_ABORT_AFTER_CHECKPOINT", "2")
+        .output()
+        .unwrap();
+    assert!(
+        !o.status.success() && !std::path::Path::new(&checkpointed).exists(),
+        "the run was to stop at its 2nd checkpoint"
+    );
+    ok(&psicert(&args("run", &["--resume", &cp, "--out", &resumed])));
+    assert_eq!(std::fs::read(&json).unwrap(), std::fs::read(&resumed).unwrap(), "resumed swarm certificate differs");
+
+    // certify: the sequential procedure on the swarm.
+    let out = p("certify.json");
+    let o = psicert(&args(
+        "certify",
+        &["--set", "event=collision", "--target", "0.2", "--delta", "0.01", "--max-rollouts", "4000", "--out", &out],
+    ));
+    ok(&o);
+    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(c["backend"], "cpu");
+    assert_eq!(c["config"]["agents"], N);
+}
+
+/// The swarm preset's geometry follows the agents asked for, unless set itself.
+#[test]
+fn swarm_preset_follows_the_agents() {
+    let config = |extra: &[&str]| {
+        let mut a = vec!["config", "--preset", "swarm"];
+        a.extend(extra);
+        let o = psicert(&a);
+        ok(&o);
+        let t: toml::Table = String::from_utf8(o.stdout).unwrap().parse().unwrap();
+        (t["agents"].as_integer().unwrap(), t["radius"].as_float().unwrap(), t["v_max"].as_float().unwrap())
+    };
+    let (n8, r8, v8) = config(&[]);
+    assert_eq!(n8, 8);
+    let (_, r32, v32) = config(&["--set", "agents=32"]);
+    assert!(r32 > 10.0 * r8 && v32 > 10.0 * v8, "R = {r8} → {r32}");
+    assert!((r32 - psicert::scenario::swarm_radius(32, 2, 1.0)).abs() < 1e-12);
+    let (_, r, v) = config(&["--set", "agents=32", "--set", "radius=7.5"]);
+    assert_eq!(r, 7.5);
+    assert_eq!(v, v32, "v_max follows the preset's radius, not the one set");
+    let (_, _, v) = config(&["--set", "agents=32", "--set", "steps=100"]);
+    assert!((v - v32 / 2.0).abs() < 1e-9, "v_max = 2.5 R / (K Δt)");
+}
