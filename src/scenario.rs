@@ -487,7 +487,10 @@ impl Scenario {
     /// The `swarm` preset for this scenario's agents, dim, min_separation, steps and dt (the
     /// circle swap of docs/design.md §7): starts uniform on a circle (a sphere for dim 3) of the
     /// radius `swarm_radius` gives, goals the antipodes, the goal controller at
-    /// v_max = 2.5 R / (K Δt) — a straight crossing takes 80% of the horizon — and θ = 0.01.
+    /// v_max = 2.5 R / (K Δt) — a straight crossing takes 80% of the horizon — and the
+    /// collision event: with many pairs some pair always passes close, so the margin event of
+    /// the crossing preset (θ = 0.01) flags nearly every rollout, while "no two agents closer
+    /// than d_s" is the question a swarm is certified for.
     pub fn swarm(&self) -> Scenario {
         // Never below the crossing preset's R = 2 d: with few agents the swarm is that preset.
         let radius = swarm_radius(self.agents, self.dim, self.min_separation).max(2.0 * self.min_separation);
@@ -502,6 +505,7 @@ impl Scenario {
             radius,
             v_max: 2.5 * radius / (self.steps as f64 * self.dt),
             theta: 0.01,
+            event: Event::Collision,
             ..Scenario::default()
         }
     }
