@@ -45,10 +45,9 @@ pub struct DualQp {
     dim: usize,
     /// v = u − u_nom, stacked.
     v: Vec<f64>,
-    /// r_m, and each constraint's scale 1 + |b| + ‖c‖(‖u_nom,i‖ + ‖u_nom,j‖) and ‖g_m‖.
+    /// r_m and ‖g_m‖² = 2‖c_m‖².
     r: Vec<f64>,
-    scale: Vec<f64>,
-    gnorm: Vec<f64>,
+    g2: Vec<f64>,
     /// The active constraints, their multipliers μ (λ = 2μ), and whether each constraint is one.
     active: Vec<usize>,
     mu_a: Vec<f64>,
@@ -68,7 +67,7 @@ pub struct DualQp {
     /// The multipliers of the last solve, per constraint, and the KKT check's Σ μ g.
     mu: Vec<f64>,
     sum: Vec<Vec3>,
-    /// ‖u_a‖ per agent (for the scales).
+    /// ‖u_a‖ per agent (u_nom in a solve, u in the check), for the scales.
     lens: Vec<f64>,
     /// What the solver did, summed over its life.
     pub stats: DualStats,
@@ -109,6 +108,12 @@ fn gram_entry(a: &PairConstraint, b: &PairConstraint) -> f64 {
 }
 
 impl DualQp {
+    /// Constraint c's scale 1 + |b| + ‖c‖(‖u_nom,i‖ + ‖u_nom,j‖), from ‖g‖² = `g2`.
+    #[inline]
+    fn scale(&self, c: &PairConstraint, g2: f64) -> f64 {
+        1.0 + c.b.abs() + (0.5 * g2).sqrt() * (self.lens[c.i] + self.lens[c.j])
+    }
+
     /// g_mᵀw for the stacked `w`.
     #[inline]
     fn along(&self, c: &PairConstraint, w: &[f64]) -> f64 {
@@ -123,16 +128,13 @@ impl DualQp {
         self.v.clear();
         self.v.resize(self.nv, 0.0);
         self.r.clear();
-        self.scale.clear();
-        self.gnorm.clear();
+        self.g2.clear();
         self.lens.clear();
         self.lens.extend(qp.u_nom.iter().map(|x| x.length()));
         for c in qp.constraints {
             let (ui, uj) = (qp.u_nom[c.i], qp.u_nom[c.j]);
-            let cn = c.c.length();
             self.r.push(c.b - c.c.dot(ui - uj));
-            self.scale.push(1.0 + c.b.abs() + cn * (self.lens[c.i] + self.lens[c.j]));
-            self.gnorm.push(std::f64::consts::SQRT_2 * cn);
+            self.g2.push(2.0 * c.c.length_squared());
         }
         self.active.clear();
         self.mu_a.clear();
@@ -155,12 +157,13 @@ impl DualQp {
     fn most_violated(&self, qp: &Qp) -> Option<(usize, f64)> {
         let mut best: Option<(usize, f64)> = None;
         for (m, c) in qp.constraints.iter().enumerate() {
-            if self.is_active[m] || self.gnorm[m] == 0.0 && self.r[m] <= 0.0 {
+            if self.is_active[m] || self.g2[m] == 0.0 && self.r[m] <= 0.0 {
                 continue;
             }
             let s = self.along(c, &self.v) - self.r[m];
-            if s < -VIOLATED * self.scale[m] {
-                let dist = if self.gnorm[m] > 0.0 { s / self.gnorm[m] } else { f64::NEG_INFINITY };
+            // The scale (a square root) only for the few constraints not met.
+            if s < 0.0 && s < -VIOLATED * self.scale(c, self.g2[m]) {
+                let dist = if self.g2[m] > 0.0 { s / self.g2[m].sqrt() } else { f64::NEG_INFINITY };
                 if best.is_none_or(|(_, b)| dist < b) {
                     best = Some((m, dist));
                 }
@@ -296,10 +299,10 @@ impl DualQp {
         let mut warm = std::mem::take(&mut self.warm);
         for &m in &warm {
             let q = self.active.len();
-            if m >= qp.constraints.len() || self.gnorm[m] == 0.0 || q == nv {
+            if m >= qp.constraints.len() || self.g2[m] == 0.0 || q == nv {
                 continue;
             }
-            let (c, g2) = (&qp.constraints[m], self.gnorm[m] * self.gnorm[m]);
+            let (c, g2) = (&qp.constraints[m], self.g2[m]);
             self.y.clear();
             for k in 0..q {
                 let col = &self.rr[k * nv..k * nv + k];
@@ -354,7 +357,7 @@ impl DualQp {
                     return false;
                 }
                 let zg = self.directions(qp, p);
-                let dependent = zg.sqrt() <= DEPENDENT * self.gnorm[p];
+                let dependent = zg <= DEPENDENT * DEPENDENT * self.g2[p];
                 // The largest dual step keeping every active multiplier ≥ 0, and who limits it.
                 let mut t1 = f64::INFINITY;
                 let mut limit = None;
@@ -401,16 +404,23 @@ impl DualQp {
         let mut size = 0.0;
         for (m, c) in qp.constraints.iter().enumerate() {
             let slack = c.slack(u);
-            let cn = c.c.length();
-            let scale = 1.0 + c.b.abs() + cn * (self.lens[c.i] + self.lens[c.j]);
             let mu = self.mu.get(m).copied().unwrap_or(0.0);
-            if !slack.is_finite() || slack < -tau * scale || mu < 0.0 || (mu > 0.0 && slack > tau * scale) {
+            if !slack.is_finite() || mu < 0.0 {
                 self.sum = sum;
                 return false;
             }
-            sum[c.i] += mu * c.c;
-            sum[c.j] -= mu * c.c;
-            size += mu * std::f64::consts::SQRT_2 * cn;
+            // A constraint met with μ = 0 passes whatever its scale (no square root for it).
+            if slack < 0.0 || mu > 0.0 {
+                let cn = c.c.length();
+                let scale = 1.0 + c.b.abs() + cn * (self.lens[c.i] + self.lens[c.j]);
+                if slack < -tau * scale || (mu > 0.0 && slack > tau * scale) {
+                    self.sum = sum;
+                    return false;
+                }
+                sum[c.i] += mu * c.c;
+                sum[c.j] -= mu * c.c;
+                size += mu * std::f64::consts::SQRT_2 * cn;
+            }
         }
         let (mut residual, mut v2) = (0.0, 0.0);
         for ((ui, un), s) in u.iter().zip(qp.u_nom).zip(&sum) {
