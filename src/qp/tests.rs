@@ -81,30 +81,37 @@ fn positions(rng: &mut StdRng, n_agents: usize, dim: usize) -> Vec<Vec3> {
     x
 }
 
+/// One random instance: a scenario's ψ, a and w̄ drawn, positions from `positions`, u_nom
+/// uniform in [−2, 2]^n. Returns (x, the constraints at x, u_nom).
+fn random_qp(rng: &mut StdRng, n_agents: usize, dim: usize) -> (Vec<Vec3>, Vec<PairConstraint>, Vec<Vec3>) {
+    let sc = Scenario {
+        agents: n_agents,
+        dim,
+        psi: rng.random_range(0.0..10.0),
+        alpha: rng.random_range(0.05..10.0),
+        w_bar: rng.random_range(0.0..0.1),
+        ..Scenario::default()
+    };
+    let x = positions(rng, n_agents, dim);
+    let mut cons = pair_constraints(n_agents);
+    let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
+    step_terms(&sc, &x, &mut cons, &mut a, &mut h);
+    let mut u_nom = vec![Vec3::ZERO; n_agents];
+    for v in u_nom.iter_mut() {
+        for e in 0..dim {
+            v[e] = rng.random_range(-2.0..2.0);
+        }
+    }
+    (x, cons, u_nom)
+}
+
 fn random_instances(n_agents: usize, dim: usize, seed: u64) {
     let mut rng = StdRng::seed_from_u64(seed);
     let mut failures = Vec::new();
     let mut active = 0;
     let mut instances = Vec::new();
     for k in 0..INSTANCES {
-        let sc = Scenario {
-            agents: n_agents,
-            dim,
-            psi: rng.random_range(0.0..10.0),
-            alpha: rng.random_range(0.05..10.0),
-            w_bar: rng.random_range(0.0..0.1),
-            ..Scenario::default()
-        };
-        let x = positions(&mut rng, n_agents, dim);
-        let mut cons = pair_constraints(n_agents);
-        let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
-        step_terms(&sc, &x, &mut cons, &mut a, &mut h);
-        let mut u_nom = vec![Vec3::ZERO; n_agents];
-        for v in u_nom.iter_mut() {
-            for e in 0..dim {
-                v[e] = rng.random_range(-2.0..2.0);
-            }
-        }
+        let (x, cons, u_nom) = random_qp(&mut rng, n_agents, dim);
         let qp = Qp { dim, u_nom: &u_nom, constraints: &cons };
         active += usize::from(qp.min_slack(&u_nom) < 0.0);
         if let Err(e) = check(&qp) {
@@ -303,27 +310,7 @@ fn dual_instances(n_agents: usize, dim: usize, count: usize, seed: u64) -> f64 {
     let mut dual = crate::qp::DualQp::default();
     let (mut worst, mut active, mut tally) = (0.0f64, 0, [0; 5]);
     for k in 0..count {
-        let sc = Scenario {
-            agents: n_agents,
-            dim,
-            psi: rng.random_range(0.0..10.0),
-            alpha: rng.random_range(0.05..10.0),
-            w_bar: rng.random_range(0.0..0.1),
-            ..Scenario::default()
-        };
-        let x = positions(&mut rng, n_agents, dim);
-        let mut cons = pair_constraints(n_agents);
-        let (mut a, mut h) = (vec![Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
-        step_terms(&sc, &x, &mut cons, &mut a, &mut h);
-        let u_nom: Vec<Vec3> = (0..n_agents)
-            .map(|_| {
-                let mut v = Vec3::ZERO;
-                for e in 0..dim {
-                    v[e] = rng.random_range(-2.0..2.0);
-                }
-                v
-            })
-            .collect();
+        let (x, cons, u_nom) = random_qp(&mut rng, n_agents, dim);
         let qp = Qp { dim, u_nom: &u_nom, constraints: &cons };
         active += usize::from(qp.min_slack(&u_nom) < 0.0);
         let err = dual_check(&qp, &mut dual, &mut tally)
