@@ -161,7 +161,7 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     out.solver_failures = 0u;
     out.flags = 0u;
     if (!init.ok) {
-        out.flags = FLAG_INIT_FAILED | FLAG_VIOLATED;
+        out.flags = FLAG_INIT_FAILED | FLAG_VIOLATED | select(0u, FLAG_TRUNCATED, init.truncated);
         return out;
     }
 
@@ -176,6 +176,10 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     var nonfinite = false;
     var needs_qp = false;
     var speculation_failed = false;
+    // Set at each of the loop's exits: a loop that ends otherwise was cut short by the driver
+    // (lavapipe stops every loop once an invocation group has run 65535 iterations in all, and
+    // the counter is never reset, so a cut anywhere also cuts this loop): FLAG_TRUNCATED.
+    var finished = false;
 
     for (var k = 0u; k <= P.steps; k = k + 1u) {
         // Pair terms at x_k, then the constraints of step k.
@@ -194,10 +198,12 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             needs_qp = needs_qp || qp.b[p] > 0.0 || !(t.r2 > 0.0);
         }
         if (k == P.steps) {
+            finished = true;
             break;
         }
         if (SPECULATE && needs_qp) {
             speculation_failed = true;
+            finished = true;
             break;
         }
         for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
@@ -223,6 +229,7 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
         let noise = stream_noise_step(stream, k, n, dim, P.w_bar);
         if (!state_update(&x, u, noise, n, P.dt)) {
             nonfinite = true;
+            finished = true;
             break;
         }
     }
@@ -235,7 +242,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     out.flags = select(0u, FLAG_VIOLATED, violated)
         | select(0u, FLAG_COLLIDED, out.min_r2 < P.d_safe2)
         | select(0u, FLAG_NONFINITE, nonfinite)
-        | select(0u, FLAG_NEEDS_QP, speculation_failed);
+        | select(0u, FLAG_NEEDS_QP, speculation_failed)
+        | select(0u, FLAG_TRUNCATED, !finished);
     return out;
 }
 

@@ -82,6 +82,8 @@ struct InitialConfig {
     positions: array<vec3<f32>, MAX_AGENTS>,
     goals: array<vec3<f32>, MAX_AGENTS>,
     ok: bool,
+    // Not ok, and the attempts loop ended before MAX_INIT_ATTEMPTS: cut short by the driver.
+    truncated: bool,
 }
 
 // A point of the circle (dim 2) or sphere (dim 3) of radius r (CPU twin: sphere_point).
@@ -107,7 +109,9 @@ fn dist2(a: vec3<f32>, b: vec3<f32>) -> f32 {
 fn sample_initial(s: Stream, agents: u32, dim: u32, init: u32, lo: f32, hi: f32, radius: f32, min_sep: f32) -> InitialConfig {
     var cfg: InitialConfig;
     let min_sep2 = min_sep * min_sep;
+    var tried = 0u;
     for (var attempt = 0u; attempt < MAX_INIT_ATTEMPTS; attempt = attempt + 1u) {
+        tried = tried + 1u;
         for (var i = 0u; i < agents; i = i + 1u) {
             let lanes = stream_uniforms(s, attempt, TAG_POSITION | i);
             if (init == INIT_BOX) {
@@ -140,5 +144,6 @@ fn sample_initial(s: Stream, agents: u32, dim: u32, init: u32, lo: f32, hi: f32,
         }
     }
     cfg.ok = false;
+    cfg.truncated = tried < MAX_INIT_ATTEMPTS;
     return cfg;
 }

@@ -2,7 +2,7 @@
 //! per scenario shape built on first use, then any number of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
 //! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
 
-use super::layout::{rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, SHAPE_OVERRIDES};
+use super::layout::{rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, FLAG_TRUNCATED, SHAPE_OVERRIDES};
 use crate::backend::BackendError;
 use crate::scenario::{Nominal, Scenario};
 use std::collections::{HashMap, VecDeque};
@@ -292,6 +292,7 @@ impl GpuEngine {
                 let Some(job) = in_flight.pop_front() else { break };
                 self.wait(&job)?;
                 let flagged = self.read(&job, |summaries| {
+                    whole(summaries)?;
                     // Only the fast kernel flags rollouts: no scan of the batch otherwise.
                     let flagged: Vec<u32> = if speculate {
                         (0..job.count).filter(|&i| summaries[i as usize].flags & FLAG_NEEDS_QP != 0).collect()
@@ -300,10 +301,10 @@ impl GpuEngine {
                     };
                     if flagged.is_empty() {
                         each(job.first, summaries);
-                        return None;
+                        return Ok(None);
                     }
-                    Some((summaries.to_vec(), flagged))
-                })?;
+                    Ok::<_, BackendError>(Some((summaries.to_vec(), flagged)))
+                })??;
                 let Some((mut summaries, flagged)) = flagged else { continue };
                 // Re-run the flagged rollouts with the full kernel; the freed slot takes the next
                 // batch meanwhile, so that the device is not left idle while they run.
@@ -316,10 +317,12 @@ impl GpuEngine {
                 let again = rerun.as_ref().expect("submitted above");
                 self.wait(again)?;
                 self.read(again, |redone| {
+                    whole(redone)?;
                     for (&i, r) in flagged.iter().zip(redone) {
                         summaries[i as usize] = *r;
                     }
-                })?;
+                    Ok::<(), BackendError>(())
+                })??;
                 rerun = None;
                 each(job.first, &summaries);
             }
@@ -432,6 +435,20 @@ impl GpuEngine {
         staging.unmap();
         Ok(r)
     }
+}
+
+/// An error if the driver cut a loop of the kernel short in any of `summaries` (their numbers
+/// are then wrong, and nothing may be built on them).
+fn whole(summaries: &[GpuSummary]) -> Result<(), BackendError> {
+    if summaries.iter().any(|s| s.flags & FLAG_TRUNCATED != 0) {
+        return Err(BackendError::Gpu(
+            "the adapter cut the rollout kernel's loops short (a driver limit on loop iterations: \
+             lavapipe stops an invocation group after 65535 in all, about 13 000 steps at N = 2 \
+             and 7 000 at N = 3): run fewer steps on this adapter, or --backend cpu"
+                .into(),
+        ));
+    }
+    Ok(())
 }
 
 /// The buffers and bind group of a slot of `capacity` rollouts; an index buffer of that size

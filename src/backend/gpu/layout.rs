@@ -16,6 +16,9 @@ pub const FLAG_INIT_FAILED: u32 = 8;
 /// Set by the zero-nominal fast kernel (`SPECULATE`) on a rollout that met a step with some
 /// b_ij > 0: its summary is incomplete and it is run again by the full kernel.
 pub const FLAG_NEEDS_QP: u32 = 16;
+/// A loop of the kernel ended before its exit: the driver cut it (lavapipe stops every loop of
+/// an invocation group after 65535 iterations in all). The summary is wrong and the run fails.
+pub const FLAG_TRUNCATED: u32 = 32;
 
 /// f32 tolerances of the in-shader QP (the f64 twin uses 1e-12): relative Gram determinant
 /// below which an active set counts as singular, and relative round-off allowed on a
@@ -228,6 +231,7 @@ pub fn header() -> String {
          const FLAG_NONFINITE: u32 = {FLAG_NONFINITE}u;\n\
          const FLAG_INIT_FAILED: u32 = {FLAG_INIT_FAILED}u;\n\
          const FLAG_NEEDS_QP: u32 = {FLAG_NEEDS_QP}u;\n\
+         const FLAG_TRUNCATED: u32 = {FLAG_TRUNCATED}u;\n\
          const QP_SINGULAR: f32 = {QP_SINGULAR_F32:e};\n\
          const QP_FEAS_TOL: f32 = {QP_FEAS_TOL_F32:e};\n\
          const QP_REFINE_BELOW: f32 = {QP_REFINE_BELOW_F32:e};\n\

@@ -162,6 +162,31 @@ fn rollouts_match_the_cpu_backend() {
     }
 }
 
+/// A horizon long enough to pass lavapipe's limit of 65535 loop iterations an invocation group:
+/// the run either matches the cpu backend (an adapter without the limit) or fails with the
+/// truncation error; it never returns the cut-short rollouts. A horizon well inside the limit
+/// runs and matches on every adapter.
+#[test]
+fn loops_cut_short_by_the_driver_are_an_error() {
+    let Some(gpu) = backend(64) else { return };
+    let crossing = Scenario::preset("crossing").unwrap();
+    for steps in [5_000, 40_000] {
+        let sc = Scenario { agents: 2, steps, dt: 0.001, ..crossing.clone() };
+        match gpu.run(&sc, 0..16) {
+            Ok(g) => {
+                let c = CpuBackend.run(&sc, 0..16).unwrap();
+                compare("crossing, long horizon", &sc, &g, &c);
+                eprintln!("K = {steps}: the adapter ran every loop to its end");
+            }
+            Err(e) => {
+                assert!(e.to_string().contains("cut the rollout kernel's loops short"), "K = {steps}: {e}");
+                assert!(steps > 5_000, "K = {steps} is inside every known limit: {e}");
+                eprintln!("K = {steps}: {e}");
+            }
+        }
+    }
+}
+
 /// The kernel is specialised per scenario shape (agents, dim, nominal, init, noise form); the
 /// shapes the presets do not use get their own pipelines and must match too.
 #[test]
