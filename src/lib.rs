@@ -6,7 +6,8 @@
 //! rollout a pure function of its index, drawn from one Philox stream; `backend`, `dynamics`,
 //! `qp`, `rng`); `score` turns them into scores and events; `run` drives a run — groups, then
 //! the reference batch, in shards and checkpoints — and `certificate` holds the bounds of the
-//! finished run; `sequential`, `replay` and `experiment` build on them; `report` writes files.
+//! finished run; `sequential`, `replay`, `experiment` and `sweep` build on them; `report`
+//! writes files.
 //!
 //! ```
 //! use psicert::{certify, CpuBackend, Scenario};
@@ -43,6 +44,7 @@ pub mod score;
 pub mod sequential;
 pub(crate) mod simd;
 pub mod stats;
+pub mod sweep;
 
 pub use backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
 pub use certificate::Certificate;

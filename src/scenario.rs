@@ -18,6 +18,9 @@ pub enum ScenarioError {
         /// Every known key.
         known: String,
     },
+    /// A `[sweep]` table where no sweep reads it.
+    #[error("the [sweep] table (the axes of a grid) is read by `psicert sweep` only")]
+    SweepTable,
     /// A value outside its range.
     #[error("{key} = {value}: must be {allowed}")]
     OutOfRange {
@@ -441,6 +444,22 @@ fn as_choice<T: Copy>(key: &str, v: &toml::Value, choices: &[(&str, T)]) -> Resu
         .ok_or_else(|| type_err(key, v, &format!("one of {}", names.join(", "))))
 }
 
+/// The TOML table of a config file, with the file's own errors (line, column, a key set twice).
+pub fn read_config(path: &Path) -> Result<toml::Table, ScenarioError> {
+    let file_err = |message: String| ScenarioError::File { path: path.display().to_string(), message };
+    let text = std::fs::read_to_string(path).map_err(|e| file_err(e.to_string()))?;
+    // The full message: line, column, the line itself, and what is wrong (a duplicate key
+    // is named there too).
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let mut m = e.to_string().trim_end().to_string();
+        if let Some(key) = e.span().and_then(|r| text.get(r)).filter(|_| e.message().starts_with("duplicate key")) {
+            m.push_str(&format!(": `{key}` is set twice"));
+        }
+        file_err(m)
+    })?;
+    Ok(table)
+}
+
 /// Parses the right-hand side of `--set key=value`: a TOML value if it is one, else a bare string
 /// (so `--set nominal=goal` works without quotes).
 pub fn parse_cli_value(raw: &str) -> toml::Value {
@@ -575,6 +594,9 @@ impl Scenario {
 
     /// Applies every key of a TOML table (a config file).
     pub fn apply_table(&mut self, table: &toml::Table) -> Result<(), ScenarioError> {
+        if table.contains_key("sweep") {
+            return Err(ScenarioError::SweepTable);
+        }
         for (k, v) in table {
             self.set(k, v)?;
         }
@@ -583,18 +605,7 @@ impl Scenario {
 
     /// Applies a config file on top of `self`.
     pub fn apply_file(&mut self, path: &Path) -> Result<(), ScenarioError> {
-        let file_err = |message: String| ScenarioError::File { path: path.display().to_string(), message };
-        let text = std::fs::read_to_string(path).map_err(|e| file_err(e.to_string()))?;
-        // The full message: line, column, the line itself, and what is wrong (a duplicate key
-        // is named there too).
-        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            let mut m = e.to_string().trim_end().to_string();
-            if let Some(key) = e.span().and_then(|r| text.get(r)).filter(|_| e.message().starts_with("duplicate key")) {
-                m.push_str(&format!(": `{key}` is set twice"));
-            }
-            file_err(m)
-        })?;
-        self.apply_table(&table)
+        self.apply_table(&read_config(path)?)
     }
 
     /// Applies `key=value` (the `--set` syntax).

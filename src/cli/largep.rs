@@ -18,12 +18,19 @@ type StepTest<'a> = &'a dyn Fn(&[f64], f64, usize) -> Option<usize>;
 
 #[derive(Args, Debug)]
 pub(crate) struct MergeArgs {
-    /// Shard states written by `psicert run --shard I/N --out PART`, in any order.
+    /// Shard states written by `psicert run --shard I/N --out PART` (or by `psicert sweep
+    /// --shard I/N --out PART`), in any order.
     #[arg(required = true, value_name = "PARTS")]
     pub(crate) parts: Vec<PathBuf>,
-    /// Write the merged certificate as JSON.
+    /// Write the merged certificate as JSON (shards of a run).
     #[arg(long, value_name = "FILE.json")]
     pub(crate) out: Option<PathBuf>,
+    /// Folder for the sweep's files (shards of a sweep).
+    #[arg(long, value_name = "DIR")]
+    pub(crate) out_dir: Option<PathBuf>,
+    /// Mark the points certified below EPS (shards of a sweep; as `psicert sweep --target`).
+    #[arg(long, value_name = "EPS")]
+    pub(crate) target: Option<f64>,
 }
 
 #[derive(Args, Debug)]
@@ -302,6 +309,15 @@ fn count_events(
 }
 
 pub(crate) fn merge(args: &MergeArgs) -> Result<ExitCode> {
+    if crate::run::state::format_of(&args.parts[0]).as_deref() == Some(crate::sweep::FORMAT) {
+        if args.out.is_some() {
+            bail!("these are shards of a sweep: its files go into --out-dir DIR, not --out");
+        }
+        return super::sweep::merge(&args.parts, args.out_dir.as_deref(), args.target);
+    }
+    if args.out_dir.is_some() || args.target.is_some() {
+        bail!("--out-dir and --target go with shards of a sweep; these are shards of a run (--out FILE.json)");
+    }
     let mut files = report::OutputSet::new();
     for p in &args.parts {
         files.input("merge", p)?;

@@ -16,6 +16,7 @@ use std::process::ExitCode;
 mod largep;
 mod progress;
 mod reproduce;
+mod sweep;
 
 use progress::Progress;
 
@@ -44,8 +45,10 @@ pub(crate) enum Command {
     Replay(largep::ReplayArgs),
     /// Rollouts needed to certify a target with at most K events, per bound.
     Plan(largep::PlanArgs),
-    /// Combine the shard states of one run into its certificate.
+    /// Combine the shard states of one run into its certificate (or of one sweep into its files).
     Merge(largep::MergeArgs),
+    /// Certify every point of a grid of settings, paired over the same rollouts.
+    Sweep(sweep::SweepArgs),
     /// Time every available backend on the same rollouts and print rollouts/s side by side.
     Bench(BenchArgs),
     /// List every config key with its default, allowed values and meaning.
@@ -451,13 +454,14 @@ fn execute(
         checkpoint: Some(&mut checkpoint),
         group: if streams { Some(&mut stream) } else { None },
         progress: Some(&mut progress),
+        reference: None,
     };
     Ok(state::run(backend, sc, shard, resume, args.checkpoint_every, hooks)?)
 }
 
 /// `PSICERT_ABORT_AFTER_CHECKPOINT=k`: abort the process right after its k-th checkpoint, the
 /// deterministic crash the resume tests use beside a real SIGKILL.
-fn fault_point() -> Option<u64> {
+pub(crate) fn fault_point() -> Option<u64> {
     std::env::var("PSICERT_ABORT_AFTER_CHECKPOINT").ok().and_then(|v| v.parse().ok())
 }
 
@@ -658,6 +662,7 @@ pub fn main() -> Result<ExitCode> {
         Command::Run(args) => run(args),
         Command::Bench(args) => bench(args),
         Command::Merge(args) => largep::merge(args),
+        Command::Sweep(args) => sweep::sweep(args),
         Command::Certify(args) => largep::certify(args),
         Command::Plan(args) => largep::plan(args),
         Command::Replay(args) => largep::replay(args),

@@ -7,6 +7,7 @@
 pub(crate) mod files;
 #[cfg(feature = "cli")]
 pub mod plot;
+pub mod sweep;
 pub mod tables;
 
 #[cfg(feature = "cli")]

@@ -330,3 +330,97 @@ pub fn trace_png(rollouts: &[TraceRollout], d_safe: f64, title: &str, provenance
     }
     encode(&buf, size, provenance)
 }
+
+/// A heatmap: one cell per (x, y) tick pair coloured by `values[y][x]` on a log scale (white at
+/// the smallest, dark blue at the largest), the value written in each cell, and the cells of
+/// `marked` framed in black with a "✓" (points certified below a target).
+pub struct Heatmap<'a> {
+    /// Panel title.
+    pub title: &'a str,
+    /// x-axis label and one tick label per column.
+    pub x: (&'a str, &'a [String]),
+    /// y-axis label and one tick label per row (bottom to top).
+    pub y: (&'a str, &'a [String]),
+    /// Row-major values, `values[row][column]`.
+    pub values: &'a [Vec<f64>],
+    /// Which cells to mark.
+    pub marked: &'a [Vec<bool>],
+    /// A line under the title saying what the colour and the marks are.
+    pub legend: &'a str,
+}
+
+/// Renders a heatmap as PNG bytes (with the provenance in a text chunk).
+pub fn heatmap_png(map: &Heatmap, provenance: &str) -> std::io::Result<Vec<u8>> {
+    fonts();
+    let size = FIG_SIZE;
+    let (nx, ny) = (map.x.1.len(), map.y.1.len());
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let root = root.titled(map.title, ("sans-serif", 26)).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(map.legend, ("sans-serif", 17))
+            .margin(16)
+            .x_label_area_size(56)
+            .y_label_area_size(90)
+            .build_cartesian_2d(0.0..nx as f64, 0.0..ny as f64)
+            .map_err(err)?;
+        let (xt, yt) = (map.x.1, map.y.1);
+        let tick = |ticks: &[String], v: f64| {
+            let k = v - 0.5;
+            if (k - k.round()).abs() < 1e-6 && k >= 0.0 && (k.round() as usize) < ticks.len() {
+                ticks[k.round() as usize].clone()
+            } else {
+                String::new()
+            }
+        };
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc(map.x.0)
+            .y_desc(map.y.0)
+            .x_labels(2 * nx + 1)
+            .y_labels(2 * ny + 1)
+            .x_label_formatter(&|v| tick(xt, *v))
+            .y_label_formatter(&|v| tick(yt, *v))
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()
+            .map_err(err)?;
+        let finite: Vec<f64> = map.values.iter().flatten().copied().filter(|v| v.is_finite() && *v > 0.0).collect();
+        let (lo, hi) = finite.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let shade = |v: f64| -> f64 {
+            if !v.is_finite() || v <= 0.0 || hi <= lo {
+                return 0.0;
+            }
+            ((v.ln() - lo.ln()) / (hi.ln() - lo.ln())).clamp(0.0, 1.0)
+        };
+        for (r, row) in map.values.iter().enumerate() {
+            for (c, &v) in row.iter().enumerate() {
+                let t = shade(v);
+                let colour = RGBColor((255.0 - 224.0 * t) as u8, (255.0 - 174.0 * t) as u8, (255.0 - 75.0 * t) as u8);
+                let cell = [(c as f64, r as f64), (c as f64 + 1.0, r as f64 + 1.0)];
+                chart.draw_series(std::iter::once(Rectangle::new(cell, colour.filled()))).map_err(err)?;
+                let marked = map.marked.get(r).and_then(|m| m.get(c)).copied().unwrap_or(false);
+                if marked {
+                    let inset = [(c as f64 + 0.03, r as f64 + 0.04), (c as f64 + 0.97, r as f64 + 0.96)];
+                    chart.draw_series(std::iter::once(Rectangle::new(inset, BLACK.stroke_width(3)))).map_err(err)?;
+                }
+                let ink = if t > 0.55 { WHITE } else { BLACK };
+                // Rounded up, as a bound must be: never printed tighter than computed.
+                let shown = crate::report::bound_text(v, if v < 1e-3 { 3 } else { 4 }, v < 1e-3, true);
+                let text = format!("{}{shown}", if marked { "✓ " } else { "" });
+                let style = ("sans-serif", 17).into_font().color(&ink).pos(plotters::style::text_anchor::Pos::new(
+                    plotters::style::text_anchor::HPos::Center,
+                    plotters::style::text_anchor::VPos::Center,
+                ));
+                chart
+                    .draw_series(std::iter::once(Text::new(text, (c as f64 + 0.5, r as f64 + 0.5), style)))
+                    .map_err(err)?;
+            }
+        }
+        root.present().map_err(err)?;
+    }
+    encode(&buf, size, provenance)
+}

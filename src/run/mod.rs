@@ -87,7 +87,13 @@ pub struct Hooks<'a> {
     pub group: Option<&'a mut GroupHook<'a>>,
     /// n, as each n further rollouts are done.
     pub progress: Option<&'a mut dyn FnMut(u64)>,
+    /// Each scored batch of the reference batch: its first offset from the batch's base and the
+    /// event of each rollout (the paired comparisons of a sweep are built from these).
+    pub reference: Option<&'a mut ReferenceHook<'a>>,
 }
+
+/// See [`Hooks::reference`].
+pub type ReferenceHook<'a> = dyn FnMut(u64, &[bool]) + 'a;
 
 /// Runs shard `shard` of `sc` on `backend`, starting from `resume` if given (which must be a
 /// state of this run, with the normaliser this run's calibration batch gives), and reports
@@ -227,11 +233,15 @@ pub fn run(
         }
     }
 
-    let score = |batch: &mut [RolloutSummary], st: &mut RunState| -> Result<(), BackendError> {
+    let mut on_reference = hooks.reference.take();
+    let mut score = |batch: &mut [RolloutSummary], st: &mut RunState, first: u64| -> Result<(), BackendError> {
         let scored = scorer.score(batch)?;
         st.counts.merge(&scored.counts);
         st.counts.refined_f64 += scored.refined;
         st.reference_events += scored.events;
+        if let Some(hook) = on_reference.as_mut() {
+            hook(first, &scored.x);
+        }
         Ok(())
     };
     if sc.normalizer == Normalizer::Group {
@@ -239,7 +249,7 @@ pub fn run(
         let mut all = Vec::new();
         let (start, n) = (st.next_reference, st.reference.end - st.next_reference);
         for_each_rollout(backend, sc, REFERENCE_BASE + start, n, |s| all.push(s))?;
-        score(&mut all, &mut st)?;
+        score(&mut all, &mut st, start)?;
         progress(n);
         st.next_reference = st.reference.end;
     }
@@ -247,7 +257,8 @@ pub fn run(
         let n = (st.reference.end - st.next_reference).min(reference_per_step);
         let mut batch = Vec::with_capacity(n as usize);
         for_each_rollout(backend, sc, REFERENCE_BASE + st.next_reference, n, |s| batch.push(s))?;
-        score(&mut batch, &mut st)?;
+        let first = st.next_reference;
+        score(&mut batch, &mut st, first)?;
         progress(n);
         st.next_reference += n;
         if let Some(c) = hooks.checkpoint.as_mut() {

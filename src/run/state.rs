@@ -406,11 +406,38 @@ fn sha256_hex(bytes: &[u8]) -> String {
 /// fields ([`RunState::check`]).
 pub fn read(path: &std::path::Path) -> Result<RunState, StateError> {
     let file = path.display().to_string();
+    let body = unseal(path, FORMAT)?;
+    let st: RunState = serde_json::from_str(&body)
+        .map_err(|e| StateError::File { file: file.clone(), message: format!("not a psicert state ({e})") })?;
+    st.check(&file)?;
+    Ok(st)
+}
+
+/// A state as the file `read` takes back: the state's JSON and its digest.
+pub fn to_json(st: &RunState) -> String {
+    seal(FORMAT, &serde_json::to_string(st).expect("a state serialises"))
+}
+
+/// The format a state file declares, if it is one (to tell a run's shards from a sweep's).
+pub fn format_of(path: &std::path::Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let f: StateFile = serde_json::from_str(&text).ok()?;
+    Some(f.format)
+}
+
+/// `body` (JSON) in a state file of `format`, with the SHA-256 digest of its exact text.
+pub fn seal(format: &str, body: &str) -> String {
+    format!("{{\"format\":\"{format}\",\"sha256\":\"{}\",\"state\":{body}}}\n", sha256_hex(body.as_bytes()))
+}
+
+/// The body of the state file at `path` of `format`, its digest verified.
+pub fn unseal(path: &std::path::Path, format: &str) -> Result<String, StateError> {
+    let file = path.display().to_string();
     let err = |message: String| StateError::File { file: file.clone(), message };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
     let f: StateFile = serde_json::from_str(&text).map_err(|e| err(format!("not a psicert state file ({e})")))?;
-    if f.format != FORMAT {
-        return Err(err(format!("format {:?}: this psicert reads {FORMAT:?}", f.format)));
+    if f.format != format {
+        return Err(err(format!("format {:?}: expected {format:?}", f.format)));
     }
     let digest = sha256_hex(f.state.get().as_bytes());
     if digest != f.sha256 {
@@ -419,13 +446,5 @@ pub fn read(path: &std::path::Path) -> Result<RunState, StateError> {
             f.sha256
         )));
     }
-    let st: RunState = serde_json::from_str(f.state.get()).map_err(|e| err(format!("not a psicert state ({e})")))?;
-    st.check(&file)?;
-    Ok(st)
-}
-
-/// A state as the file `read` takes back: the state's JSON and its digest.
-pub fn to_json(st: &RunState) -> String {
-    let body = serde_json::to_string(st).expect("a state serialises");
-    format!("{{\"format\":\"{FORMAT}\",\"sha256\":\"{}\",\"state\":{body}}}\n", sha256_hex(body.as_bytes()))
+    Ok(f.state.get().to_string())
 }

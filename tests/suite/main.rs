@@ -13,3 +13,4 @@ mod run;
 mod sequential;
 mod stats;
 mod swarm;
+mod sweep;

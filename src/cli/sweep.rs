@@ -1,0 +1,368 @@
+//! `psicert sweep`: a certificate at every point of a grid of settings, with paired differences
+//! against the first point, its files and its figure; sharded, checkpointed and merged like a run.
+
+use super::{EngineArgs, Preset, Progress, ScenarioArgs};
+use crate::report::files::OutputId;
+use crate::report::plot::{self, Heatmap, Panel, Series, PALETTE};
+use crate::report::{self, sweep as out, OutputSet};
+use crate::run::{self as state, Shard};
+use crate::scenario::{parse_cli_value, read_config, Scenario, ScenarioError};
+use crate::sweep::{self, Axis, SweepPoint, SweepState};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Args, Debug)]
+pub(crate) struct SweepArgs {
+    #[command(flatten)]
+    pub(crate) scenario: ScenarioArgs,
+    #[command(flatten)]
+    pub(crate) engine: EngineArgs,
+    /// One axis of the grid, e.g. `--grid w_bar=0,0.05,0.1` (repeatable; the points are every
+    /// combination; a `[sweep]` table of arrays in --config adds axes too).
+    #[arg(long = "grid", value_name = "KEY=V1,V2,…")]
+    pub(crate) grid: Vec<String>,
+    /// Folder for sweep.csv, sweep.md, sweep.json and sweep.png (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "sweep")]
+    pub(crate) out_dir: PathBuf,
+    /// Mark the points whose pooled Clopper–Pearson bound (at the config's δ) is below EPS.
+    #[arg(long, value_name = "EPS")]
+    pub(crate) target: Option<f64>,
+    /// Run only shard I of N of every point; --out then gets the shard's state, for `psicert merge`.
+    #[arg(long, value_name = "I/N")]
+    pub(crate) shard: Option<Shard>,
+    /// Where a shard's state goes (with --shard).
+    #[arg(long, value_name = "PART.json")]
+    pub(crate) out: Option<PathBuf>,
+    /// Write the sweep's state to FILE atomically every --checkpoint-every rollouts.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) checkpoint: Option<PathBuf>,
+    /// Continue the sweep whose checkpoint is FILE (and keep checkpointing to it).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) resume: Option<PathBuf>,
+    /// Rollouts between checkpoints.
+    #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
+    pub(crate) checkpoint_every: u64,
+}
+
+/// The files a sweep writes into its folder.
+const FILES: [&str; 4] = ["sweep.csv", "sweep.md", "sweep.json", "sweep.png"];
+
+/// The axes of a `[sweep]` table: each key an array of values.
+fn table_axes(table: &toml::Table) -> Result<Vec<Axis>> {
+    let mut axes = Vec::new();
+    for (key, v) in table {
+        let Some(values) = v.as_array() else {
+            bail!("[sweep] {key} = {v}: expected an array of values, e.g. {key} = [1, 2]");
+        };
+        if values.is_empty() {
+            bail!("[sweep] {key} = []: the list of values is empty");
+        }
+        let values = values
+            .iter()
+            .map(|x| match x {
+                toml::Value::String(s) => s.clone(),
+                other => other.to_string(),
+            })
+            .collect();
+        axes.push(Axis { key: key.clone(), values });
+    }
+    Ok(axes)
+}
+
+/// The base of every point (preset, config without its `[sweep]` table, `--set`) and the grid.
+struct Grid {
+    preset: Preset,
+    table: Option<toml::Table>,
+    set: Vec<String>,
+    axes: Vec<Axis>,
+}
+
+impl Grid {
+    fn new(args: &ScenarioArgs, grid: &[String]) -> Result<Self> {
+        let mut table = args.config.as_deref().map(read_config).transpose()?;
+        let mut axes = match table.as_mut().and_then(|t| t.remove("sweep")) {
+            Some(toml::Value::Table(t)) => table_axes(&t)?,
+            Some(other) => bail!("[sweep] = {other}: expected a table of arrays, e.g. [sweep] w_bar = [0, 0.05]"),
+            None => Vec::new(),
+        };
+        for g in grid {
+            axes.push(sweep::parse_axis(g)?);
+        }
+        Ok(Self { preset: args.preset.unwrap_or(Preset::Paper), table, set: args.set.clone(), axes })
+    }
+
+    /// The scenario of the point with `values` (key, value) on the axes.
+    fn point(&self, values: &[(String, String)]) -> Result<Scenario, ScenarioError> {
+        let sc = Scenario::preset_edited(self.preset.name(), &mut |sc| {
+            if let Some(t) = &self.table {
+                sc.apply_table(t)?;
+            }
+            self.set.iter().try_for_each(|a| sc.apply_assignment(a))?;
+            values.iter().try_for_each(|(k, v)| sc.set(k, &parse_cli_value(v)))
+        })?;
+        sc.validate()?;
+        Ok(sc)
+    }
+
+    /// Every point's scenario, checked before any work.
+    fn scenarios(&self) -> Result<Vec<Scenario>> {
+        let fixed: Vec<String> =
+            self.set.iter().filter_map(|a| a.split_once('=').map(|(k, _)| k.trim().to_string())).collect();
+        sweep::check_grid(&self.axes, &fixed, &|v| self.point(v))?;
+        sweep::points(&self.axes)
+            .iter()
+            .map(|values| {
+                self.point(values).map_err(|e| {
+                    let at: Vec<String> = values.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+                    anyhow::anyhow!("the point {}: {e}", at.join(", "))
+                })
+            })
+            .collect()
+    }
+}
+
+fn check_target(target: Option<f64>) -> Result<()> {
+    if let Some(t) = target {
+        if !(t.is_finite() && t > 0.0 && t < 1.0) {
+            bail!("--target {t}: must be in the open interval (0, 1)");
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
+    check_target(args.target)?;
+    let grid = Grid::new(&args.scenario, &args.grid)?;
+    let scenarios = grid.scenarios()?;
+    let shard = args.shard.unwrap_or(Shard::WHOLE);
+    if args.checkpoint_every == 0 {
+        bail!("--checkpoint-every 0: must be ≥ 1");
+    }
+    let split = shard != Shard::WHOLE || args.checkpoint.is_some() || args.resume.is_some();
+    if split {
+        scenarios.iter().try_for_each(state::check_splittable)?;
+    }
+    if shard != Shard::WHOLE && args.out.is_none() {
+        bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
+    }
+    if shard == Shard::WHOLE && args.out.is_some() {
+        bail!("--out goes with --shard (a whole sweep writes its files into --out-dir)");
+    }
+    // Every output is checked before any work, and they appear together at the end or not at all.
+    let mut files = OutputSet::new();
+    args.scenario.inputs(&mut files)?;
+    match (&args.checkpoint, &args.resume) {
+        (Some(c), Some(r)) => {
+            files.input("--resume", r)?;
+            files.add_live("--checkpoint", c)?;
+        }
+        (None, Some(r)) => files.add_live("--resume", r)?,
+        (Some(c), None) => files.add_live("--checkpoint", c)?,
+        (None, None) => {}
+    }
+    let part = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
+    let ids = if part.is_none() { Some(register(&mut files, &args.out_dir, grid.axes.len())?) } else { None };
+    let resume = match &args.resume {
+        Some(path) => Some((path.display().to_string(), SweepState::read(path)?)),
+        None => None,
+    };
+    let quiet = args.engine.quiet;
+    let backend = args.engine.open(&scenarios[0])?;
+    scenarios.iter().try_for_each(|sc| backend.check(sc))?;
+    let total = sweep::rollouts_left(&scenarios, shard, resume.as_ref().map(|(_, st)| st));
+    if !quiet {
+        eprintln!(
+            "psicert: sweep of {} points, {total} rollouts{} on backend {} ({})",
+            scenarios.len(),
+            if shard == Shard::WHOLE { String::new() } else { format!(" (shard {}/{})", shard.index + 1, shard.count) },
+            backend.name(),
+            backend.adapter()
+        );
+    }
+    let started = std::time::Instant::now();
+    let mut bar = Progress::new(total, "sweep", quiet);
+    let path = args.checkpoint.clone().or_else(|| args.resume.clone());
+    let (fault, mut written) = (super::fault_point(), 0u64);
+    let mut checkpoint = |st: &SweepState| match &path {
+        Some(p) => {
+            report::write_atomic(p, st.to_json().as_bytes())
+                .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display())))?;
+            written += 1;
+            if fault == Some(written) {
+                // The deterministic stand-in for a crash (tests): right after the k-th checkpoint.
+                std::process::abort();
+            }
+            Ok(())
+        }
+        None => Ok(()),
+    };
+    let mut progress = |n| bar.inc(n);
+    let hooks = sweep::SweepHooks { checkpoint: Some(&mut checkpoint), progress: Some(&mut progress) };
+    let st = sweep::run(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.checkpoint_every, hooks)?;
+    drop(bar);
+    if !quiet {
+        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+    }
+    if let Some(id) = part {
+        files.write(id, st.to_json().as_bytes())?;
+        let text = format!(
+            "shard {}/{} of a sweep of {} points → {} (combine all shards with `psicert merge PARTS --out-dir DIR`)\n",
+            shard.index + 1,
+            shard.count,
+            scenarios.len(),
+            args.out.as_ref().expect("checked: a shard has --out").display()
+        );
+        files.commit(text.as_bytes())?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let points = sweep::finalize(&[("the sweep".into(), st)])?;
+    write_outputs(files, ids.expect("a whole sweep registers its files"), &points, &grid.axes, args.target)
+}
+
+/// Registers the sweep's files in `dir` (the figure only for one or two axes).
+fn register(files: &mut OutputSet, dir: &Path, axes: usize) -> Result<Vec<OutputId>> {
+    files.folder("--out-dir", dir)?;
+    let names = if axes <= 2 { &FILES[..] } else { &FILES[..3] };
+    names.iter().map(|name| Ok(files.add("--out-dir", &dir.join(name))?)).collect()
+}
+
+/// Writes the sweep's files and prints its table.
+fn write_outputs(
+    mut files: OutputSet,
+    ids: Vec<OutputId>,
+    points: &[SweepPoint],
+    axes: &[Axis],
+    target: Option<f64>,
+) -> Result<ExitCode> {
+    files.write(ids[0], out::sweep_csv(points, axes, target).as_bytes())?;
+    files.write(ids[1], out::sweep_markdown(points, axes, target).as_bytes())?;
+    files.write(ids[2], out::sweep_json(points, axes, target).as_bytes())?;
+    let mut text = out::sweep_text(points, axes, target);
+    match (figure(points, axes, target)?, ids.get(3)) {
+        (Some(png), Some(&id)) => files.write(id, &png)?,
+        _ => text.push_str("(no figure: figures are drawn for one or two axes)\n"),
+    }
+    files.commit(text.as_bytes())?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The x positions of an axis: its values where they are all numbers, else 0, 1, 2, …
+fn positions(axis: &Axis) -> (Vec<f64>, String) {
+    let nums: Option<Vec<f64>> = axis.values.iter().map(|v| v.parse::<f64>().ok().filter(|x| x.is_finite())).collect();
+    match nums {
+        Some(x) => (x, axis.key.clone()),
+        None => {
+            let legend: Vec<String> = axis.values.iter().enumerate().map(|(k, v)| format!("{k} = {v}")).collect();
+            ((0..axis.values.len()).map(|k| k as f64).collect(), format!("{} ({})", axis.key, legend.join(", ")))
+        }
+    }
+}
+
+/// One axis: the rate and the bounds against it; two: a heatmap of the pooled CP bound.
+fn figure(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> Result<Option<Vec<u8>>> {
+    let prov = out::provenance(points).line();
+    match axes {
+        [axis] => {
+            let (x, label) = positions(axis);
+            let series = |name: &str, f: &dyn Fn(&SweepPoint) -> f64, c: usize| {
+                Series::new(name, x.iter().zip(points).map(|(&x, p)| (x, f(p))).collect(), PALETTE[c])
+            };
+            let mut p_ref = series("p_ref (95% CI)", &|p| p.certificate.summary.p_ref, 5);
+            p_ref.bars = x
+                .iter()
+                .zip(points)
+                .map(|(&x, p)| (x, p.certificate.summary.p_ref_interval.0, p.certificate.summary.p_ref_interval.1))
+                .collect();
+            p_ref.dashed = true;
+            let s = |p: &SweepPoint| p.certificate.summary.clone();
+            let mut list = vec![
+                series("p_hat (mean over groups)", &|p| s(p).p_hat, 0),
+                series("Bernstein p_hat + eps_B (mean)", &|p| s(p).p_hat + s(p).eps_b, 1),
+                series("Hoeffding p_hat + eps_H (mean)", &|p| s(p).p_hat + s(p).eps_h, 2),
+                series("Clopper-Pearson (mean)", &|p| s(p).cp, 4),
+                series("Clopper-Pearson, groups pooled", &|p| p.cp_pooled, 3),
+                p_ref,
+            ];
+            if let Some(t) = target {
+                let mut line = series(&format!("target {}", report::sig(t)), &|_| t, 6);
+                line.dashed = true;
+                list.push(line);
+            }
+            let panel = Panel {
+                title: format!("bounds and rate against {}", axis.key),
+                x_label: label,
+                y_label: "probability".into(),
+                series: list,
+                ..Panel::default()
+            };
+            Ok(Some(plot::figure_png(&format!("sweep over {}", axis.key), &[panel], &prov)?))
+        }
+        [ax, ay] => {
+            // Points run the first axis slowest: row r (the second axis) of column c is point c·|ay| + r.
+            let (nx, ny) = (ax.values.len(), ay.values.len());
+            let values: Vec<Vec<f64>> =
+                (0..ny).map(|r| (0..nx).map(|c| points[c * ny + r].cp_pooled).collect()).collect();
+            let marked: Vec<Vec<bool>> = (0..ny)
+                .map(|r| (0..nx).map(|c| target.is_some_and(|t| out::certified(&points[c * ny + r], t))).collect())
+                .collect();
+            let legend = match target {
+                Some(t) => format!(
+                    "pooled Clopper-Pearson upper bound per point; framed with a check: below the target {}",
+                    report::sig(t)
+                ),
+                None => {
+                    "pooled Clopper-Pearson upper bound per point (give --target to mark the certified ones)".into()
+                }
+            };
+            let map = Heatmap {
+                title: &format!("sweep over {} and {}", ax.key, ay.key),
+                x: (&ax.key, &ax.values),
+                y: (&ay.key, &ay.values),
+                values: &values,
+                marked: &marked,
+                legend: &legend,
+            };
+            Ok(Some(plot::heatmap_png(&map, &prov)?))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// `psicert merge` of sweep shard states: the files of the whole sweep into `dir`.
+pub(crate) fn merge(parts: &[PathBuf], dir: Option<&Path>, target: Option<f64>) -> Result<ExitCode> {
+    check_target(target)?;
+    let dir = dir.context("these are shards of a sweep: give --out-dir DIR for its files")?;
+    let mut files = OutputSet::new();
+    for p in parts {
+        files.input("merge", p)?;
+    }
+    let mut states = Vec::new();
+    for p in parts {
+        states.push((p.display().to_string(), SweepState::read(p)?));
+    }
+    check_shards(&states)?;
+    let axes = states[0].1.axes.clone();
+    let ids = register(&mut files, dir, axes.len())?;
+    let points = sweep::finalize(&states)?;
+    write_outputs(files, ids, &points, &axes, target)
+}
+
+/// Every shard of the sweep once, each from the same sweep.
+fn check_shards(states: &[(String, SweepState)]) -> Result<()> {
+    let n = states[0].1.shard.count;
+    let mut seen: Vec<Option<&str>> = vec![None; n as usize];
+    for (name, st) in states {
+        if st.shard.count != n {
+            bail!("{name}: shard {}/{} does not belong with shard count {n}", st.shard.index + 1, st.shard.count);
+        }
+        if let Some(other) = seen[st.shard.index as usize].replace(name) {
+            bail!("{name}: shard {}/{n} appears twice (also in {other})", st.shard.index + 1);
+        }
+    }
+    if let Some(missing) = seen.iter().position(Option::is_none) {
+        bail!("shard {}/{n} of the sweep is missing", missing + 1);
+    }
+    Ok(())
+}
