@@ -92,11 +92,7 @@ pub fn parse_axis(spec: &str) -> Result<Axis, GridError> {
 /// Checks a grid before any work: keys known and not fixed, none twice (nor in `fixed_keys`,
 /// the keys `--set` gives), and every value one its key takes on `base` (which `point` builds
 /// the scenario of a point from). Returns the number of points.
-pub fn check_grid(
-    axes: &[Axis],
-    fixed_keys: &[String],
-    point: &PointFn,
-) -> Result<usize, GridError> {
+pub fn check_grid(axes: &[Axis], fixed_keys: &[String], point: &PointFn) -> Result<usize, GridError> {
     if axes.is_empty() {
         return Err(GridError::NoAxes);
     }

@@ -224,8 +224,6 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     let out = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
     let backend = args.engine.open(&sc)?;
     let quiet = args.engine.quiet;
-    let mut counts = crate::score::Counts::default();
-    let scorer = Scorer::new(backend.as_ref(), &sc, &mut counts)?;
     let reach = crate::sequential::first_look(args.target, args.delta);
     if !quiet && reach.is_none_or(|n| n > args.max_rollouts) {
         eprintln!(
@@ -236,30 +234,13 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         );
     }
     let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
-    let seq = crate::sequential::certify(args.target, args.delta, args.max_rollouts, |from, to| {
-        let mut batch = Vec::new();
-        let (mut events, mut failed) = (0, None);
-        crate::run::for_each_rollout(backend.as_ref(), &sc, from, to - from, |s| {
-            batch.push(s);
-            if batch.len() >= 1 << 16 && failed.is_none() {
-                match count_events(&scorer, &mut batch, &mut counts) {
-                    Ok(e) => events += e,
-                    Err(e) => failed = Some(e),
-                }
-            }
-        })?;
-        if let Some(e) = failed {
-            return Err(e.into());
-        }
-        events += count_events(&scorer, &mut batch, &mut counts)?;
-        bar.inc(to - from);
-        Ok::<u64, crate::Error>(events)
-    })?;
+    let (seq, counts, normalizer_values) =
+        sequential(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
     drop(bar);
     let prov = report::Provenance::new(backend.as_ref(), &sc);
     let json = serde_json::json!({
         "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": sc.seed,
-        "config": sc, "normalizer_values": scorer.normalizer_values(), "event": sc.event,
+        "config": sc, "normalizer_values": normalizer_values, "event": sc.event,
         "sequential": seq, "counts": counts,
     });
     if let Some(id) = out {
@@ -293,6 +274,40 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     );
     files.commit(text.as_bytes())?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The sequential procedure on `sc` (its calibration batch first): the record, the counts of
+/// every rollout run, the normaliser values; `progress(n)` as each n further rollouts are done.
+pub(crate) fn sequential(
+    backend: &dyn Backend,
+    sc: &crate::scenario::Scenario,
+    target: f64,
+    delta: f64,
+    max_rollouts: u64,
+    progress: &mut dyn FnMut(u64),
+) -> Result<(crate::sequential::Sequential, Counts, Vec<f64>)> {
+    let mut counts = crate::score::Counts::default();
+    let scorer = Scorer::new(backend, sc, &mut counts)?;
+    let seq = crate::sequential::certify(target, delta, max_rollouts, |from, to| {
+        let mut batch = Vec::new();
+        let (mut events, mut failed) = (0, None);
+        crate::run::for_each_rollout(backend, sc, from, to - from, |s| {
+            batch.push(s);
+            if batch.len() >= 1 << 16 && failed.is_none() {
+                match count_events(&scorer, &mut batch, &mut counts) {
+                    Ok(e) => events += e,
+                    Err(e) => failed = Some(e),
+                }
+            }
+        })?;
+        if let Some(e) = failed {
+            return Err(e.into());
+        }
+        events += count_events(&scorer, &mut batch, &mut counts)?;
+        progress(to - from);
+        Ok::<u64, crate::Error>(events)
+    })?;
+    Ok((seq, counts, scorer.normalizer_values()))
 }
 
 /// Events of a batch, counted into `counts`; empties the batch.

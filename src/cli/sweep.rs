@@ -26,9 +26,17 @@ pub(crate) struct SweepArgs {
     /// Folder for sweep.csv, sweep.md, sweep.json and sweep.png (created if missing).
     #[arg(long, value_name = "DIR", default_value = "sweep")]
     pub(crate) out_dir: PathBuf,
-    /// Mark the points whose pooled Clopper–Pearson bound (at the config's δ) is below EPS.
+    /// Mark the points whose pooled Clopper–Pearson bound (at the config's δ) is below EPS; with
+    /// --delta, certify P[event] < EPS at each point sequentially instead.
     #[arg(long, value_name = "EPS")]
     pub(crate) target: Option<f64>,
+    /// Sequential mode: at each point, `psicert certify --target EPS --delta D` (its decision and
+    /// the rollouts it took, no paired differences: each point stops when its own data decide).
+    #[arg(long, value_name = "D", requires = "target")]
+    pub(crate) delta: Option<f64>,
+    /// Budget of rollouts per point in sequential mode.
+    #[arg(long, value_name = "M", default_value_t = 100_000_000, requires = "delta")]
+    pub(crate) max_rollouts: u64,
     /// Run only shard I of N of every point; --out then gets the shard's state, for `psicert merge`.
     #[arg(long, value_name = "I/N")]
     pub(crate) shard: Option<Shard>,
@@ -136,6 +144,9 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     check_target(args.target)?;
     let grid = Grid::new(&args.scenario, &args.grid)?;
     let scenarios = grid.scenarios()?;
+    if let Some(delta) = args.delta {
+        return sequential_sweep(args, &grid.axes, &scenarios, delta);
+    }
     let shard = args.shard.unwrap_or(Shard::WHOLE);
     if args.checkpoint_every == 0 {
         bail!("--checkpoint-every 0: must be ≥ 1");
@@ -265,7 +276,7 @@ fn figure(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> Result<O
     let prov = out::provenance(points).line();
     match axes {
         [axis] => {
-            let (x, label) = positions(axis);
+            let (x, _) = positions(axis);
             let series = |name: &str, f: &dyn Fn(&SweepPoint) -> f64, c: usize| {
                 Series::new(name, x.iter().zip(points).map(|(&x, p)| (x, f(p))).collect(), PALETTE[c])
             };
@@ -277,7 +288,7 @@ fn figure(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> Result<O
                 .collect();
             p_ref.dashed = true;
             let s = |p: &SweepPoint| p.certificate.summary.clone();
-            let mut list = vec![
+            let list = vec![
                 series("p_hat (mean over groups)", &|p| s(p).p_hat, 0),
                 series("Bernstein p_hat + eps_B (mean)", &|p| s(p).p_hat + s(p).eps_b, 1),
                 series("Hoeffding p_hat + eps_H (mean)", &|p| s(p).p_hat + s(p).eps_h, 2),
@@ -285,28 +296,9 @@ fn figure(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> Result<O
                 series("Clopper-Pearson, groups pooled", &|p| p.cp_pooled, 3),
                 p_ref,
             ];
-            if let Some(t) = target {
-                let mut line = series(&format!("target {}", report::sig(t)), &|_| t, 6);
-                line.dashed = true;
-                list.push(line);
-            }
-            let panel = Panel {
-                title: format!("bounds and rate against {}", axis.key),
-                x_label: label,
-                y_label: "probability".into(),
-                series: list,
-                ..Panel::default()
-            };
-            Ok(Some(plot::figure_png(&format!("sweep over {}", axis.key), &[panel], &prov)?))
+            Ok(Some(line_figure(axis, list, target, "bounds and rate", &prov)?))
         }
         [ax, ay] => {
-            // Points run the first axis slowest: row r (the second axis) of column c is point c·|ay| + r.
-            let (nx, ny) = (ax.values.len(), ay.values.len());
-            let values: Vec<Vec<f64>> =
-                (0..ny).map(|r| (0..nx).map(|c| points[c * ny + r].cp_pooled).collect()).collect();
-            let marked: Vec<Vec<bool>> = (0..ny)
-                .map(|r| (0..nx).map(|c| target.is_some_and(|t| out::certified(&points[c * ny + r], t))).collect())
-                .collect();
             let legend = match target {
                 Some(t) => format!(
                     "pooled Clopper-Pearson upper bound per point; framed with a check: below the target {}",
@@ -316,18 +308,125 @@ fn figure(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> Result<O
                     "pooled Clopper-Pearson upper bound per point (give --target to mark the certified ones)".into()
                 }
             };
-            let map = Heatmap {
-                title: &format!("sweep over {} and {}", ax.key, ay.key),
-                x: (&ax.key, &ax.values),
-                y: (&ay.key, &ay.values),
-                values: &values,
-                marked: &marked,
-                legend: &legend,
-            };
-            Ok(Some(plot::heatmap_png(&map, &prov)?))
+            let marked = |k: usize| target.is_some_and(|t| out::certified(&points[k], t));
+            Ok(Some(heatmap_figure(ax, ay, &|k| points[k].cp_pooled, &marked, &legend, &prov)?))
         }
         _ => Ok(None),
     }
+}
+
+/// `series` against the values of `axis`, with the target as a dashed line.
+fn line_figure(axis: &Axis, mut series: Vec<Series>, target: Option<f64>, what: &str, prov: &str) -> Result<Vec<u8>> {
+    let (x, label) = positions(axis);
+    if let Some(t) = target {
+        let mut line =
+            Series::new(format!("target {}", report::sig(t)), x.iter().map(|&x| (x, t)).collect(), PALETTE[6]);
+        line.dashed = true;
+        series.push(line);
+    }
+    let panel = Panel {
+        title: format!("{what} against {}", axis.key),
+        x_label: label,
+        y_label: "probability".into(),
+        series,
+        ..Panel::default()
+    };
+    Ok(plot::figure_png(&format!("sweep over {}", axis.key), &[panel], prov)?)
+}
+
+/// A heatmap of `value(k)` over two axes (point k = column · |ay| + row: the first axis runs
+/// slowest), the cells where `marked(k)` framed.
+fn heatmap_figure(
+    ax: &Axis,
+    ay: &Axis,
+    value: &dyn Fn(usize) -> f64,
+    marked: &dyn Fn(usize) -> bool,
+    legend: &str,
+    prov: &str,
+) -> Result<Vec<u8>> {
+    let (nx, ny) = (ax.values.len(), ay.values.len());
+    let values: Vec<Vec<f64>> = (0..ny).map(|r| (0..nx).map(|c| value(c * ny + r)).collect()).collect();
+    let marks: Vec<Vec<bool>> = (0..ny).map(|r| (0..nx).map(|c| marked(c * ny + r)).collect()).collect();
+    let map = Heatmap {
+        title: &format!("sweep over {} and {}", ax.key, ay.key),
+        x: (&ax.key, &ax.values),
+        y: (&ay.key, &ay.values),
+        values: &values,
+        marked: &marks,
+        legend,
+    };
+    Ok(plot::heatmap_png(&map, prov)?)
+}
+
+/// `--target EPS --delta D`: the sequential procedure at every point.
+fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], delta: f64) -> Result<ExitCode> {
+    let target = args.target.expect("clap: --delta requires --target");
+    if !(delta.is_finite() && delta > 0.0 && delta < 1.0) {
+        bail!("--delta {delta}: must be in the open interval (0, 1)");
+    }
+    if args.max_rollouts == 0 {
+        bail!("--max-rollouts 0: must be ≥ 1");
+    }
+    if args.shard.is_some() || args.checkpoint.is_some() || args.resume.is_some() || args.out.is_some() {
+        bail!("--shard, --out, --checkpoint and --resume go with full certificates, not with the sequential mode (--delta)");
+    }
+    scenarios.iter().try_for_each(state::check_splittable)?;
+    let mut files = OutputSet::new();
+    args.scenario.inputs(&mut files)?;
+    let ids = register(&mut files, &args.out_dir, axes.len())?;
+    let backend = args.engine.open(&scenarios[0])?;
+    scenarios.iter().try_for_each(|sc| backend.check(sc))?;
+    let quiet = args.engine.quiet;
+    let started = std::time::Instant::now();
+    let mut bar = Progress::new(args.max_rollouts * scenarios.len() as u64, "sweep", quiet);
+    let mut points = Vec::with_capacity(scenarios.len());
+    for (values, sc) in sweep::points(axes).into_iter().zip(scenarios) {
+        let mut ran = 0;
+        let (sequential, counts, normalizer_values) =
+            super::largep::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
+                ran += n;
+                bar.inc(n)
+            })?;
+        // A point that decided early leaves the rest of its budget: the bar moves past it.
+        bar.inc(args.max_rollouts.saturating_sub(ran));
+        points.push(out::SequentialPoint { values, config: sc.clone(), sequential, counts, normalizer_values });
+    }
+    drop(bar);
+    if !quiet {
+        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+    }
+    let prov = report::Provenance::new(backend.as_ref(), &scenarios[0]);
+    files.write(ids[0], out::sequential_csv(&prov, &points, axes).as_bytes())?;
+    files.write(ids[1], out::sequential_markdown(&prov, &points, axes).as_bytes())?;
+    files.write(ids[2], out::sequential_json(&prov, &points, axes).as_bytes())?;
+    let last = |k: usize| points[k].sequential.looks.last().map_or((0.0, 1.0), |l| (l.lower, l.upper));
+    let certified = |k: usize| points[k].sequential.decision == crate::sequential::Decision::Certified;
+    let png = match axes {
+        [axis] => {
+            let (x, _) = positions(axis);
+            let series = |name: &str, f: &dyn Fn(usize) -> f64, c: usize| {
+                Series::new(name, x.iter().enumerate().map(|(k, &x)| (x, f(k))).collect(), PALETTE[c])
+            };
+            let list = vec![
+                series("upper bound at the decision", &|k| last(k).1, 3),
+                series("lower bound", &|k| last(k).0, 0),
+            ];
+            Some(line_figure(axis, list, Some(target), "sequential bounds", &prov.line())?)
+        }
+        [ax, ay] => {
+            let legend =
+                format!("upper bound at the decision; framed with a check: certified below {}", report::sig(target));
+            Some(heatmap_figure(ax, ay, &|k| last(k).1, &certified, &legend, &prov.line())?)
+        }
+        _ => None,
+    };
+    let mut text = out::sequential_text(&prov, &points, axes);
+    match (png, ids.get(3)) {
+        (Some(png), Some(&id)) => files.write(id, &png)?,
+        _ => text.push_str("(no figure: figures are drawn for one or two axes)\n"),
+    }
+    files.commit(text.as_bytes())?;
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `psicert merge` of sweep shard states: the files of the whole sweep into `dir`.

@@ -143,8 +143,19 @@ fn person_rows(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> (Ve
 /// `sweep.md`: the provenance, the grid and the table.
 pub fn sweep_markdown(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> String {
     let (head, rows) = person_rows(points, axes, target);
-    let mut out = provenance(points).markdown();
-    out.push_str(&format!("\nGrid: `{}`; point 1 is the base of the paired differences.\n\n", grid_line(axes)));
+    let note = "point 1 is the base of the paired differences";
+    markdown(&provenance(points), axes, note, &head, &rows)
+}
+
+/// The table `psicert sweep` prints.
+pub fn sweep_text(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> String {
+    let (head, rows) = person_rows(points, axes, target);
+    text(&provenance(points), axes, &head, &rows)
+}
+
+fn markdown(prov: &Provenance, axes: &[Axis], note: &str, head: &[String], rows: &[Vec<String>]) -> String {
+    let mut out = prov.markdown();
+    out.push_str(&format!("\nGrid: `{}`; {note}.\n\n", grid_line(axes)));
     out.push_str(&format!("| {} |\n", head.join(" | ")));
     out.push_str(&format!("|{}\n", "---|".repeat(head.len())));
     for r in rows {
@@ -153,9 +164,7 @@ pub fn sweep_markdown(points: &[SweepPoint], axes: &[Axis], target: Option<f64>)
     out
 }
 
-/// The table `psicert sweep` prints.
-pub fn sweep_text(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> String {
-    let (head, rows) = person_rows(points, axes, target);
+fn text(prov: &Provenance, axes: &[Axis], head: &[String], rows: &[Vec<String>]) -> String {
     let width =
         |k: usize| rows.iter().map(|r| r[k].chars().count()).chain([head[k].chars().count()]).max().unwrap_or(0);
     let widths: Vec<usize> = (0..head.len()).map(width).collect();
@@ -164,9 +173,9 @@ pub fn sweep_text(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> 
             cells.iter().zip(&widths).map(|(c, &w)| format!("{}{c}", " ".repeat(w - c.chars().count()))).collect();
         parts.join("  ").trim_end().to_string() + "\n"
     };
-    let mut out = format!("{}\ngrid: {}\n", provenance(points).line(), grid_line(axes));
-    out.push_str(&line(&head));
-    for r in &rows {
+    let mut out = format!("{}\ngrid: {}\n", prov.line(), grid_line(axes));
+    out.push_str(&line(head));
+    for r in rows {
         out.push_str(&line(r));
     }
     out
@@ -184,6 +193,108 @@ pub fn sweep_json(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> 
         "base_config": points[0].certificate.config,
         "paired_confidence": PAIRED_CONFIDENCE,
         "target": target,
+        "points": points,
+    });
+    serde_json::to_string_pretty(&json).expect("a sweep serialises") + "\n"
+}
+
+/// One point of a sequential sweep (`psicert sweep --target EPS --delta D`): `certify` there.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SequentialPoint {
+    /// The (key, value) of every axis.
+    pub values: Vec<(String, String)>,
+    /// Every config key of the point.
+    pub config: crate::scenario::Scenario,
+    /// The sequential record: every look and the decision.
+    pub sequential: crate::sequential::Sequential,
+    /// Counts over every rollout the point ran.
+    pub counts: crate::score::Counts,
+    /// H_ij of its normaliser.
+    pub normalizer_values: Vec<f64>,
+}
+
+/// The final look of a sequential point (its deciding one).
+fn last(p: &SequentialPoint) -> (f64, f64) {
+    p.sequential.looks.last().map_or((0.0, 1.0), |l| (l.lower, l.upper))
+}
+
+/// `sweep.csv` of a sequential sweep.
+pub fn sequential_csv(prov: &Provenance, points: &[SequentialPoint], axes: &[Axis]) -> String {
+    let mut out = prov.csv_comment();
+    out.push_str(&format!("# grid: {}\n", grid_line(axes)));
+    let s = &points[0].sequential;
+    out.push_str(&format!(
+        "# sequential certify per point: target {}, delta {}, budget {} rollouts\n",
+        sig(s.target),
+        sig(s.delta),
+        s.max_rollouts
+    ));
+    let mut head: Vec<String> = axes.iter().map(|a| a.key.clone()).collect();
+    head.extend(["decision", "rollouts", "events", "lower", "upper", "solver_failures"].map(String::from));
+    out.push_str(&head.join(","));
+    out.push('\n');
+    for p in points {
+        let (lo, hi) = last(p);
+        let mut row: Vec<String> = p.values.iter().map(|(_, v)| v.clone()).collect();
+        row.extend([
+            format!("{:?}", p.sequential.decision).to_lowercase(),
+            p.sequential.rollouts_used.to_string(),
+            p.sequential.events.to_string(),
+            sig(lo),
+            sig(hi),
+            p.counts.solver_failures.to_string(),
+        ]);
+        out.push_str(&row.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+fn sequential_rows(points: &[SequentialPoint], axes: &[Axis]) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut head: Vec<String> = axes.iter().map(|a| a.key.clone()).collect();
+    head.extend(["decision", "rollouts", "events", "lower", "upper", "fails"].map(String::from));
+    let rows = points
+        .iter()
+        .map(|p| {
+            let (lo, hi) = last(p);
+            let mut row: Vec<String> = p.values.iter().map(|(_, v)| v.clone()).collect();
+            row.extend([
+                format!("{:?}", p.sequential.decision).to_lowercase(),
+                p.sequential.rollouts_used.to_string(),
+                p.sequential.events.to_string(),
+                bound_text(lo, 3, true, false),
+                bound_text(hi, 3, true, true),
+                p.counts.solver_failures.to_string(),
+            ]);
+            row
+        })
+        .collect();
+    (head, rows)
+}
+
+/// `sweep.md` of a sequential sweep.
+pub fn sequential_markdown(prov: &Provenance, points: &[SequentialPoint], axes: &[Axis]) -> String {
+    let (head, rows) = sequential_rows(points, axes);
+    let s = &points[0].sequential;
+    let note = format!("each point certified sequentially: target {}, delta {}", sig(s.target), sig(s.delta));
+    markdown(prov, axes, &note, &head, &rows)
+}
+
+/// The table a sequential sweep prints.
+pub fn sequential_text(prov: &Provenance, points: &[SequentialPoint], axes: &[Axis]) -> String {
+    let (head, rows) = sequential_rows(points, axes);
+    text(prov, axes, &head, &rows)
+}
+
+/// `sweep.json` of a sequential sweep.
+pub fn sequential_json(prov: &Provenance, points: &[SequentialPoint], axes: &[Axis]) -> String {
+    let json = serde_json::json!({
+        "psicert_version": prov.version,
+        "backend": prov.backend,
+        "adapter": prov.adapter,
+        "seed": prov.seed,
+        "grid": axes,
+        "base_config": points[0].config,
         "points": points,
     });
     serde_json::to_string_pretty(&json).expect("a sweep serialises") + "\n"

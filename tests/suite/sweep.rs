@@ -145,3 +145,32 @@ fn bad_grids_fail_before_any_work() {
         assert!(!out.exists(), "{extra:?} left {}", out.display());
     }
 }
+
+/// `--target EPS --delta D`: each point's decision is what `psicert certify` gives there alone.
+#[test]
+fn sequential_sweep_is_certify_at_each_point() {
+    let dir = tmpdir("sweep-seq");
+    let out = dir.join("out");
+    let seq = ["--target", "0.01", "--delta", "0.01", "--max-rollouts", "30000"];
+    let o =
+        sweep(&[&["--grid", "psi=0.5,3", "--set", "w_bar=0.1", "--out-dir", out.to_str().unwrap()], &seq[..]].concat());
+    ok(&o);
+    let json: serde_json::Value = serde_json::from_slice(&read(&out, "sweep.json")).unwrap();
+    let csv = String::from_utf8(read(&out, "sweep.csv")).unwrap();
+    assert!(csv.contains("decision,rollouts,events,lower,upper"), "{csv}");
+    for (k, psi) in ["0.5", "3"].iter().enumerate() {
+        let alone = dir.join(format!("alone{k}.json"));
+        let mut a: Vec<&str> = BASE.to_vec();
+        a[0] = "certify";
+        let set = format!("psi={psi}");
+        a.extend(["--set", "w_bar=0.1", "--set", &set, "--out", alone.to_str().unwrap()]);
+        a.extend(seq);
+        ok(&psicert(&a));
+        let c: serde_json::Value = serde_json::from_slice(&std::fs::read(&alone).unwrap()).unwrap();
+        assert_eq!(json["points"][k]["sequential"], c["sequential"], "psi = {psi}");
+        assert_eq!(json["points"][k]["counts"], c["counts"], "psi = {psi}");
+    }
+    // The sequential mode runs whole: no shards or checkpoints.
+    let o = sweep(&[&["--grid", "psi=0.5,3", "--shard", "1/2", "--out", "x.json"], &seq[..]].concat());
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not with the sequential mode"));
+}
