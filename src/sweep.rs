@@ -241,13 +241,7 @@ impl SweepState {
             value: "…".into(),
             message,
         };
-        if self.psicert_version != env!("CARGO_PKG_VERSION") {
-            return Err(StateError::Version {
-                file: file.into(),
-                found: self.psicert_version.clone(),
-                this: env!("CARGO_PKG_VERSION").into(),
-            });
-        }
+        run::state::check_version(file, &self.psicert_version)?;
         if self.configs.len() != points(&self.axes).len() {
             return Err(bad(
                 "configs",

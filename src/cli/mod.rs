@@ -155,24 +155,84 @@ pub(crate) struct RunArgs {
     /// Write the trajectories of the first K rollouts of group 0 as CSV (docs/design.md §8).
     #[arg(long, num_args = 2, value_names = ["K", "FILE"])]
     pub(crate) trace: Option<Vec<String>>,
-    /// Run only shard I of N (1-based: groups and reference rollouts split into N disjoint
-    /// ranges); --out then gets the shard's state, for `psicert merge`.
-    #[arg(long, value_name = "I/N")]
-    pub(crate) shard: Option<Shard>,
-    /// Write the run's state to FILE atomically every --checkpoint-every rollouts.
-    #[arg(long, value_name = "FILE")]
-    pub(crate) checkpoint: Option<PathBuf>,
-    /// Continue the run whose checkpoint is FILE (and keep checkpointing to it).
-    #[arg(long, value_name = "FILE")]
-    pub(crate) resume: Option<PathBuf>,
-    /// Rollouts between checkpoints.
-    #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
-    pub(crate) checkpoint_every: u64,
+    #[command(flatten)]
+    pub(crate) split: SplitArgs,
     /// After an f32 (gpu) run, replay a seeded sample of its rollouts in f64 and report the
     /// disagreement: `off`, `N` (sample size), `strict` or `strict:N` (add the disagreement
     /// bound to every bound).
     #[arg(long, value_name = "N|strict|off", default_value = "256")]
     pub(crate) replay_check: crate::replay::ReplayChoice,
+}
+
+/// How a long job is split: shards of a job array, checkpoints, a resume (`run` and `sweep`).
+#[derive(Args, Debug, Clone)]
+pub(crate) struct SplitArgs {
+    /// Run only shard I of N (1-based: groups and reference rollouts split into N disjoint
+    /// ranges); --out then gets the shard's state, for `psicert merge`.
+    #[arg(long, value_name = "I/N")]
+    pub(crate) shard: Option<Shard>,
+    /// Write the state to FILE atomically every --checkpoint-every rollouts.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) checkpoint: Option<PathBuf>,
+    /// Continue from the checkpoint FILE (and keep checkpointing to it).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) resume: Option<PathBuf>,
+    /// Rollouts between checkpoints.
+    #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
+    pub(crate) checkpoint_every: u64,
+}
+
+impl SplitArgs {
+    /// The shard (the whole job without --shard).
+    pub fn shard(&self) -> Shard {
+        self.shard.unwrap_or(Shard::WHOLE)
+    }
+
+    /// Whether the job is split or checkpointed at all.
+    pub fn split(&self) -> bool {
+        self.shard.is_some() || self.checkpoint.is_some() || self.resume.is_some()
+    }
+
+    /// Registers the checkpoint and resume files (checked against every other file) and returns
+    /// the writer of the checkpoints: `--checkpoint`, else the `--resume` file itself.
+    pub fn register(&self, set: &mut OutputSet) -> Result<Checkpoints> {
+        if self.checkpoint_every == 0 {
+            bail!("--checkpoint-every 0: must be ≥ 1");
+        }
+        match (&self.checkpoint, &self.resume) {
+            (Some(c), Some(r)) => {
+                set.input("--resume", r)?;
+                set.add_live("--checkpoint", c)?;
+            }
+            (None, Some(r)) => set.add_live("--resume", r)?,
+            (Some(c), None) => set.add_live("--checkpoint", c)?,
+            (None, None) => {}
+        }
+        let path = self.checkpoint.clone().or_else(|| self.resume.clone());
+        Ok(Checkpoints { path, fault: fault_point(), written: 0 })
+    }
+}
+
+/// Writes each checkpoint atomically to its file (none without one).
+pub(crate) struct Checkpoints {
+    path: Option<PathBuf>,
+    fault: Option<u64>,
+    written: u64,
+}
+
+impl Checkpoints {
+    /// Writes one checkpoint.
+    pub fn write(&mut self, text: &str) -> std::io::Result<()> {
+        let Some(p) = &self.path else { return Ok(()) };
+        report::write_atomic(p, text.as_bytes())
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display())))?;
+        self.written += 1;
+        if self.fault == Some(self.written) {
+            // The deterministic stand-in for a crash (tests): right after the k-th checkpoint.
+            std::process::abort();
+        }
+        Ok(())
+    }
 }
 
 /// Tunables of the gpu backend.
@@ -284,23 +344,14 @@ struct RunOutputs {
     rollouts_csv: Option<OutputId>,
     groups_csv: Option<OutputId>,
     trace: Option<(usize, OutputId)>,
-    /// Where checkpoints go: `--checkpoint`, else the `--resume` file itself.
-    checkpoint: Option<PathBuf>,
+    checkpoints: Checkpoints,
 }
 
 impl RunOutputs {
     fn register(args: &RunArgs, sc: &Scenario) -> Result<Self> {
         let mut set = OutputSet::new();
         args.scenario.inputs(&mut set)?;
-        match (&args.checkpoint, &args.resume) {
-            (Some(c), Some(r)) => {
-                set.input("--resume", r)?;
-                set.add_live("--checkpoint", c)?;
-            }
-            (None, Some(r)) => set.add_live("--resume", r)?,
-            (Some(c), None) => set.add_live("--checkpoint", c)?,
-            (None, None) => {}
-        }
+        let checkpoints = args.split.register(&mut set)?;
         let mut add = |flag: &str, p: &Option<PathBuf>| p.as_deref().map(|p| set.add(flag, p)).transpose();
         let (out, rollouts_csv, groups_csv) = (
             add("--out", &args.out)?,
@@ -314,15 +365,13 @@ impl RunOutputs {
             }
             None => None,
         };
-        let checkpoint = args.checkpoint.clone().or_else(|| args.resume.clone());
-        Ok(Self { set, out, rollouts_csv, groups_csv, trace, checkpoint })
+        Ok(Self { set, out, rollouts_csv, groups_csv, trace, checkpoints })
     }
 }
 
 /// Checks the flags of `run` against each other and the scenario.
 fn check_run_flags(args: &RunArgs, sc: &Scenario, shard: Shard) -> Result<()> {
-    let split = shard != Shard::WHOLE || args.checkpoint.is_some() || args.resume.is_some();
-    if split {
+    if args.split.split() {
         state::check_splittable(sc)?;
         if args.rollouts_csv.is_some() || args.groups_csv.is_some() || args.trace.is_some() {
             bail!("--rollouts-csv, --groups-csv and --trace go with whole runs, not with --shard, --checkpoint or --resume");
@@ -331,20 +380,17 @@ fn check_run_flags(args: &RunArgs, sc: &Scenario, shard: Shard) -> Result<()> {
     if shard != Shard::WHOLE && args.out.is_none() {
         bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
     }
-    if args.checkpoint_every == 0 {
-        bail!("--checkpoint-every 0: must be ≥ 1");
-    }
     Ok(())
 }
 
 fn run(args: &RunArgs) -> Result<ExitCode> {
     let sc = args.scenario.resolve()?;
-    let shard = args.shard.unwrap_or(Shard::WHOLE);
+    let shard = args.split.shard();
     check_run_flags(args, &sc, shard)?;
     // Every output is checked (its folder writable, no two the same file, none an input)
     // before any work, and they appear together at the end or not at all.
     let mut outs = RunOutputs::register(args, &sc)?;
-    let resume = match &args.resume {
+    let resume = match &args.split.resume {
         Some(path) => Some((path.display().to_string(), state::read(path)?)),
         None => None,
     };
@@ -419,22 +465,8 @@ fn execute(
         outs.set.write(id, (prov.csv_comment() + report::GROUPS_CSV_HEADER).as_bytes())?;
     }
     let mut bar = Progress::new(total, "certify", args.engine.quiet);
-    let path = outs.checkpoint.clone();
-    let mut written = 0u64;
-    let fault = fault_point();
-    let mut checkpoint = |st: &state::RunState| match &path {
-        Some(p) => {
-            report::write_atomic(p, state::to_json(st).as_bytes())
-                .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display())))?;
-            written += 1;
-            if fault == Some(written) {
-                // The deterministic stand-in for a crash (tests): right after the k-th checkpoint.
-                std::process::abort();
-            }
-            Ok(())
-        }
-        None => Ok(()),
-    };
+    let checkpoints = &mut outs.checkpoints;
+    let mut checkpoint = |st: &state::RunState| checkpoints.write(&state::to_json(st));
     let mut progress = |n| bar.inc(n);
     let (rollouts_csv, groups_csv, set) = (outs.rollouts_csv, outs.groups_csv, &mut outs.set);
     let mut stream = |row: &crate::certificate::GroupRow, batch: &[RolloutSummary], z: &[f64]| {
@@ -456,12 +488,12 @@ fn execute(
         progress: Some(&mut progress),
         reference: None,
     };
-    Ok(state::run(backend, sc, shard, resume, args.checkpoint_every, hooks)?)
+    Ok(state::run(backend, sc, shard, resume, args.split.checkpoint_every, hooks)?)
 }
 
 /// `PSICERT_ABORT_AFTER_CHECKPOINT=k`: abort the process right after its k-th checkpoint, the
 /// deterministic crash the resume tests use beside a real SIGKILL.
-pub(crate) fn fault_point() -> Option<u64> {
+fn fault_point() -> Option<u64> {
     std::env::var("PSICERT_ABORT_AFTER_CHECKPOINT").ok().and_then(|v| v.parse().ok())
 }
 

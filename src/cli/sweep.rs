@@ -1,7 +1,7 @@
 //! `psicert sweep`: a certificate at every point of a grid of settings, with paired differences
 //! against the first point, its files and its figure; sharded, checkpointed and merged like a run.
 
-use super::{EngineArgs, Preset, Progress, ScenarioArgs};
+use super::{EngineArgs, Preset, Progress, ScenarioArgs, SplitArgs};
 use crate::report::files::OutputId;
 use crate::report::plot::{self, Heatmap, Panel, Series, PALETTE};
 use crate::report::{self, sweep as out, OutputSet};
@@ -37,21 +37,11 @@ pub(crate) struct SweepArgs {
     /// Budget of rollouts per point in sequential mode.
     #[arg(long, value_name = "M", default_value_t = 100_000_000, requires = "delta")]
     pub(crate) max_rollouts: u64,
-    /// Run only shard I of N of every point; --out then gets the shard's state, for `psicert merge`.
-    #[arg(long, value_name = "I/N")]
-    pub(crate) shard: Option<Shard>,
-    /// Where a shard's state goes (with --shard).
+    /// Where a shard's state goes (with --shard, which runs shard I of N of every point).
     #[arg(long, value_name = "PART.json")]
     pub(crate) out: Option<PathBuf>,
-    /// Write the sweep's state to FILE atomically every --checkpoint-every rollouts.
-    #[arg(long, value_name = "FILE")]
-    pub(crate) checkpoint: Option<PathBuf>,
-    /// Continue the sweep whose checkpoint is FILE (and keep checkpointing to it).
-    #[arg(long, value_name = "FILE")]
-    pub(crate) resume: Option<PathBuf>,
-    /// Rollouts between checkpoints.
-    #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
-    pub(crate) checkpoint_every: u64,
+    #[command(flatten)]
+    pub(crate) split: SplitArgs,
 }
 
 /// The files a sweep writes into its folder.
@@ -147,12 +137,8 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     if let Some(delta) = args.delta {
         return sequential_sweep(args, &grid.axes, &scenarios, delta);
     }
-    let shard = args.shard.unwrap_or(Shard::WHOLE);
-    if args.checkpoint_every == 0 {
-        bail!("--checkpoint-every 0: must be ≥ 1");
-    }
-    let split = shard != Shard::WHOLE || args.checkpoint.is_some() || args.resume.is_some();
-    if split {
+    let shard = args.split.shard();
+    if args.split.split() {
         scenarios.iter().try_for_each(state::check_splittable)?;
     }
     if shard != Shard::WHOLE && args.out.is_none() {
@@ -164,18 +150,10 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     // Every output is checked before any work, and they appear together at the end or not at all.
     let mut files = OutputSet::new();
     args.scenario.inputs(&mut files)?;
-    match (&args.checkpoint, &args.resume) {
-        (Some(c), Some(r)) => {
-            files.input("--resume", r)?;
-            files.add_live("--checkpoint", c)?;
-        }
-        (None, Some(r)) => files.add_live("--resume", r)?,
-        (Some(c), None) => files.add_live("--checkpoint", c)?,
-        (None, None) => {}
-    }
+    let mut checkpoints = args.split.register(&mut files)?;
     let part = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
     let ids = if part.is_none() { Some(register(&mut files, &args.out_dir, grid.axes.len())?) } else { None };
-    let resume = match &args.resume {
+    let resume = match &args.split.resume {
         Some(path) => Some((path.display().to_string(), SweepState::read(path)?)),
         None => None,
     };
@@ -194,24 +172,10 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     }
     let started = std::time::Instant::now();
     let mut bar = Progress::new(total, "sweep", quiet);
-    let path = args.checkpoint.clone().or_else(|| args.resume.clone());
-    let (fault, mut written) = (super::fault_point(), 0u64);
-    let mut checkpoint = |st: &SweepState| match &path {
-        Some(p) => {
-            report::write_atomic(p, st.to_json().as_bytes())
-                .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", p.display())))?;
-            written += 1;
-            if fault == Some(written) {
-                // The deterministic stand-in for a crash (tests): right after the k-th checkpoint.
-                std::process::abort();
-            }
-            Ok(())
-        }
-        None => Ok(()),
-    };
+    let mut checkpoint = |st: &SweepState| checkpoints.write(&st.to_json());
     let mut progress = |n| bar.inc(n);
     let hooks = sweep::SweepHooks { checkpoint: Some(&mut checkpoint), progress: Some(&mut progress) };
-    let st = sweep::run(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.checkpoint_every, hooks)?;
+    let st = sweep::run(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.split.checkpoint_every, hooks)?;
     drop(bar);
     if !quiet {
         eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
@@ -367,7 +331,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     if args.max_rollouts == 0 {
         bail!("--max-rollouts 0: must be ≥ 1");
     }
-    if args.shard.is_some() || args.checkpoint.is_some() || args.resume.is_some() || args.out.is_some() {
+    if args.split.split() || args.out.is_some() {
         bail!("--shard, --out, --checkpoint and --resume go with full certificates, not with the sequential mode (--delta)");
     }
     scenarios.iter().try_for_each(state::check_splittable)?;

@@ -183,19 +183,31 @@ fn text(prov: &Provenance, axes: &[Axis], head: &[String], rows: &[Vec<String>])
 
 /// `sweep.json`: the provenance, the grid, and every point with its certificate.
 pub fn sweep_json(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> String {
-    let prov = provenance(points);
-    let json = serde_json::json!({
+    let extra = serde_json::json!({ "paired_confidence": PAIRED_CONFIDENCE, "target": target });
+    json(&provenance(points), axes, &points[0].certificate.config, extra, points)
+}
+
+/// The JSON of a sweep: provenance, grid and base config, then `extra`'s fields, then `points`.
+fn json(
+    prov: &Provenance,
+    axes: &[Axis],
+    base: &crate::scenario::Scenario,
+    extra: serde_json::Value,
+    points: &(impl serde::Serialize + ?Sized),
+) -> String {
+    let mut map = serde_json::json!({
         "psicert_version": prov.version,
         "backend": prov.backend,
         "adapter": prov.adapter,
         "seed": prov.seed,
         "grid": axes,
-        "base_config": points[0].certificate.config,
-        "paired_confidence": PAIRED_CONFIDENCE,
-        "target": target,
-        "points": points,
+        "base_config": base,
     });
-    serde_json::to_string_pretty(&json).expect("a sweep serialises") + "\n"
+    if let (Some(m), serde_json::Value::Object(e)) = (map.as_object_mut(), extra) {
+        m.extend(e);
+        m.insert("points".into(), serde_json::to_value(points).expect("a sweep serialises"));
+    }
+    serde_json::to_string_pretty(&map).expect("a sweep serialises") + "\n"
 }
 
 /// One point of a sequential sweep (`psicert sweep --target EPS --delta D`): `certify` there.
@@ -234,41 +246,32 @@ pub fn sequential_csv(prov: &Provenance, points: &[SequentialPoint], axes: &[Axi
     out.push_str(&head.join(","));
     out.push('\n');
     for p in points {
-        let (lo, hi) = last(p);
-        let mut row: Vec<String> = p.values.iter().map(|(_, v)| v.clone()).collect();
-        row.extend([
-            format!("{:?}", p.sequential.decision).to_lowercase(),
-            p.sequential.rollouts_used.to_string(),
-            p.sequential.events.to_string(),
-            sig(lo),
-            sig(hi),
-            p.counts.solver_failures.to_string(),
-        ]);
-        out.push_str(&row.join(","));
+        out.push_str(&sequential_cells(p, &|x, _| sig(x)).join(","));
         out.push('\n');
     }
     out
 }
 
+/// A sequential point's row: the axes' values, the decision, rollouts, events, the final lower
+/// and upper bounds (`bound(x, up)`), failures.
+fn sequential_cells(p: &SequentialPoint, bound: &dyn Fn(f64, bool) -> String) -> Vec<String> {
+    let (lo, hi) = last(p);
+    let mut row: Vec<String> = p.values.iter().map(|(_, v)| v.clone()).collect();
+    row.extend([
+        format!("{:?}", p.sequential.decision).to_lowercase(),
+        p.sequential.rollouts_used.to_string(),
+        p.sequential.events.to_string(),
+        bound(lo, false),
+        bound(hi, true),
+        p.counts.solver_failures.to_string(),
+    ]);
+    row
+}
+
 fn sequential_rows(points: &[SequentialPoint], axes: &[Axis]) -> (Vec<String>, Vec<Vec<String>>) {
     let mut head: Vec<String> = axes.iter().map(|a| a.key.clone()).collect();
     head.extend(["decision", "rollouts", "events", "lower", "upper", "fails"].map(String::from));
-    let rows = points
-        .iter()
-        .map(|p| {
-            let (lo, hi) = last(p);
-            let mut row: Vec<String> = p.values.iter().map(|(_, v)| v.clone()).collect();
-            row.extend([
-                format!("{:?}", p.sequential.decision).to_lowercase(),
-                p.sequential.rollouts_used.to_string(),
-                p.sequential.events.to_string(),
-                bound_text(lo, 3, true, false),
-                bound_text(hi, 3, true, true),
-                p.counts.solver_failures.to_string(),
-            ]);
-            row
-        })
-        .collect();
+    let rows = points.iter().map(|p| sequential_cells(p, &|x, up| bound_text(x, 3, true, up))).collect();
     (head, rows)
 }
 
@@ -288,14 +291,5 @@ pub fn sequential_text(prov: &Provenance, points: &[SequentialPoint], axes: &[Ax
 
 /// `sweep.json` of a sequential sweep.
 pub fn sequential_json(prov: &Provenance, points: &[SequentialPoint], axes: &[Axis]) -> String {
-    let json = serde_json::json!({
-        "psicert_version": prov.version,
-        "backend": prov.backend,
-        "adapter": prov.adapter,
-        "seed": prov.seed,
-        "grid": axes,
-        "base_config": points[0].config,
-        "points": points,
-    });
-    serde_json::to_string_pretty(&json).expect("a sweep serialises") + "\n"
+    json(prov, axes, &points[0].config, serde_json::json!({}), &points)
 }

@@ -72,6 +72,18 @@ impl RunState {
     }
 }
 
+/// A state made by another psicert is refused: its numbers may differ in the last bit.
+pub fn check_version(file: &str, found: &str) -> Result<(), StateError> {
+    if found != env!("CARGO_PKG_VERSION") {
+        return Err(StateError::Version {
+            file: file.into(),
+            found: found.into(),
+            this: env!("CARGO_PKG_VERSION").into(),
+        });
+    }
+    Ok(())
+}
+
 /// Whether `sc` can be sharded or checkpointed: the reference batch must be scorable in parts.
 pub fn check_splittable(sc: &Scenario) -> Result<(), crate::scenario::ScenarioError> {
     if sc.normalizer == Normalizer::Group {
@@ -97,13 +109,7 @@ impl RunState {
             value: value.to_string(),
             message,
         };
-        if self.psicert_version != env!("CARGO_PKG_VERSION") {
-            return Err(StateError::Version {
-                file: file.into(),
-                found: self.psicert_version.clone(),
-                this: env!("CARGO_PKG_VERSION").into(),
-            });
-        }
+        check_version(file, &self.psicert_version)?;
         let sc = self.scenario(file)?;
         let sh = self.shard;
         if sh.count == 0 || sh.index >= sh.count {
