@@ -158,7 +158,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         None => None,
     };
     let quiet = args.engine.quiet;
-    let backend = args.engine.open(&scenarios[0])?;
+    let backend = args.engine.open(largest(&scenarios))?;
     scenarios.iter().try_for_each(|sc| backend.check(sc))?;
     let total = sweep::rollouts_left(&scenarios, shard, resume.as_ref().map(|(_, st)| st));
     if !quiet {
@@ -194,6 +194,12 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     }
     let points = sweep::finalize(&[("the sweep".into(), st)])?;
     write_outputs(files, ids.expect("a whole sweep registers its files"), &points, &grid.axes, args.target)
+}
+
+/// The point with the most agents: `--backend auto` picks for it, so that one backend runs
+/// every point.
+fn largest(scenarios: &[Scenario]) -> &Scenario {
+    scenarios.iter().max_by_key(|s| s.agents).expect("a grid has at least one point")
 }
 
 /// Registers the sweep's files in `dir` (the figure only for one or two axes).
@@ -338,7 +344,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     let mut files = OutputSet::new();
     args.scenario.inputs(&mut files)?;
     let ids = register(&mut files, &args.out_dir, axes.len())?;
-    let backend = args.engine.open(&scenarios[0])?;
+    let backend = args.engine.open(largest(scenarios))?;
     scenarios.iter().try_for_each(|sc| backend.check(sc))?;
     let quiet = args.engine.quiet;
     let started = std::time::Instant::now();
