@@ -3,10 +3,9 @@
 
 use super::{BackendChoice, EngineArgs, Progress, ScenarioArgs};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
-use crate::dynamics::RolloutSummary;
 use crate::report;
 use crate::run as state;
-use crate::score::{Counts, Scorer};
+use crate::score::Scorer;
 use anyhow::{bail, Result};
 use clap::Args;
 use std::fmt::Write as _;
@@ -235,7 +234,7 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     }
     let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
     let (seq, counts, normalizer_values) =
-        sequential(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
+        state::sequential(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
     drop(bar);
     let prov = report::Provenance::new(backend.as_ref(), &sc);
     let json = serde_json::json!({
@@ -274,53 +273,6 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     );
     files.commit(text.as_bytes())?;
     Ok(ExitCode::SUCCESS)
-}
-
-/// The sequential procedure on `sc` (its calibration batch first): the record, the counts of
-/// every rollout run, the normaliser values; `progress(n)` as each n further rollouts are done.
-pub(crate) fn sequential(
-    backend: &dyn Backend,
-    sc: &crate::scenario::Scenario,
-    target: f64,
-    delta: f64,
-    max_rollouts: u64,
-    progress: &mut dyn FnMut(u64),
-) -> Result<(crate::sequential::Sequential, Counts, Vec<f64>)> {
-    let mut counts = crate::score::Counts::default();
-    let scorer = Scorer::new(backend, sc, &mut counts)?;
-    let seq = crate::sequential::certify(target, delta, max_rollouts, |from, to| {
-        let mut batch = Vec::new();
-        let (mut events, mut failed) = (0, None);
-        crate::run::for_each_rollout(backend, sc, from, to - from, |s| {
-            batch.push(s);
-            if batch.len() >= 1 << 16 && failed.is_none() {
-                match count_events(&scorer, &mut batch, &mut counts) {
-                    Ok(e) => events += e,
-                    Err(e) => failed = Some(e),
-                }
-            }
-        })?;
-        if let Some(e) = failed {
-            return Err(e.into());
-        }
-        events += count_events(&scorer, &mut batch, &mut counts)?;
-        progress(to - from);
-        Ok::<u64, crate::Error>(events)
-    })?;
-    Ok((seq, counts, scorer.normalizer_values()))
-}
-
-/// Events of a batch, counted into `counts`; empties the batch.
-fn count_events(
-    scorer: &Scorer,
-    batch: &mut Vec<RolloutSummary>,
-    counts: &mut Counts,
-) -> crate::score::ScoreResult<u64> {
-    let scored = scorer.score(batch)?;
-    counts.merge(&scored.counts);
-    counts.refined_f64 += scored.refined;
-    batch.clear();
-    Ok(scored.events)
 }
 
 pub(crate) fn merge(args: &MergeArgs) -> Result<ExitCode> {

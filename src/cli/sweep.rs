@@ -353,7 +353,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     for (values, sc) in sweep::points(axes).into_iter().zip(scenarios) {
         let mut ran = 0;
         let (sequential, counts, normalizer_values) =
-            super::largep::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
+            state::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
                 ran += n;
                 bar.inc(n)
             })?;

@@ -276,3 +276,47 @@ pub fn rollouts_left(sc: &Scenario, shard: Shard, resume: Option<&RunState>) -> 
     let (g0, r0) = resume.map_or((groups.start, reference.start), |st| (st.next_group, st.next_reference));
     calibration + (groups.end - g0.min(groups.end)) * sc.per_group as u64 + (reference.end - r0.min(reference.end))
 }
+
+/// The sequential procedure of `crate::sequential` on `sc` (its calibration batch first), as
+/// `psicert certify` and a sequential sweep run it: the record, the counts of every rollout
+/// run, the normaliser values; `progress(n)` as each n further rollouts are done.
+pub fn sequential(
+    backend: &dyn Backend,
+    sc: &Scenario,
+    target: f64,
+    delta: f64,
+    max_rollouts: u64,
+    progress: &mut dyn FnMut(u64),
+) -> Result<(crate::sequential::Sequential, Counts, Vec<f64>), Error> {
+    let mut counts = Counts::default();
+    let scorer = Scorer::new(backend, sc, &mut counts)?;
+    let seq = crate::sequential::certify(target, delta, max_rollouts, |from, to| {
+        let mut batch = Vec::new();
+        let (mut events, mut failed) = (0, None);
+        for_each_rollout(backend, sc, from, to - from, |s| {
+            batch.push(s);
+            if batch.len() >= 1 << 16 && failed.is_none() {
+                match count_events(&scorer, &mut batch, &mut counts) {
+                    Ok(e) => events += e,
+                    Err(e) => failed = Some(e),
+                }
+            }
+        })?;
+        if let Some(e) = failed {
+            return Err(e.into());
+        }
+        events += count_events(&scorer, &mut batch, &mut counts)?;
+        progress(to - from);
+        Ok::<u64, Error>(events)
+    })?;
+    Ok((seq, counts, scorer.normalizer_values()))
+}
+
+/// Events of a batch, counted into `counts`; empties the batch.
+fn count_events(scorer: &Scorer, batch: &mut Vec<RolloutSummary>, counts: &mut Counts) -> Result<u64, BackendError> {
+    let scored = scorer.score(batch)?;
+    counts.merge(&scored.counts);
+    counts.refined_f64 += scored.refined;
+    batch.clear();
+    Ok(scored.events)
+}
