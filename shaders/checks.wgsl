@@ -79,3 +79,21 @@ fn ball_check(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     ball_out[i] = select(0u, 1u, inside_unit_ball(ball_in[i].xyz));
 }
+
+// How many iterations of a loop of `loop_in[i]` the driver runs (lavapipe stops at 65 535 an
+// invocation group): `psicert adapters --check` reports the limit.
+@group(0) @binding(6) var<storage, read> loop_in: array<u32>;
+@group(0) @binding(7) var<storage, read_write> loop_out: array<u32>;
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn loop_probe(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= arrayLength(&loop_in)) {
+        return;
+    }
+    var n = 0u;
+    for (var k = 0u; k < loop_in[i]; k = k + 1u) {
+        n = n + 1u;
+    }
+    loop_out[i] = n;
+}

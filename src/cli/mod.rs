@@ -661,6 +661,14 @@ fn adapters(check: bool) -> Result<String> {
             } else {
                 "   Philox4x32-10 known answers: WRONG\n"
             });
+            let n = gpu::checks::loop_iterations(&device, &queue)?;
+            out.push_str(&if n == gpu::checks::PROBE_ITERATIONS {
+                format!("   loop iterations: all {n} of a probe loop run\n")
+            } else {
+                format!(
+                    "   loop iterations: the driver stops a kernel's loops after {n} (long horizons fail with an error on this adapter; design.md §9)\n"
+                )
+            });
         }
     }
     Ok(out)

@@ -100,6 +100,16 @@ pub fn philox_kat(
     run_entry(device, queue, "philox_kat", 0, cases)
 }
 
+/// Loop iterations the driver runs of a loop of `PROBE_ITERATIONS`: all of them, or fewer
+/// where it bounds the iterations of a kernel (lavapipe: 65 535 an invocation group), which
+/// bounds the horizon a gpu run reaches (the engine fails a run whose loops were cut).
+pub fn loop_iterations(device: &wgpu::Device, queue: &wgpu::Queue) -> Result<u32, BackendError> {
+    Ok(run_entry::<u32, u32>(device, queue, "loop_probe", 6, &[PROBE_ITERATIONS])?[0])
+}
+
+/// The loop length `loop_iterations` tries.
+pub const PROBE_ITERATIONS: u32 = 1_000_000;
+
 /// `philox_kat` without 64-bit integers (int32.wgsl), whatever the device has.
 #[cfg(test)]
 pub fn philox_kat_emulated(

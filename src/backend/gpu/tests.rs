@@ -162,6 +162,16 @@ fn rollouts_match_the_cpu_backend() {
     }
 }
 
+/// The loop probe of `psicert adapters --check` runs its loop to the end or reports a cut; on
+/// a software adapter it is the limit the truncation test below meets.
+#[test]
+fn loop_probe_reports_the_drivers_limit() {
+    let Some((device, queue, info)) = gpu() else { return };
+    let n = checks::loop_iterations(device, queue).unwrap();
+    eprintln!("{}: {n} of {} probe iterations", describe(info), checks::PROBE_ITERATIONS);
+    assert!((65_535..=checks::PROBE_ITERATIONS).contains(&n), "{n}");
+}
+
 /// A horizon long enough to pass lavapipe's limit of 65535 loop iterations an invocation group:
 /// the run either matches the cpu backend (an adapter without the limit) or fails with the
 /// truncation error; it never returns the cut-short rollouts. A horizon well inside the limit
