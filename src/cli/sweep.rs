@@ -144,6 +144,9 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     if shard != Shard::WHOLE && args.out.is_none() {
         bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
     }
+    if shard != Shard::WHOLE && args.target.is_some() {
+        bail!("--target marks the points of the merged sweep: give it to `psicert merge PARTS --out-dir DIR --target EPS`");
+    }
     if shard == Shard::WHOLE && args.out.is_some() {
         bail!("--out goes with --shard (a whole sweep writes its files into --out-dir)");
     }

@@ -127,7 +127,8 @@ fn a_sweep_table_in_the_config_adds_axes() {
 fn bad_grids_fail_before_any_work() {
     let dir = tmpdir("sweep-bad");
     let out = dir.join("never");
-    let cases: [(&[&str], &str); 9] = [
+    let cases: [(&[&str], &str); 10] = [
+        (&["--grid", "psi=1,2", "--shard", "1/2", "--out", "p.json", "--target", "0.1"], "give it to `psicert merge"),
         (&["--grid", "wbar=0,1"], "unknown key `wbar`"),
         (&["--grid", "w_bar=0,-0.1"], "w_bar = -0.1"),
         (&["--grid", "psi=1,2", "--grid", "psi=3"], "psi is given twice"),
