@@ -151,13 +151,8 @@ fn rollout_place(sc: &crate::scenario::Scenario, p: u64) -> String {
 }
 
 fn check_target(target: f64, delta: f64) -> Result<()> {
-    if !(target.is_finite() && target > 0.0 && target < 1.0) {
-        bail!("--target {target}: must be in the open interval (0, 1)");
-    }
-    if !(delta.is_finite() && delta > 0.0 && delta < 1.0) {
-        bail!("--delta {delta}: must be in the open interval (0, 1)");
-    }
-    Ok(())
+    super::check_open_unit("target", target)?;
+    super::check_open_unit("delta", delta)
 }
 
 #[derive(Args, Debug)]

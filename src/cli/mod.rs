@@ -221,6 +221,11 @@ pub(crate) struct Checkpoints {
 }
 
 impl Checkpoints {
+    /// Whether checkpoints are written at all (a hook that builds one is wasted otherwise).
+    pub fn active(&self) -> bool {
+        self.path.is_some()
+    }
+
     /// Writes one checkpoint.
     pub fn write(&mut self, text: &str) -> std::io::Result<()> {
         let Some(p) = &self.path else { return Ok(()) };
@@ -489,6 +494,14 @@ fn execute(
         reference: None,
     };
     Ok(state::run(backend, sc, shard, resume, args.split.checkpoint_every, hooks)?)
+}
+
+/// `--FLAG v` must be a probability strictly between 0 and 1 (a target ε, a confidence δ).
+pub(crate) fn check_open_unit(flag: &str, v: f64) -> Result<()> {
+    if !(v.is_finite() && v > 0.0 && v < 1.0) {
+        bail!("--{flag} {v}: must be in the open interval (0, 1)");
+    }
+    Ok(())
 }
 
 /// `PSICERT_ABORT_AFTER_CHECKPOINT=k`: abort the process right after its k-th checkpoint, the

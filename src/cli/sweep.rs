@@ -122,12 +122,7 @@ impl Grid {
 }
 
 fn check_target(target: Option<f64>) -> Result<()> {
-    if let Some(t) = target {
-        if !(t.is_finite() && t > 0.0 && t < 1.0) {
-            bail!("--target {t}: must be in the open interval (0, 1)");
-        }
-    }
-    Ok(())
+    target.map_or(Ok(()), |t| super::check_open_unit("target", t))
 }
 
 pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
@@ -175,9 +170,14 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     }
     let started = std::time::Instant::now();
     let mut bar = Progress::new(total, "sweep", quiet);
-    let mut checkpoint = |st: &SweepState| checkpoints.write(&st.to_json());
     let mut progress = |n| bar.inc(n);
-    let hooks = sweep::SweepHooks { checkpoint: Some(&mut checkpoint), progress: Some(&mut progress) };
+    // Without a checkpoint file no snapshot of the sweep is built at all.
+    let checkpointing = checkpoints.active();
+    let mut checkpoint = |st: &SweepState| checkpoints.write(&st.to_json());
+    let hooks = sweep::SweepHooks {
+        checkpoint: if checkpointing { Some(&mut checkpoint) } else { None },
+        progress: Some(&mut progress),
+    };
     let st = sweep::run(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.split.checkpoint_every, hooks)?;
     drop(bar);
     if !quiet {
@@ -334,9 +334,7 @@ fn heatmap_figure(
 /// `--target EPS --delta D`: the sequential procedure at every point.
 fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], delta: f64) -> Result<ExitCode> {
     let target = args.target.expect("clap: --delta requires --target");
-    if !(delta.is_finite() && delta > 0.0 && delta < 1.0) {
-        bail!("--delta {delta}: must be in the open interval (0, 1)");
-    }
+    super::check_open_unit("delta", delta)?;
     if args.max_rollouts == 0 {
         bail!("--max-rollouts 0: must be ≥ 1");
     }
@@ -372,7 +370,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     files.write(ids[0], out::sequential_csv(&prov, &points, axes).as_bytes())?;
     files.write(ids[1], out::sequential_markdown(&prov, &points, axes).as_bytes())?;
     files.write(ids[2], out::sequential_json(&prov, &points, axes).as_bytes())?;
-    let last = |k: usize| points[k].sequential.looks.last().map_or((0.0, 1.0), |l| (l.lower, l.upper));
+    let last = |k: usize| out::final_bounds(&points[k]);
     let certified = |k: usize| points[k].sequential.decision == crate::sequential::Decision::Certified;
     let png = match axes {
         [axis] => {

@@ -225,8 +225,8 @@ pub struct SequentialPoint {
     pub normalizer_values: Vec<f64>,
 }
 
-/// The final look of a sequential point (its deciding one).
-fn last(p: &SequentialPoint) -> (f64, f64) {
+/// The (lower, upper) bounds of a sequential point's final look (its deciding one).
+pub fn final_bounds(p: &SequentialPoint) -> (f64, f64) {
     p.sequential.looks.last().map_or((0.0, 1.0), |l| (l.lower, l.upper))
 }
 
@@ -255,7 +255,7 @@ pub fn sequential_csv(prov: &Provenance, points: &[SequentialPoint], axes: &[Axi
 /// A sequential point's row: the axes' values, the decision, rollouts, events, the final lower
 /// and upper bounds (`bound(x, up)`), failures.
 fn sequential_cells(p: &SequentialPoint, bound: &dyn Fn(f64, bool) -> String) -> Vec<String> {
-    let (lo, hi) = last(p);
+    let (lo, hi) = final_bounds(p);
     let mut row: Vec<String> = p.values.iter().map(|(_, v)| v.clone()).collect();
     row.extend([
         format!("{:?}", p.sequential.decision).to_lowercase(),

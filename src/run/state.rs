@@ -425,10 +425,13 @@ pub fn to_json(st: &RunState) -> String {
 }
 
 /// The format a state file declares, if it is one (to tell a run's shards from a sweep's).
+/// `seal` writes the format first, so the head of the file is enough (a part may be large).
 pub fn format_of(path: &std::path::Path) -> Option<String> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let f: StateFile = serde_json::from_str(&text).ok()?;
-    Some(f.format)
+    use std::io::Read;
+    let mut head = [0u8; 96];
+    let n = std::fs::File::open(path).ok()?.read(&mut head).ok()?;
+    let rest = std::str::from_utf8(&head[..n]).ok()?.strip_prefix("{\"format\":\"")?;
+    Some(rest[..rest.find('"')?].to_string())
 }
 
 /// `body` (JSON) in a state file of `format`, with the SHA-256 digest of its exact text.
