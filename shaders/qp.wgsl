@@ -15,6 +15,9 @@ struct QpResult {
     ok: bool,
 }
 
+// The closed form keeps nothing between steps (the swarm QP's warm start is forgotten here).
+fn qp_new_rollout() {}
+
 fn same(a: u32, b: u32) -> f32 {
     return select(0.0, 1.0, a == b);
 }

@@ -2,8 +2,13 @@
 //! per scenario shape built on first use, then any number of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
 //! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
 
-use super::layout::{rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, FLAG_TRUNCATED, SHAPE_OVERRIDES};
+use super::layout::{
+    record_flags, record_words, rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, FLAG_TRUNCATED,
+    SHAPE_OVERRIDES,
+};
+use super::swarm::SwarmEngine;
 use crate::backend::BackendError;
+use crate::qp::closed::CLOSED_FORM_AGENTS;
 use crate::scenario::{Nominal, Scenario};
 use std::collections::{HashMap, VecDeque};
 use std::ops::Range;
@@ -13,7 +18,9 @@ use std::sync::{Arc, Mutex};
 /// Tunables of the engine.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct GpuOptions {
-    /// Rollouts per batch (capped by the adapter's buffer limits).
+    /// Rollouts per batch (capped by the adapter's buffer limits). The batch buffers are sized
+    /// for this many N ≤ 3 summaries (48 bytes each); a swarm kernel's larger summaries (8M + 24
+    /// bytes) fill the same buffers with proportionally fewer rollouts a batch.
     pub batch: u32,
     /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
     pub workgroup: u32,
@@ -34,9 +41,9 @@ impl Default for GpuOptions {
 
 /// Errors raised by the device outside any error scope (validation, out of memory, device
 /// lost) are recorded here instead of panicking, and turned into a `BackendError`.
-type ErrorSlot = Arc<Mutex<Option<String>>>;
+pub(super) type ErrorSlot = Arc<Mutex<Option<String>>>;
 
-fn take_error(slot: &ErrorSlot) -> Result<(), BackendError> {
+pub(super) fn take_error(slot: &ErrorSlot) -> Result<(), BackendError> {
     match slot.lock().ok().and_then(|mut e| e.take()) {
         Some(msg) => Err(BackendError::Gpu(msg)),
         None => Ok(()),
@@ -71,30 +78,27 @@ pub fn compute_pipeline(
     workgroup: u32,
 ) -> Result<(wgpu::ComputePipeline, wgpu::BindGroupLayout), BackendError> {
     let kernel = Kernel::new(device, source, entry, bindings)?;
-    let pipeline = kernel.pipeline(device, workgroup, &[])?;
+    let pipeline = kernel.pipeline(device, &kernel.module, workgroup, &[])?;
     Ok((pipeline, kernel.bgl))
 }
 
 /// A compiled shader module and its layouts, from which pipelines are specialised.
-struct Kernel {
-    module: wgpu::ShaderModule,
-    bgl: wgpu::BindGroupLayout,
+pub(super) struct Kernel {
+    pub(super) module: wgpu::ShaderModule,
+    pub(super) bgl: wgpu::BindGroupLayout,
     layout: wgpu::PipelineLayout,
     entry: String,
 }
 
 impl Kernel {
-    fn new(
+    pub(super) fn new(
         device: &wgpu::Device,
         source: &str,
         entry: &str,
         bindings: &[(u32, wgpu::BufferBindingType)],
     ) -> Result<Self, BackendError> {
+        let module = Self::module(device, source, entry)?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(entry),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
-        });
         let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
             .iter()
             .map(|&(binding, ty)| wgpu::BindGroupLayoutEntry {
@@ -117,10 +121,25 @@ impl Kernel {
         Ok(Self { module, bgl, layout, entry: entry.to_string() })
     }
 
-    /// The pipeline with workgroup size `workgroup` and the pipeline-overridable `constants`.
-    fn pipeline(
+    /// A shader module of `source`, its errors returned.
+    fn module(device: &wgpu::Device, source: &str, entry: &str) -> Result<wgpu::ShaderModule, BackendError> {
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(entry),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(BackendError::Gpu(format!("shader `{entry}` failed to compile: {e}")));
+        }
+        Ok(module)
+    }
+
+    /// The pipeline of `module` (this kernel's or another with the same bindings and entry point)
+    /// with workgroup size `workgroup` and the pipeline-overridable `constants`.
+    pub(super) fn pipeline(
         &self,
         device: &wgpu::Device,
+        module: &wgpu::ShaderModule,
         workgroup: u32,
         constants: &[(&str, f64)],
     ) -> Result<wgpu::ComputePipeline, BackendError> {
@@ -131,7 +150,7 @@ impl Kernel {
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(entry),
             layout: Some(&self.layout),
-            module: &self.module,
+            module,
             entry_point: Some(entry),
             compilation_options: wgpu::PipelineCompilationOptions {
                 constants: &all,
@@ -164,7 +183,10 @@ struct Slot {
     staging: wgpu::Buffer,
     indices: wgpu::Buffer,
     bind: wgpu::BindGroup,
-    capacity: u32,
+    /// Size of `out` and `staging`.
+    bytes: u64,
+    /// Entries of `indices`.
+    index_capacity: u32,
 }
 
 /// A batch slot, or the slot of the re-runs.
@@ -186,14 +208,18 @@ struct InFlight {
 pub struct GpuEngine {
     device: wgpu::Device,
     queue: wgpu::Queue,
+    /// The N ≤ 3 kernel.
     kernel: Kernel,
+    /// The kernels for N > 3 (swarm.rs), built on first use.
+    swarm: SwarmEngine,
     /// One pipeline per scenario shape (agents, dim, nominal, init, noise form) and kernel
     /// (fast or full), built on first use: the kernel's specialisation constants.
     pipelines: HashMap<([u32; 5], bool), wgpu::ComputePipeline>,
     slots: Vec<Slot>,
     /// Buffers of the re-runs of flagged rollouts, grown on demand.
     rerun: Option<Slot>,
-    capacity: u32,
+    /// Size of each batch slot's summary buffers: `batch` N ≤ 3 summaries.
+    bytes: u64,
     workgroup: u32,
     speculate: bool,
     /// Rollouts re-run by the full kernel after the fast one flagged them, since creation.
@@ -204,7 +230,12 @@ pub struct GpuEngine {
 
 const SUMMARY: u64 = std::mem::size_of::<GpuSummary>() as u64;
 /// How long to wait for a map callback once its submission is done.
-const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+pub(super) const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Bytes of one rollout's summary for `sc`.
+fn record_bytes(sc: &Scenario) -> u64 {
+    4 * record_words(sc.agents) as u64
+}
 
 impl GpuEngine {
     /// An engine on an existing device and queue (shaders compiled per scenario shape on first use).
@@ -216,13 +247,13 @@ impl GpuEngine {
                 opts.workgroup, limits.max_compute_invocations_per_workgroup
             )));
         }
-        let by_binding = limits.max_storage_buffer_binding_size / SUMMARY;
-        let by_buffer = limits.max_buffer_size / SUMMARY;
-        let capacity = u64::from(opts.batch.max(1)).min(by_binding).min(by_buffer) as u32;
+        let most = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let bytes = (u64::from(opts.batch.max(1)) * SUMMARY).min(most / SUMMARY * SUMMARY);
         let errors = watch_errors(device);
+        let int64 = opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64);
         let kernel = Kernel::new(
             device,
-            &rollout_module_for(opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64)),
+            &rollout_module_for(CLOSED_FORM_AGENTS, int64),
             "rollout",
             &[
                 (0, wgpu::BufferBindingType::Uniform),
@@ -230,16 +261,17 @@ impl GpuEngine {
                 (2, wgpu::BufferBindingType::Storage { read_only: true }),
             ],
         )?;
-        let slots = (0..2).map(|k| make_slot(device, &kernel.bgl, &format!("{k}"), capacity, false)).collect();
+        let slots = (0..2).map(|k| make_slot(device, &kernel.bgl, &format!("{k}"), bytes, 1)).collect();
         take_error(&errors)?;
         Ok(Self {
             device: device.clone(),
             queue: queue.clone(),
             kernel,
+            swarm: SwarmEngine::new(device, queue, int64, opts, errors.clone()),
             pipelines: HashMap::new(),
             slots,
             rerun: None,
-            capacity,
+            bytes,
             workgroup: opts.workgroup,
             speculate: opts.speculate,
             reruns: 0,
@@ -248,9 +280,9 @@ impl GpuEngine {
         })
     }
 
-    /// Rollouts per batch after the adapter's limits.
-    pub fn capacity(&self) -> u32 {
-        self.capacity
+    /// Rollouts per batch of `sc` after the adapter's limits (fewer for larger summaries).
+    pub fn capacity(&self, sc: &Scenario) -> u32 {
+        (self.bytes / record_bytes(sc)).clamp(1, u64::from(u32::MAX)) as u32
     }
 
     /// Rollouts that the fast kernel flagged and the full kernel re-ran, since creation.
@@ -261,27 +293,33 @@ impl GpuEngine {
     /// The pipeline for `shape`, the fast kernel where `fast`.
     fn pipeline(&mut self, shape: [u32; 5], fast: bool) -> Result<wgpu::ComputePipeline, BackendError> {
         if !self.pipelines.contains_key(&(shape, fast)) {
+            let module = &self.kernel.module;
             let mut constants: Vec<(&str, f64)> =
                 SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
             constants.push(("SPECULATE", if fast { 1.0 } else { 0.0 }));
-            let pipeline = self.kernel.pipeline(&self.device, self.workgroup, &constants)?;
+            let pipeline = self.kernel.pipeline(&self.device, module, self.workgroup, &constants)?;
             self.pipelines.insert((shape, fast), pipeline);
         }
         Ok(self.pipelines[&(shape, fast)].clone())
     }
 
-    /// Runs rollouts `range`, handing each batch (first index, summaries) to `each` in order.
+    /// Runs rollouts `range`, handing each batch (first index, its summaries' words, one
+    /// `record_words(sc.agents)` record a rollout) to `each` in order.
     pub fn run(
         &mut self,
         sc: &Scenario,
         range: Range<u64>,
-        each: &mut dyn FnMut(u64, &[GpuSummary]),
+        each: &mut dyn FnMut(u64, &[u32]),
     ) -> Result<(), BackendError> {
+        if sc.agents > CLOSED_FORM_AGENTS {
+            return self.swarm.run(sc, range, each);
+        }
         let shape = GpuParams::new(sc, 0, 0, 0).shape();
         let full = self.pipeline(shape, false)?;
         // The fast kernel applies where u_nom = 0: its test, every b_ij ≤ 0, is the QP's fast path.
         let speculate = self.speculate && sc.nominal == Nominal::Zero;
         let first_kernel = if speculate { self.pipeline(shape, true)? } else { full.clone() };
+        let words = record_words(sc.agents);
         let mut next = range.start;
         let mut slot = 0;
         let mut in_flight: VecDeque<InFlight> = VecDeque::new();
@@ -291,11 +329,13 @@ impl GpuEngine {
                 self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
                 let Some(job) = in_flight.pop_front() else { break };
                 self.wait(&job)?;
-                let flagged = self.read(&job, |summaries| {
-                    whole(summaries)?;
+                let flagged = self.read(&job, sc, |summaries| {
+                    whole(summaries, words)?;
                     // Only the fast kernel flags rollouts: no scan of the batch otherwise.
                     let flagged: Vec<u32> = if speculate {
-                        (0..job.count).filter(|&i| summaries[i as usize].flags & FLAG_NEEDS_QP != 0).collect()
+                        (0..job.count)
+                            .filter(|&i| record_flags(&summaries[i as usize * words..][..words]) & FLAG_NEEDS_QP != 0)
+                            .collect()
                     } else {
                         Vec::new()
                     };
@@ -310,16 +350,16 @@ impl GpuEngine {
                 // batch meanwhile, so that the device is not left idle while they run.
                 let count = flagged.len() as u32;
                 self.reruns += u64::from(count);
-                self.ensure_rerun(count);
+                self.ensure_rerun(count, record_bytes(sc));
                 self.queue.write_buffer(&self.slot(SlotId::Rerun).indices, 0, bytemuck::cast_slice(&flagged));
                 rerun = Some(self.submit(&full, SlotId::Rerun, sc, job.first, count)?);
                 self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
                 let again = rerun.as_ref().expect("submitted above");
                 self.wait(again)?;
-                self.read(again, |redone| {
-                    whole(redone)?;
-                    for (&i, r) in flagged.iter().zip(redone) {
-                        summaries[i as usize] = *r;
+                self.read(again, sc, |redone| {
+                    whole(redone, words)?;
+                    for (&i, r) in flagged.iter().zip(redone.chunks_exact(words)) {
+                        summaries[i as usize * words..][..words].copy_from_slice(r);
                     }
                     Ok::<(), BackendError>(())
                 })??;
@@ -348,11 +388,14 @@ impl GpuEngine {
         }
     }
 
-    /// A re-run slot that holds `count` rollouts (none is in flight when this is called).
-    fn ensure_rerun(&mut self, count: u32) {
-        if self.rerun.as_ref().is_none_or(|r| r.capacity < count) {
-            let capacity = count.next_power_of_two().max(1024).min(self.capacity).max(count);
-            self.rerun = Some(make_slot(&self.device, &self.kernel.bgl, "re-run", capacity, true));
+    /// A re-run slot that holds `count` rollouts of `record` bytes (none is in flight when this
+    /// is called).
+    fn ensure_rerun(&mut self, count: u32, record: u64) {
+        let need = u64::from(count) * record;
+        if self.rerun.as_ref().is_none_or(|r| r.bytes < need || r.index_capacity < count) {
+            let capacity = count.next_power_of_two().max(1024).max(count);
+            let bytes = (u64::from(capacity) * record).min(self.bytes).max(need);
+            self.rerun = Some(make_slot(&self.device, &self.kernel.bgl, "re-run", bytes, capacity));
         }
     }
 
@@ -367,7 +410,7 @@ impl GpuEngine {
         in_flight: &mut VecDeque<InFlight>,
     ) -> Result<(), BackendError> {
         while *next < end && in_flight.len() < self.slots.len() {
-            let count = (end - *next).min(u64::from(self.capacity)) as u32;
+            let count = (end - *next).min(u64::from(self.capacity(sc))) as u32;
             in_flight.push_back(self.submit(pipeline, SlotId::Batch(*slot), sc, *next, count)?);
             *next += u64::from(count);
             *slot = (*slot + 1) % self.slots.len();
@@ -398,7 +441,7 @@ impl GpuEngine {
             pass.set_bind_group(0, &s.bind, &[]);
             pass.dispatch_workgroups(gx, gy, 1);
         }
-        let bytes = u64::from(count) * SUMMARY;
+        let bytes = u64::from(count) * record_bytes(sc);
         enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
         let submission = self.queue.submit([enc.finish()]);
         let (tx, rx) = mpsc::channel();
@@ -423,12 +466,12 @@ impl GpuEngine {
         }
     }
 
-    /// Hands the summaries of a finished `job` to `f`, then unmaps its staging buffer.
-    fn read<R>(&self, job: &InFlight, f: impl FnOnce(&[GpuSummary]) -> R) -> Result<R, BackendError> {
+    /// Hands the summary words of a finished `job` of `sc` to `f`, then unmaps its staging buffer.
+    fn read<R>(&self, job: &InFlight, sc: &Scenario, f: impl FnOnce(&[u32]) -> R) -> Result<R, BackendError> {
         let staging = &self.slot(job.slot).staging;
         let r = {
             let view = staging
-                .get_mapped_range(..u64::from(job.count) * SUMMARY)
+                .get_mapped_range(..u64::from(job.count) * record_bytes(sc))
                 .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
             f(bytemuck::cast_slice(&view))
         };
@@ -437,10 +480,10 @@ impl GpuEngine {
     }
 }
 
-/// An error if the driver cut a loop of the kernel short in any of `summaries` (their numbers
-/// are then wrong, and nothing may be built on them).
-fn whole(summaries: &[GpuSummary]) -> Result<(), BackendError> {
-    if summaries.iter().any(|s| s.flags & FLAG_TRUNCATED != 0) {
+/// An error if the driver cut a loop of the kernel short in any of `summaries` (records of
+/// `words` words; their numbers are then wrong, and nothing may be built on them).
+pub(super) fn whole(summaries: &[u32], words: usize) -> Result<(), BackendError> {
+    if summaries.chunks_exact(words).any(|s| record_flags(s) & FLAG_TRUNCATED != 0) {
         return Err(BackendError::Gpu(
             "the adapter cut the rollout kernel's loops short (a driver limit on loop iterations: \
              lavapipe stops an invocation group after 65535 in all, about 13 000 steps at N = 2 \
@@ -451,10 +494,9 @@ fn whole(summaries: &[GpuSummary]) -> Result<(), BackendError> {
     Ok(())
 }
 
-/// The buffers and bind group of a slot of `capacity` rollouts; an index buffer of that size
-/// where `indexed` (the re-run slot), else a placeholder.
-fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, capacity: u32, indexed: bool) -> Slot {
-    let bytes = u64::from(capacity) * SUMMARY;
+/// The buffers and bind group of a slot with summary buffers of `bytes` and an index buffer of
+/// `indices` entries (the re-run slot; a batch slot has a placeholder of one).
+fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, bytes: u64, indices: u32) -> Slot {
     let buffer = |what: &str, size: u64, usage: wgpu::BufferUsages| {
         device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(&format!("{what} {label}")),
@@ -467,18 +509,17 @@ fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, ca
     let params = buffer("params", std::mem::size_of::<GpuParams>() as u64, U::UNIFORM | U::COPY_DST);
     let out = buffer("summaries", bytes, U::STORAGE | U::COPY_SRC);
     let staging = buffer("readback", bytes, U::MAP_READ | U::COPY_DST);
-    let index_bytes = if indexed { u64::from(capacity) * 4 } else { 4 };
-    let indices = buffer("indices", index_bytes, U::STORAGE | U::COPY_DST);
+    let index_buffer = buffer("indices", u64::from(indices.max(1)) * 4, U::STORAGE | U::COPY_DST);
     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some(&format!("bind {label}")),
         layout: bgl,
         entries: &[
             wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
             wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: indices.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 2, resource: index_buffer.as_entire_binding() },
         ],
     });
-    Slot { params, out, staging, indices, bind, capacity }
+    Slot { params, out, staging, indices: index_buffer, bind, bytes, index_capacity: indices.max(1) }
 }
 
 #[cfg(test)]

@@ -28,6 +28,13 @@ pub const QP_FEAS_TOL_F32: f32 = 1e-5;
 /// Below this relative determinant an f32 solve gets one step of iterative refinement.
 pub const QP_REFINE_BELOW_F32: f32 = 1e-2;
 
+/// The swarm QP (shaders/qp_swarm.wgsl): over-relaxation of the coordinate steps, and the most
+/// sweeps before a solve counts as failed. ω = 1.5 took the fewest sweeps on the swarm preset
+/// (docs/design.md §2.2); 2000 sweeps are far beyond what any measured solve needed.
+pub const QP_OMEGA_F32: f32 = 1.5;
+pub const QP_SWARM_TOL_F32: f32 = 1e-5;
+pub const QP_MAX_SWEEPS: u32 = 2000;
+
 /// Stand-in for ±∞ in the shader (WGSL has no infinity literal); mapped back on readback.
 const BIG: f32 = 3.0e38;
 
@@ -62,11 +69,15 @@ pub struct GpuParams {
     pub min_separation: f32,
     /// Nonzero: invocation i runs rollout base + indices[i] (binding 2), not base + i.
     pub indexed: u32,
-    pub _pad: [u32; 2],
+    /// The swarm kernel's dispatch runs steps `step_begin .. step_end` (shaders/swarm.wgsl).
+    pub step_begin: u32,
+    pub step_end: u32,
 }
 const _: () = assert!(std::mem::size_of::<GpuParams>() == 112);
 
-/// Mirrors `struct Summary` of shaders/dynamics.wgsl: one per rollout.
+/// Mirrors `struct Summary` of shaders/dynamics.wgsl in the N ≤ 3 kernel: one per rollout. The
+/// swarm kernel's Summary is the same struct with MAX_PAIRS = M: hmin[M], hmax[M], then the
+/// fields of [`GpuTail`] (see [`record_words`]).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
 pub struct GpuSummary {
@@ -80,6 +91,36 @@ pub struct GpuSummary {
     pub flags: u32,
 }
 const _: () = assert!(std::mem::size_of::<GpuSummary>() == 48);
+
+/// Mirrors the fields of `struct Summary` after its two pair arrays, in either kernel.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
+pub struct GpuTail {
+    pub min_r2: f32,
+    pub h0_min: f32,
+    pub max_r2: f32,
+    pub max_step_change: f32,
+    pub solver_failures: u32,
+    pub flags: u32,
+}
+const _: () = assert!(std::mem::size_of::<GpuTail>() == 24);
+const _: () = assert!(std::mem::offset_of!(GpuSummary, min_r2) == 2 * 4 * MAX_PAIRS);
+const TAIL_WORDS: usize = std::mem::size_of::<GpuTail>() / 4;
+
+/// The pair slots of the kernel that runs `agents` agents: 3 in the N ≤ 3 kernel, M beyond.
+pub fn pair_slots(agents: usize) -> usize {
+    if agents <= MAX_AGENTS {
+        MAX_PAIRS
+    } else {
+        agents * (agents - 1) / 2
+    }
+}
+
+/// 32-bit words of one rollout's `Summary` in the kernel for `agents` agents: 12 for N ≤ 3, 2M + 6
+/// beyond (1 998 words, 7 992 bytes, at N = 32).
+pub fn record_words(agents: usize) -> usize {
+    2 * pair_slots(agents) + TAIL_WORDS
+}
 
 /// The rollout kernel's specialisation constants (`override`s of shaders/dynamics.wgsl), in the
 /// order of `GpuParams::shape`.
@@ -120,7 +161,8 @@ impl GpuParams {
             radius: sc.radius as f32,
             min_separation: sc.min_separation as f32,
             indexed: 0,
-            _pad: [0; 2],
+            step_begin: 0,
+            step_end: 0,
         }
     }
 }
@@ -135,31 +177,35 @@ fn widen(v: f32) -> f64 {
     }
 }
 
-impl GpuSummary {
-    /// The backend-independent record of rollout `index` with `pairs` pairs.
-    pub fn to_summary(self, index: u64, pairs: usize) -> RolloutSummary {
-        const _: () = assert!(MAX_PAIRS == 3, "to_summary fills an inline Pairs of three");
-        RolloutSummary {
-            index,
-            // MAX_PAIRS = 3: always inline, no allocation.
-            pairs: crate::dynamics::Pairs::Inline {
-                len: pairs as u8,
-                items: std::array::from_fn(|p| crate::dynamics::PairExtremes {
-                    hmin: widen(self.hmin[p]),
-                    hmax: widen(self.hmax[p]),
-                }),
-            },
-            violated: self.flags & FLAG_VIOLATED != 0,
-            collided: self.flags & FLAG_COLLIDED != 0,
-            min_distance: widen(self.min_r2).sqrt(),
-            solver_failures: self.solver_failures,
-            nonfinite: self.flags & FLAG_NONFINITE != 0,
-            init_failed: self.flags & FLAG_INIT_FAILED != 0,
-            h0_min: widen(self.h0_min),
-            max_r2: widen(self.max_r2),
-            max_step_change: widen(self.max_step_change),
-        }
+/// The backend-independent record of rollout `index` from its `Summary` words (`record_words`
+/// of them) in a kernel with `slots` pair slots, of which the scenario's `pairs` are used.
+pub fn decode(words: &[u32], slots: usize, pairs: usize, index: u64) -> RolloutSummary {
+    let f = |k: usize| widen(f32::from_bits(words[k]));
+    let item = |p: usize| crate::dynamics::PairExtremes { hmin: f(p), hmax: f(slots + p) };
+    let tail: GpuTail = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&words[2 * slots..2 * slots + TAIL_WORDS]));
+    RolloutSummary {
+        index,
+        pairs: if pairs <= 3 {
+            // Inline, no allocation (the N ≤ 3 kernel).
+            crate::dynamics::Pairs::Inline { len: pairs as u8, items: std::array::from_fn(item) }
+        } else {
+            crate::dynamics::Pairs::Heap((0..pairs).map(item).collect())
+        },
+        violated: tail.flags & FLAG_VIOLATED != 0,
+        collided: tail.flags & FLAG_COLLIDED != 0,
+        min_distance: widen(tail.min_r2).sqrt(),
+        solver_failures: tail.solver_failures,
+        nonfinite: tail.flags & FLAG_NONFINITE != 0,
+        init_failed: tail.flags & FLAG_INIT_FAILED != 0,
+        h0_min: widen(tail.h0_min),
+        max_r2: widen(tail.max_r2),
+        max_step_change: widen(tail.max_step_change),
     }
+}
+
+/// The `flags` of a `Summary` record.
+pub fn record_flags(record: &[u32]) -> u32 {
+    record[record.len() - 1]
 }
 
 /// The WGSL codes of the scenario's choices (the `NOMINAL`, `INIT`, `NOISE_FORM` overrides and
@@ -187,23 +233,45 @@ pub fn noise_code(n: NoiseForm) -> u32 {
     }
 }
 
-/// `pair_i` and `pair_j` of the shaders: the agents of pair p, from the one pair table, two
-/// bits an agent packed in a constant (a shift is cheap where an indexed array is not).
-fn pair_functions() -> String {
-    let table = crate::dynamics::pair_table::<MAX_PAIRS>(MAX_AGENTS);
-    let pack = |f: fn(&(usize, usize)) -> usize| table.iter().enumerate().map(|(p, q)| f(q) << (2 * p)).sum::<usize>();
+/// `pair_i` and `pair_j` of the shaders: the agents of pair p, from the one pair table. For the
+/// N ≤ 3 kernel two bits an agent packed in a constant (a shift is cheap where an indexed array
+/// is not); beyond, a constant table, agent j in the high half-word.
+fn pair_functions(agents: usize) -> String {
+    if agents <= MAX_AGENTS {
+        let table = crate::dynamics::pair_table::<MAX_PAIRS>(MAX_AGENTS);
+        let pack =
+            |f: fn(&(usize, usize)) -> usize| table.iter().enumerate().map(|(p, q)| f(q) << (2 * p)).sum::<usize>();
+        return format!(
+            "fn pair_i(p: u32) -> u32 {{ return ({}u >> (2u * p)) & 3u; }}\n\
+             fn pair_j(p: u32) -> u32 {{ return ({}u >> (2u * p)) & 3u; }}\n",
+            pack(|q| q.0),
+            pack(|q| q.1)
+        );
+    }
+    let entries: Vec<String> =
+        crate::dynamics::pair_list(agents).iter().map(|&(i, j)| format!("{}u", i | (j << 16))).collect();
     format!(
-        "fn pair_i(p: u32) -> u32 {{ return ({}u >> (2u * p)) & 3u; }}\n\
-         fn pair_j(p: u32) -> u32 {{ return ({}u >> (2u * p)) & 3u; }}\n",
-        pack(|q| q.0),
-        pack(|q| q.1)
+        "const PAIR_AGENTS = array<u32, {}>({});\n\
+         fn pair_i(p: u32) -> u32 {{ return PAIR_AGENTS[p] & 0xffffu; }}\n\
+         fn pair_j(p: u32) -> u32 {{ return PAIR_AGENTS[p] >> 16u; }}\n",
+        entries.len(),
+        entries.join(", ")
     )
 }
 
-/// The constants every shader module starts with, generated from the Rust ones.
+/// The constants every shader module of the N ≤ 3 kernel starts with, generated from the Rust
+/// ones.
 pub fn header() -> String {
+    header_for(MAX_AGENTS)
+}
+
+/// The header of the kernel for `agents` agents: the N ≤ 3 one, or a swarm kernel's with
+/// MAX_AGENTS = N and MAX_PAIRS = M.
+pub fn header_for(agents: usize) -> String {
     use crate::rng::{BALL_RADIUS2, M0, M1, TAG_GOAL, TAG_NOISE, TAG_POSITION, W0, W1};
     let code = |c: u32| format!("{c}u");
+    let max_agents = agents.max(MAX_AGENTS);
+    let max_pairs = pair_slots(agents);
     format!(
         "// Generated by psicert (src/backend/gpu/layout.rs): do not edit.\n\
          const PHILOX_M0: u32 = {M0:#x}u;\n\
@@ -222,8 +290,8 @@ pub fn header() -> String {
          const INIT_BOX: u32 = {};\n\
          const INIT_CIRCLE: u32 = {};\n\
          {}\
-         const MAX_AGENTS: u32 = {MAX_AGENTS}u;\n\
-         const MAX_PAIRS: u32 = {MAX_PAIRS}u;\n\
+         const MAX_AGENTS: u32 = {max_agents}u;\n\
+         const MAX_PAIRS: u32 = {max_pairs}u;\n\
          const MAX_INIT_ATTEMPTS: u32 = {MAX_INIT_ATTEMPTS}u;\n\
          const MAX_NOISE_ATTEMPTS: u32 = {MAX_NOISE_ATTEMPTS}u;\n\
          const FLAG_VIOLATED: u32 = {FLAG_VIOLATED}u;\n\
@@ -235,6 +303,10 @@ pub fn header() -> String {
          const QP_SINGULAR: f32 = {QP_SINGULAR_F32:e};\n\
          const QP_FEAS_TOL: f32 = {QP_FEAS_TOL_F32:e};\n\
          const QP_REFINE_BELOW: f32 = {QP_REFINE_BELOW_F32:e};\n\
+         const QP_OMEGA: f32 = {QP_OMEGA_F32:?};\n\
+         const QP_SWARM_TOL: f32 = {QP_SWARM_TOL_F32:e};\n\
+         const QP_MAX_SWEEPS: u32 = {QP_MAX_SWEEPS}u;\n\
+         {}\
          override WORKGROUP_SIZE: u32;\n",
         BALL_RADIUS2 >> 32,
         BALL_RADIUS2 & 0xFFFF_FFFF,
@@ -242,27 +314,71 @@ pub fn header() -> String {
         code(noise_code(NoiseForm::Velocity)),
         code(init_code(Init::Box)),
         code(init_code(Init::Circle)),
-        pair_functions(),
+        pair_functions(agents),
+        swarm_offsets(agents),
+    )
+}
+
+/// 32-bit words a rollout of the swarm kernel (shaders/swarm.wgsl) keeps in its buffers: the
+/// host's initial configuration (status, x₀, goals) and the state between dispatches (status,
+/// x_k, the previous h̃ of every pair, the QP's warm start): 197 and 1 089 words at N = 32.
+pub fn init_words(agents: usize) -> usize {
+    1 + 6 * agents
+}
+
+/// See [`init_words`].
+pub fn state_words(agents: usize) -> usize {
+    1 + 3 * agents + 2 * pair_slots(agents)
+}
+
+/// The offsets of a swarm kernel's state record (none in the N ≤ 3 kernel).
+fn swarm_offsets(agents: usize) -> String {
+    if agents <= MAX_AGENTS {
+        return String::new();
+    }
+    let m = pair_slots(agents);
+    format!(
+        "const INIT_WORDS: u32 = {}u;\n\
+         const STATE_WORDS: u32 = {}u;\n\
+         const STATE_X: u32 = 1u;\n\
+         const STATE_PREV: u32 = {}u;\n\
+         const STATE_LAMBDA: u32 = {}u;\n",
+        init_words(agents),
+        state_words(agents),
+        1 + 3 * agents,
+        1 + 3 * agents + m
     )
 }
 
 pub const INT32_WGSL: &str = include_str!("../../../shaders/int32.wgsl");
 pub const INT64_WGSL: &str = include_str!("../../../shaders/int64.wgsl");
 pub const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
+pub const NOISE_WGSL: &str = include_str!("../../../shaders/noise.wgsl");
+pub const NOISE_SWARM_WGSL: &str = include_str!("../../../shaders/noise_swarm.wgsl");
 pub const QP_WGSL: &str = include_str!("../../../shaders/qp.wgsl");
+pub const QP_SWARM_WGSL: &str = include_str!("../../../shaders/qp_swarm.wgsl");
+pub const STEP_WGSL: &str = include_str!("../../../shaders/step.wgsl");
 pub const DYNAMICS_WGSL: &str = include_str!("../../../shaders/dynamics.wgsl");
+pub const SWARM_WGSL: &str = include_str!("../../../shaders/swarm.wgsl");
 pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 
-/// The rollout module: header, Philox and samplers, QP, and the kernel (entry point `rollout`),
-/// with Philox and the ball test in 32-bit integers (any device).
+/// The N ≤ 3 rollout module: header, Philox and samplers, QP, and the kernel (entry point
+/// `rollout`), with Philox and the ball test in 32-bit integers (any device).
 #[cfg(test)]
 pub fn rollout_module() -> String {
-    rollout_module_for(false)
+    rollout_module_for(MAX_AGENTS, false)
 }
 
-/// The rollout module with 64-bit integer arithmetic where `int64` (a device with SHADER_INT64).
-pub fn rollout_module_for(int64: bool) -> String {
-    [header().as_str(), integer_kernels(int64), RNG_WGSL, QP_WGSL, DYNAMICS_WGSL].join("\n")
+/// The rollout module for `agents` agents: the N ≤ 3 kernel with the closed form (entry point
+/// `rollout`), or the swarm kernel built for this N (entry point `swarm_steps`), with 64-bit
+/// integer arithmetic where `int64` (a device with SHADER_INT64).
+pub fn rollout_module_for(agents: usize, int64: bool) -> String {
+    let (noise, qp, kernel) = if agents <= MAX_AGENTS {
+        (NOISE_WGSL, QP_WGSL, DYNAMICS_WGSL)
+    } else {
+        (NOISE_SWARM_WGSL, QP_SWARM_WGSL, SWARM_WGSL)
+    };
+    [header_for(agents).as_str(), integer_kernels(int64), RNG_WGSL, noise, qp, STEP_WGSL, kernel].join("\n")
 }
 
 /// Philox and the exact ball test, with or without 64-bit integers.
@@ -282,7 +398,7 @@ pub fn checks_module() -> String {
 
 /// The test entry points with the integer kernels `rollout_module_for(int64)` uses.
 pub fn checks_module_for(int64: bool) -> String {
-    [header().as_str(), integer_kernels(int64), RNG_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
+    [header().as_str(), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
 }
 
 /// Mirrors `struct KatCase` of shaders/checks.wgsl.

@@ -1,10 +1,12 @@
-//! The `gpu` backend: WGSL rollout kernel (f32) with the closed-form QP in-shader, streamed
-//! through fixed-size batches on any wgpu adapter — a real GPU, or the software Vulkan adapter
-//! (lavapipe) that CI and GPU-less machines use.
+//! The `gpu` backend: WGSL rollout kernel (f32) with the QP in-shader (the closed form for
+//! N ≤ 3, dual coordinate ascent beyond), streamed through fixed-size batches on any wgpu
+//! adapter — a real GPU, or the software Vulkan adapter (lavapipe) that CI and GPU-less
+//! machines use.
 
 pub(crate) mod checks;
 mod engine;
 pub(crate) mod layout;
+mod swarm;
 
 #[cfg(test)]
 pub(crate) use engine::compute_pipeline;
@@ -16,8 +18,8 @@ use crate::scenario::Scenario;
 use std::ops::Range;
 use std::sync::Mutex;
 
-/// The most agents the kernel runs (its in-shader closed-form QP); `--backend cpu` runs up to 32.
-pub const GPU_AGENTS: usize = crate::qp::closed::CLOSED_FORM_AGENTS;
+/// The most agents the kernels run: every N a scenario may have.
+pub const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 
 /// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
 /// hmax of every pair (README, "GPU vs CPU tolerance"); also the width of the band around each
@@ -92,6 +94,8 @@ pub struct GpuBackend {
     engine: Mutex<GpuEngine>,
     adapter: String,
     software: bool,
+    /// Swarm rollouts whose f32 QP missed its KKT check, re-run in f64 on the cpu, so far.
+    fallbacks: std::sync::atomic::AtomicU64,
 }
 
 impl GpuBackend {
@@ -109,7 +113,12 @@ impl GpuBackend {
         opts: GpuOptions,
     ) -> Result<Self, BackendError> {
         let engine = GpuEngine::new(device, queue, opts)?;
-        Ok(Self { engine: Mutex::new(engine), adapter: describe(info), software: is_software(info) })
+        Ok(Self {
+            engine: Mutex::new(engine),
+            adapter: describe(info),
+            software: is_software(info),
+            fallbacks: Default::default(),
+        })
     }
 
     /// Whether the adapter is a software one (lavapipe).
@@ -120,6 +129,12 @@ impl GpuBackend {
     /// Rollouts that the zero-nominal fast kernel flagged and the full kernel re-ran, so far.
     pub fn reruns(&self) -> u64 {
         self.engine.lock().map(|e| e.reruns()).unwrap_or(0)
+    }
+
+    /// Swarm rollouts (N > 3) re-run in f64 on the cpu backend because a QP of theirs missed its
+    /// f32 KKT check, so far.
+    pub fn fallbacks(&self) -> u64 {
+        self.fallbacks.load(std::sync::atomic::Ordering::Relaxed)
     }
 }
 
@@ -139,8 +154,7 @@ impl Backend for GpuBackend {
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
         sc.validate()?;
         if sc.agents > GPU_AGENTS {
-            let hint = " (in-shader closed-form QP); --backend cpu runs up to 32";
-            return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint });
+            return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint: "" });
         }
         Ok(())
     }
@@ -160,6 +174,8 @@ impl Backend for GpuBackend {
     ) -> Result<(), BackendError> {
         self.check(sc)?;
         let pairs = sc.pairs();
+        let (slots, words) = (layout::pair_slots(sc.agents), layout::record_words(sc.agents));
+        let swarm = sc.agents > crate::qp::closed::CLOSED_FORM_AGENTS;
         let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
         // A fast device returns more summaries than one host thread converts (BENCHMARKS.md):
         // convert each batch on every core, then hand the summaries over in order.
@@ -167,10 +183,26 @@ impl Backend for GpuBackend {
         engine.run(sc, range, &mut |first, batch| {
             use rayon::prelude::*;
             batch
-                .par_iter()
+                .par_chunks_exact(words)
                 .enumerate()
-                .map(|(k, s)| s.to_summary(first + k as u64, pairs))
+                .map(|(k, r)| layout::decode(r, slots, pairs, first + k as u64))
                 .collect_into_vec(&mut converted);
+            // The swarm QP in f32 is iterative: a rollout with a solve that missed its check
+            // is the cpu backend's (f64, exact dual QP), never a failure-laden f32 one. The
+            // closed form (N ≤ 3) keeps its own counts.
+            if swarm {
+                let redo: Vec<usize> = (0..converted.len()).filter(|&k| converted[k].solver_failures > 0).collect();
+                let redone: Vec<RolloutSummary> = redo
+                    .par_iter()
+                    .map(|&k| {
+                        crate::dynamics::simulate(sc, converted[k].index, &mut crate::qp::DualQp::default(), None)
+                    })
+                    .collect();
+                self.fallbacks.fetch_add(redo.len() as u64, std::sync::atomic::Ordering::Relaxed);
+                for (k, r) in redo.into_iter().zip(redone) {
+                    converted[k] = r;
+                }
+            }
             converted.drain(..).for_each(&mut *each);
         })
     }

@@ -95,7 +95,7 @@ fn checks_module_validates_and_layouts_match() {
 #[test]
 fn int64_variants_validate() {
     let caps = naga::valid::Capabilities::SHADER_INT64;
-    let r = validate_with("rollout module (int64)", &crate::backend::gpu::layout::rollout_module_for(true), caps);
+    let r = validate_with("rollout module (int64)", &crate::backend::gpu::layout::rollout_module_for(3, true), caps);
     assert!(r.entry_points.iter().any(|e| e.name == "rollout"));
     let c = validate_with("checks module (int64)", &crate::backend::gpu::layout::checks_module_for(true), caps);
     assert!(c.entry_points.iter().any(|e| e.name == "philox_kat"));

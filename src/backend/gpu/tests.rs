@@ -473,3 +473,87 @@ fn band_refinement_and_replay_check() {
     assert!((strict.summary.eps_h - cert.summary.eps_h - check.disagreement_upper).abs() < 1e-12);
     assert!(strict.summary.cp >= cert.summary.cp);
 }
+
+/// The swarm kernel's raw summaries (before the cpu re-runs its failed solves) of rollouts
+/// `0..count`, decoded.
+fn swarm_raw(sc: &Scenario, count: u64) -> Vec<RolloutSummary> {
+    let (device, queue, _) = gpu().expect("checked by the caller");
+    let mut engine = super::engine::GpuEngine::new(device, queue, GpuOptions::default()).unwrap();
+    let (slots, words) = (super::layout::pair_slots(sc.agents), super::layout::record_words(sc.agents));
+    let mut out = Vec::new();
+    engine
+        .run(sc, 0..count, &mut |first, batch| {
+            for (k, r) in batch.chunks_exact(words).enumerate() {
+                out.push(super::layout::decode(r, slots, sc.pairs(), first + k as u64));
+            }
+        })
+        .unwrap();
+    out
+}
+
+/// The largest |h_gpu − h_cpu| / (1 + |h_cpu|) over the hmin and hmax of every pair of the
+/// rollouts both have, and how many of the gpu's passed every QP check.
+fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, usize) {
+    let (mut worst, mut clean) = (0.0f64, 0);
+    for (g, c) in gpu.iter().zip(cpu) {
+        assert_eq!(g.index, c.index);
+        assert_eq!(g.init_failed, c.init_failed, "rollout {}: init", g.index);
+        if g.solver_failures > 0 || g.init_failed {
+            continue;
+        }
+        clean += 1;
+        for (x, y) in g.pairs.iter().zip(c.pairs.iter()) {
+            for (a, b) in [(x.hmin, y.hmin), (x.hmax, y.hmax)] {
+                worst = worst.max((a - b).abs() / (1.0 + b.abs()));
+            }
+        }
+    }
+    (worst, clean)
+}
+
+/// The swarm kernel (f32, Hildreth with its KKT check, the horizon cut into dispatches) against
+/// the cpu backend (f64, exact dual QP) rollout by rollout at N = 4, 8 and 16 (K = 25 at N = 16,
+/// for the time lavapipe takes): equal init failures, hmin and hmax of every pair within the
+/// stated f32 tolerance wherever the kernel's solves all passed, and at least half of them did.
+#[test]
+fn swarm_kernel_matches_the_cpu_backend() {
+    let Some(_) = gpu() else { return };
+    for (n, steps, count) in [(4usize, 50usize, 64u64), (8, 50, 32), (16, 25, 16)] {
+        let sc = Scenario::preset_edited("swarm", &mut |sc| {
+            sc.agents = n;
+            sc.steps = steps;
+            Ok(())
+        })
+        .unwrap();
+        let raw = swarm_raw(&sc, count);
+        let cpu = CpuBackend.run(&sc, 0..count).unwrap();
+        let (worst, clean) = swarm_difference(&raw, &cpu);
+        eprintln!("swarm N = {n}, K = {steps}: {clean} of {count} rollouts with every solve passed; largest difference {worst:.2e}");
+        assert!(clean as u64 >= count / 2, "N = {n}: only {clean} of {count} rollouts without a failed solve");
+        assert!(worst <= super::F32_TOLERANCE, "N = {n}: difference {worst:e}");
+    }
+}
+
+/// Through the backend, a swarm rollout with a failed f32 solve is the cpu backend's own, bit
+/// for bit, and counted; the others are the kernel's (never bit-equal to f64). At N = 16 on
+/// lavapipe some solves fail (the sweep cap that fits its loop limit).
+#[test]
+fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
+    let Some((device, queue, info)) = gpu() else { return };
+    let sc = Scenario::preset_edited("swarm", &mut |sc| {
+        sc.agents = 16;
+        sc.steps = 25;
+        Ok(())
+    })
+    .unwrap();
+    let backend = GpuBackend::with_device(device, queue, info, GpuOptions::default()).unwrap();
+    let gpu = backend.run(&sc, 0..16).unwrap();
+    let cpu = CpuBackend.run(&sc, 0..16).unwrap();
+    let exact = gpu.iter().zip(&cpu).filter(|(g, c)| g == c).count() as u64;
+    eprintln!("swarm N = 16: {} of 16 rollouts re-run in f64", backend.fallbacks());
+    assert_eq!(exact, backend.fallbacks());
+    assert!(gpu.iter().all(|s| s.solver_failures == 0 || cpu[s.index as usize].solver_failures > 0));
+    if backend.is_software() {
+        assert!(exact > 0, "expected failed f32 solves at N = 16 on lavapipe");
+    }
+}

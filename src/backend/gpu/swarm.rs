@@ -1,0 +1,346 @@
+//! The gpu backend for N > 3: shaders/swarm.wgsl, one module per N, on the engine's device.
+//! The host draws each rollout's start (the cpu backend's own draw, so init failures match it
+//! exactly) and the kernel runs the horizon in dispatches of a few steps, the rollout's state
+//! kept in a buffer between them: a driver that caps the loop iterations of a dispatch
+//! (lavapipe: 65 535 in all) then runs any N and any horizon (docs/design.md §2.2).
+
+use super::checks::{loop_iterations, PROBE_ITERATIONS};
+use super::engine::{grid, take_error, whole, ErrorSlot, GpuOptions, Kernel, MAP_WAIT};
+use super::layout::{init_words, pair_slots, record_words, rollout_module_for, state_words, GpuParams, QP_MAX_SWEEPS};
+use crate::backend::BackendError;
+use crate::dynamics::init_shape;
+use crate::rng::{sample_initial_into, Stream};
+use crate::scenario::Scenario;
+use std::collections::HashMap;
+use std::ops::Range;
+use std::sync::mpsc;
+
+/// How a swarm run is cut into dispatches.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Plan {
+    /// Steps a dispatch runs.
+    pub steps_per_dispatch: u32,
+    /// The QP's sweep cap (the `QP_SWEEPS` override of shaders/qp_swarm.wgsl).
+    pub sweeps: u32,
+}
+
+/// Fewest sweeps a step may be given; a driver that cannot fit them is refused.
+const MIN_SWEEPS: u32 = 16;
+
+/// Loop iterations of one dispatch outside its steps: loading, starting and storing the
+/// rollout's records (shaders/swarm.wgsl), with a margin.
+fn dispatch_iterations(n: u64, m: u64) -> u64 {
+    6 * m + 4 * n + 64
+}
+
+/// The most loop iterations one step of the kernel runs with a cap of `sweeps`: the pair
+/// terms (M), the nominal inputs (N), the QP (its fast-path test, the warm start and a final
+/// check, 4M; each sweep M + 1, and a check of 2M after a sweep that moved nothing: counted
+/// every sweep), the h̃ extremes (M), the noise (4N: an agent takes 1.9 draws on average in
+/// dim 3, and the step only stops early past 4 with a vanishing chance) and the update (N).
+fn step_iterations(n: u64, m: u64, sweeps: u64) -> u64 {
+    m + n + 4 * m + sweeps * (3 * m + 1) + m + 4 * n + n + 1
+}
+
+/// The plan for `agents` agents over `steps` steps on a driver that stops a dispatch's loops
+/// after `limit` iterations (`None`: no limit found): the whole horizon in one dispatch where it
+/// fits, else as many steps as fit with the full sweep cap, else one step with the sweeps that fit.
+pub fn plan(agents: usize, steps: usize, limit: Option<u32>) -> Result<Plan, BackendError> {
+    let (n, m) = (agents as u64, pair_slots(agents) as u64);
+    let horizon = steps as u64 + 1;
+    let Some(limit) = limit else {
+        return Ok(Plan { steps_per_dispatch: horizon.min(u64::from(u32::MAX)) as u32, sweeps: QP_MAX_SWEEPS });
+    };
+    let room = u64::from(limit).saturating_sub(dispatch_iterations(n, m));
+    let full = step_iterations(n, m, u64::from(QP_MAX_SWEEPS));
+    if room >= full {
+        let steps_per_dispatch = (room / full).min(horizon) as u32;
+        return Ok(Plan { steps_per_dispatch, sweeps: QP_MAX_SWEEPS });
+    }
+    let sweeps = room.saturating_sub(step_iterations(n, m, 0)) / (3 * m + 1);
+    if sweeps < u64::from(MIN_SWEEPS) {
+        return Err(BackendError::Gpu(format!(
+            "this adapter stops a dispatch's loops after {limit} iterations, too few for one step of \
+             {agents} agents ({MIN_SWEEPS} QP sweeps need {}): use --backend cpu",
+            dispatch_iterations(n, m) + step_iterations(n, m, u64::from(MIN_SWEEPS))
+        )));
+    }
+    Ok(Plan { steps_per_dispatch: 1, sweeps: sweeps as u32 })
+}
+
+/// The buffers of one batch.
+struct Slot {
+    agents: usize,
+    capacity: u32,
+    params: wgpu::Buffer,
+    out: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    inits: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
+/// The swarm kernels and one set of batch buffers.
+pub struct SwarmEngine {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    int64: bool,
+    opts: GpuOptions,
+    errors: ErrorSlot,
+    max_groups: u32,
+    /// Where the driver stops a dispatch's loops, probed on first use (`Some(None)`: no limit).
+    loop_limit: Option<Option<u32>>,
+    kernels: HashMap<usize, Kernel>,
+    pipelines: HashMap<([u32; 5], u32), wgpu::ComputePipeline>,
+    slot: Option<Slot>,
+}
+
+/// Bytes of one batch's buffers: batches of swarm rollouts stay within this. A driver with a
+/// loop limit is a software one (lavapipe), where a batch is then a few seconds of work, so
+/// progress and checkpoints stay frequent.
+fn batch_budget(limited: bool) -> u64 {
+    if limited {
+        4 << 20
+    } else {
+        256 << 20
+    }
+}
+
+impl SwarmEngine {
+    /// An engine on the device of the gpu engine (`errors` its error slot).
+    pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, int64: bool, opts: GpuOptions, errors: ErrorSlot) -> Self {
+        SwarmEngine {
+            device: device.clone(),
+            queue: queue.clone(),
+            int64,
+            opts,
+            errors,
+            max_groups: device.limits().max_compute_workgroups_per_dimension,
+            loop_limit: None,
+            kernels: HashMap::new(),
+            pipelines: HashMap::new(),
+            slot: None,
+        }
+    }
+
+    /// The driver's loop limit (`None`: none found), probed once.
+    pub fn loop_limit(&mut self) -> Result<Option<u32>, BackendError> {
+        if self.loop_limit.is_none() {
+            let ran = loop_iterations(&self.device, &self.queue)?;
+            self.loop_limit = Some((ran < PROBE_ITERATIONS).then_some(ran));
+        }
+        Ok(self.loop_limit.expect("probed above"))
+    }
+
+    /// The plan of `sc` on this device.
+    pub fn plan(&mut self, sc: &Scenario) -> Result<Plan, BackendError> {
+        let limit = self.loop_limit()?;
+        plan(sc.agents, sc.steps, limit)
+    }
+
+    fn pipeline(&mut self, sc: &Scenario, sweeps: u32) -> Result<wgpu::ComputePipeline, BackendError> {
+        let shape = GpuParams::new(sc, 0, 0, 0).shape();
+        if !self.pipelines.contains_key(&(shape, sweeps)) {
+            if !self.kernels.contains_key(&sc.agents) {
+                use wgpu::BufferBindingType as B;
+                let kernel = Kernel::new(
+                    &self.device,
+                    &rollout_module_for(sc.agents, self.int64),
+                    "swarm_steps",
+                    &[
+                        (0, B::Uniform),
+                        (1, B::Storage { read_only: false }),
+                        (2, B::Storage { read_only: true }),
+                        (3, B::Storage { read_only: false }),
+                    ],
+                )?;
+                self.kernels.insert(sc.agents, kernel);
+            }
+            let kernel = &self.kernels[&sc.agents];
+            let mut constants: Vec<(&str, f64)> =
+                super::layout::SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
+            constants.push(("QP_SWEEPS", f64::from(sweeps)));
+            let pipeline = kernel.pipeline(&self.device, &kernel.module, self.opts.workgroup, &constants)?;
+            self.pipelines.insert((shape, sweeps), pipeline);
+        }
+        Ok(self.pipelines[&(shape, sweeps)].clone())
+    }
+
+    /// Rollouts a batch of `agents` agents holds (after the loop probe).
+    fn capacity(&self, agents: usize) -> u32 {
+        let limits = self.device.limits();
+        let per = 4 * (record_words(agents) + init_words(agents) + state_words(agents)) as u64;
+        let most =
+            limits.max_storage_buffer_binding_size.min(limits.max_buffer_size) / (4 * state_words(agents) as u64);
+        let budget = batch_budget(self.loop_limit.flatten().is_some()) / per;
+        u64::from(self.opts.batch).min(most).min(budget).clamp(1, u64::from(u32::MAX)) as u32
+    }
+
+    fn ensure_slot(&mut self, agents: usize) {
+        if self.slot.as_ref().is_some_and(|s| s.agents == agents) {
+            return;
+        }
+        let capacity = self.capacity(agents);
+        let buffer = |what: &str, words: usize, usage: wgpu::BufferUsages| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(what),
+                size: 4 * words as u64 * u64::from(capacity),
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        use wgpu::BufferUsages as U;
+        let params = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("swarm params"),
+            size: std::mem::size_of::<GpuParams>() as u64,
+            usage: U::UNIFORM | U::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let out = buffer("swarm summaries", record_words(agents), U::STORAGE | U::COPY_SRC);
+        let staging = buffer("swarm readback", record_words(agents), U::MAP_READ | U::COPY_DST);
+        let inits = buffer("swarm starts", init_words(agents), U::STORAGE | U::COPY_DST);
+        let states = buffer("swarm states", state_words(agents), U::STORAGE);
+        let bgl = &self.kernels[&agents].bgl;
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("swarm"),
+            layout: bgl,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: inits.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: states.as_entire_binding() },
+            ],
+        });
+        self.slot = Some(Slot { agents, capacity, params, out, staging, inits, bind });
+    }
+
+    /// Runs rollouts `range`, handing each batch (first index, its summaries' words, one
+    /// `record_words(sc.agents)` record a rollout) to `each` in order.
+    pub fn run(
+        &mut self,
+        sc: &Scenario,
+        range: Range<u64>,
+        each: &mut dyn FnMut(u64, &[u32]),
+    ) -> Result<(), BackendError> {
+        let plan = self.plan(sc)?;
+        let pipeline = self.pipeline(sc, plan.sweeps)?;
+        self.ensure_slot(sc.agents);
+        let capacity = self.slot.as_ref().expect("made above").capacity;
+        let words = record_words(sc.agents);
+        let mut first = range.start;
+        while first < range.end {
+            let count = (range.end - first).min(u64::from(capacity)) as u32;
+            self.batch(sc, &pipeline, plan, first, count, &mut |summaries| {
+                whole(summaries, words)?;
+                each(first, summaries);
+                Ok(())
+            })?;
+            first += u64::from(count);
+        }
+        Ok(())
+    }
+
+    /// One batch: the starts drawn and written, the dispatches of the horizon, the read-back.
+    fn batch(
+        &self,
+        sc: &Scenario,
+        pipeline: &wgpu::ComputePipeline,
+        plan: Plan,
+        first: u64,
+        count: u32,
+        f: &mut dyn FnMut(&[u32]) -> Result<(), BackendError>,
+    ) -> Result<(), BackendError> {
+        let s = self.slot.as_ref().expect("made by run");
+        self.queue.write_buffer(&s.inits, 0, bytemuck::cast_slice(&starts(sc, first, count)));
+        let (gx, gy, row_stride) = grid(count, self.opts.workgroup, self.max_groups);
+        let horizon = sc.steps as u32 + 1;
+        let bytes = 4 * record_words(sc.agents) as u64 * u64::from(count);
+        let mut begin = 0;
+        let mut submission = None;
+        while begin < horizon {
+            let end = begin.saturating_add(plan.steps_per_dispatch).min(horizon);
+            let params = GpuParams { step_begin: begin, step_end: end, ..GpuParams::new(sc, first, count, row_stride) };
+            self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
+            let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("swarm") });
+            {
+                let mut pass = enc
+                    .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("swarm"), timestamp_writes: None });
+                pass.set_pipeline(pipeline);
+                pass.set_bind_group(0, &s.bind, &[]);
+                pass.dispatch_workgroups(gx, gy, 1);
+            }
+            if end == horizon {
+                enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
+            }
+            submission = Some(self.queue.submit([enc.finish()]));
+            begin = end;
+        }
+        let (tx, rx) = mpsc::channel();
+        s.staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::Wait { submission_index: submission, timeout: None })
+            .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
+        take_error(&self.errors)?;
+        match rx.recv_timeout(MAP_WAIT) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(BackendError::Gpu(format!("reading results back: {e}"))),
+            Err(_) => return Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
+        }
+        let r = {
+            let view = s
+                .staging
+                .get_mapped_range(..bytes)
+                .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
+            f(bytemuck::cast_slice(&view))
+        };
+        s.staging.unmap();
+        r
+    }
+}
+
+/// The start records of rollouts `first .. first + count` (shaders/swarm.wgsl, `inits`): status
+/// 0 (drawn) or 1 (no valid start), x₀, goals, in f32 as drawn.
+fn starts(sc: &Scenario, first: u64, count: u32) -> Vec<u32> {
+    use rayon::prelude::*;
+    let (n, words) = (sc.agents, init_words(sc.agents));
+    let mut out = vec![0u32; words * count as usize];
+    out.par_chunks_exact_mut(words).enumerate().for_each(|(k, rec)| {
+        let stream = Stream::new(sc.seed, first + k as u64);
+        let (mut x, mut g) = (vec![[0.0f32; 3]; n], vec![[0.0f32; 3]; n]);
+        let ok = sample_initial_into(&stream, sc.dim, init_shape(sc), sc.min_separation as f32, &mut x, &mut g);
+        rec[0] = u32::from(!ok);
+        for (a, (xa, ga)) in x.iter().zip(&g).enumerate() {
+            for d in 0..3 {
+                rec[1 + 3 * a + d] = xa[d].to_bits();
+                rec[1 + 3 * n + 3 * a + d] = ga[d].to_bits();
+            }
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every plan fits its dispatches into the limit it was made for, and takes the whole
+    /// horizon at once where there is none.
+    #[test]
+    fn plans_fit_the_loop_limit() {
+        for agents in [4, 8, 16, 32] {
+            let (n, m) = (agents as u64, pair_slots(agents) as u64);
+            let whole = plan(agents, 50, None).unwrap();
+            assert_eq!(whole, Plan { steps_per_dispatch: 51, sweeps: QP_MAX_SWEEPS });
+            for limit in [65_535u32, 1 << 20] {
+                let p = plan(agents, 50, Some(limit)).unwrap();
+                let cost = dispatch_iterations(n, m)
+                    + u64::from(p.steps_per_dispatch) * step_iterations(n, m, u64::from(p.sweeps));
+                assert!(cost <= u64::from(limit), "N = {agents}, limit {limit}: {p:?} costs {cost}");
+                assert!(p.sweeps >= MIN_SWEEPS && p.steps_per_dispatch >= 1);
+            }
+        }
+        let err = plan(32, 50, Some(10_000)).unwrap_err().to_string();
+        assert!(err.contains("10000") && err.contains("--backend cpu"), "{err}");
+    }
+}
