@@ -1,6 +1,7 @@
 //! The command line: clap arguments → a validated `Scenario` → a backend → exporters.
 
-use crate::backend::gpu::GPU_AGENTS;
+/// The most agents `--backend auto` sends to a hardware GPU: the closed-form kernel's.
+const AUTO_GPU_AGENTS: usize = crate::qp::closed::CLOSED_FORM_AGENTS;
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
@@ -91,7 +92,7 @@ pub(crate) enum Preset {
 pub(crate) enum BackendChoice {
     /// A hardware GPU if there is one and it runs N, else cpu; never the software adapter.
     Auto,
-    /// WGSL kernel on a wgpu adapter, f32, closed-form QP in-shader (N ≤ 3).
+    /// WGSL kernel on a wgpu adapter, f32: closed-form QP in-shader (N ≤ 3), Hildreth beyond (N ≤ 32).
     Gpu,
     /// rayon over rollouts, f64: closed-form QP (N ≤ 3), dual active-set QP beyond (N ≤ 32).
     Cpu,
@@ -306,8 +307,14 @@ pub(crate) fn backend_for(
         BackendChoice::Cpu => Box::new(CpuBackend),
         BackendChoice::Reference => Box::new(ReferenceBackend::default()),
         BackendChoice::Gpu => Box::new(GpuBackend::new(gpu.options())?),
-        BackendChoice::Auto if sc.agents > GPU_AGENTS => {
-            note(format!("cpu backend (agents = {} > {GPU_AGENTS}, beyond the gpu kernel)", sc.agents));
+        // The swarm kernel (N > 3) has not yet been timed on a hardware GPU, and on lavapipe it
+        // is far slower than the cpu backend (BENCHMARKS.md): auto keeps swarms on cpu.
+        BackendChoice::Auto if sc.agents > AUTO_GPU_AGENTS => {
+            note(format!(
+                "cpu backend (agents = {} > {AUTO_GPU_AGENTS}: the gpu swarm kernel is untimed on hardware; \
+                 --backend gpu runs it)",
+                sc.agents
+            ));
             Box::new(CpuBackend)
         }
         BackendChoice::Auto => match GpuBackend::new(gpu.options()) {

@@ -209,9 +209,9 @@ fn gpu_run_records_its_adapter() {
     assert_eq!(cert["backend"], "gpu");
     let adapter = cert["adapter"].as_str().unwrap();
     assert!(listing.lines().next().unwrap().contains(adapter), "{adapter} not in {listing}");
-    let o = psicert(&["run", "--backend", "gpu", "--set", "agents=4", "--out", out.to_str().unwrap()]);
+    let o = psicert(&["run", "--backend", "gpu", "--set", "agents=33", "--out", out.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("agents = 4"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("agents = 33: must be an integer in 2..=32"));
 }
 
 /// `psicert bench --json` times the backends asked for, in one run, with ratios to cpu.

@@ -151,3 +151,37 @@ fn swarm_preset_follows_the_agents() {
     let (_, _, v) = config(&["--set", "agents=32", "--set", "steps=100"]);
     assert!((v - v32 / 2.0).abs() < 1e-9, "v_max = 2.5 R / (K Δt)");
 }
+
+/// The gpu backend runs a swarm end to end on any adapter (lavapipe in CI): the certificate
+/// records it, its rollout CSV has the cpu's columns and rows, and the replay check against the
+/// f64 reference finds no label that differs.
+#[test]
+fn swarm_runs_on_the_gpu_backend() {
+    let listing = String::from_utf8(psicert(&["adapters"]).stdout).unwrap();
+    if listing.contains("no wgpu adapter") {
+        assert_ne!(std::env::var("PSICERT_REQUIRE_GPU").as_deref(), Ok("1"), "PSICERT_REQUIRE_GPU=1 but no adapter");
+        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
+        return;
+    }
+    let dir = tmpdir("swarm-gpu");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let small = ["--set", "reference_rollouts=40", "--set", "calibration_rollouts=20", "--set", "agents=5"];
+    let mut runs = Vec::new();
+    for backend in ["gpu", "cpu"] {
+        let (json, csv) = (p(&format!("{backend}.json")), p(&format!("{backend}.csv")));
+        let mut extra = vec!["--backend", backend, "--out", &json, "--rollouts-csv", &csv];
+        extra.extend(small);
+        ok(&psicert(&args("run", &extra)));
+        let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        runs.push((cert, std::fs::read_to_string(&csv).unwrap()));
+    }
+    let ((gpu, gpu_csv), (cpu, cpu_csv)) = (&runs[0], &runs[1]);
+    assert_eq!(gpu["backend"], "gpu");
+    assert_eq!(gpu["normalizer_values"].as_array().unwrap().len(), 10);
+    assert_eq!(gpu["replay_check"]["disagreements"], 0, "{}", gpu["replay_check"]);
+    let body = |s: &str| s.lines().filter(|l| !l.starts_with('#')).map(String::from).collect::<Vec<_>>();
+    let (g, c) = (body(gpu_csv), body(cpu_csv));
+    assert_eq!(g[0], c[0], "CSV header");
+    assert_eq!(g.len(), c.len());
+    assert_eq!(gpu["counts"]["init_failed"], cpu["counts"]["init_failed"]);
+}

@@ -67,7 +67,7 @@ fn rollout_module_validates_and_layouts_match() {
     offsets_match(
         &m,
         "Params",
-        &offsets!(GpuParams: agents, dim, steps, count, base_lo, base_hi, seed_lo, seed_hi, nominal, init, noise_form, row_stride, dt, d_safe2, w_bar, psi, alpha, eps2, rho, kp, v_max, box_lo, box_hi, radius, min_separation, indexed),
+        &offsets!(GpuParams: agents, dim, steps, count, base_lo, base_hi, seed_lo, seed_hi, nominal, init, noise_form, row_stride, dt, d_safe2, w_bar, psi, alpha, eps2, rho, kp, v_max, box_lo, box_hi, radius, min_separation, indexed, step_begin, step_end),
     );
     offsets_match(
         &m,
@@ -75,6 +75,21 @@ fn rollout_module_validates_and_layouts_match() {
         &offsets!(GpuSummary: hmin, hmax, min_r2, h0_min, max_r2, max_step_change, solver_failures, flags),
     );
     assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
+}
+
+/// The swarm module of every N it is built for: valid, `Summary` of `record_words` words (the
+/// engine's stride), the same `Params`.
+#[test]
+fn swarm_modules_validate_and_layouts_match() {
+    for n in [4, 5, 8, 16, 31, 32] {
+        for int64 in [false, true] {
+            let caps = if int64 { naga::valid::Capabilities::SHADER_INT64 } else { naga::valid::Capabilities::default() };
+            let m = validate_with(&format!("swarm module N = {n}"), &rollout_module_for(n, int64), caps);
+            assert_eq!(struct_size(&m, "Summary") as usize, 4 * record_words(n), "N = {n}");
+            assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
+            assert!(m.entry_points.iter().any(|e| e.name == "swarm_steps"));
+        }
+    }
 }
 
 #[test]
@@ -124,7 +139,19 @@ fn header_carries_the_rust_constants() {
         .map(|l| l.split([':', '(']).next().unwrap().trim().to_string())
         .collect();
     assert!(generated.len() >= 20, "{generated:?}");
-    for src in [INT32_WGSL, INT64_WGSL, RNG_WGSL, QP_WGSL, DYNAMICS_WGSL, CHECKS_WGSL] {
+    for src in [
+        INT32_WGSL,
+        INT64_WGSL,
+        RNG_WGSL,
+        NOISE_WGSL,
+        NOISE_SWARM_WGSL,
+        QP_WGSL,
+        QP_SWARM_WGSL,
+        STEP_WGSL,
+        DYNAMICS_WGSL,
+        SWARM_WGSL,
+        CHECKS_WGSL,
+    ] {
         for name in &generated {
             for kind in ["const", "override", "fn"] {
                 assert!(

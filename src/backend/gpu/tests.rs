@@ -414,11 +414,11 @@ fn degenerate_qps_fail_as_the_closed_form_does() {
 }
 
 #[test]
-fn more_than_three_agents_is_a_clear_error() {
+fn more_than_thirty_two_agents_is_a_clear_error() {
     let Some(gpu) = backend(1024) else { return };
-    let sc = Scenario { agents: 4, ..Scenario::default() };
+    let sc = Scenario { agents: 33, ..Scenario::default() };
     let err = gpu.run(&sc, 0..10).unwrap_err().to_string();
-    assert!(err.contains("agents = 4") && err.contains("gpu backend"), "{err}");
+    assert!(err.contains("agents") && err.contains("33") && err.contains("32"), "{err}");
 }
 
 #[test]
