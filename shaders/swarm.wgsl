@@ -113,6 +113,7 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
     var a_vec: array<vec3<f32>, MAX_PAIRS>;
     var h: array<f32, MAX_PAIRS>;
     var nonfinite = false;
+    var failed = false;
     var last = false;
     // Set at each of the loop's exits; a loop that ends otherwise was cut by the driver.
     var finished = false;
@@ -142,7 +143,12 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         let sol = qp_solve(qp);
         if (!sol.ok) {
+            // The backend re-runs this rollout in f64 (src/backend/gpu/mod.rs): nothing more
+            // of it is needed here, and its lanes stop holding up their invocation group.
             out.solver_failures = out.solver_failures + 1u;
+            failed = true;
+            finished = true;
+            break;
         }
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             let ht = h[p] + P.psi * dot(a_vec[p], sol.u[pair_i(p)] - sol.u[pair_j(p)]);
@@ -159,7 +165,7 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (!finished) {
         out.flags = out.flags | FLAG_TRUNCATED;
     }
-    if (last || nonfinite || !finished) {
+    if (last || nonfinite || failed || !finished) {
         finish(&out, nonfinite, P.d_safe2);
         states[s0] = ENDED;
     } else {

@@ -18,9 +18,8 @@ use std::sync::{Arc, Mutex};
 /// Tunables of the engine.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct GpuOptions {
-    /// Rollouts per batch (capped by the adapter's buffer limits). The batch buffers are sized
-    /// for this many N ≤ 3 summaries (48 bytes each); a swarm kernel's larger summaries (8M + 24
-    /// bytes) fill the same buffers with proportionally fewer rollouts a batch.
+    /// Rollouts per batch (capped by the adapter's buffer limits; for N > 3 also by the swarm
+    /// engine's byte budget, swarm.rs).
     pub batch: u32,
     /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
     pub workgroup: u32,

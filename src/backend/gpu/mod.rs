@@ -188,8 +188,9 @@ impl Backend for GpuBackend {
                 .map(|(k, r)| layout::decode(r, slots, pairs, first + k as u64))
                 .collect_into_vec(&mut converted);
             // The swarm QP in f32 is iterative: a rollout with a solve that missed its check
-            // is the cpu backend's (f64, exact dual QP), never a failure-laden f32 one. The
-            // closed form (N ≤ 3) keeps its own counts.
+            // is the cpu backend's (f64, exact dual QP), never a failure-laden f32 one (the
+            // kernel stops such a rollout at that solve). The closed form (N ≤ 3) keeps its own
+            // counts.
             if swarm {
                 let redo: Vec<usize> = (0..converted.len()).filter(|&k| converted[k].solver_failures > 0).collect();
                 let redone: Vec<RolloutSummary> = redo

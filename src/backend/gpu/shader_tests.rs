@@ -83,7 +83,8 @@ fn rollout_module_validates_and_layouts_match() {
 fn swarm_modules_validate_and_layouts_match() {
     for n in [4, 5, 8, 16, 31, 32] {
         for int64 in [false, true] {
-            let caps = if int64 { naga::valid::Capabilities::SHADER_INT64 } else { naga::valid::Capabilities::default() };
+            let caps =
+                if int64 { naga::valid::Capabilities::SHADER_INT64 } else { naga::valid::Capabilities::default() };
             let m = validate_with(&format!("swarm module N = {n}"), &rollout_module_for(n, int64), caps);
             assert_eq!(struct_size(&m, "Summary") as usize, 4 * record_words(n), "N = {n}");
             assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
