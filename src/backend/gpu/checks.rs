@@ -20,8 +20,7 @@ fn run_entry<I: Pod, O: Pod>(
     bind_in: u32,
     input: &[I],
 ) -> Result<Vec<O>, BackendError> {
-    let int64 = device.features().contains(wgpu::Features::SHADER_INT64);
-    run_entry_with(device, queue, entry, bind_in, input, int64)
+    run_entry_with(device, queue, entry, bind_in, input, device.features().contains(wgpu::Features::SHADER_INT64))
 }
 
 fn run_entry_with<I: Pod, O: Pod>(
@@ -32,24 +31,10 @@ fn run_entry_with<I: Pod, O: Pod>(
     input: &[I],
     int64: bool,
 ) -> Result<Vec<O>, BackendError> {
-    run_module(device, queue, &checks_module_for(int64), entry, bind_in, input, input.len(), input.len())
-}
-
-/// `entry` of WGSL `module` on `input`, giving `outputs` values of `O`.
-fn run_module<I: Pod, O: Pod>(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    module: &str,
-    entry: &str,
-    bind_in: u32,
-    input: &[I],
-    outputs: usize,
-    invocations: usize,
-) -> Result<Vec<O>, BackendError> {
     let errors = watch_errors(device);
     let (pipeline, bgl) = compute_pipeline(
         device,
-        module,
+        &checks_module_for(int64),
         entry,
         &[
             (bind_in, wgpu::BufferBindingType::Storage { read_only: true }),
@@ -58,7 +43,7 @@ fn run_module<I: Pod, O: Pod>(
         WORKGROUP,
     )?;
     let in_bytes = std::mem::size_of_val(input) as u64;
-    let out_bytes = (outputs * std::mem::size_of::<O>()) as u64;
+    let out_bytes = (input.len() * std::mem::size_of::<O>()) as u64;
     let buf = |label: &str, size: u64, usage: wgpu::BufferUsages| {
         device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
     };
@@ -80,7 +65,7 @@ fn run_module<I: Pod, O: Pod>(
             enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(entry), timestamp_writes: None });
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &bind, &[]);
-        let (gx, _, _) = grid(invocations as u32, WORKGROUP, u32::MAX);
+        let (gx, _, _) = grid(input.len() as u32, WORKGROUP, u32::MAX);
         pass.dispatch_workgroups(gx, 1, 1);
     }
     enc.copy_buffer_to_buffer(&dst, 0, &read, 0, out_bytes);
