@@ -18,17 +18,7 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     let stream = Stream(vec2<u32>(P.seed_lo, P.seed_hi), vec2<u32>(index_lo, index_hi));
     let init = sample_initial(stream, n, dim, INIT, P.box_lo, P.box_hi, P.radius, P.min_separation);
 
-    var out: Summary;
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        out.hmin[p] = BIG;
-        out.hmax[p] = -BIG;
-    }
-    out.min_r2 = BIG;
-    out.h0_min = BIG;
-    out.max_r2 = 0.0;
-    out.max_step_change = 0.0;
-    out.solver_failures = 0u;
-    out.flags = 0u;
+    var out = fresh_summary();
     if (!init.ok) {
         out.flags = FLAG_INIT_FAILED | FLAG_VIOLATED | select(0u, FLAG_TRUNCATED, init.truncated);
         return out;

@@ -134,3 +134,18 @@ fn nominal_control(x: vec3<f32>, goal: vec3<f32>, kp: f32, v_max: f32) -> vec3<f
     return u;
 }
 
+// A rollout's record before its first step: every extreme at its neutral value.
+fn fresh_summary() -> Summary {
+    var out: Summary;
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        out.hmin[p] = BIG;
+        out.hmax[p] = -BIG;
+    }
+    out.min_r2 = BIG;
+    out.h0_min = BIG;
+    out.max_r2 = 0.0;
+    out.max_step_change = 0.0;
+    out.solver_failures = 0u;
+    out.flags = 0u;
+    return out;
+}

@@ -33,21 +33,6 @@ fn store_vec(k: u32, v: vec3<f32>) {
     states[k + 2u] = bitcast<u32>(v.z);
 }
 
-fn fresh_summary() -> Summary {
-    var out: Summary;
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        out.hmin[p] = BIG;
-        out.hmax[p] = -BIG;
-    }
-    out.min_r2 = BIG;
-    out.h0_min = BIG;
-    out.max_r2 = 0.0;
-    out.max_step_change = 0.0;
-    out.solver_failures = 0u;
-    out.flags = 0u;
-    return out;
-}
-
 // The flags of an ended rollout, added to those set on the way (FLAG_TRUNCATED).
 fn finish(out: ptr<function, Summary>, nonfinite: bool, d_safe2: f32) {
     var violated = nonfinite;

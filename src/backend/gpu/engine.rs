@@ -200,7 +200,7 @@ struct InFlight {
     first: u64,
     count: u32,
     submission: wgpu::SubmissionIndex,
-    mapped: mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>,
+    mapped: Mapped,
 }
 
 /// Shader, layouts, pipelines and two sets of batch buffers, on a caller's device.
@@ -229,7 +229,7 @@ pub struct GpuEngine {
 
 const SUMMARY: u64 = std::mem::size_of::<GpuSummary>() as u64;
 /// How long to wait for a map callback once its submission is done.
-pub(super) const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
 
 /// Bytes of one rollout's summary for `sc`.
 fn record_bytes(sc: &Scenario) -> u64 {
@@ -432,51 +432,89 @@ impl GpuEngine {
         let params =
             GpuParams { indexed: u32::from(id == SlotId::Rerun), ..GpuParams::new(sc, first, count, row_stride) };
         self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
-        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rollouts") });
-        {
-            let mut pass = enc
-                .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("rollouts"), timestamp_writes: None });
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, &s.bind, &[]);
-            pass.dispatch_workgroups(gx, gy, 1);
-        }
+        let mut enc = encode_dispatch(&self.device, pipeline, &s.bind, (gx, gy), "rollouts");
         let bytes = u64::from(count) * record_bytes(sc);
         enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
         let submission = self.queue.submit([enc.finish()]);
-        let (tx, rx) = mpsc::channel();
-        s.staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
-            let _ = tx.send(r);
-        });
+        let mapped = map_for_reading(&s.staging, bytes);
         take_error(&self.errors)?;
-        Ok(InFlight { slot: id, first, count, submission, mapped: rx })
+        Ok(InFlight { slot: id, first, count, submission, mapped })
     }
 
     /// Waits until `job` is done and its staging buffer mapped.
     fn wait(&self, job: &InFlight) -> Result<(), BackendError> {
-        self.device
-            .poll(wgpu::PollType::Wait { submission_index: Some(job.submission.clone()), timeout: None })
-            .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
-        take_error(&self.errors)?;
-        // poll has waited for the submission, so the map callback has run (or never will).
-        match job.mapped.recv_timeout(MAP_WAIT) {
-            Ok(Ok(())) => Ok(()),
-            Ok(Err(e)) => Err(BackendError::Gpu(format!("reading results back: {e}"))),
-            Err(_) => Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
-        }
+        wait_mapped(&self.device, &self.errors, job.submission.clone(), &job.mapped)
     }
 
     /// Hands the summary words of a finished `job` of `sc` to `f`, then unmaps its staging buffer.
     fn read<R>(&self, job: &InFlight, sc: &Scenario, f: impl FnOnce(&[u32]) -> R) -> Result<R, BackendError> {
-        let staging = &self.slot(job.slot).staging;
-        let r = {
-            let view = staging
-                .get_mapped_range(..u64::from(job.count) * record_bytes(sc))
-                .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
-            f(bytemuck::cast_slice(&view))
-        };
-        staging.unmap();
-        Ok(r)
+        read_mapped(&self.slot(job.slot).staging, u64::from(job.count) * record_bytes(sc), f)
     }
+}
+
+/// An encoder with one compute pass: `pipeline` over a (gx, gy) grid of workgroups.
+pub(super) fn encode_dispatch(
+    device: &wgpu::Device,
+    pipeline: &wgpu::ComputePipeline,
+    bind: &wgpu::BindGroup,
+    (gx, gy): (u32, u32),
+    label: &str,
+) -> wgpu::CommandEncoder {
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+    {
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, bind, &[]);
+        pass.dispatch_workgroups(gx, gy, 1);
+    }
+    enc
+}
+
+/// The answer to a map request.
+pub(super) type Mapped = mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>;
+
+/// Asks for the first `bytes` of `staging` to be mapped once the work submitted is done.
+pub(super) fn map_for_reading(staging: &wgpu::Buffer, bytes: u64) -> Mapped {
+    let (tx, rx) = mpsc::channel();
+    staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
+        let _ = tx.send(r);
+    });
+    rx
+}
+
+/// Waits for `submission`, then for the map asked for by `map_for_reading`.
+pub(super) fn wait_mapped(
+    device: &wgpu::Device,
+    errors: &ErrorSlot,
+    submission: wgpu::SubmissionIndex,
+    mapped: &Mapped,
+) -> Result<(), BackendError> {
+    device
+        .poll(wgpu::PollType::Wait { submission_index: Some(submission), timeout: None })
+        .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
+    take_error(errors)?;
+    // poll has waited for the submission, so the map callback has run (or never will).
+    match mapped.recv_timeout(MAP_WAIT) {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(BackendError::Gpu(format!("reading results back: {e}"))),
+        Err(_) => Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
+    }
+}
+
+/// Hands the first `bytes` of the mapped `staging`, as words, to `f`, then unmaps it.
+pub(super) fn read_mapped<R>(
+    staging: &wgpu::Buffer,
+    bytes: u64,
+    f: impl FnOnce(&[u32]) -> R,
+) -> Result<R, BackendError> {
+    let r = {
+        let view =
+            staging.get_mapped_range(..bytes).map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
+        f(bytemuck::cast_slice(&view))
+    };
+    staging.unmap();
+    Ok(r)
 }
 
 /// An error if the driver cut a loop of the kernel short in any of `summaries` (records of

@@ -5,7 +5,9 @@
 //! (lavapipe: 65 535 in all) then runs any N and any horizon (docs/design.md §2.2).
 
 use super::checks::{loop_iterations, PROBE_ITERATIONS};
-use super::engine::{grid, take_error, whole, ErrorSlot, GpuOptions, Kernel, MAP_WAIT};
+use super::engine::{
+    encode_dispatch, grid, map_for_reading, read_mapped, wait_mapped, whole, ErrorSlot, GpuOptions, Kernel,
+};
 use super::layout::{init_words, pair_slots, record_words, rollout_module_for, state_words, GpuParams, QP_MAX_SWEEPS};
 use crate::backend::BackendError;
 use crate::dynamics::init_shape;
@@ -13,7 +15,6 @@ use crate::rng::{sample_initial_into, Stream};
 use crate::scenario::Scenario;
 use std::collections::HashMap;
 use std::ops::Range;
-use std::sync::mpsc;
 
 /// How a swarm run is cut into dispatches.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -260,42 +261,17 @@ impl SwarmEngine {
             let end = begin.saturating_add(plan.steps_per_dispatch).min(horizon);
             let params = GpuParams { step_begin: begin, step_end: end, ..GpuParams::new(sc, first, count, row_stride) };
             self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
-            let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("swarm") });
-            {
-                let mut pass = enc
-                    .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("swarm"), timestamp_writes: None });
-                pass.set_pipeline(pipeline);
-                pass.set_bind_group(0, &s.bind, &[]);
-                pass.dispatch_workgroups(gx, gy, 1);
-            }
+            let mut enc = encode_dispatch(&self.device, pipeline, &s.bind, (gx, gy), "swarm");
             if end == horizon {
                 enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
             }
             submission = Some(self.queue.submit([enc.finish()]));
             begin = end;
         }
-        let (tx, rx) = mpsc::channel();
-        s.staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
-            let _ = tx.send(r);
-        });
-        self.device
-            .poll(wgpu::PollType::Wait { submission_index: submission, timeout: None })
-            .map_err(|e| BackendError::Gpu(format!("waiting for the device: {e}")))?;
-        take_error(&self.errors)?;
-        match rx.recv_timeout(MAP_WAIT) {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(BackendError::Gpu(format!("reading results back: {e}"))),
-            Err(_) => return Err(BackendError::Gpu("reading results back: the map callback never ran".into())),
-        }
-        let r = {
-            let view = s
-                .staging
-                .get_mapped_range(..bytes)
-                .map_err(|e| BackendError::Gpu(format!("reading results back: {e}")))?;
-            f(bytemuck::cast_slice(&view))
-        };
-        s.staging.unmap();
-        r
+        let submission = submission.expect("the horizon has a step");
+        let mapped = map_for_reading(&s.staging, bytes);
+        wait_mapped(&self.device, &self.errors, submission, &mapped)?;
+        read_mapped(&s.staging, bytes, f)?
     }
 }
 
