@@ -1,7 +1,6 @@
 // The noise of one step for the N ≤ 3 kernel, in registers (docs/design.md §4). CPU twin:
 // Stream::noise in src/rng.rs (bit for bit); the any-N twin is noise_swarm.wgsl.
-// Needs: MAX_AGENTS = 3, MAX_NOISE_ATTEMPTS, TAG_NOISE, Stream (rng.wgsl), philox4x32_10 and
-// inside_unit_ball (int64.wgsl or int32.wgsl).
+// Needs: MAX_AGENTS = 3, MAX_NOISE_ATTEMPTS, Stream and noise_draw (rng.wgsl).
 
 // The noise of agents 0 … agents − 1 at `step` (CPU twin: Stream::noise, per agent; bit for
 // bit): uniform in the ball of radius w_bar by rejection, at most MAX_NOISE_ATTEMPTS attempts,
@@ -18,13 +17,9 @@ fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) ->
     var a = 0u;
     var sphere = 0u;
     loop {
-        let r = philox4x32_10(vec4<u32>(s.p.x, s.p.y, step, TAG_NOISE | (agent << 16u) | a), s.key);
-        var m = vec3<i32>(i32(r.x >> 8u) - 0x800000, i32(r.y >> 8u) - 0x800000, i32(r.z >> 8u) - 0x800000);
-        if (dim < 3u) {
-            m.z = 0;
-        }
-        let v = vec3<f32>(m) * (1.0 / 8388608.0);
-        let inside = inside_unit_ball(m);
+        let draw = noise_draw(s, step, agent, a, dim);
+        let v = draw.v;
+        let inside = draw.inside;
         let done = inside || a + 1u == MAX_NOISE_ATTEMPTS;
         if (done && agent == 0u) {
             w0 = v;

@@ -1,7 +1,8 @@
 // The random streams and samplers of docs/design.md §4. CPU twin: src/rng.rs (bit-identical).
 // Needs from the generated header: MAX_AGENTS, MAX_INIT_ATTEMPTS, the Philox constants, the
-// TAG_* words and the INIT_* codes; and philox4x32_10 from int64.wgsl or int32.wgsl. The noise
-// of a step is in noise.wgsl (N ≤ 3) or noise_swarm.wgsl (any N).
+// TAG_* words and the INIT_* codes; and philox4x32_10 and inside_unit_ball from int64.wgsl or
+// int32.wgsl. The noise of a step is in noise.wgsl (N ≤ 3) or noise_swarm.wgsl (any N), from
+// `noise_draw` here.
 
 
 // Uniform in [0, 1) from the top 24 bits: exact in f32.
@@ -18,6 +19,22 @@ struct Stream {
 fn stream_uniforms(s: Stream, word2: u32, word3: u32) -> vec4<f32> {
     let r = philox4x32_10(vec4<u32>(s.p.x, s.p.y, word2, word3), s.key);
     return vec4<f32>(u01(r.x), u01(r.y), u01(r.z), u01(r.w));
+}
+
+// Attempt `a` of agent `agent`'s noise at `step` (CPU twin: Stream::noise): a point of the cube
+// [−1, 1)^dim on the 2⁻²³ grid, and whether it lies in the unit ball (the exact test).
+struct NoiseDraw {
+    v: vec3<f32>,
+    inside: bool,
+}
+
+fn noise_draw(s: Stream, step: u32, agent: u32, a: u32, dim: u32) -> NoiseDraw {
+    let r = philox4x32_10(vec4<u32>(s.p.x, s.p.y, step, TAG_NOISE | (agent << 16u) | a), s.key);
+    var m = vec3<i32>(i32(r.x >> 8u) - 0x800000, i32(r.y >> 8u) - 0x800000, i32(r.z >> 8u) - 0x800000);
+    if (dim < 3u) {
+        m.z = 0;
+    }
+    return NoiseDraw(vec3<f32>(m) * (1.0 / 8388608.0), inside_unit_ball(m));
 }
 
 struct InitialConfig {
