@@ -2,7 +2,7 @@
 //! host-supplied inputs, so tests (and `psicert adapters --check`) can compare them with their
 //! CPU twins on the adapter itself.
 
-use super::engine::{compute_pipeline, grid, watch_errors};
+use super::device::{compute_pipeline, grid, watch_errors};
 use super::layout::{checks_module_for, GpuKatCase};
 #[cfg(test)]
 use super::layout::{GpuQpAnswer, GpuQpCase};

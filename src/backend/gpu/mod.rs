@@ -4,13 +4,15 @@
 //! machines use.
 
 pub(crate) mod checks;
+mod device;
 mod engine;
 pub(crate) mod layout;
 mod swarm;
 
 #[cfg(test)]
-pub(crate) use engine::compute_pipeline;
-pub use engine::{GpuEngine, GpuOptions};
+pub(crate) use device::compute_pipeline;
+pub use device::GpuOptions;
+pub use engine::GpuEngine;
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;

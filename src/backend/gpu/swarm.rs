@@ -5,7 +5,7 @@
 //! (lavapipe: 65 535 in all) then runs any N and any horizon (docs/design.md §2.2).
 
 use super::checks::{loop_iterations, PROBE_ITERATIONS};
-use super::engine::{
+use super::device::{
     encode_dispatch, grid, map_for_reading, read_mapped, wait_mapped, whole, ErrorSlot, GpuOptions, Kernel,
 };
 use super::layout::{init_words, pair_slots, record_words, rollout_module_for, state_words, GpuParams, QP_MAX_SWEEPS};
