@@ -268,7 +268,7 @@ pub struct KeyDoc {
 
 /// The documentation of every key, in docs/design.md §8 order; `psicert keys` prints it with the defaults.
 pub const KEYS: &[KeyDoc] = &[
-    KeyDoc { key: "agents", allowed: "integer 2..=32 (gpu: 2..=3)", meaning: "number of agents N" },
+    KeyDoc { key: "agents", allowed: "integer 2..=32", meaning: "number of agents N" },
     KeyDoc { key: "dim", allowed: "2 or 3", meaning: "state dimension n of each agent" },
     KeyDoc { key: "steps", allowed: "integer 1..=1000000", meaning: "horizon K (steps of dt)" },
     KeyDoc { key: "dt", allowed: "0 < dt ≤ 10", meaning: "step Δt" },
