@@ -72,13 +72,13 @@ pub fn compute_pipeline(
     workgroup: u32,
 ) -> Result<(wgpu::ComputePipeline, wgpu::BindGroupLayout), BackendError> {
     let kernel = Kernel::new(device, source, entry, bindings)?;
-    let pipeline = kernel.pipeline(device, &kernel.module, workgroup, &[])?;
+    let pipeline = kernel.pipeline(device, workgroup, &[])?;
     Ok((pipeline, kernel.bgl))
 }
 
 /// A compiled shader module and its layouts, from which pipelines are specialised.
 pub(super) struct Kernel {
-    pub(super) module: wgpu::ShaderModule,
+    module: wgpu::ShaderModule,
     pub(super) bgl: wgpu::BindGroupLayout,
     layout: wgpu::PipelineLayout,
     entry: String,
@@ -128,12 +128,10 @@ impl Kernel {
         Ok(module)
     }
 
-    /// The pipeline of `module` (this kernel's or another with the same bindings and entry point)
-    /// with workgroup size `workgroup` and the pipeline-overridable `constants`.
+    /// The pipeline with workgroup size `workgroup` and the pipeline-overridable `constants`.
     pub(super) fn pipeline(
         &self,
         device: &wgpu::Device,
-        module: &wgpu::ShaderModule,
         workgroup: u32,
         constants: &[(&str, f64)],
     ) -> Result<wgpu::ComputePipeline, BackendError> {
@@ -144,7 +142,7 @@ impl Kernel {
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(entry),
             layout: Some(&self.layout),
-            module,
+            module: &self.module,
             entry_point: Some(entry),
             compilation_options: wgpu::PipelineCompilationOptions {
                 constants: &all,

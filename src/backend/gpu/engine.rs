@@ -6,9 +6,7 @@ use super::device::{
     encode_dispatch, grid, map_for_reading, read_mapped, take_error, wait_mapped, watch_errors, whole, ErrorSlot,
     GpuOptions, Kernel, Mapped, MAP_WAIT,
 };
-use super::layout::{
-    record_flags, record_words, rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, SHAPE_OVERRIDES,
-};
+use super::layout::{record_flags, rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, SHAPE_OVERRIDES};
 use super::swarm::SwarmEngine;
 use crate::backend::BackendError;
 use crate::qp::closed::CLOSED_FORM_AGENTS;
@@ -24,10 +22,7 @@ struct Slot {
     staging: wgpu::Buffer,
     indices: wgpu::Buffer,
     bind: wgpu::BindGroup,
-    /// Size of `out` and `staging`.
-    bytes: u64,
-    /// Entries of `indices`.
-    index_capacity: u32,
+    capacity: u32,
 }
 
 /// A batch slot, or the slot of the re-runs.
@@ -59,8 +54,7 @@ pub struct GpuEngine {
     slots: Vec<Slot>,
     /// Buffers of the re-runs of flagged rollouts, grown on demand.
     rerun: Option<Slot>,
-    /// Size of each batch slot's summary buffers: `batch` N ≤ 3 summaries.
-    bytes: u64,
+    capacity: u32,
     workgroup: u32,
     speculate: bool,
     /// Rollouts re-run by the full kernel after the fast one flagged them, since creation.
@@ -70,11 +64,8 @@ pub struct GpuEngine {
 }
 
 const SUMMARY: u64 = std::mem::size_of::<GpuSummary>() as u64;
-
-/// Bytes of one rollout's summary for `sc`.
-fn record_bytes(sc: &Scenario) -> u64 {
-    4 * record_words(sc.agents) as u64
-}
+/// 32-bit words of one rollout's summary in the N ≤ 3 kernel.
+const WORDS: usize = std::mem::size_of::<GpuSummary>() / 4;
 
 impl GpuEngine {
     /// An engine on an existing device and queue (shaders compiled per scenario shape on first use).
@@ -87,7 +78,7 @@ impl GpuEngine {
             )));
         }
         let most = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
-        let bytes = (u64::from(opts.batch.max(1)) * SUMMARY).min(most / SUMMARY * SUMMARY);
+        let capacity = u64::from(opts.batch.max(1)).min(most / SUMMARY) as u32;
         let errors = watch_errors(device);
         let int64 = opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64);
         let kernel = Kernel::new(
@@ -100,7 +91,7 @@ impl GpuEngine {
                 (2, wgpu::BufferBindingType::Storage { read_only: true }),
             ],
         )?;
-        let slots = (0..2).map(|k| make_slot(device, &kernel.bgl, &format!("{k}"), bytes, 1)).collect();
+        let slots = (0..2).map(|k| make_slot(device, &kernel.bgl, &format!("{k}"), capacity, false)).collect();
         take_error(&errors)?;
         Ok(Self {
             device: device.clone(),
@@ -110,7 +101,7 @@ impl GpuEngine {
             pipelines: HashMap::new(),
             slots,
             rerun: None,
-            bytes,
+            capacity,
             workgroup: opts.workgroup,
             speculate: opts.speculate,
             reruns: 0,
@@ -119,9 +110,9 @@ impl GpuEngine {
         })
     }
 
-    /// Rollouts per batch of `sc` after the adapter's limits (fewer for larger summaries).
-    pub fn capacity(&self, sc: &Scenario) -> u32 {
-        (self.bytes / record_bytes(sc)).clamp(1, u64::from(u32::MAX)) as u32
+    /// Rollouts per batch (N ≤ 3) after the adapter's limits.
+    pub fn capacity(&self) -> u32 {
+        self.capacity
     }
 
     /// Rollouts that the fast kernel flagged and the full kernel re-ran, since creation.
@@ -132,18 +123,17 @@ impl GpuEngine {
     /// The pipeline for `shape`, the fast kernel where `fast`.
     fn pipeline(&mut self, shape: [u32; 5], fast: bool) -> Result<wgpu::ComputePipeline, BackendError> {
         if !self.pipelines.contains_key(&(shape, fast)) {
-            let module = &self.kernel.module;
             let mut constants: Vec<(&str, f64)> =
                 SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
             constants.push(("SPECULATE", if fast { 1.0 } else { 0.0 }));
-            let pipeline = self.kernel.pipeline(&self.device, module, self.workgroup, &constants)?;
+            let pipeline = self.kernel.pipeline(&self.device, self.workgroup, &constants)?;
             self.pipelines.insert((shape, fast), pipeline);
         }
         Ok(self.pipelines[&(shape, fast)].clone())
     }
 
     /// Runs rollouts `range`, handing each batch (first index, its summaries' words, one
-    /// `record_words(sc.agents)` record a rollout) to `each` in order.
+    /// `layout::record_words(sc.agents)` record a rollout) to `each` in order.
     pub fn run(
         &mut self,
         sc: &Scenario,
@@ -158,7 +148,7 @@ impl GpuEngine {
         // The fast kernel applies where u_nom = 0: its test, every b_ij ≤ 0, is the QP's fast path.
         let speculate = self.speculate && sc.nominal == Nominal::Zero;
         let first_kernel = if speculate { self.pipeline(shape, true)? } else { full.clone() };
-        let words = record_words(sc.agents);
+        let words = WORDS;
         let mut next = range.start;
         let mut slot = 0;
         let mut in_flight: VecDeque<InFlight> = VecDeque::new();
@@ -168,7 +158,7 @@ impl GpuEngine {
                 self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
                 let Some(job) = in_flight.pop_front() else { break };
                 self.wait(&job)?;
-                let flagged = self.read(&job, sc, |summaries| {
+                let flagged = self.read(&job, |summaries| {
                     whole(summaries, words)?;
                     // Only the fast kernel flags rollouts: no scan of the batch otherwise.
                     let flagged: Vec<u32> = if speculate {
@@ -189,13 +179,13 @@ impl GpuEngine {
                 // batch meanwhile, so that the device is not left idle while they run.
                 let count = flagged.len() as u32;
                 self.reruns += u64::from(count);
-                self.ensure_rerun(count, record_bytes(sc));
+                self.ensure_rerun(count);
                 self.queue.write_buffer(&self.slot(SlotId::Rerun).indices, 0, bytemuck::cast_slice(&flagged));
                 rerun = Some(self.submit(&full, SlotId::Rerun, sc, job.first, count)?);
                 self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
                 let again = rerun.as_ref().expect("submitted above");
                 self.wait(again)?;
-                self.read(again, sc, |redone| {
+                self.read(again, |redone| {
                     whole(redone, words)?;
                     for (&i, r) in flagged.iter().zip(redone.chunks_exact(words)) {
                         summaries[i as usize * words..][..words].copy_from_slice(r);
@@ -227,14 +217,11 @@ impl GpuEngine {
         }
     }
 
-    /// A re-run slot that holds `count` rollouts of `record` bytes (none is in flight when this
-    /// is called).
-    fn ensure_rerun(&mut self, count: u32, record: u64) {
-        let need = u64::from(count) * record;
-        if self.rerun.as_ref().is_none_or(|r| r.bytes < need || r.index_capacity < count) {
-            let capacity = count.next_power_of_two().max(1024).max(count);
-            let bytes = (u64::from(capacity) * record).min(self.bytes).max(need);
-            self.rerun = Some(make_slot(&self.device, &self.kernel.bgl, "re-run", bytes, capacity));
+    /// A re-run slot that holds `count` rollouts (none is in flight when this is called).
+    fn ensure_rerun(&mut self, count: u32) {
+        if self.rerun.as_ref().is_none_or(|r| r.capacity < count) {
+            let capacity = count.next_power_of_two().max(1024).min(self.capacity).max(count);
+            self.rerun = Some(make_slot(&self.device, &self.kernel.bgl, "re-run", capacity, true));
         }
     }
 
@@ -249,7 +236,7 @@ impl GpuEngine {
         in_flight: &mut VecDeque<InFlight>,
     ) -> Result<(), BackendError> {
         while *next < end && in_flight.len() < self.slots.len() {
-            let count = (end - *next).min(u64::from(self.capacity(sc))) as u32;
+            let count = (end - *next).min(u64::from(self.capacity)) as u32;
             in_flight.push_back(self.submit(pipeline, SlotId::Batch(*slot), sc, *next, count)?);
             *next += u64::from(count);
             *slot = (*slot + 1) % self.slots.len();
@@ -273,7 +260,7 @@ impl GpuEngine {
             GpuParams { indexed: u32::from(id == SlotId::Rerun), ..GpuParams::new(sc, first, count, row_stride) };
         self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
         let mut enc = encode_dispatch(&self.device, pipeline, &s.bind, (gx, gy), "rollouts");
-        let bytes = u64::from(count) * record_bytes(sc);
+        let bytes = u64::from(count) * SUMMARY;
         enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
         let submission = self.queue.submit([enc.finish()]);
         let mapped = map_for_reading(&s.staging, bytes);
@@ -286,15 +273,16 @@ impl GpuEngine {
         wait_mapped(&self.device, &self.errors, job.submission.clone(), &job.mapped)
     }
 
-    /// Hands the summary words of a finished `job` of `sc` to `f`, then unmaps its staging buffer.
-    fn read<R>(&self, job: &InFlight, sc: &Scenario, f: impl FnOnce(&[u32]) -> R) -> Result<R, BackendError> {
-        read_mapped(&self.slot(job.slot).staging, u64::from(job.count) * record_bytes(sc), f)
+    /// Hands the summary words of a finished `job` to `f`, then unmaps its staging buffer.
+    fn read<R>(&self, job: &InFlight, f: impl FnOnce(&[u32]) -> R) -> Result<R, BackendError> {
+        read_mapped(&self.slot(job.slot).staging, u64::from(job.count) * SUMMARY, f)
     }
 }
 
-/// The buffers and bind group of a slot with summary buffers of `bytes` and an index buffer of
-/// `indices` entries (the re-run slot; a batch slot has a placeholder of one).
-fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, bytes: u64, indices: u32) -> Slot {
+/// The buffers and bind group of a slot of `capacity` rollouts; an index buffer of that size
+/// where `indexed` (the re-run slot), else a placeholder.
+fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, capacity: u32, indexed: bool) -> Slot {
+    let bytes = u64::from(capacity) * SUMMARY;
     let buffer = |what: &str, size: u64, usage: wgpu::BufferUsages| {
         device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(&format!("{what} {label}")),
@@ -307,7 +295,7 @@ fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, by
     let params = buffer("params", std::mem::size_of::<GpuParams>() as u64, U::UNIFORM | U::COPY_DST);
     let out = buffer("summaries", bytes, U::STORAGE | U::COPY_SRC);
     let staging = buffer("readback", bytes, U::MAP_READ | U::COPY_DST);
-    let index_buffer = buffer("indices", u64::from(indices.max(1)) * 4, U::STORAGE | U::COPY_DST);
+    let index_buffer = buffer("indices", if indexed { u64::from(capacity) * 4 } else { 4 }, U::STORAGE | U::COPY_DST);
     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some(&format!("bind {label}")),
         layout: bgl,
@@ -317,5 +305,5 @@ fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, by
             wgpu::BindGroupEntry { binding: 2, resource: index_buffer.as_entire_binding() },
         ],
     });
-    Slot { params, out, staging, indices: index_buffer, bind, bytes, index_capacity: indices.max(1) }
+    Slot { params, out, staging, indices: index_buffer, bind, capacity }
 }

@@ -160,7 +160,7 @@ impl SwarmEngine {
             let mut constants: Vec<(&str, f64)> =
                 super::layout::SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
             constants.push(("QP_SWEEPS", f64::from(sweeps)));
-            let pipeline = kernel.pipeline(&self.device, &kernel.module, self.opts.workgroup, &constants)?;
+            let pipeline = kernel.pipeline(&self.device, self.opts.workgroup, &constants)?;
             self.pipelines.insert((shape, sweeps), pipeline);
         }
         Ok(self.pipelines[&(shape, sweeps)].clone())
