@@ -283,10 +283,13 @@ fn starts(sc: &Scenario, first: u64, count: u32) -> Vec<u32> {
     let mut out = vec![0u32; words * count as usize];
     out.par_chunks_exact_mut(words).enumerate().for_each(|(k, rec)| {
         let stream = Stream::new(sc.seed, first + k as u64);
-        let (mut x, mut g) = (vec![[0.0f32; 3]; n], vec![[0.0f32; 3]; n]);
-        let ok = sample_initial_into(&stream, sc.dim, init_shape(sc), sc.min_separation as f32, &mut x, &mut g);
+        // On the stack, as the cpu backend draws them (no allocation a rollout).
+        let mut x = [[0.0f32; 3]; crate::scenario::MAX_AGENTS];
+        let mut g = [[0.0f32; 3]; crate::scenario::MAX_AGENTS];
+        let (x, g) = (&mut x[..n], &mut g[..n]);
+        let ok = sample_initial_into(&stream, sc.dim, init_shape(sc), sc.min_separation as f32, x, g);
         rec[0] = u32::from(!ok);
-        for (a, (xa, ga)) in x.iter().zip(&g).enumerate() {
+        for (a, (xa, ga)) in x.iter().zip(g.iter()).enumerate() {
             for d in 0..3 {
                 rec[1 + 3 * a + d] = xa[d].to_bits();
                 rec[1 + 3 * n + 3 * a + d] = ga[d].to_bits();
