@@ -179,11 +179,12 @@ impl<const P: usize, const L: usize> Acc<P, L> {
     }
 }
 
-// The twins of the scalar loop's pieces (dynamics/mod.rs), one lane array per quantity.
+// The step's pieces, one lane array per quantity; the scalar loop (dynamics/mod.rs) has twins
+// of the others and runs `pair_terms` and `build_constraint` with pairs for lanes.
 
 /// The scenario's numbers the step uses, once.
-struct StepConsts {
-    d_s2: f64,
+pub(super) struct StepConsts {
+    pub(super) d_s2: f64,
     eps2: f64,
     alpha: f64,
     psi: f64,
@@ -195,9 +196,27 @@ struct StepConsts {
     dt: f64,
 }
 
-/// Pair terms (twin of `pair_terms`): d, r², h per lane.
+impl StepConsts {
+    pub(super) fn new(sc: &Scenario) -> Self {
+        let rho = if sc.robust_margin { 1.0 } else { 0.0 };
+        StepConsts {
+            d_s2: sc.d_safe * sc.d_safe,
+            eps2: sc.epsilon * sc.epsilon,
+            alpha: sc.alpha,
+            psi: sc.psi,
+            a_psi: sc.alpha * sc.psi,
+            margin: rho * 4.0 * sc.w_bar,
+            kp: sc.kp,
+            v_max: sc.v_max,
+            dt: sc.dt,
+        }
+    }
+}
+
+/// Pair terms d = x_i − x_j, r² = ‖d‖², h = r² − d_s² per lane (lanes are rollouts here, pairs
+/// in the scalar loop's `step_terms`).
 #[inline(always)]
-fn pair_terms<const D: usize, const L: usize>(
+pub(super) fn pair_terms<const D: usize, const L: usize>(
     xi: &[Lanes<L>; D],
     xj: &[Lanes<L>; D],
     d_s2: f64,
@@ -207,9 +226,11 @@ fn pair_terms<const D: usize, const L: usize>(
     (dv, r2, lanes::<L>(|l| r2[l] - d_s2))
 }
 
-/// A_ij, c_ij and b_ij per lane (twin of `build_constraint`).
+/// A_ij = d / sqrt(r² + ε²) · exp(−r²) (paper eq. 3) and the pair's QP constraint
+/// c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r (docs/design.md §2) per lane. c is a positive
+/// multiple of d, so the QP stays feasible (Prop. 1).
 #[inline(always)]
-fn build_constraint<const D: usize, const L: usize>(
+pub(super) fn build_constraint<const D: usize, const L: usize>(
     k: &StepConsts,
     dv: &[Lanes<L>; D],
     r2: &Lanes<L>,
@@ -334,18 +355,7 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
         }
     }
 
-    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
-    let kc = StepConsts {
-        d_s2: sc.d_safe * sc.d_safe,
-        eps2: sc.epsilon * sc.epsilon,
-        alpha: sc.alpha,
-        psi: sc.psi,
-        a_psi: sc.alpha * sc.psi,
-        margin: rho * 4.0 * sc.w_bar,
-        kp: sc.kp,
-        v_max: sc.v_max,
-        dt: sc.dt,
-    };
+    let kc = StepConsts::new(sc);
     let d_s2 = kc.d_s2;
     let w_bar = sc.w_bar as f32;
     let goal_nominal = matches!(sc.nominal, Nominal::Goal);

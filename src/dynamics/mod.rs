@@ -206,29 +206,10 @@ fn widen(v: &[f32; 3]) -> Vec3 {
 }
 
 // One step of the closed loop is the same recipe in the three implementations — this scalar
-// loop, the lane loop (lanes.rs) and the WGSL kernel (shaders/dynamics.wgsl) — with pieces of the
+// loop, the lane loop (lanes.rs) and the WGSL kernel (shaders/step.wgsl) — with pieces of the
 // same names: `pair_terms` (d, r², h of a pair), `build_constraint` (A_ij, c_ij, b_ij),
-// `nominal_control`, the QP, `htilde_extremes` (h̃ and its extremes), `state_update`.
-
-/// Pair terms at a state: d = x_i − x_j, r² = ‖d‖², h = r² − d_s².
-#[inline(always)]
-fn pair_terms(xi: &Vec3, xj: &Vec3, d_s2: f64) -> (Vec3, f64, f64) {
-    let d = *xi - *xj;
-    let r2 = d.dot(d);
-    (d, r2, r2 - d_s2)
-}
-
-/// A_ij = d / sqrt(r² + ε²) · exp(−r²) (paper eq. 3) and the pair's QP constraint
-/// c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r (docs/design.md §2).
-/// `exp_r2` = exp(−r²), computed by the caller eight pairs at a time.
-#[inline(always)]
-fn build_constraint(sc: &Scenario, d: &Vec3, r2: f64, h: f64, exp_r2: f64) -> (Vec3, Vec3, f64) {
-    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
-    let s_a = exp_r2 / (r2 + sc.epsilon * sc.epsilon).sqrt();
-    // c = 2d + aψA is a positive multiple of d, so the QP stays feasible (Prop. 1).
-    let s_c = 2.0 + sc.alpha * sc.psi * s_a;
-    (*d * s_a, *d * s_c, -sc.alpha * h + rho * 4.0 * sc.w_bar * r2.sqrt())
-}
+// `nominal_control`, the QP, `htilde_extremes` (h̃ and its extremes), `state_update`. The scalar
+// loop runs lanes.rs's `pair_terms` and `build_constraint` on eight pairs at a time.
 
 /// u_nom,i = sat_vmax(k_p (g_i − x_i)) or 0 (docs/design.md §2).
 fn nominal_control(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
@@ -248,8 +229,8 @@ fn nominal_control(sc: &Scenario, x: &Vec3, goal: &Vec3) -> Vec3 {
 
 /// The terms of every pair at state `x`: h_ij into `h`, A_ij into `a_vec`, and the QP
 /// constraint c_ij, b_ij into `cons` (whose i, j are set). Returns the smallest and largest r².
-/// The exps of eight pairs at a time go through `exp_lanes` (one vector instruction per stage;
-/// the same bits as `exp` of each), the one cost of a pair that grows with a swarm's M.
+/// Eight pairs at a time are the lanes of the lane loop's own pieces (each lane the same
+/// operations in the same order as one pair alone), so both loops run one recipe.
 pub fn step_terms(
     sc: &Scenario,
     x: &[Vec3],
@@ -258,26 +239,26 @@ pub fn step_terms(
     h: &mut [f64],
 ) -> (f64, f64) {
     const L: usize = 8;
-    let d_s2 = sc.d_safe * sc.d_safe;
+    let kc = lanes::StepConsts::new(sc);
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    let mut start = 0;
-    for chunk in cons.chunks_mut(L) {
-        let mut e = [0.0; L];
-        let mut terms = [(Vec3::ZERO, 0.0, 0.0); L];
+    for ((chunk, a_out), h_out) in cons.chunks_mut(L).zip(a_vec.chunks_mut(L)).zip(h.chunks_mut(L)) {
+        let (mut xi, mut xj) = ([[0.0; L]; 3], [[0.0; L]; 3]);
         for (l, c) in chunk.iter().enumerate() {
-            terms[l] = pair_terms(&x[c.i], &x[c.j], d_s2);
-            e[l] = -terms[l].1;
+            for e in 0..3 {
+                xi[e][l] = x[c.i][e];
+                xj[e][l] = x[c.j][e];
+            }
         }
-        let e = exp::exp_lanes(&e);
+        let (dv, r2, hp) = lanes::pair_terms(&xi, &xj, kc.d_s2);
+        let (a, cv, b) = lanes::build_constraint(&kc, &dv, &r2, &hp);
         for (l, c) in chunk.iter_mut().enumerate() {
-            let (d, r2, hp) = terms[l];
-            let p = start + l;
-            lo = lo.min(r2);
-            hi = hi.max(r2);
-            h[p] = hp;
-            (a_vec[p], c.c, c.b) = build_constraint(sc, &d, r2, hp, e[l]);
+            lo = lo.min(r2[l]);
+            hi = hi.max(r2[l]);
+            h_out[l] = hp[l];
+            a_out[l] = Vec3::new(a[0][l], a[1][l], a[2][l]);
+            c.c = Vec3::new(cv[0][l], cv[1][l], cv[2][l]);
+            c.b = b[l];
         }
-        start += chunk.len();
     }
     (lo, hi)
 }

@@ -42,9 +42,8 @@ const DEPENDENT: f64 = 1e-11;
 pub struct DualQp {
     /// n·N, the stacked dimension.
     nv: usize,
-    dim: usize,
-    /// v = u − u_nom, stacked.
-    v: Vec<f64>,
+    /// v = u − u_nom, per agent (components at or beyond `dim` stay zero).
+    v: Vec<Vec3>,
     /// r_m and ‖g_m‖² = 2‖c_m‖².
     r: Vec<f64>,
     g2: Vec<f64>,
@@ -56,9 +55,9 @@ pub struct DualQp {
     /// independent), and 1/R_kk.
     rr: Vec<f64>,
     inv: Vec<f64>,
-    /// z, the new normal's part outside the active span (stacked), and its coefficients
+    /// z, the new normal's part outside the active span (per agent), and its coefficients
     /// `step` = (N_AᵀN_A)⁻¹N_Aᵀg_p (the dual step); `y` = R·step, `w` scratch.
-    z: Vec<f64>,
+    z: Vec<Vec3>,
     step: Vec<f64>,
     y: Vec<f64>,
     w: Vec<f64>,
@@ -98,13 +97,19 @@ fn givens(a: f64, b: f64) -> (f64, f64, f64) {
 /// g_aᵀg_b: ±c_aᵀc_b for each agent the two pairs share.
 #[inline]
 fn gram_entry(a: &PairConstraint, b: &PairConstraint) -> f64 {
-    let s = |x: usize, y: usize| f64::from(u8::from(x == y));
+    let s = |x: usize, y: usize| i32::from(x == y);
     let k = s(a.i, b.i) - s(a.i, b.j) - s(a.j, b.i) + s(a.j, b.j);
-    if k == 0.0 {
+    if k == 0 {
         0.0
     } else {
-        k * a.c.dot(b.c)
+        f64::from(k) * a.c.dot(b.c)
     }
+}
+
+/// Σ‖w_a‖², summed component by component in the order of the stacked vector.
+#[inline]
+fn norm2(w: &[Vec3]) -> f64 {
+    w.iter().fold(0.0, |s, x| s + x.x * x.x + x.y * x.y + x.z * x.z)
 }
 
 impl DualQp {
@@ -114,28 +119,23 @@ impl DualQp {
         1.0 + c.b.abs() + (0.5 * g2).sqrt() * (self.lens[c.i] + self.lens[c.j])
     }
 
-    /// g_mᵀw for the stacked `w`.
+    /// g_mᵀw = c_mᵀ(w_i − w_j).
     #[inline]
-    fn along(&self, c: &PairConstraint, w: &[f64]) -> f64 {
-        let (i, j, n) = (c.i * self.dim, c.j * self.dim, self.dim);
-        (0..n).map(|e| c.c[e] * (w[i + e] - w[j + e])).sum()
+    fn along(c: &PairConstraint, w: &[Vec3]) -> f64 {
+        c.c.dot(w[c.i] - w[c.j])
     }
 
     fn reset(&mut self, qp: &Qp) {
         let (agents, m) = (qp.u_nom.len(), qp.constraints.len());
-        self.dim = qp.dim;
         self.nv = agents * qp.dim;
         self.v.clear();
-        self.v.resize(self.nv, 0.0);
+        self.v.resize(agents, Vec3::ZERO);
         self.r.clear();
         self.g2.clear();
         self.lens.clear();
         self.lens.extend(qp.u_nom.iter().map(|x| x.length()));
-        for c in qp.constraints {
-            let (ui, uj) = (qp.u_nom[c.i], qp.u_nom[c.j]);
-            self.r.push(c.b - c.c.dot(ui - uj));
-            self.g2.push(2.0 * c.c.length_squared());
-        }
+        self.r.extend(qp.constraints.iter().map(|c| c.b - c.c.dot(qp.u_nom[c.i] - qp.u_nom[c.j])));
+        self.g2.extend(qp.constraints.iter().map(|c| 2.0 * c.c.length_squared()));
         self.active.clear();
         self.mu_a.clear();
         self.is_active.clear();
@@ -150,7 +150,7 @@ impl DualQp {
         let nv = self.nv;
         self.rr.resize(self.rr.len().max(nv * nv), 0.0);
         self.inv.clear();
-        self.z.resize(nv, 0.0);
+        self.z.resize(self.v.len(), Vec3::ZERO);
     }
 
     /// The most violated constraint (by distance to its half-space) not yet active.
@@ -160,7 +160,7 @@ impl DualQp {
             if self.is_active[m] || self.g2[m] == 0.0 && self.r[m] <= 0.0 {
                 continue;
             }
-            let s = self.along(c, &self.v) - self.r[m];
+            let s = Self::along(c, &self.v) - self.r[m];
             // The scale (a square root) only for the few constraints not met.
             if s < 0.0 && s < -VIOLATED * self.scale(c, self.g2[m]) {
                 let dist = if self.g2[m] > 0.0 { s / self.g2[m].sqrt() } else { f64::NEG_INFINITY };
@@ -192,26 +192,21 @@ impl DualQp {
 
     /// z −= Σ_k x_k g_{a_k}.
     fn subtract_span(&mut self, qp: &Qp, x: &[f64]) {
-        let n = self.dim;
         for (&a, &xk) in self.active.iter().zip(x) {
             let c = &qp.constraints[a];
-            for e in 0..n {
-                self.z[c.i * n + e] -= xk * c.c[e];
-                self.z[c.j * n + e] += xk * c.c[e];
-            }
+            self.z[c.i] -= c.c * xk;
+            self.z[c.j] += c.c * xk;
         }
     }
 
     /// z = g_p − N_A step with step = (N_AᵀN_A)⁻¹N_Aᵀg_p, by two passes of Gram–Schmidt;
     /// also y = R·step (the new column of R if p is added). Returns ‖z‖².
     fn directions(&mut self, qp: &Qp, p: usize) -> f64 {
-        let (nv, n, q) = (self.nv, self.dim, self.active.len());
+        let (nv, q) = (self.nv, self.active.len());
         let c = qp.constraints[p];
-        self.z.iter_mut().for_each(|x| *x = 0.0);
-        for e in 0..n {
-            self.z[c.i * n + e] = c.c[e];
-            self.z[c.j * n + e] = -c.c[e];
-        }
+        self.z.iter_mut().for_each(|x| *x = Vec3::ZERO);
+        self.z[c.i] = c.c;
+        self.z[c.j] = -c.c;
         self.step.clear();
         self.step.extend(self.active.iter().map(|&a| gram_entry(&qp.constraints[a], &c)));
         Self::gram_solve(&self.rr, &self.inv, nv, &mut self.step);
@@ -221,10 +216,7 @@ impl DualQp {
         // The second pass: what of z the first left inside the span.
         if q > 0 {
             self.w.clear();
-            for &a in &self.active {
-                let ca = &qp.constraints[a];
-                self.w.push((0..n).map(|e| ca.c[e] * (self.z[ca.i * n + e] - self.z[ca.j * n + e])).sum());
-            }
+            self.w.extend(self.active.iter().map(|&a| Self::along(&qp.constraints[a], &self.z)));
             Self::gram_solve(&self.rr, &self.inv, nv, &mut self.w);
             let w = std::mem::take(&mut self.w);
             self.subtract_span(qp, &w);
@@ -237,7 +229,7 @@ impl DualQp {
         for k in 0..q {
             self.y.push((k..q).map(|m| self.rr[m * nv + k] * self.step[m]).sum());
         }
-        self.z.iter().map(|x| x * x).sum()
+        norm2(&self.z)
     }
 
     /// Adds constraint `p` with multiplier `mu`; `y` and ‖z‖ (from `directions`) are R's new
@@ -304,11 +296,12 @@ impl DualQp {
             }
             let (c, g2) = (&qp.constraints[m], self.g2[m]);
             self.y.clear();
-            for k in 0..q {
-                let col = &self.rr[k * nv..k * nv + k];
-                let e = gram_entry(&qp.constraints[self.active[k]], c)
-                    - col.iter().zip(&self.y).map(|(a, b)| a * b).sum::<f64>();
-                self.y.push(e * self.inv[k]);
+            self.y.resize(q, 0.0);
+            let (rr, inv, y) = (&self.rr, &self.inv, &mut self.y[..q]);
+            for (k, &a) in self.active.iter().enumerate() {
+                let col = &rr[k * nv..k * nv + k];
+                let e = gram_entry(&qp.constraints[a], c) - col.iter().zip(&y[..k]).map(|(a, b)| a * b).sum::<f64>();
+                y[k] = e * inv[k];
             }
             let d = g2 - self.y.iter().map(|x| x * x).sum::<f64>();
             if d > 1e-8 * g2 {
@@ -330,15 +323,12 @@ impl DualQp {
                 None => break,
             }
         }
-        let n = self.dim;
         self.mu_a.clear();
         self.mu_a.extend_from_slice(&self.w);
         for (&a, &mu) in self.active.iter().zip(&self.w) {
             let c = &qp.constraints[a];
-            for e in 0..n {
-                self.v[c.i * n + e] += mu * c.c[e];
-                self.v[c.j * n + e] -= mu * c.c[e];
-            }
+            self.v[c.i] += c.c * mu;
+            self.v[c.j] -= c.c * mu;
         }
         warm.clear();
         self.warm = warm;
@@ -367,7 +357,7 @@ impl DualQp {
                         limit = Some(x);
                     }
                 }
-                let slack = self.along(&qp.constraints[p], &self.v) - self.r[p];
+                let slack = Self::along(&qp.constraints[p], &self.v) - self.r[p];
                 let t2 = if dependent { f64::INFINITY } else { (-slack / zg).max(0.0) };
                 let t = t1.min(t2);
                 if !t.is_finite() {
@@ -375,7 +365,7 @@ impl DualQp {
                 }
                 if !dependent {
                     for (vk, zk) in self.v.iter_mut().zip(&self.z) {
-                        *vk += t * zk;
+                        *vk += *zk * t;
                     }
                 }
                 for (mu, s) in self.mu_a.iter_mut().zip(&self.step) {
@@ -477,13 +467,8 @@ impl QpSolver for DualQp {
         for (&m, &mu) in self.active.iter().zip(&self.mu_a) {
             self.mu[m] = mu;
         }
-        let n = self.dim;
-        for (a, ua) in u.iter_mut().enumerate() {
-            let mut w = qp.u_nom[a];
-            for e in 0..n {
-                w[e] += self.v[a * n + e];
-            }
-            *ua = w;
+        for ((ua, un), v) in u.iter_mut().zip(qp.u_nom).zip(&self.v) {
+            *ua = *un + *v;
         }
         let solved = finished && self.kkt_holds(qp, u);
         self.warm.clear();
