@@ -86,8 +86,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
             }
             htilde_extremes(&out, &prev_ht, k, p, ht);
         }
-        let noise = stream_noise_step(stream, k, n, dim, P.w_bar);
-        if (!state_update(&x, u, noise, n, P.dt)) {
+        var noise = stream_noise_step(stream, k, n, dim, P.w_bar);
+        if (!state_update(&x, &u, &noise, n, P.dt)) {
             nonfinite = true;
             finished = true;
             break;

@@ -29,93 +29,93 @@ fn qp_new_rollout() {
     }
 }
 
+// The instance, built in place by the kernel and read through a pointer (an array passed or
+// returned by value is copied into memory at each indexed access by the SPIR-V translation).
 struct Qp {
-    n: u32,
-    m: u32,
     unom: array<vec3<f32>, MAX_AGENTS>,
     c: array<vec3<f32>, MAX_PAIRS>,
     b: array<f32, MAX_PAIRS>,
 }
 
-struct QpResult {
-    u: array<vec3<f32>, MAX_AGENTS>,
-    ok: bool,
-}
-
 // u = û + Σ λ_p C_pᵀ from scratch, free of the drift of the incremental updates.
-fn qp_primal(q: ptr<function, Qp>) -> array<vec3<f32>, MAX_AGENTS> {
-    var u = (*q).unom;
+fn qp_primal(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) {
+    *u = (*q).unom;
+    var ij = PAIR_FIRST;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        if (p >= (*q).m) { break; }
         let l = qp_lambda[p];
         if (l != 0.0) {
             let step = l * (*q).c[p];
-            u[pair_i(p)] = u[pair_i(p)] + step;
-            u[pair_j(p)] = u[pair_j(p)] - step;
+            (*u)[ij.x] = (*u)[ij.x] + step;
+            (*u)[ij.y] = (*u)[ij.y] - step;
         }
+        ij = pair_next(ij);
     }
-    return u;
 }
 
 // The KKT check of the header comment at u (built from qp_lambda by qp_primal).
 fn qp_kkt(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) -> bool {
     var ok = true;
+    var ij = PAIR_FIRST;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        if (p >= (*q).m) { break; }
-        let i = pair_i(p);
-        let j = pair_j(p);
+        let i = ij.x;
+        let j = ij.y;
         let c = (*q).c[p];
         let s = dot(c, (*u)[i] - (*u)[j]) - (*q).b[p];
         let tol = QP_SWARM_TOL * (1.0 + abs((*q).b[p]) + length(c) * (length((*q).unom[i]) + length((*q).unom[j])));
         ok = ok && s >= -tol && min(qp_lambda[p] * 2.0 * dot(c, c), abs(s)) <= tol;
+        ij = pair_next(ij);
     }
     return ok;
 }
 
-fn qp_solve(q_in: Qp) -> QpResult {
-    var q = q_in;
+// Solves the QP `q` into `u`; false when the check has not passed within QP_SWEEPS sweeps (u
+// then holds the last iterate).
+fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) -> bool {
     // Fast path: û meets every constraint, so it is the optimum, with λ = 0.
     var met = true;
+    var ij = PAIR_FIRST;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        if (p >= q.m) { break; }
-        met = met && dot(q.c[p], q.unom[pair_i(p)] - q.unom[pair_j(p)]) >= q.b[p];
+        met = met && dot((*q).c[p], (*q).unom[ij.x] - (*q).unom[ij.y]) >= (*q).b[p];
+        ij = pair_next(ij);
     }
     if (met) {
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             qp_lambda[p] = 0.0;
         }
-        return QpResult(q.unom, true);
+        *u = (*q).unom;
+        return true;
     }
     // From the previous step's multipliers (zero at a rollout's first QP).
-    var u = qp_primal(&q);
+    qp_primal(q, u);
     for (var sweep = 0u; sweep < QP_SWEEPS; sweep = sweep + 1u) {
         // Whether some step moved its slack by more than τ(1 + |b_p|), a bound no larger than
         // the check's: only a sweep that moved nothing is worth checking.
         var moved = false;
+        ij = PAIR_FIRST;
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-            if (p >= q.m) { break; }
-            let i = pair_i(p);
-            let j = pair_j(p);
-            let c = q.c[p];
+            let i = ij.x;
+            let j = ij.y;
+            ij = pair_next(ij);
+            let c = (*q).c[p];
             let g = 2.0 * dot(c, c);
-            let s = dot(c, u[i] - u[j]) - q.b[p];
+            let s = dot(c, (*u)[i] - (*u)[j]) - (*q).b[p];
             let l = qp_lambda[p];
             // A pair with c = 0 (coincident agents) has no step: the check decides it.
             let d = select(0.0, max(-l, -QP_OMEGA * s / g), g > 0.0);
             if (d != 0.0) {
                 qp_lambda[p] = l + d;
-                u[i] = u[i] + d * c;
-                u[j] = u[j] - d * c;
+                (*u)[i] = (*u)[i] + d * c;
+                (*u)[j] = (*u)[j] - d * c;
             }
-            moved = moved || abs(d) * g > QP_SWARM_TOL * (1.0 + abs(q.b[p]));
+            moved = moved || abs(d) * g > QP_SWARM_TOL * (1.0 + abs((*q).b[p]));
         }
         if (!moved) {
-            u = qp_primal(&q);
-            if (qp_kkt(&q, &u)) {
-                return QpResult(u, true);
+            qp_primal(q, u);
+            if (qp_kkt(q, u)) {
+                return true;
             }
         }
     }
-    u = qp_primal(&q);
-    return QpResult(u, qp_kkt(&q, &u));
+    qp_primal(q, u);
+    return qp_kkt(q, u);
 }

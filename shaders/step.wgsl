@@ -107,17 +107,24 @@ fn htilde_extremes(out: ptr<function, Summary>, prev_ht: ptr<function, array<f32
 }
 
 // x_{k+1} = x_k + Δt (u + w) (or Δt u + w) with the step's noise; false if a number is not finite.
-fn state_update(x: ptr<function, array<vec3<f32>, MAX_AGENTS>>, u: array<vec3<f32>, MAX_AGENTS>, noise: array<vec3<f32>, MAX_AGENTS>, n: u32, dt: f32) -> bool {
+fn state_update(
+    x: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
+    u: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
+    noise: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
+    n: u32,
+    dt: f32,
+) -> bool {
     var finite = true;
     for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
         if (i >= n) { break; }
-        let w = noise[i];
+        let w = (*noise)[i];
+        let ui = (*u)[i];
         if (NOISE_FORM == NOISE_VELOCITY) {
-            (*x)[i] = (*x)[i] + dt * (u[i] + w);
+            (*x)[i] = (*x)[i] + dt * (ui + w);
         } else {
-            (*x)[i] = (*x)[i] + dt * u[i] + w;
+            (*x)[i] = (*x)[i] + dt * ui + w;
         }
-        finite = finite && is_finite3((*x)[i]) && is_finite3(u[i]);
+        finite = finite && is_finite3((*x)[i]) && is_finite3(ui);
     }
     return finite;
 }

@@ -53,7 +53,6 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let P = params;
     let n = AGENTS;
-    let m = MAX_PAIRS;
     let s0 = i * STATE_WORDS;
     let b0 = i * INIT_WORDS;
     var out: Summary;
@@ -93,8 +92,8 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
     let hi = P.base_hi + select(0u, 1u, lo < i);
     let stream = Stream(vec2<u32>(P.seed_lo, P.seed_hi), vec2<u32>(lo, hi));
     var qp: Qp;
-    qp.n = n;
-    qp.m = m;
+    var u: array<vec3<f32>, MAX_AGENTS>;
+    var noise: array<vec3<f32>, MAX_AGENTS>;
     var a_vec: array<vec3<f32>, MAX_PAIRS>;
     var h: array<f32, MAX_PAIRS>;
     var nonfinite = false;
@@ -108,8 +107,10 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
             finished = true;
             break;
         }
+        var ij = PAIR_FIRST;
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-            let t = pair_terms(x[pair_i(p)], x[pair_j(p)], P.d_safe2);
+            let t = pair_terms(x[ij.x], x[ij.y], P.d_safe2);
+            ij = pair_next(ij);
             out.min_r2 = min(out.min_r2, t.r2);
             out.max_r2 = max(out.max_r2, t.r2);
             h[p] = t.h;
@@ -126,8 +127,7 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
         for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
             qp.unom[a] = nominal_control(x[a], goals[a], P.kp, P.v_max);
         }
-        let sol = qp_solve(qp);
-        if (!sol.ok) {
+        if (!qp_solve(&qp, &u)) {
             // The backend re-runs this rollout in f64 (src/backend/gpu/mod.rs): nothing more
             // of it is needed here, and its lanes stop holding up their invocation group.
             out.solver_failures = out.solver_failures + 1u;
@@ -135,12 +135,14 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
             finished = true;
             break;
         }
+        ij = PAIR_FIRST;
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-            let ht = h[p] + P.psi * dot(a_vec[p], sol.u[pair_i(p)] - sol.u[pair_j(p)]);
+            let ht = h[p] + P.psi * dot(a_vec[p], u[ij.x] - u[ij.y]);
+            ij = pair_next(ij);
             htilde_extremes(&out, &prev_ht, k, p, ht);
         }
-        let noise = stream_noise_step(stream, k, n, DIM, P.w_bar);
-        if (!state_update(&x, sol.u, noise, n, P.dt)) {
+        noise = stream_noise_step(stream, k, n, DIM, P.w_bar);
+        if (!state_update(&x, &u, &noise, n, P.dt)) {
             nonfinite = true;
             finished = true;
             break;

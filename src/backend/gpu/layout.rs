@@ -233,9 +233,12 @@ pub fn noise_code(n: NoiseForm) -> u32 {
     }
 }
 
-/// `pair_i` and `pair_j` of the shaders: the agents of pair p, from the one pair table. For the
-/// N ≤ 3 kernel two bits an agent packed in a constant (a shift is cheap where an indexed array
-/// is not); beyond, a constant table, agent j in the high half-word.
+/// The shaders' pair order, from the one pair table. For the N ≤ 3 kernel `pair_i` and `pair_j`,
+/// the agents of pair p, two bits an agent packed in a constant (a shift is cheap where an
+/// indexed array is not). Beyond, the swarm kernel's loops walk the pairs in order from
+/// `PAIR_FIRST` with `pair_next` (src/dynamics/mod.rs `next_pair`): a constant table indexed by
+/// a loop counter is copied into memory at every lookup by the SPIR-V translation, which made
+/// the kernel 3.7× slower at N = 8 on lavapipe.
 fn pair_functions(agents: usize) -> String {
     if agents <= MAX_AGENTS {
         let table = crate::dynamics::pair_table::<MAX_PAIRS>(MAX_AGENTS);
@@ -248,14 +251,12 @@ fn pair_functions(agents: usize) -> String {
             pack(|q| q.1)
         );
     }
-    let entries: Vec<String> =
-        crate::dynamics::pair_list(agents).iter().map(|&(i, j)| format!("{}u", i | (j << 16))).collect();
+    let first = crate::dynamics::pair_list(agents)[0];
     format!(
-        "const PAIR_AGENTS = array<u32, {}>({});\n\
-         fn pair_i(p: u32) -> u32 {{ return PAIR_AGENTS[p] & 0xffffu; }}\n\
-         fn pair_j(p: u32) -> u32 {{ return PAIR_AGENTS[p] >> 16u; }}\n",
-        entries.len(),
-        entries.join(", ")
+        "const PAIR_FIRST = vec2<u32>({}u, {}u);\n\
+         fn pair_next(ij: vec2<u32>) -> vec2<u32> {{ \
+         return select(vec2<u32>(ij.x, ij.y + 1u), vec2<u32>(ij.x + 1u, ij.x + 2u), ij.y + 1u == {agents}u); }}\n",
+        first.0, first.1
     )
 }
 
