@@ -18,7 +18,8 @@ fn run_rollout(index_lo: u32, index_hi: u32) -> Summary {
     let stream = Stream(vec2<u32>(P.seed_lo, P.seed_hi), vec2<u32>(index_lo, index_hi));
     let init = sample_initial(stream, n, dim, INIT, P.box_lo, P.box_hi, P.radius, P.min_separation);
 
-    var out = fresh_summary();
+    var out: Summary;
+    fresh_summary(&out);
     if (!init.ok) {
         out.flags = FLAG_INIT_FAILED | FLAG_VIOLATED | select(0u, FLAG_TRUNCATED, init.truncated);
         return out;

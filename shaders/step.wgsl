@@ -64,9 +64,9 @@ fn is_finite3(v: vec3<f32>) -> bool {
     return all(e != vec3<u32>(0x7f800000u));
 }
 
-// One step of the closed loop, in pieces named as their twins in src/dynamics/ (mod.rs for
-// the scalar loop, lanes.rs for the lane loop): pair_terms, build_constraint, nominal_control,
-// the QP (qp.wgsl), htilde_extremes, state_update.
+// One step of the closed loop, in pieces named as their twins in src/dynamics/: pair_terms and
+// build_constraint (lanes.rs, which both cpu loops run), nominal_control, the QP (qp.wgsl, or
+// qp_swarm.wgsl beyond N = 3), htilde_extremes, state_update (mod.rs and lanes.rs).
 
 struct PairTerms {
     d: vec3<f32>,
@@ -141,18 +141,17 @@ fn nominal_control(x: vec3<f32>, goal: vec3<f32>, kp: f32, v_max: f32) -> vec3<f
     return u;
 }
 
-// A rollout's record before its first step: every extreme at its neutral value.
-fn fresh_summary() -> Summary {
-    var out: Summary;
+// A rollout's record before its first step: every extreme at its neutral value (written in
+// place rather than returned: see summary_load in swarm.wgsl).
+fn fresh_summary(out: ptr<function, Summary>) {
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        out.hmin[p] = BIG;
-        out.hmax[p] = -BIG;
+        (*out).hmin[p] = BIG;
+        (*out).hmax[p] = -BIG;
     }
-    out.min_r2 = BIG;
-    out.h0_min = BIG;
-    out.max_r2 = 0.0;
-    out.max_step_change = 0.0;
-    out.solver_failures = 0u;
-    out.flags = 0u;
-    return out;
+    (*out).min_r2 = BIG;
+    (*out).h0_min = BIG;
+    (*out).max_r2 = 0.0;
+    (*out).max_step_change = 0.0;
+    (*out).solver_failures = 0u;
+    (*out).flags = 0u;
 }

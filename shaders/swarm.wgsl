@@ -45,6 +45,36 @@ fn finish(out: ptr<function, Summary>, nonfinite: bool, d_safe2: f32) {
         | select(0u, FLAG_NONFINITE, nonfinite);
 }
 
+// The summary between the buffer and the invocation field by field: a copy of the whole record
+// is expanded by the driver into one copy per element, and those of the 2M + 6 words made the
+// module's build on lavapipe grow steeply with N (27 s at N = 14, 97 s at N = 20, against 13 s
+// and 33 s field by field).
+fn summary_load(out: ptr<function, Summary>, i: u32) {
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        (*out).hmin[p] = summaries[i].hmin[p];
+        (*out).hmax[p] = summaries[i].hmax[p];
+    }
+    (*out).min_r2 = summaries[i].min_r2;
+    (*out).h0_min = summaries[i].h0_min;
+    (*out).max_r2 = summaries[i].max_r2;
+    (*out).max_step_change = summaries[i].max_step_change;
+    (*out).solver_failures = summaries[i].solver_failures;
+    (*out).flags = summaries[i].flags;
+}
+
+fn summary_store(out: ptr<function, Summary>, i: u32) {
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        summaries[i].hmin[p] = (*out).hmin[p];
+        summaries[i].hmax[p] = (*out).hmax[p];
+    }
+    summaries[i].min_r2 = (*out).min_r2;
+    summaries[i].h0_min = (*out).h0_min;
+    summaries[i].max_r2 = (*out).max_r2;
+    summaries[i].max_step_change = (*out).max_step_change;
+    summaries[i].solver_failures = (*out).solver_failures;
+    summaries[i].flags = (*out).flags;
+}
+
 @compute @workgroup_size(WORKGROUP_SIZE)
 fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x + gid.y * params.row_stride;
@@ -60,11 +90,11 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
     var goals: array<vec3<f32>, MAX_AGENTS>;
     var prev_ht: array<f32, MAX_PAIRS>;
     if (P.step_begin == 0u) {
-        out = fresh_summary();
+        fresh_summary(&out);
         if (inits[b0] != RUNNING) {
             out.flags = FLAG_INIT_FAILED | FLAG_VIOLATED;
             states[s0] = ENDED;
-            summaries[i] = out;
+            summary_store(&out, i);
             return;
         }
         for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
@@ -75,7 +105,7 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (states[s0] != RUNNING) {
             return;
         }
-        out = summaries[i];
+        summary_load(&out, i);
         for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
             x[a] = state_vec(s0 + STATE_X + 3u * a);
         }
@@ -165,5 +195,5 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
             states[s0 + STATE_LAMBDA + p] = bitcast<u32>(qp_lambda[p]);
         }
     }
-    summaries[i] = out;
+    summary_store(&out, i);
 }
