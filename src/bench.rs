@@ -34,6 +34,9 @@ pub struct BenchRow {
     pub peak_mib: Option<f64>,
     /// rollouts/s of this backend over that of the cpu backend in the same run.
     pub vs_cpu: Option<f64>,
+    /// The share of the timed rollouts that the backend re-ran on the cpu backend
+    /// (`Backend::cpu_fallbacks`), whose f64 time is in the figures.
+    pub cpu_fallback_share: f64,
 }
 
 /// Resets the kernel's peak-RSS mark of this process (Linux `clear_refs` 5), so that the next
@@ -70,10 +73,12 @@ pub fn time_backend(
 ) -> Result<BenchRow, BackendError> {
     time_once(backend, sc, rollouts.min(4096))?;
     reset_peak();
+    let fallbacks = backend.cpu_fallbacks();
     let mut times = Vec::with_capacity(reps);
     for _ in 0..reps.max(1) {
         times.push(time_once(backend, sc, rollouts)?.0);
     }
+    let fallbacks = backend.cpu_fallbacks() - fallbacks;
     times.sort_by(f64::total_cmp);
     let seconds = times[times.len() / 2];
     let rate = rollouts as f64 / seconds;
@@ -90,6 +95,7 @@ pub fn time_backend(
         rollout_steps_per_s: rate * sc.steps as f64,
         peak_mib: peak_mib(),
         vs_cpu: None,
+        cpu_fallback_share: fallbacks as f64 / (rollouts as f64 * times.len() as f64),
     })
 }
 
@@ -123,5 +129,58 @@ pub fn table(rows: &[BenchRow]) -> String {
             r.adapter
         ));
     }
+    for r in rows.iter().filter(|r| r.cpu_fallback_share > 0.0) {
+        out.push_str(&format!(
+            "note: {} {} N = {}: {:.1}% of the rollouts were re-run on the cpu backend (a QP missed its f32 check; docs/design.md §2.2), and their time is in the figure\n",
+            r.backend,
+            r.preset,
+            r.agents,
+            100.0 * r.cpu_fallback_share
+        ));
+    }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{table, time_backend};
+    use crate::backend::{Backend, BackendError, CpuBackend};
+    use crate::dynamics::RolloutSummary;
+    use crate::scenario::Scenario;
+    use std::ops::Range;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    /// The cpu backend, claiming to have handed every third rollout back to the cpu.
+    struct HandsBack(AtomicU64);
+
+    impl Backend for HandsBack {
+        fn name(&self) -> &'static str {
+            "gpu"
+        }
+        fn adapter(&self) -> String {
+            "test".into()
+        }
+        fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
+            CpuBackend.check(sc)
+        }
+        fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
+            self.0.fetch_add(range.clone().filter(|i| i % 3 == 0).count() as u64, Ordering::Relaxed);
+            CpuBackend.run(sc, range)
+        }
+        fn cpu_fallbacks(&self) -> u64 {
+            self.0.load(Ordering::Relaxed)
+        }
+    }
+
+    #[test]
+    fn bench_counts_the_rollouts_handed_back_to_the_cpu() {
+        let sc = Scenario { steps: 5, ..Scenario::default() };
+        // 300 rollouts a repetition, 100 of them handed back; the warm-up's are not counted.
+        let row = time_backend(&HandsBack(AtomicU64::new(0)), &sc, "paper", 300, 3).unwrap();
+        assert_eq!(row.cpu_fallback_share, 1.0 / 3.0);
+        assert!(table(&[row]).contains("note: gpu paper N = 2: 33.3% of the rollouts were re-run on the cpu backend"));
+        let row = time_backend(&CpuBackend, &sc, "paper", 300, 1).unwrap();
+        assert_eq!(row.cpu_fallback_share, 0.0);
+        assert!(!table(&[row]).contains("note:"));
+    }
 }

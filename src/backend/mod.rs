@@ -63,6 +63,12 @@ pub trait Backend: Sync {
     fn is_f32(&self) -> bool {
         self.tolerance() > 0.0
     }
+    /// Rollouts this backend handed to the cpu backend so far, whose records are therefore the
+    /// cpu backend's (the gpu backend's swarm rollouts with a QP that missed its f32 check): a
+    /// speed figure of this backend includes their f64 time.
+    fn cpu_fallbacks(&self) -> u64 {
+        0
+    }
     /// The summaries of rollouts `range`, in index order.
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError>;
     /// Hands the summaries of `range` to `each` in index order, holding O(batch) of them: the

@@ -166,8 +166,9 @@ pub struct StepView<'a> {
 }
 
 /// Pair p of the first pairs in docs/design.md §8 order — (0,1), (0,2), …, (0,N−1), (1,2), … — as a
-/// constant table of `P` pairs of `agents` agents: the one source of the pair order (the lane
-/// loop's pairs, the shader's `pair_i`/`pair_j` in the generated header, the CSV columns).
+/// constant table of `P` pairs of `agents` agents: with `pair_list`, the one source of the pair
+/// order (the lane loop's pairs, the shaders' `pair_i`/`pair_j` for N ≤ 3 and `PAIR_FIRST` for
+/// swarms in the generated header, the CSV columns).
 pub const fn pair_table<const P: usize>(agents: usize) -> [(usize, usize); P] {
     let mut out = [(0, 1); P];
     let mut p = 1;

@@ -153,6 +153,10 @@ impl Backend for GpuBackend {
         F32_TOLERANCE
     }
 
+    fn cpu_fallbacks(&self) -> u64 {
+        self.fallbacks()
+    }
+
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
         sc.validate()?;
         if sc.agents > GPU_AGENTS {
