@@ -1,5 +1,6 @@
 // The pair-constrained QP for N > 3 in f32: dual coordinate ascent (Hildreth's method,
-// over-relaxed), warm-started from the rollout's previous step and ended by a KKT check.
+// over-relaxed: ω = QP_OMEGA, and QP_OMEGA_LATE from sweep QP_OMEGA_SWITCH on), warm-started
+// from the rollout's previous step and ended by a KKT check.
 // CPU twin: src/qp/dual.rs, which solves the same QP exactly in f64 by a dual active-set
 // method; the gpu-vs-cpu rollout tests hold the two within the f32 tolerance (docs/design.md
 // §2.2). The module is built for one N: MAX_AGENTS = N, MAX_PAIRS = N(N−1)/2.
@@ -91,6 +92,7 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         // Whether some step moved its slack by more than τ(1 + |b_p|), a bound no larger than
         // the check's: only a sweep that moved nothing is worth checking.
         var moved = false;
+        let omega = select(QP_OMEGA, QP_OMEGA_LATE, sweep >= QP_OMEGA_SWITCH);
         ij = PAIR_FIRST;
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             let i = ij.x;
@@ -101,7 +103,7 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
             let s = dot(c, (*u)[i] - (*u)[j]) - (*q).b[p];
             let l = qp_lambda[p];
             // A pair with c = 0 (coincident agents) has no step: the check decides it.
-            let d = select(0.0, max(-l, -QP_OMEGA * s / g), g > 0.0);
+            let d = select(0.0, max(-l, -omega * s / g), g > 0.0);
             if (d != 0.0) {
                 qp_lambda[p] = l + d;
                 (*u)[i] = (*u)[i] + d * c;

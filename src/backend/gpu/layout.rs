@@ -29,9 +29,13 @@ pub const QP_FEAS_TOL_F32: f32 = 1e-5;
 pub const QP_REFINE_BELOW_F32: f32 = 1e-2;
 
 /// The swarm QP (shaders/qp_swarm.wgsl): over-relaxation of the coordinate steps, and the most
-/// sweeps before a solve counts as failed. ω = 1.5 took the fewest sweeps on the swarm preset
-/// (docs/design.md §2.2); 2000 sweeps are far beyond what any measured solve needed.
+/// sweeps before a solve counts as failed. ω = 1.5 takes the fewest sweeps on the swarm preset;
+/// a solve still unfinished after `QP_OMEGA_SWITCH` sweeps goes on with ω = 1.95, which crawls
+/// less along the degenerate directions of jammed swarms (docs/design.md §2.2: at N = 16, the
+/// rollouts with a solve over 2 000 sweeps from 41.5% to 5%).
 pub const QP_OMEGA_F32: f32 = 1.5;
+pub const QP_OMEGA_LATE_F32: f32 = 1.95;
+pub const QP_OMEGA_SWITCH: u32 = 128;
 pub const QP_SWARM_TOL_F32: f32 = 1e-5;
 pub const QP_MAX_SWEEPS: u32 = 2000;
 
@@ -305,6 +309,8 @@ pub fn header_for(agents: usize) -> String {
          const QP_FEAS_TOL: f32 = {QP_FEAS_TOL_F32:e};\n\
          const QP_REFINE_BELOW: f32 = {QP_REFINE_BELOW_F32:e};\n\
          const QP_OMEGA: f32 = {QP_OMEGA_F32:?};\n\
+         const QP_OMEGA_LATE: f32 = {QP_OMEGA_LATE_F32:?};\n\
+         const QP_OMEGA_SWITCH: u32 = {QP_OMEGA_SWITCH}u;\n\
          const QP_SWARM_TOL: f32 = {QP_SWARM_TOL_F32:e};\n\
          const QP_MAX_SWEEPS: u32 = {QP_MAX_SWEEPS}u;\n\
          {}\
