@@ -34,9 +34,13 @@ pub const QP_REFINE_BELOW_F32: f32 = 1e-2;
 /// less along the degenerate directions of jammed swarms (docs/design.md §2.2: at N = 16, the
 /// rollouts with a solve over 2 000 sweeps from 41.5% to 5%).
 pub const QP_OMEGA_F32: f32 = 1.5;
+/// See [`QP_OMEGA_F32`].
 pub const QP_OMEGA_LATE_F32: f32 = 1.95;
+/// See [`QP_OMEGA_F32`].
 pub const QP_OMEGA_SWITCH: u32 = 128;
+/// τ of the swarm QP's f32 KKT check.
 pub const QP_SWARM_TOL_F32: f32 = 1e-5;
+/// See [`QP_OMEGA_F32`].
 pub const QP_MAX_SWEEPS: u32 = 2000;
 
 /// Stand-in for ±∞ in the shader (WGSL has no infinity literal); mapped back on readback.
