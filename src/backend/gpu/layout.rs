@@ -245,8 +245,9 @@ pub fn noise_code(n: NoiseForm) -> u32 {
 /// the agents of pair p, two bits an agent packed in a constant (a shift is cheap where an
 /// indexed array is not). Beyond, the swarm kernel's loops walk the pairs in order from
 /// `PAIR_FIRST` with `pair_next` (src/dynamics/mod.rs `next_pair`): a constant table indexed by
-/// a loop counter is copied into memory at every lookup by the SPIR-V translation, which made
-/// the kernel 3.7× slower at N = 8 on lavapipe.
+/// a loop counter is copied into memory at every lookup by the SPIR-V translation (walking
+/// instead, with the kernel's arrays passed by pointer: 5.4× faster at N = 8 on lavapipe,
+/// BENCHMARKS.md).
 fn pair_functions(agents: usize) -> String {
     if agents <= MAX_AGENTS {
         let table = crate::dynamics::pair_table::<MAX_PAIRS>(MAX_AGENTS);
