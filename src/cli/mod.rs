@@ -422,6 +422,12 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     let st = execute(args, &sc, backend.as_ref(), shard, resume, total, &mut outs)?;
     if !quiet {
         eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+        let handed = backend.cpu_fallbacks();
+        if handed > 0 {
+            eprintln!(
+                "psicert: {handed} rollouts had a QP that missed its f32 check and were run on the cpu backend in f64 (docs/design.md §2.2)"
+            );
+        }
     }
     if shard != Shard::WHOLE {
         outs.set.write(outs.out.expect("checked: a shard has --out"), state::to_json(&st).as_bytes())?;

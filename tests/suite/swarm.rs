@@ -185,3 +185,31 @@ fn swarm_runs_on_the_gpu_backend() {
     assert_eq!(g.len(), c.len());
     assert_eq!(gpu["counts"]["init_failed"], cpu["counts"]["init_failed"]);
 }
+
+/// A gpu run says how many of its rollouts it handed to the cpu backend (f32 QPs that missed
+/// their check); on a software adapter, whose loop limit caps a solve's sweeps at N = 16, some
+/// always are.
+#[test]
+fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
+    let listing = String::from_utf8(psicert(&["adapters"]).stdout).unwrap();
+    if listing.contains("no wgpu adapter") {
+        assert_ne!(std::env::var("PSICERT_REQUIRE_GPU").as_deref(), Ok("1"), "PSICERT_REQUIRE_GPU=1 but no adapter");
+        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
+        return;
+    }
+    let sets = ["agents=16", "steps=25", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
+    let mut a = vec!["run", "--preset", "swarm", "--backend", "gpu", "--replay-check", "off"];
+    for s in &sets {
+        a.extend(["--set", s]);
+    }
+    let o = psicert(&a);
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let line = err.lines().find(|l| l.contains("were run on the cpu backend in f64"));
+    if let Some(l) = line {
+        let handed: u64 = l.trim_start_matches("psicert: ").split(' ').next().unwrap().parse().unwrap();
+        assert!((1..=40).contains(&handed), "{l}");
+    }
+    let software = listing.lines().next().is_some_and(|l| l.contains(", Cpu,"));
+    assert!(line.is_some() || !software, "no report of the handed-back rollouts on a software adapter:\n{err}");
+}
