@@ -49,8 +49,9 @@ run)
     # The gpu alone at a size where a fast card runs long enough to time (2^26 rollouts,
     # batches of 2^22: 192 MiB a buffer).
     .devbin/psicert bench --backend gpu --rollouts 67108864 --reps 3 --gpu-batch 4194304 | tee -a "$out/table.txt"
-    # Swarms (the swarm kernel, N > 3): gpu beside cpu at N = 8 and 16, K = 50; how many rollouts
-    # fell back to f64 is in the parity log (swarm_rollouts_with_failed_solves_are_rerun_in_f64).
+    # Swarms (the swarm kernel, N > 3): gpu beside cpu at N = 8 and 16, K = 50; the share of the
+    # rollouts handed to the cpu backend in f64 is the note under each table (cpu_fallback_share
+    # in the JSON), and the parity log has the tests' count.
     for n in 8 16; do
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --json > "$out/bench-swarm-$n.json"
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
