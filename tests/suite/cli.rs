@@ -192,12 +192,7 @@ fn auto_takes_hardware_gpus_only() {
 
 #[test]
 fn gpu_run_records_its_adapter() {
-    let listing = String::from_utf8(psicert(&["adapters", "--check"]).stdout).unwrap();
-    if listing.contains("no wgpu adapter") {
-        assert_ne!(std::env::var("PSICERT_REQUIRE_GPU").as_deref(), Ok("1"), "PSICERT_REQUIRE_GPU=1 but no adapter");
-        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
-        return;
-    }
+    let Some(listing) = adapter_listing(&["--check"]) else { return };
     assert!(listing.contains("known answers: ok"), "{listing}");
     let dir = tmpdir("gpu");
     let out = dir.join("cert.json");

@@ -25,3 +25,17 @@ pub fn tmpdir(name: &str) -> PathBuf {
 pub fn ok(o: &Output) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// `psicert adapters` (with `extra`, e.g. `--check`), or None when there is no adapter: then the
+/// calling GPU test says loudly that it is skipped, and fails when PSICERT_REQUIRE_GPU=1.
+pub fn adapter_listing(extra: &[&str]) -> Option<String> {
+    let mut args = vec!["adapters"];
+    args.extend(extra);
+    let listing = String::from_utf8(psicert(&args).stdout).unwrap();
+    if listing.contains("no wgpu adapter") {
+        assert_ne!(std::env::var("PSICERT_REQUIRE_GPU").as_deref(), Ok("1"), "PSICERT_REQUIRE_GPU=1 but no adapter");
+        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
+        return None;
+    }
+    Some(listing)
+}

@@ -157,10 +157,7 @@ fn swarm_preset_follows_the_agents() {
 /// f64 reference finds no label that differs.
 #[test]
 fn swarm_runs_on_the_gpu_backend() {
-    let listing = String::from_utf8(psicert(&["adapters"]).stdout).unwrap();
-    if listing.contains("no wgpu adapter") {
-        assert_ne!(std::env::var("PSICERT_REQUIRE_GPU").as_deref(), Ok("1"), "PSICERT_REQUIRE_GPU=1 but no adapter");
-        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
+    if adapter_listing(&[]).is_none() {
         return;
     }
     let dir = tmpdir("swarm-gpu");
@@ -191,12 +188,7 @@ fn swarm_runs_on_the_gpu_backend() {
 /// always are.
 #[test]
 fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
-    let listing = String::from_utf8(psicert(&["adapters"]).stdout).unwrap();
-    if listing.contains("no wgpu adapter") {
-        assert_ne!(std::env::var("PSICERT_REQUIRE_GPU").as_deref(), Ok("1"), "PSICERT_REQUIRE_GPU=1 but no adapter");
-        eprintln!("SKIPPED: no wgpu adapter on this machine (set PSICERT_REQUIRE_GPU=1 to make this a failure)");
-        return;
-    }
+    let Some(listing) = adapter_listing(&[]) else { return };
     let sets = ["agents=16", "steps=25", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
     let mut a = vec!["run", "--preset", "swarm", "--backend", "gpu", "--replay-check", "off"];
     for s in &sets {

@@ -135,12 +135,6 @@ impl GpuBackend {
     pub fn reruns(&self) -> u64 {
         self.engine.lock().map(|e| e.reruns()).unwrap_or(0)
     }
-
-    /// Swarm rollouts (N > 3) re-run in f64 on the cpu backend because a QP of theirs missed its
-    /// f32 KKT check, so far.
-    pub fn fallbacks(&self) -> u64 {
-        self.fallbacks.load(std::sync::atomic::Ordering::Relaxed)
-    }
 }
 
 impl Backend for GpuBackend {
@@ -156,8 +150,10 @@ impl Backend for GpuBackend {
         F32_TOLERANCE
     }
 
+    /// Swarm rollouts (N > 3) re-run in f64 on the cpu backend because a QP of theirs missed its
+    /// f32 KKT check, so far.
     fn cpu_fallbacks(&self) -> u64 {
-        self.fallbacks()
+        self.fallbacks.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {

@@ -550,9 +550,9 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     let gpu = backend.run(&sc, 0..16).unwrap();
     let cpu = CpuBackend.run(&sc, 0..16).unwrap();
     let exact = gpu.iter().zip(&cpu).filter(|(g, c)| g == c).count() as u64;
-    eprintln!("swarm N = 16: {} of 16 rollouts re-run in f64", backend.fallbacks());
-    assert_eq!(exact, backend.fallbacks());
-    assert_eq!(Backend::cpu_fallbacks(&backend), backend.fallbacks(), "what `psicert bench` and `run` report");
+    // What `psicert bench` and `run` report.
+    eprintln!("swarm N = 16: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
+    assert_eq!(exact, backend.cpu_fallbacks());
     assert!(gpu.iter().all(|s| s.solver_failures == 0 || cpu[s.index as usize].solver_failures > 0));
     if backend.is_software() {
         assert!(exact > 0, "expected failed f32 solves at N = 16 on lavapipe");
