@@ -13,7 +13,12 @@ fn stream_noise_step(s: Stream, step: u32, agents: u32, dim: u32, w_bar: f32) ->
         let inside = draw.inside;
         if (inside || a + 1u == MAX_NOISE_ATTEMPTS) {
             // Every attempt rejected: the last candidate scaled onto the sphere.
-            w[agent] = select(w_bar, w_bar / sqrt(dot(v, v)), !inside) * v;
+            let wa = select(w_bar, w_bar / sqrt(dot(v, v)), !inside) * v;
+            for (var b = 0u; b < MAX_AGENTS; b = b + 1u) {
+                if (agent == b) {
+                    w[b] = wa;
+                }
+            }
             agent = agent + 1u;
             a = 0u;
         } else {

@@ -116,15 +116,16 @@ fn state_update(
 ) -> bool {
     var finite = true;
     for (var i = 0u; i < MAX_AGENTS; i = i + 1u) {
-        if (i >= n) { break; }
-        let w = (*noise)[i];
-        let ui = (*u)[i];
-        if (NOISE_FORM == NOISE_VELOCITY) {
-            (*x)[i] = (*x)[i] + dt * (ui + w);
-        } else {
-            (*x)[i] = (*x)[i] + dt * ui + w;
+        if (i < n) {
+            let w = (*noise)[i];
+            let ui = (*u)[i];
+            if (NOISE_FORM == NOISE_VELOCITY) {
+                (*x)[i] = (*x)[i] + dt * (ui + w);
+            } else {
+                (*x)[i] = (*x)[i] + dt * ui + w;
+            }
+            finite = finite && is_finite3((*x)[i]) && is_finite3(ui);
         }
-        finite = finite && is_finite3((*x)[i]) && is_finite3(ui);
     }
     return finite;
 }

@@ -250,11 +250,15 @@ pub(crate) struct GpuArgs {
     /// Invocations per workgroup of the rollout kernel.
     #[arg(long, value_name = "N", default_value_t = GpuOptions::default().workgroup)]
     pub(crate) workgroup: u32,
+    /// Most sweeps of the swarm QP (N > 3) before a rollout is handed to the cpu backend.
+    #[arg(long, value_name = "N", default_value_t = GpuOptions::default().sweeps,
+          value_parser = clap::value_parser!(u32).range(1..=i64::from(gpu::QP_MAX_SWEEPS)))]
+    pub(crate) qp_sweeps: u32,
 }
 
 impl GpuArgs {
     fn options(&self) -> GpuOptions {
-        GpuOptions { batch: self.gpu_batch, workgroup: self.workgroup, ..GpuOptions::default() }
+        GpuOptions { batch: self.gpu_batch, workgroup: self.workgroup, sweeps: self.qp_sweeps, ..GpuOptions::default() }
     }
 }
 

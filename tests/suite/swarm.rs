@@ -184,13 +184,13 @@ fn swarm_runs_on_the_gpu_backend() {
 }
 
 /// A gpu run says how many of its rollouts it handed to the cpu backend (f32 QPs that missed
-/// their check); on a software adapter, whose loop limit caps a solve's sweeps at N = 16, some
-/// always are.
+/// their check); with `--qp-sweeps 40` at N = 16 (a jammed swarm's solves take ~90 sweeps on
+/// average) some always are. A cap out of range is refused, naming the flag.
 #[test]
 fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
-    let Some(listing) = adapter_listing(&[]) else { return };
+    let Some(_) = adapter_listing(&[]) else { return };
     let sets = ["agents=16", "steps=25", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
-    let mut a = vec!["run", "--preset", "swarm", "--backend", "gpu", "--replay-check", "off"];
+    let mut a = vec!["run", "--preset", "swarm", "--backend", "gpu", "--replay-check", "off", "--qp-sweeps", "40"];
     for s in &sets {
         a.extend(["--set", s]);
     }
@@ -198,10 +198,12 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     ok(&o);
     let err = String::from_utf8_lossy(&o.stderr);
     let line = err.lines().find(|l| l.contains("were run on the cpu backend in f64"));
-    if let Some(l) = line {
-        let handed: u64 = l.trim_start_matches("psicert: ").split(' ').next().unwrap().parse().unwrap();
-        assert!((1..=40).contains(&handed), "{l}");
+    let l = line.unwrap_or_else(|| panic!("no report of the handed-back rollouts:\n{err}"));
+    let handed: u64 = l.trim_start_matches("psicert: ").split(' ').next().unwrap().parse().unwrap();
+    assert!((1..=40).contains(&handed), "{l}");
+    for bad in ["0", "2001"] {
+        let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--qp-sweeps", bad]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains("--qp-sweeps") && err.contains("2000"), "{err}");
     }
-    let software = listing.lines().next().is_some_and(|l| l.contains(", Cpu,"));
-    assert!(line.is_some() || !software, "no report of the handed-back rollouts on a software adapter:\n{err}");
 }

@@ -25,11 +25,15 @@ pub struct GpuOptions {
     /// and re-run only the rollouts it flags with the full kernel; the same results, bit for
     /// bit on lavapipe (tested). false runs the full kernel on every rollout.
     pub speculate: bool,
+    /// The swarm QP's sweep cap (N > 3), 1 … QP_MAX_SWEEPS: a rollout with a solve that has not
+    /// passed its f32 check by then is re-run on the cpu backend. Fewer sweeps bound a step's
+    /// time at the price of more re-runs (docs/design.md §2.2).
+    pub sweeps: u32,
 }
 
 impl Default for GpuOptions {
     fn default() -> Self {
-        Self { batch: 1 << 18, workgroup: 64, int64: true, speculate: true }
+        Self { batch: 1 << 18, workgroup: 64, int64: true, speculate: true, sweeps: super::layout::QP_MAX_SWEEPS }
     }
 }
 

@@ -390,7 +390,77 @@ pub fn rollout_module_for(agents: usize, int64: bool) -> String {
     } else {
         (NOISE_SWARM_WGSL, QP_SWARM_WGSL, SWARM_WGSL)
     };
-    [header_for(agents).as_str(), integer_kernels(int64), RNG_WGSL, noise, qp, STEP_WGSL, kernel].join("\n")
+    let source =
+        [header_for(agents).as_str(), integer_kernels(int64), RNG_WGSL, noise, qp, STEP_WGSL, kernel].join("\n");
+    if agents <= MAX_AGENTS {
+        source
+    } else {
+        unroll_loops(&source, agents)
+    }
+}
+
+/// Every loop `for (var v = 0u; v < B; v = v + 1u) { … }` of `source` whose bound B is MAX_PAIRS,
+/// MAX_AGENTS or a literal, written out as one block `{ let v = ku; … }` for each k (inner loops
+/// first). lavapipe keeps every array indexed at run time in per-lane scratch memory, each access
+/// a loop over the lanes, and counts every loop iteration against its limit a dispatch; with the
+/// indices constant the arrays become registers (docs/design.md §2.2).
+pub(super) fn unroll_loops(source: &str, agents: usize) -> String {
+    // Without the comments (line comments only in shaders/), whose braces would count.
+    let code: Vec<&str> = source.lines().map(|l| l.find("//").map_or(l, |c| &l[..c])).collect();
+    unroll_in(&code.join("\n"), agents)
+}
+
+fn unroll_in(source: &str, agents: usize) -> String {
+    let mut out = String::with_capacity(source.len());
+    let mut rest = source;
+    while let Some(at) = rest.find("for (var ") {
+        let head = &rest[at..];
+        let var: String = head["for (var ".len()..].chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+        let Some((len, n)) = loop_bound(head, &var, agents) else {
+            out.push_str(&rest[..at + 1]);
+            rest = &rest[at + 1..];
+            continue;
+        };
+        // The body: up to the brace that closes the loop's.
+        let body_start = at + len;
+        let mut depth = 1;
+        let end = rest[body_start..]
+            .char_indices()
+            .find(|&(_, ch)| {
+                depth += i32::from(ch == '{') - i32::from(ch == '}');
+                depth == 0
+            })
+            .map(|(k, _)| body_start + k)
+            .expect("a loop of the shaders closes its brace");
+        let body = unroll_in(&rest[body_start..end], agents);
+        // Written out, a `break` or `continue` would leave the loop around the copies instead.
+        assert!(
+            !body.contains("break") && !body.contains("continue"),
+            "a loop over {var} that the swarm module writes out has a break or continue"
+        );
+        out.push_str(&rest[..at]);
+        for k in 0..n {
+            out.push_str(&format!("{{ let {var} = {k}u;{body}}}\n"));
+        }
+        rest = &rest[end + 1..];
+    }
+    out.push_str(rest);
+    out
+}
+
+/// The length of the loop header at the start of `head` over `var` and its trip count, where the
+/// loop is one that `unroll_loops` writes out.
+fn loop_bound(head: &str, var: &str, agents: usize) -> Option<(usize, usize)> {
+    let start = format!("for (var {var} = 0u; {var} < ");
+    let tail = head.strip_prefix(&start)?;
+    let bound: String = tail.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+    let n = match bound.as_str() {
+        "MAX_PAIRS" => agents * (agents - 1) / 2,
+        "MAX_AGENTS" => agents,
+        literal => literal.strip_suffix('u')?.parse().ok()?,
+    };
+    let header = format!("{start}{bound}; {var} = {var} + 1u) {{");
+    head.starts_with(&header).then_some((header.len(), n))
 }
 
 /// Philox and the exact ball test, with or without 64-bit integers.

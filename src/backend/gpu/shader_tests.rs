@@ -163,3 +163,48 @@ fn header_carries_the_rust_constants() {
         }
     }
 }
+
+/// The loops `unroll_loops` writes out: bounds MAX_PAIRS, MAX_AGENTS and literals, nested ones
+/// too, each copy with its index; other loops and comments' braces left alone.
+#[test]
+fn loops_are_written_out() {
+    let src = "fn f() {\n    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) { // a brace { in a comment\n        \
+               for (var r = 0u; r < 2u; r = r + 1u) { g(p, r); }\n    }\n    \
+               for (var s = 0u; s < n; s = s + 1u) { h(s); }\n}\n";
+    let out = unroll_loops(src, 3);
+    let calls: Vec<&str> = out.matches("g(p, r)").collect();
+    assert_eq!(calls.len(), 6, "{out}");
+    for p in 0..3 {
+        assert_eq!(out.matches(&format!("let p = {p}u;")).count(), 1, "{out}");
+    }
+    assert_eq!(out.matches("let r = 1u;").count(), 3, "{out}");
+    assert!(out.contains("for (var s = 0u; s < n; s = s + 1u) { h(s); }"), "{out}");
+    assert!(!out.contains("comment"), "{out}");
+}
+
+/// A `break` in a loop to be written out would end the loop around it instead: refused.
+#[test]
+#[should_panic(expected = "break or continue")]
+fn a_break_in_a_written_out_loop_is_refused() {
+    unroll_loops("for (var a = 0u; a < MAX_AGENTS; a = a + 1u) { if (x) { break; } }", 4);
+}
+
+/// In the swarm module no loop over the pairs, the agents or the Philox rounds is left (lavapipe
+/// keeps an array indexed at run time in per-lane scratch memory and counts every loop iteration
+/// against its limit): only the step loop, the sweeps, the noise draws and the unused start
+/// draw of rng.wgsl, whose bounds are known at run time only.
+#[test]
+fn swarm_module_keeps_only_its_runtime_loops() {
+    for int64 in [false, true] {
+        let m = rollout_module_for(8, int64);
+        assert!(!m.contains("< MAX_PAIRS;") && !m.contains("< MAX_AGENTS;"), "int64 {int64}");
+        let fors: Vec<&str> = m.lines().filter(|l| l.contains("for (var")).map(str::trim).collect();
+        let expected =
+            ["attempt < MAX_INIT_ATTEMPTS", "i < agents", "d < dim", "i < agents", "j < agents", "sweep < QP_SWEEPS"];
+        assert_eq!(fors.len(), expected.len(), "{fors:#?}");
+        for (line, want) in fors.iter().zip(expected) {
+            assert!(line.contains(want), "{line} (expected {want})");
+        }
+        assert_eq!(m.matches("loop {").count(), 2, "the step loop and the noise draws");
+    }
+}

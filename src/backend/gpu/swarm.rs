@@ -8,7 +8,7 @@ use super::checks::{loop_iterations, PROBE_ITERATIONS};
 use super::device::{
     encode_dispatch, grid, map_for_reading, read_mapped, wait_mapped, whole, ErrorSlot, GpuOptions, Kernel,
 };
-use super::layout::{init_words, pair_slots, record_words, rollout_module_for, state_words, GpuParams, QP_MAX_SWEEPS};
+use super::layout::{init_words, record_words, rollout_module_for, state_words, GpuParams, QP_MAX_SWEEPS};
 use crate::backend::BackendError;
 use crate::dynamics::init_shape;
 use crate::rng::{sample_initial_into, Stream};
@@ -28,42 +28,45 @@ pub struct Plan {
 /// Fewest sweeps a step may be given; a driver that cannot fit them is refused.
 const MIN_SWEEPS: u32 = 16;
 
-/// Loop iterations of one dispatch outside its steps: loading, starting and storing the
-/// rollout's records (shaders/swarm.wgsl), with a margin.
-fn dispatch_iterations(n: u64, m: u64) -> u64 {
-    6 * m + 4 * n + 64
+/// Loop iterations of one dispatch outside its steps, a margin: the module's loops over agents,
+/// pairs and Philox rounds are written out (`layout::unroll_loops`), so loading, starting and
+/// storing the rollout's records (shaders/swarm.wgsl) runs none.
+const DISPATCH_ITERATIONS: u64 = 64;
+
+/// The most loop iterations one step of the kernel runs with a cap of `sweeps`: the step loop's
+/// own, one a QP sweep (the pair updates and checks within a sweep are written out), and the
+/// noise draws (4N: an agent takes 1.9 draws on average in dim 3, and the step only stops early
+/// past 4 with a vanishing chance; a loop the driver cuts fails the run, FLAG_TRUNCATED).
+fn step_iterations(n: u64, sweeps: u64) -> u64 {
+    1 + sweeps + 4 * n + 1
 }
 
-/// The most loop iterations one step of the kernel runs with a cap of `sweeps`: the pair
-/// terms (M), the nominal inputs (N), the QP (its fast-path test, the warm start and a final
-/// check, 4M; each sweep M + 1, and a check of 2M after a sweep that moved nothing: counted
-/// every sweep), the h̃ extremes (M), the noise (4N: an agent takes 1.9 draws on average in
-/// dim 3, and the step only stops early past 4 with a vanishing chance) and the update (N).
-fn step_iterations(n: u64, m: u64, sweeps: u64) -> u64 {
-    m + n + 4 * m + sweeps * (3 * m + 1) + m + 4 * n + n + 1
-}
-
-/// The plan for `agents` agents over `steps` steps on a driver that stops a dispatch's loops
-/// after `limit` iterations (`None`: no limit found): the whole horizon in one dispatch where it
-/// fits, else as many steps as fit with the full sweep cap, else one step with the sweeps that fit.
-pub fn plan(agents: usize, steps: usize, limit: Option<u32>) -> Result<Plan, BackendError> {
-    let (n, m) = (agents as u64, pair_slots(agents) as u64);
+/// The plan for `agents` agents over `steps` steps with a sweep cap of `cap` on a driver that
+/// stops a dispatch's loops after `limit` iterations (`None`: no limit found): the whole horizon
+/// in one dispatch where it fits, else as many steps as fit with the full cap, else one step with
+/// the sweeps that fit.
+pub fn plan(agents: usize, steps: usize, limit: Option<u32>, cap: u32) -> Result<Plan, BackendError> {
+    if !(1..=QP_MAX_SWEEPS).contains(&cap) {
+        return Err(BackendError::Gpu(format!("the QP sweep cap is {cap}: it must be in 1 … {QP_MAX_SWEEPS}")));
+    }
+    let n = agents as u64;
     let horizon = steps as u64 + 1;
     let Some(limit) = limit else {
-        return Ok(Plan { steps_per_dispatch: horizon.min(u64::from(u32::MAX)) as u32, sweeps: QP_MAX_SWEEPS });
+        return Ok(Plan { steps_per_dispatch: horizon.min(u64::from(u32::MAX)) as u32, sweeps: cap });
     };
-    let room = u64::from(limit).saturating_sub(dispatch_iterations(n, m));
-    let full = step_iterations(n, m, u64::from(QP_MAX_SWEEPS));
+    let room = u64::from(limit).saturating_sub(DISPATCH_ITERATIONS);
+    let full = step_iterations(n, u64::from(cap));
     if room >= full {
         let steps_per_dispatch = (room / full).min(horizon) as u32;
-        return Ok(Plan { steps_per_dispatch, sweeps: QP_MAX_SWEEPS });
+        return Ok(Plan { steps_per_dispatch, sweeps: cap });
     }
-    let sweeps = room.saturating_sub(step_iterations(n, m, 0)) / (3 * m + 1);
-    if sweeps < u64::from(MIN_SWEEPS) {
+    let sweeps = room.saturating_sub(step_iterations(n, 0));
+    let least = MIN_SWEEPS.min(cap);
+    if sweeps < u64::from(least) {
         return Err(BackendError::Gpu(format!(
             "this adapter stops a dispatch's loops after {limit} iterations, too few for one step of \
-             {agents} agents ({MIN_SWEEPS} QP sweeps need {}): use --backend cpu",
-            dispatch_iterations(n, m) + step_iterations(n, m, u64::from(MIN_SWEEPS))
+             {agents} agents ({least} QP sweeps need {}): use --backend cpu",
+            DISPATCH_ITERATIONS + step_iterations(n, u64::from(least))
         )));
     }
     Ok(Plan { steps_per_dispatch: 1, sweeps: sweeps as u32 })
@@ -135,7 +138,7 @@ impl SwarmEngine {
     /// The plan of `sc` on this device.
     pub fn plan(&mut self, sc: &Scenario) -> Result<Plan, BackendError> {
         let limit = self.loop_limit()?;
-        plan(sc.agents, sc.steps, limit)
+        plan(sc.agents, sc.steps, limit, self.opts.sweeps)
     }
 
     fn pipeline(&mut self, sc: &Scenario, sweeps: u32) -> Result<wgpu::ComputePipeline, BackendError> {
@@ -308,18 +311,22 @@ mod tests {
     #[test]
     fn plans_fit_the_loop_limit() {
         for agents in [4, 8, 16, 32] {
-            let (n, m) = (agents as u64, pair_slots(agents) as u64);
-            let whole = plan(agents, 50, None).unwrap();
+            let n = agents as u64;
+            let whole = plan(agents, 50, None, QP_MAX_SWEEPS).unwrap();
             assert_eq!(whole, Plan { steps_per_dispatch: 51, sweeps: QP_MAX_SWEEPS });
-            for limit in [65_535u32, 1 << 20] {
-                let p = plan(agents, 50, Some(limit)).unwrap();
-                let cost = dispatch_iterations(n, m)
-                    + u64::from(p.steps_per_dispatch) * step_iterations(n, m, u64::from(p.sweeps));
+            for (limit, cap) in [(65_535u32, QP_MAX_SWEEPS), (1 << 20, QP_MAX_SWEEPS), (65_535, 40), (300, 40)] {
+                let p = plan(agents, 50, Some(limit), cap).unwrap();
+                let cost =
+                    DISPATCH_ITERATIONS + u64::from(p.steps_per_dispatch) * step_iterations(n, u64::from(p.sweeps));
                 assert!(cost <= u64::from(limit), "N = {agents}, limit {limit}: {p:?} costs {cost}");
-                assert!(p.sweeps >= MIN_SWEEPS && p.steps_per_dispatch >= 1);
+                assert!(p.sweeps >= MIN_SWEEPS && p.sweeps <= cap && p.steps_per_dispatch >= 1);
             }
         }
-        let err = plan(32, 50, Some(10_000)).unwrap_err().to_string();
-        assert!(err.contains("10000") && err.contains("--backend cpu"), "{err}");
+        for cap in [0, QP_MAX_SWEEPS + 1] {
+            let err = plan(8, 50, None, cap).unwrap_err().to_string();
+            assert!(err.contains("sweep cap") && err.contains(&format!("1 … {QP_MAX_SWEEPS}")), "{err}");
+        }
+        let err = plan(32, 50, Some(200), QP_MAX_SWEEPS).unwrap_err().to_string();
+        assert!(err.contains("200") && err.contains("--backend cpu"), "{err}");
     }
 }

@@ -535,8 +535,9 @@ fn swarm_kernel_matches_the_cpu_backend() {
 }
 
 /// Through the backend, a swarm rollout with a failed f32 solve is the cpu backend's own, bit
-/// for bit, and counted; the others are the kernel's (never bit-equal to f64). At N = 16 on
-/// lavapipe some solves fail (the sweep cap that fits its loop limit).
+/// for bit, and counted; the others are the kernel's (never bit-equal to f64). With a cap of 40
+/// sweeps at N = 16 (a jammed swarm's solves take ~90 on average) some solves fail on any
+/// adapter.
 #[test]
 fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     let Some((device, queue, info)) = gpu() else { return };
@@ -546,7 +547,8 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
         Ok(())
     })
     .unwrap();
-    let backend = GpuBackend::with_device(device, queue, info, GpuOptions::default()).unwrap();
+    let opts = GpuOptions { sweeps: 40, ..GpuOptions::default() };
+    let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
     let gpu = backend.run(&sc, 0..16).unwrap();
     let cpu = CpuBackend.run(&sc, 0..16).unwrap();
     let exact = gpu.iter().zip(&cpu).filter(|(g, c)| g == c).count() as u64;
@@ -554,7 +556,5 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     eprintln!("swarm N = 16: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
     assert_eq!(exact, backend.cpu_fallbacks());
     assert!(gpu.iter().all(|s| s.solver_failures == 0 || cpu[s.index as usize].solver_failures > 0));
-    if backend.is_software() {
-        assert!(exact > 0, "expected failed f32 solves at N = 16 on lavapipe");
-    }
+    assert!(exact > 0, "expected failed f32 solves at N = 16 with 40 sweeps");
 }
