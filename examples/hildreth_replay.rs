@@ -3,8 +3,8 @@
 //! kernel's method — Hildreth's coordinate ascent in f32, over-relaxed, warm-started from the
 //! previous step, ended by the f32 KKT check (shaders/qp_swarm.wgsl) — solves the same QP
 //! beside it. Prints the mean sweeps a solve and the share of rollouts with some solve over
-//! each sweep cap: lavapipe's (which limits the loop iterations of a dispatch) and a real
-//! card's, whose rollouts the gpu backend hands to the cpu backend (docs/design.md §2.2).
+//! a few sweep caps (`--qp-sweeps`; 2 000 by default): the rollouts the gpu backend hands to the
+//! cpu backend (docs/design.md §2.2).
 //!
 //! Run with `cargo run --release --example hildreth_replay -- AGENTS ROLLOUTS [OMEGA_LATE]`.
 
@@ -64,23 +64,24 @@ impl Replay {
                 s >= -tol && (l * 2.0 * dot(c, c)).min(s.abs()) <= tol
             })
         };
+        // G_pp, its reciprocal and the movement test's bound, once a solve.
+        let g: Vec<f32> = cons.iter().map(|&(c, ..)| 2.0 * dot(c, c)).collect();
+        let g_inv: Vec<f32> = g.iter().map(|&g| if g > 0.0 { 1.0 / g } else { 0.0 }).collect();
+        let still: Vec<f32> = cons.iter().map(|&(_, b, ..)| QP_SWARM_TOL_F32 * (1.0 + b.abs())).collect();
         let mut u = primal(&self.lambda);
         for sweep in 0..QP_MAX_SWEEPS {
             let omega = if sweep >= QP_OMEGA_SWITCH { self.omega_late } else { QP_OMEGA_F32 };
             let mut moved = false;
             for (p, &(c, b, i, j)) in cons.iter().enumerate() {
-                let g = 2.0 * dot(c, c);
                 let s = dot(c, sub(u[i], u[j])) - b;
                 let l = self.lambda[p];
-                let d = if g > 0.0 { (-l).max(-omega * s / g) } else { 0.0 };
-                if d != 0.0 {
-                    self.lambda[p] = l + d;
-                    for e in 0..3 {
-                        u[i][e] += d * c[e];
-                        u[j][e] -= d * c[e];
-                    }
+                let d = if g[p] > 0.0 { (-l).max(-omega * s * g_inv[p]) } else { 0.0 };
+                self.lambda[p] = l + d;
+                for e in 0..3 {
+                    u[i][e] += d * c[e];
+                    u[j][e] -= d * c[e];
                 }
-                moved |= d.abs() * g > QP_SWARM_TOL_F32 * (1.0 + b.abs());
+                moved |= d.abs() * g[p] > still[p];
             }
             if !moved {
                 u = primal(&self.lambda);
@@ -125,7 +126,7 @@ fn main() {
         "swarm N = {agents}, {rollouts} rollouts, ω = {QP_OMEGA_F32} then {omega_late} from sweep {QP_OMEGA_SWITCH}: {:.1} sweeps a solve",
         total as f64 / solves.max(1) as f64
     );
-    for cap in [39, 176, 765, QP_MAX_SWEEPS] {
+    for cap in [QP_OMEGA_SWITCH, 500, QP_MAX_SWEEPS] {
         let over = worst.iter().filter(|&&w| w > cap).count();
         println!("  rollouts with a solve over {cap:>4} sweeps: {:5.1}%", 100.0 * over as f64 / rollouts as f64);
     }

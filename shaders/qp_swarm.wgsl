@@ -86,6 +86,17 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         *u = (*q).unom;
         return true;
     }
+    // Per pair, once a solve: G_pp, its reciprocal (0 where c = 0: such a pair has no step, and
+    // the check decides it) and the bound of the sweep's movement test.
+    var g: array<f32, MAX_PAIRS>;
+    var g_inv: array<f32, MAX_PAIRS>;
+    var still: array<f32, MAX_PAIRS>;
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        let c = (*q).c[p];
+        g[p] = 2.0 * dot(c, c);
+        g_inv[p] = select(0.0, 1.0 / g[p], g[p] > 0.0);
+        still[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p]));
+    }
     // From the previous step's multipliers (zero at a rollout's first QP).
     qp_primal(q, u);
     for (var sweep = 0u; sweep < QP_SWEEPS; sweep = sweep + 1u) {
@@ -99,17 +110,15 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
             let j = ij.y;
             ij = pair_next(ij);
             let c = (*q).c[p];
-            let g = 2.0 * dot(c, c);
             let s = dot(c, (*u)[i] - (*u)[j]) - (*q).b[p];
             let l = qp_lambda[p];
-            // A pair with c = 0 (coincident agents) has no step: the check decides it.
-            let d = select(0.0, max(-l, -omega * s / g), g > 0.0);
-            if (d != 0.0) {
-                qp_lambda[p] = l + d;
-                (*u)[i] = (*u)[i] + d * c;
-                (*u)[j] = (*u)[j] - d * c;
-            }
-            moved = moved || abs(d) * g > QP_SWARM_TOL * (1.0 + abs((*q).b[p]));
+            let d = select(0.0, max(-l, -omega * s * g_inv[p]), g[p] > 0.0);
+            // Without a branch on d = 0: lanes in lockstep would run both sides (and did, 18%
+            // slower at N = 8 on lavapipe).
+            qp_lambda[p] = l + d;
+            (*u)[i] = (*u)[i] + d * c;
+            (*u)[j] = (*u)[j] - d * c;
+            moved = moved || abs(d) * g[p] > still[p];
         }
         if (!moved) {
             qp_primal(q, u);

@@ -4,7 +4,10 @@
 // in all) then runs any horizon; where no limit is found the engine sends the whole horizon in
 // one dispatch. CPU twin: src/dynamics/mod.rs (`simulate`), in f64 with the exact dual QP.
 // Needs step.wgsl, noise_swarm.wgsl and qp_swarm.wgsl; the module is built for one N
-// (MAX_AGENTS = N, MAX_PAIRS = M) and the STATE_* offsets of the generated header.
+// (MAX_AGENTS = N, MAX_PAIRS = M) and the STATE_* offsets of the generated header, and its loops
+// `for (var v = 0u; v < B; v = v + 1u)` with B = MAX_PAIRS, MAX_AGENTS or a literal are written
+// out by the module builder (src/backend/gpu/layout.rs, `unroll_loops`): every array index is
+// then a constant. Such a loop must not `break` or `continue` (the builder refuses it).
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read_write> summaries: array<Summary>;

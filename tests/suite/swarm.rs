@@ -184,12 +184,12 @@ fn swarm_runs_on_the_gpu_backend() {
 }
 
 /// A gpu run says how many of its rollouts it handed to the cpu backend (f32 QPs that missed
-/// their check); with `--qp-sweeps 40` at N = 16 (a jammed swarm's solves take ~90 sweeps on
-/// average) some always are. A cap out of range is refused, naming the flag.
+/// their check); with `--qp-sweeps 40` at N = 8 (where a third of the rollouts have a solve of
+/// more) some always are. A cap out of range is refused, naming the flag.
 #[test]
 fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     let Some(_) = adapter_listing(&[]) else { return };
-    let sets = ["agents=16", "steps=25", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
+    let sets = ["agents=8", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
     let mut a = vec!["run", "--preset", "swarm", "--backend", "gpu", "--replay-check", "off", "--qp-sweeps", "40"];
     for s in &sets {
         a.extend(["--set", s]);

@@ -536,14 +536,12 @@ fn swarm_kernel_matches_the_cpu_backend() {
 
 /// Through the backend, a swarm rollout with a failed f32 solve is the cpu backend's own, bit
 /// for bit, and counted; the others are the kernel's (never bit-equal to f64). With a cap of 40
-/// sweeps at N = 16 (a jammed swarm's solves take ~90 on average) some solves fail on any
-/// adapter.
+/// sweeps at N = 8 (where a third of the rollouts have a solve of more) both kinds occur.
 #[test]
 fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     let Some((device, queue, info)) = gpu() else { return };
     let sc = Scenario::preset_edited("swarm", &mut |sc| {
-        sc.agents = 16;
-        sc.steps = 25;
+        sc.agents = 8;
         Ok(())
     })
     .unwrap();
@@ -553,8 +551,8 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     let cpu = CpuBackend.run(&sc, 0..16).unwrap();
     let exact = gpu.iter().zip(&cpu).filter(|(g, c)| g == c).count() as u64;
     // What `psicert bench` and `run` report.
-    eprintln!("swarm N = 16: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
+    eprintln!("swarm N = 8: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
     assert_eq!(exact, backend.cpu_fallbacks());
     assert!(gpu.iter().all(|s| s.solver_failures == 0 || cpu[s.index as usize].solver_failures > 0));
-    assert!(exact > 0, "expected failed f32 solves at N = 16 with 40 sweeps");
+    assert!((1..16).contains(&exact), "expected some but not all rollouts re-run at 40 sweeps: {exact}");
 }
