@@ -64,10 +64,11 @@ impl Replay {
                 s >= -tol && (l * 2.0 * dot(c, c)).min(s.abs()) <= tol
             })
         };
-        // G_pp, its reciprocal and the movement test's bound, once a solve.
-        let g: Vec<f32> = cons.iter().map(|&(c, ..)| 2.0 * dot(c, c)).collect();
-        let g_inv: Vec<f32> = g.iter().map(|&g| if g > 0.0 { 1.0 / g } else { 0.0 }).collect();
-        let still: Vec<f32> = cons.iter().map(|&(_, b, ..)| QP_SWARM_TOL_F32 * (1.0 + b.abs())).collect();
+        // 1/G_pp and the movement test's bound on |Δλ|, once a solve.
+        let g_inv: Vec<f32> =
+            cons.iter().map(|&(c, ..)| 2.0 * dot(c, c)).map(|g| if g > 0.0 { 1.0 / g } else { 0.0 }).collect();
+        let still: Vec<f32> =
+            cons.iter().zip(&g_inv).map(|(&(_, b, ..), &gi)| QP_SWARM_TOL_F32 * (1.0 + b.abs()) * gi).collect();
         let mut u = primal(&self.lambda);
         for sweep in 0..QP_MAX_SWEEPS {
             let omega = if sweep >= QP_OMEGA_SWITCH { self.omega_late } else { QP_OMEGA_F32 };
@@ -75,13 +76,13 @@ impl Replay {
             for (p, &(c, b, i, j)) in cons.iter().enumerate() {
                 let s = dot(c, sub(u[i], u[j])) - b;
                 let l = self.lambda[p];
-                let d = if g[p] > 0.0 { (-l).max(-omega * s * g_inv[p]) } else { 0.0 };
+                let d = (-l).max(-omega * s * g_inv[p]);
                 self.lambda[p] = l + d;
                 for e in 0..3 {
                     u[i][e] += d * c[e];
                     u[j][e] -= d * c[e];
                 }
-                moved |= d.abs() * g[p] > still[p];
+                moved |= d.abs() > still[p];
             }
             if !moved {
                 u = primal(&self.lambda);

@@ -86,22 +86,21 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         *u = (*q).unom;
         return true;
     }
-    // Per pair, once a solve: G_pp, its reciprocal (0 where c = 0: such a pair has no step, and
-    // the check decides it) and the bound of the sweep's movement test.
-    var g: array<f32, MAX_PAIRS>;
+    // Per pair, once a solve: 1/G_pp (0 where c = 0: such a pair has no step, and the check
+    // decides it) and the bound on a step's |Δλ| of the sweep's movement test.
     var g_inv: array<f32, MAX_PAIRS>;
     var still: array<f32, MAX_PAIRS>;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
         let c = (*q).c[p];
-        g[p] = 2.0 * dot(c, c);
-        g_inv[p] = select(0.0, 1.0 / g[p], g[p] > 0.0);
-        still[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p]));
+        let g = 2.0 * dot(c, c);
+        g_inv[p] = select(0.0, 1.0 / g, g > 0.0);
+        still[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p])) * g_inv[p];
     }
     // From the previous step's multipliers (zero at a rollout's first QP).
     qp_primal(q, u);
     for (var sweep = 0u; sweep < QP_SWEEPS; sweep = sweep + 1u) {
-        // Whether some step moved its slack by more than τ(1 + |b_p|), a bound no larger than
-        // the check's: only a sweep that moved nothing is worth checking.
+        // Whether some step moved its slack by more than τ(1 + |b_p|) (|Δλ| G_pp), a bound no
+        // larger than the check's: only a sweep that moved nothing is worth checking.
         var moved = false;
         let omega = select(QP_OMEGA, QP_OMEGA_LATE, sweep >= QP_OMEGA_SWITCH);
         ij = PAIR_FIRST;
@@ -112,13 +111,14 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
             let c = (*q).c[p];
             let s = dot(c, (*u)[i] - (*u)[j]) - (*q).b[p];
             let l = qp_lambda[p];
-            let d = select(0.0, max(-l, -omega * s * g_inv[p]), g[p] > 0.0);
+            // (s is finite wherever u is: a pair with c = 0 gets d = 0.)
+            let d = max(-l, -omega * s * g_inv[p]);
             // Without a branch on d = 0: lanes in lockstep would run both sides (and did, 18%
             // slower at N = 8 on lavapipe).
             qp_lambda[p] = l + d;
             (*u)[i] = (*u)[i] + d * c;
             (*u)[j] = (*u)[j] - d * c;
-            moved = moved || abs(d) * g[p] > still[p];
+            moved = moved || abs(d) > still[p];
         }
         if (!moved) {
             qp_primal(q, u);
