@@ -190,7 +190,21 @@ fn swarm_runs_on_the_gpu_backend() {
 fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     let Some(_) = adapter_listing(&[]) else { return };
     let sets = ["agents=8", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
-    let mut a = vec!["run", "--preset", "swarm", "--backend", "gpu", "--replay-check", "off", "--qp-sweeps", "40"];
+    let dir = tmpdir("swarm-sweeps");
+    let json = dir.join("run.json").to_str().unwrap().to_string();
+    let mut a = vec![
+        "run",
+        "--preset",
+        "swarm",
+        "--backend",
+        "gpu",
+        "--replay-check",
+        "off",
+        "--qp-sweeps",
+        "40",
+        "--out",
+        &json,
+    ];
     for s in &sets {
         a.extend(["--set", s]);
     }
@@ -201,6 +215,9 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     let l = line.unwrap_or_else(|| panic!("no report of the handed-back rollouts:\n{err}"));
     let handed: u64 = l.trim_start_matches("psicert: ").split(' ').next().unwrap().parse().unwrap();
     assert!((1..=40).contains(&handed), "{l}");
+    // The cap changes which rollouts are the cpu's: the file records it.
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(cert["adapter"].as_str().unwrap().ends_with("; swarm QP capped at 40 sweeps"), "{}", cert["adapter"]);
     for bad in ["0", "2001"] {
         let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--qp-sweeps", bad]);
         let err = String::from_utf8_lossy(&o.stderr);

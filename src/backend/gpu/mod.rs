@@ -118,12 +118,13 @@ impl GpuBackend {
         opts: GpuOptions,
     ) -> Result<Self, BackendError> {
         let engine = GpuEngine::new(device, queue, opts)?;
-        Ok(Self {
-            engine: Mutex::new(engine),
-            adapter: describe(info),
-            software: is_software(info),
-            fallbacks: Default::default(),
-        })
+        // A lower sweep cap changes which swarm rollouts are the cpu backend's: every output
+        // file records it with the adapter.
+        let mut adapter = describe(info);
+        if opts.sweeps != QP_MAX_SWEEPS {
+            adapter.push_str(&format!("; swarm QP capped at {} sweeps", opts.sweeps));
+        }
+        Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default() })
     }
 
     /// Whether the adapter is a software one (lavapipe).
