@@ -53,8 +53,13 @@ fn qp_primal(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>
     }
 }
 
-// The KKT check of the header comment at u (built from qp_lambda by qp_primal).
-fn qp_kkt(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) -> bool {
+// The KKT check of the header comment at u (built from qp_lambda by qp_primal), with each
+// pair's τ·scale_p in `tol`.
+fn qp_kkt(
+    q: ptr<function, Qp>,
+    u: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
+    tol: ptr<function, array<f32, MAX_PAIRS>>,
+) -> bool {
     var ok = true;
     var ij = PAIR_FIRST;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
@@ -62,8 +67,7 @@ fn qp_kkt(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) 
         let j = ij.y;
         let c = (*q).c[p];
         let s = dot(c, (*u)[i] - (*u)[j]) - (*q).b[p];
-        let tol = QP_SWARM_TOL * (1.0 + abs((*q).b[p]) + length(c) * (length((*q).unom[i]) + length((*q).unom[j])));
-        ok = ok && s >= -tol && min(qp_lambda[p] * 2.0 * dot(c, c), abs(s)) <= tol;
+        ok = ok && s >= -(*tol)[p] && min(qp_lambda[p] * 2.0 * dot(c, c), abs(s)) <= (*tol)[p];
         ij = pair_next(ij);
     }
     return ok;
@@ -87,14 +91,24 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         return true;
     }
     // Per pair, once a solve: 1/G_pp (0 where c = 0: such a pair has no step, and the check
-    // decides it) and the bound on a step's |Δλ| of the sweep's movement test.
+    // decides it), the bound on a step's |Δλ| of the sweep's movement test, and the check's
+    // τ·scale_p (a group of lanes in lockstep runs the check whenever one of them is ready, so
+    // several times a solve).
     var g_inv: array<f32, MAX_PAIRS>;
     var still: array<f32, MAX_PAIRS>;
+    var tol: array<f32, MAX_PAIRS>;
+    var len: array<f32, MAX_AGENTS>;
+    for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+        len[a] = length((*q).unom[a]);
+    }
+    ij = PAIR_FIRST;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
         let c = (*q).c[p];
         let g = 2.0 * dot(c, c);
         g_inv[p] = select(0.0, 1.0 / g, g > 0.0);
         still[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p])) * g_inv[p];
+        tol[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p]) + length(c) * (len[ij.x] + len[ij.y]));
+        ij = pair_next(ij);
     }
     // From the previous step's multipliers (zero at a rollout's first QP).
     qp_primal(q, u);
@@ -122,11 +136,11 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         }
         if (!moved) {
             qp_primal(q, u);
-            if (qp_kkt(q, u)) {
+            if (qp_kkt(q, u, &tol)) {
                 return true;
             }
         }
     }
     qp_primal(q, u);
-    return qp_kkt(q, u);
+    return qp_kkt(q, u, &tol);
 }
