@@ -2,8 +2,9 @@
 //! swarm preset runs with the exact f64 dual solver (the cpu backend's), and at every step the
 //! kernel's method — Hildreth's coordinate ascent in f32, over-relaxed, warm-started from the
 //! previous step, ended by the f32 KKT check (shaders/qp_swarm.wgsl) — solves the same QP
-//! beside it. Prints the mean sweeps a solve and the share of rollouts with some solve over
-//! a few sweep caps (`--qp-sweeps`; 2 000 by default): the rollouts the gpu backend hands to the
+//! beside it. Prints the mean sweeps a solve, the sweeps a step of a group of 8 or 32 rollouts
+//! in lockstep (the slowest of the group each step), and the share of rollouts with some solve
+//! over a few sweep caps (`--qp-sweeps`; 2 000 by default): the rollouts the gpu backend hands to the
 //! cpu backend (docs/design.md §2.2).
 //!
 //! Run with `cargo run --release --example hildreth_replay -- AGENTS ROLLOUTS [OMEGA_LATE]`.
@@ -117,16 +118,30 @@ fn main() {
     let sc = Scenario { agents, ..Scenario::default() }.swarm();
     let mut r = Replay { exact: DualQp::default(), omega_late, lambda: Vec::new(), sweeps: Vec::new() };
     let (mut worst, mut total, mut solves) = (Vec::new(), 0u64, 0u64);
+    let mut each: Vec<Vec<u32>> = Vec::new();
     for index in 0..rollouts {
         simulate(&sc, index, &mut r, None);
         worst.push(r.sweeps.iter().copied().max().unwrap_or(0));
         total += r.sweeps.iter().map(|&s| u64::from(s)).sum::<u64>();
         solves += r.sweeps.len() as u64;
+        each.push(r.sweeps.clone());
     }
     println!(
         "swarm N = {agents}, {rollouts} rollouts, ω = {QP_OMEGA_F32} then {omega_late} from sweep {QP_OMEGA_SWITCH}: {:.1} sweeps a solve",
         total as f64 / solves.max(1) as f64
     );
+    // Lanes in lockstep (lavapipe's 8, a warp's 32) wait for the group's slowest solve each step.
+    for width in [8, 32] {
+        let (mut sum, mut steps) = (0u64, 0u64);
+        for group in each.chunks(width) {
+            let longest = group.iter().map(Vec::len).max().unwrap_or(0);
+            for k in 0..longest {
+                sum += u64::from(group.iter().filter_map(|s| s.get(k)).copied().max().unwrap_or(0));
+                steps += 1;
+            }
+        }
+        println!("  groups of {width:>2} in lockstep: {:.1} sweeps a step", sum as f64 / steps.max(1) as f64);
+    }
     for cap in [QP_OMEGA_SWITCH, 500, QP_MAX_SWEEPS] {
         let over = worst.iter().filter(|&&w| w > cap).count();
         println!("  rollouts with a solve over {cap:>4} sweeps: {:5.1}%", 100.0 * over as f64 / rollouts as f64);
