@@ -1,15 +1,19 @@
 //! How many sweeps the gpu backend's swarm QP needs, replayed on the cpu: each rollout of the
 //! swarm preset runs with the exact f64 dual solver (the cpu backend's), and at every step the
 //! kernel's method — Hildreth's coordinate ascent in f32, over-relaxed, warm-started from the
-//! previous step, ended by the f32 KKT check (shaders/qp_swarm.wgsl) — solves the same QP
+//! last two steps' multipliers extrapolated, ended by the f32 KKT check (shaders/qp_swarm.wgsl) — solves the same QP
 //! beside it. Prints the mean sweeps a solve, the sweeps a step of a group of 8 or 32 rollouts
 //! in lockstep (the slowest of the group each step), and the share of rollouts with some solve
 //! over a few sweep caps (`--qp-sweeps`; 2 000 by default): the rollouts the gpu backend hands to the
 //! cpu backend (docs/design.md §2.2).
 //!
-//! Run with `cargo run --release --example hildreth_replay -- AGENTS ROLLOUTS [OMEGA_LATE]`.
+//! Run with `cargo run --release --example hildreth_replay -- AGENTS ROLLOUTS [OMEGA_LATE [BETA]]`
+//! (BETA the warm start's extrapolation, `QP_EXTRAPOLATE_F32` by default; 0 starts from the last
+//! step's multipliers alone).
 
-use psicert::backend::gpu::{QP_MAX_SWEEPS, QP_OMEGA_F32, QP_OMEGA_LATE_F32, QP_OMEGA_SWITCH, QP_SWARM_TOL_F32};
+use psicert::backend::gpu::{
+    QP_EXTRAPOLATE_F32, QP_MAX_SWEEPS, QP_OMEGA_F32, QP_OMEGA_LATE_F32, QP_OMEGA_SWITCH, QP_SWARM_TOL_F32,
+};
 use psicert::qp::{DualQp, Qp, QpSolver, Vec3};
 use psicert::scenario::Scenario;
 use psicert::simulate;
@@ -28,7 +32,10 @@ fn sub(a: V, b: V) -> V {
 struct Replay {
     exact: DualQp,
     omega_late: f32,
+    beta: f32,
+    /// The multipliers of the last step and of the one before.
     lambda: Vec<f32>,
+    prev: Vec<f32>,
     /// Sweeps of each solve of the current rollout (the cap + 1 when it never passed).
     sweeps: Vec<u32>,
 }
@@ -41,8 +48,16 @@ impl Replay {
         let cons: Vec<(V, f32, usize, usize)> =
             qp.constraints.iter().map(|c| (f(&c.c), c.b as f32, c.i, c.j)).collect();
         self.lambda.resize(cons.len(), 0.0);
+        self.prev.resize(cons.len(), 0.0);
+        // The start: the last two steps' multipliers extrapolated.
+        for (l, prev) in self.lambda.iter_mut().zip(&mut self.prev) {
+            let last = *l;
+            *l = (last + self.beta * (last - *prev)).max(0.0);
+            *prev = last;
+        }
         if cons.iter().all(|&(c, b, i, j)| dot(c, sub(unom[i], unom[j])) >= b) {
             self.lambda.iter_mut().for_each(|l| *l = 0.0);
+            self.prev.iter_mut().for_each(|l| *l = 0.0);
             return 0;
         }
         let primal = |lambda: &[f32]| {
@@ -100,6 +115,7 @@ impl QpSolver for Replay {
     fn new_rollout(&mut self) {
         self.exact.new_rollout();
         self.lambda.clear();
+        self.prev.clear();
         self.sweeps.clear();
     }
 
@@ -115,8 +131,10 @@ fn main() {
     let agents: usize = arg(1, "16").parse().expect("AGENTS: an integer 4..=32");
     let rollouts: u64 = arg(2, "200").parse().expect("ROLLOUTS: an integer");
     let omega_late: f32 = arg(3, &QP_OMEGA_LATE_F32.to_string()).parse().expect("OMEGA_LATE: a number");
+    let beta: f32 = arg(4, &QP_EXTRAPOLATE_F32.to_string()).parse().expect("BETA: a number");
     let sc = Scenario { agents, ..Scenario::default() }.swarm();
-    let mut r = Replay { exact: DualQp::default(), omega_late, lambda: Vec::new(), sweeps: Vec::new() };
+    let mut r =
+        Replay { exact: DualQp::default(), omega_late, beta, lambda: Vec::new(), prev: Vec::new(), sweeps: Vec::new() };
     let (mut worst, mut total, mut solves) = (Vec::new(), 0u64, 0u64);
     let mut each: Vec<Vec<u32>> = Vec::new();
     for index in 0..rollouts {
@@ -127,7 +145,8 @@ fn main() {
         each.push(r.sweeps.clone());
     }
     println!(
-        "swarm N = {agents}, {rollouts} rollouts, ω = {QP_OMEGA_F32} then {omega_late} from sweep {QP_OMEGA_SWITCH}: {:.1} sweeps a solve",
+        "swarm N = {agents}, {rollouts} rollouts, ω = {QP_OMEGA_F32} then {omega_late} from sweep {QP_OMEGA_SWITCH}, \
+         β = {beta}: {:.1} sweeps a solve",
         total as f64 / solves.max(1) as f64
     );
     // Lanes in lockstep (lavapipe's 8, a warp's 32) wait for the group's slowest solve each step.

@@ -1,6 +1,6 @@
 // The pair-constrained QP for N > 3 in f32: dual coordinate ascent (Hildreth's method,
 // over-relaxed: ω = QP_OMEGA, and QP_OMEGA_LATE from sweep QP_OMEGA_SWITCH on), warm-started
-// from the rollout's previous step and ended by a KKT check.
+// from the rollout's last two steps (their multipliers extrapolated) and ended by a KKT check.
 // CPU twin: src/qp/dual.rs, which solves the same QP exactly in f64 by a dual active-set
 // method; the gpu-vs-cpu rollout tests hold the two within the f32 tolerance (docs/design.md
 // §2.2). The module is built for one N: MAX_AGENTS = N, MAX_PAIRS = N(N−1)/2.
@@ -19,14 +19,17 @@
 // limit on the loop iterations of a dispatch (src/backend/gpu/swarm.rs).
 override QP_SWEEPS: u32 = QP_MAX_SWEEPS;
 
-// The multipliers of the previous step of this invocation's rollout, zeroed by qp_new_rollout
-// (set explicitly: a driver may reuse an invocation's private memory without clearing it).
+// The multipliers of the last step of this invocation's rollout and of the step before,
+// zeroed by qp_new_rollout (set explicitly: a driver may reuse an invocation's private memory
+// without clearing it).
 var<private> qp_lambda: array<f32, MAX_PAIRS>;
+var<private> qp_lambda_prev: array<f32, MAX_PAIRS>;
 
 // Forgets the warm start: a rollout's numbers must not depend on what ran before it.
 fn qp_new_rollout() {
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
         qp_lambda[p] = 0.0;
+        qp_lambda_prev[p] = 0.0;
     }
 }
 
@@ -86,6 +89,7 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
     if (met) {
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             qp_lambda[p] = 0.0;
+            qp_lambda_prev[p] = 0.0;
         }
         *u = (*q).unom;
         return true;
@@ -110,11 +114,21 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         tol[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p]) + length(c) * (len[ij.x] + len[ij.y]));
         ij = pair_next(ij);
     }
-    // From the previous step's multipliers (zero at a rollout's first QP).
+    // From the last two steps' multipliers extrapolated, λ + β(λ − λ_prev), clipped at 0 (zero at
+    // a rollout's first QP): multipliers move smoothly along a rollout, and any λ ≥ 0 is a valid
+    // start (the check, not the start, decides).
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        let l = qp_lambda[p];
+        qp_lambda[p] = max(0.0, l + QP_EXTRAPOLATE * (l - qp_lambda_prev[p]));
+        qp_lambda_prev[p] = l;
+    }
     qp_primal(q, u);
     for (var sweep = 0u; sweep < QP_SWEEPS; sweep = sweep + 1u) {
         // Whether some step moved its slack by more than τ(1 + |b_p|) (|Δλ| G_pp), a bound no
-        // larger than the check's: only a sweep that moved nothing is worth checking.
+        // larger than the check's: only a sweep that moved nothing is worth checking. (The
+        // check's own test as the sweep meets each pair would end solves sooner, 23% fewer
+        // sweeps a step at N = 8, but at an f32 answer too far from the f64 one: h̃ off by up
+        // to 5.7e-4 at N = 16. Moving nothing leaves the answer nearer the optimum.)
         var moved = false;
         let omega = select(QP_OMEGA, QP_OMEGA_LATE, sweep >= QP_OMEGA_SWITCH);
         ij = PAIR_FIRST;

@@ -115,6 +115,7 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             prev_ht[p] = bitcast<f32>(states[s0 + STATE_PREV + p]);
             qp_lambda[p] = bitcast<f32>(states[s0 + STATE_LAMBDA + p]);
+            qp_lambda_prev[p] = bitcast<f32>(states[s0 + STATE_LAMBDA_PREV + p]);
         }
     }
     for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
@@ -196,6 +197,7 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             states[s0 + STATE_PREV + p] = bitcast<u32>(prev_ht[p]);
             states[s0 + STATE_LAMBDA + p] = bitcast<u32>(qp_lambda[p]);
+            states[s0 + STATE_LAMBDA_PREV + p] = bitcast<u32>(qp_lambda_prev[p]);
         }
     }
     summary_store(&out, i);

@@ -132,6 +132,12 @@ impl GpuEngine {
         Ok(self.pipelines[&(shape, fast)].clone())
     }
 
+    /// The swarm engine, for a test that fixes its dispatch plan.
+    #[cfg(test)]
+    pub fn swarm_engine(&mut self) -> &mut SwarmEngine {
+        &mut self.swarm
+    }
+
     /// Runs rollouts `range`, handing each batch (first index, its summaries' words, one
     /// `layout::record_words(sc.agents)` record a rollout) to `each` in order.
     pub fn run(

@@ -42,6 +42,9 @@ pub const QP_OMEGA_SWITCH: u32 = 128;
 pub const QP_SWARM_TOL_F32: f32 = 1e-5;
 /// See [`QP_OMEGA_F32`].
 pub const QP_MAX_SWEEPS: u32 = 2000;
+/// β of the swarm QP's warm start λ + β(λ − λ_prev) from the last two steps' multipliers
+/// (docs/design.md §2.2): β = 1 takes the fewest sweeps on the swarm preset.
+pub const QP_EXTRAPOLATE_F32: f32 = 1.0;
 
 /// Stand-in for ±∞ in the shader (WGSL has no infinity literal); mapped back on readback.
 const BIG: f32 = 3.0e38;
@@ -318,6 +321,7 @@ pub fn header_for(agents: usize) -> String {
          const QP_OMEGA_SWITCH: u32 = {QP_OMEGA_SWITCH}u;\n\
          const QP_SWARM_TOL: f32 = {QP_SWARM_TOL_F32:e};\n\
          const QP_MAX_SWEEPS: u32 = {QP_MAX_SWEEPS}u;\n\
+         const QP_EXTRAPOLATE: f32 = {QP_EXTRAPOLATE_F32:?};\n\
          {}\
          override WORKGROUP_SIZE: u32;\n",
         BALL_RADIUS2 >> 32,
@@ -333,14 +337,15 @@ pub fn header_for(agents: usize) -> String {
 
 /// 32-bit words a rollout of the swarm kernel (shaders/swarm.wgsl) keeps in its buffers: the
 /// host's initial configuration (status, x₀, goals) and the state between dispatches (status,
-/// x_k, the previous h̃ of every pair, the QP's warm start): 197 and 1 089 words at N = 32.
+/// x_k, the previous h̃ of every pair, the QP's warm start — the multipliers of the last two
+/// steps): 197 and 1 585 words at N = 32.
 pub fn init_words(agents: usize) -> usize {
     1 + 6 * agents
 }
 
 /// See [`init_words`].
 pub fn state_words(agents: usize) -> usize {
-    1 + 3 * agents + 2 * pair_slots(agents)
+    1 + 3 * agents + 3 * pair_slots(agents)
 }
 
 /// The offsets of a swarm kernel's state record (none in the N ≤ 3 kernel).
@@ -354,11 +359,13 @@ fn swarm_offsets(agents: usize) -> String {
          const STATE_WORDS: u32 = {}u;\n\
          const STATE_X: u32 = 1u;\n\
          const STATE_PREV: u32 = {}u;\n\
-         const STATE_LAMBDA: u32 = {}u;\n",
+         const STATE_LAMBDA: u32 = {}u;\n\
+         const STATE_LAMBDA_PREV: u32 = {}u;\n",
         init_words(agents),
         state_words(agents),
         1 + 3 * agents,
-        1 + 3 * agents + m
+        1 + 3 * agents + m,
+        1 + 3 * agents + 2 * m
     )
 }
 

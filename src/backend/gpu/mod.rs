@@ -15,7 +15,9 @@ pub use device::GpuOptions;
 pub use engine::GpuEngine;
 /// The swarm kernel's QP settings (shaders/qp_swarm.wgsl), for programs that replay it
 /// (examples/hildreth_replay.rs).
-pub use layout::{QP_MAX_SWEEPS, QP_OMEGA_F32, QP_OMEGA_LATE_F32, QP_OMEGA_SWITCH, QP_SWARM_TOL_F32};
+pub use layout::{
+    QP_EXTRAPOLATE_F32, QP_MAX_SWEEPS, QP_OMEGA_F32, QP_OMEGA_LATE_F32, QP_OMEGA_SWITCH, QP_SWARM_TOL_F32,
+};
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;

@@ -31,13 +31,13 @@ const MIN_SWEEPS: u32 = 16;
 /// Loop iterations of one dispatch outside its steps, a margin: the module's loops over agents,
 /// pairs and Philox rounds are written out (`layout::unroll_loops`), so loading, starting and
 /// storing the rollout's records (shaders/swarm.wgsl) runs none.
-const DISPATCH_ITERATIONS: u64 = 64;
+pub(crate) const DISPATCH_ITERATIONS: u64 = 64;
 
 /// The most loop iterations one step of the kernel runs with a cap of `sweeps`: the step loop's
 /// own, one a QP sweep (the pair updates and checks within a sweep are written out), and the
 /// noise draws (4N: an agent takes 1.9 draws on average in dim 3, and the step only stops early
 /// past 4 with a vanishing chance; a loop the driver cuts fails the run, FLAG_TRUNCATED).
-fn step_iterations(n: u64, sweeps: u64) -> u64 {
+pub(crate) fn step_iterations(n: u64, sweeps: u64) -> u64 {
     1 + sweeps + 4 * n + 1
 }
 
@@ -133,6 +133,13 @@ impl SwarmEngine {
             self.loop_limit = Some((ran < PROBE_ITERATIONS).then_some(ran));
         }
         Ok(self.loop_limit.expect("probed above"))
+    }
+
+    /// Takes `limit` as the driver's loop limit instead of probing it: a test runs one horizon
+    /// under two plans.
+    #[cfg(test)]
+    pub fn assume_loop_limit(&mut self, limit: Option<u32>) {
+        self.loop_limit = Some(limit);
     }
 
     /// The plan of `sc` on this device.

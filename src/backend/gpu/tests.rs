@@ -3,7 +3,7 @@
 //! where they fail.
 
 use crate::backend::gpu::layout::{GpuKatCase, GpuQpCase};
-use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions};
+use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions, QP_MAX_SWEEPS};
 use crate::backend::{Backend, CpuBackend};
 use crate::dynamics::{pair_constraints, step_terms};
 use crate::qp::{ClosedForm, Qp, Vec3};
@@ -477,8 +477,16 @@ fn band_refinement_and_replay_check() {
 /// The swarm kernel's raw summaries (before the cpu re-runs its failed solves) of rollouts
 /// `0..count`, decoded.
 fn swarm_raw(sc: &Scenario, count: u64) -> Vec<RolloutSummary> {
+    swarm_raw_under(sc, count, None)
+}
+
+/// `swarm_raw` with the driver's loop limit taken as `limit` where given (and so another plan).
+fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>) -> Vec<RolloutSummary> {
     let (device, queue, _) = gpu().expect("checked by the caller");
     let mut engine = super::engine::GpuEngine::new(device, queue, GpuOptions::default()).unwrap();
+    if let Some(limit) = limit {
+        engine.swarm_engine().assume_loop_limit(limit);
+    }
     let (slots, words) = (super::layout::pair_slots(sc.agents), super::layout::record_words(sc.agents));
     let mut out = Vec::new();
     engine
@@ -532,6 +540,26 @@ fn swarm_kernel_matches_the_cpu_backend() {
         assert!(clean as u64 >= count / 2, "N = {n}: only {clean} of {count} rollouts without a failed solve");
         assert!(worst <= super::F32_TOLERANCE, "N = {n}: difference {worst:e}");
     }
+}
+
+/// The dispatch plan changes no number: the state between dispatches (x, the previous h̃, both
+/// steps' multipliers of the warm start) is stored exactly. N = 8, one step a dispatch against
+/// the adapter's own plan (32 steps on lavapipe, the whole horizon where there is no limit).
+#[test]
+fn swarm_plan_changes_no_number() {
+    let Some(_) = gpu() else { return };
+    let sc = Scenario::preset_edited("swarm", &mut |sc| {
+        sc.agents = 8;
+        Ok(())
+    })
+    .unwrap();
+    let one_step = super::swarm::DISPATCH_ITERATIONS + super::swarm::step_iterations(8, u64::from(QP_MAX_SWEEPS));
+    let plan = super::swarm::plan(8, sc.steps, Some(one_step as u32), QP_MAX_SWEEPS).unwrap();
+    assert_eq!((plan.steps_per_dispatch, plan.sweeps), (1, QP_MAX_SWEEPS));
+    let own = swarm_raw(&sc, 24);
+    let stepped = swarm_raw_under(&sc, 24, Some(Some(one_step as u32)));
+    assert!(own.iter().any(|s| s.solver_failures == 0 && !s.init_failed));
+    assert_eq!(own, stepped);
 }
 
 /// Through the backend, a swarm rollout with a failed f32 solve is the cpu backend's own, bit
