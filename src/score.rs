@@ -72,9 +72,11 @@ pub struct Scorer<'a> {
     sc: &'a Scenario,
     /// H_ij, fixed before the groups for calibrated and fixed normalisers.
     fixed: Option<Vec<f64>>,
-    /// The relative tolerance band of the backend whose rollouts are scored (0 for f64): a
-    /// rollout inside it of a threshold is re-simulated in f64 before it is labelled.
+    /// The relative tolerance bands of the backend whose rollouts are scored (0 for f64), of its
+    /// distances and of its h̃ extremes: a rollout inside one of a threshold is re-simulated in
+    /// f64 before it is labelled.
     tolerance: f64,
+    h_tolerance: f64,
 }
 
 /// What scoring can fail with: re-simulating a rollout in f64.
@@ -112,29 +114,67 @@ impl<'a> Scorer<'a> {
             Normalizer::Fixed(v) => Some(vec![v; sc.pairs()]),
             Normalizer::Group | Normalizer::Rollout => None,
         };
-        Ok(Self { sc, fixed, tolerance: backend.tolerance() })
+        Ok(Self { sc, fixed, tolerance: backend.tolerance(), h_tolerance: backend.h_tolerance(sc.agents) })
     }
 
     /// A scorer with the normaliser values of an earlier run (no calibration batch is re-run),
     /// for the rollouts of `backend`.
     pub fn with_values(sc: &'a Scenario, values: &[f64], backend: &dyn Backend) -> Self {
         let fixed = matches!(sc.normalizer, Normalizer::Calibrated | Normalizer::Fixed(_)).then(|| values.to_vec());
-        Self { sc, fixed, tolerance: backend.tolerance() }
+        Self { sc, fixed, tolerance: backend.tolerance(), h_tolerance: backend.h_tolerance(sc.agents) }
     }
 
     /// Whether an f32 summary lies inside the tolerance band of a threshold its label depends on:
-    /// h̃ = 0 (violation), distance = d_s (collision), h̃ = θ·H_ij (margin; fixed normalisers).
+    /// distance = d_s (collision), h̃ = 0 (violation), h̃ = θ·H_ij (margin; fixed normalisers,
+    /// where the score must also be near θ, `score_near_theta`).
     pub fn in_band(&self, s: &RolloutSummary) -> bool {
-        let tol = self.tolerance;
-        let near = |x: f64, t: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
+        let near = |x: f64, t: f64, tol: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
+        let (tol, tol_h) = (self.tolerance, self.h_tolerance);
         let d2 = self.sc.d_safe * self.sc.d_safe;
-        let margin = |k: usize, h: f64| match (&self.fixed, self.sc.normalizer) {
-            (Some(hh), _) => near(h, self.sc.theta * hh[k].max(stats::EPS_N)),
-            (None, Normalizer::Rollout) => near(h, self.sc.theta * s.pairs[k].hmax.max(stats::EPS_N)),
+        let margin = match (&self.fixed, self.sc.normalizer) {
+            (Some(hh), _) => {
+                self.score_near_theta(s, hh)
+                    && s.pairs.iter().zip(hh).any(|(p, &h)| near(p.hmin, self.sc.theta * h.max(stats::EPS_N), tol_h))
+            }
+            (None, Normalizer::Rollout) => {
+                s.pairs.iter().any(|p| near(p.hmin, self.sc.theta * p.hmax.max(stats::EPS_N), tol_h))
+            }
             _ => false,
         };
-        near(s.min_distance * s.min_distance, d2)
-            || s.pairs.iter().enumerate().any(|(k, p)| near(p.hmin, 0.0) || margin(k, p.hmin))
+        near(s.min_distance * s.min_distance, d2, tol) || s.pairs.iter().any(|p| near(p.hmin, 0.0, tol_h)) || margin
+    }
+
+    /// Whether the f64 margin score of a summary could lie on the other side of θ from its f32
+    /// one, z = min_k hmin_k / H_k (H fixed). With each ratio off by at most
+    /// e_k = tol_h(1 + |hmin_k|)/H_k, the f64 score lies in [z − max_{k ∈ C} e_k, z + e_{k*}],
+    /// k* the pair that attains z and C the pairs whose ratio could fall to z (r_k − e_k ≤ z):
+    /// only those can be the f64 minimum. A label flip also needs some pair's hmin near θ·H_k
+    /// (`in_band` asks both), but this one keeps a wide band narrow where the score is set by
+    /// one pair far from θ while others pass near it (a swarm has hundreds of pairs).
+    fn score_near_theta(&self, s: &RolloutSummary, h: &[f64]) -> bool {
+        if s.violated {
+            // z = 0 either way unless the violation itself flips (the band at h̃ = 0 decides).
+            return false;
+        }
+        // tol(1 + |hmin_f64|) ≤ tol(1 + |hmin_f32|)/(1 − tol): the bound from the f32 value.
+        let tol = self.h_tolerance / (1.0 - self.h_tolerance);
+        let ratio_err = |k: usize| {
+            let (hm, hk) = (s.pairs[k].hmin, h[k].max(stats::EPS_N));
+            (hm / hk, tol * (1.0 + hm.abs()) / hk)
+        };
+        let (mut z, mut e_star) = (f64::INFINITY, 0.0f64);
+        for k in 0..s.pairs.len() {
+            let (r, e) = ratio_err(k);
+            if r < z || r.is_nan() {
+                (z, e_star) = (r, e);
+            }
+        }
+        if !z.is_finite() {
+            return true;
+        }
+        let e_low = (0..s.pairs.len()).map(ratio_err).filter(|&(r, e)| r - e <= z).fold(0.0f64, |a, (_, e)| a.max(e));
+        let theta = self.sc.theta;
+        z - e_low <= theta && theta <= z + e_star
     }
 
     /// For an f32 backend, replaces every summary inside the tolerance band of a threshold by
@@ -247,5 +287,81 @@ pub fn score_group(sc: &Scenario, batch: &[RolloutSummary], scored: &Scored) -> 
         plugin_c: c,
         plugin: stats::theorem2_bound(h_min, sigma2, c, sc.steps, sc.pairs()),
         counts: scored.counts,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Scorer;
+    use crate::dynamics::{PairExtremes, Pairs, RolloutSummary};
+    use crate::scenario::{Event, Scenario};
+    use rand::prelude::*;
+    use rand::rngs::StdRng;
+
+    fn summary(hmin: &[f64]) -> RolloutSummary {
+        RolloutSummary {
+            init_failed: false,
+            violated: hmin.iter().any(|&h| h < 0.0),
+            min_distance: 10.0,
+            pairs: hmin.iter().map(|&h| PairExtremes { hmin: h, hmax: h + 5.0 }).collect::<Pairs>(),
+            ..RolloutSummary::init_failed(0, hmin.len())
+        }
+    }
+
+    /// The band rule is sound: with every f32 hmin within the stated tolerance of the f64 one,
+    /// any rollout whose margin or violation label differs between the two is in the band (so
+    /// it is re-simulated in f64 before it is labelled). Random scores near θ and hmin near 0,
+    /// many pairs (the score set by one of them), a wide and a narrow tolerance.
+    #[test]
+    fn every_label_that_can_flip_is_in_the_band() {
+        let mut rng = StdRng::seed_from_u64(17);
+        for (tol, event) in [(2e-2, Event::Margin), (1e-4, Event::Margin), (2e-2, Event::Violation)] {
+            let sc = Scenario { agents: 8, theta: 0.1, event, ..Scenario::default() };
+            let pairs = sc.pairs();
+            let h: Vec<f64> = (0..pairs).map(|_| rng.random_range(1.0..100.0)).collect();
+            let scorer = Scorer { sc: &sc, fixed: Some(h.clone()), tolerance: 1e-4, h_tolerance: tol };
+            let (mut flips, mut banded) = (0, 0);
+            for _ in 0..20_000 {
+                // Some pairs near the event's threshold, the others above it; now and then one
+                // pair far below θ·H, which then sets the score.
+                let low = rng.random_bool(0.3).then(|| rng.random_range(0..pairs));
+                let f64_hmin: Vec<f64> = (0..pairs)
+                    .map(|k| match (rng.random_range(0..10), event) {
+                        _ if Some(k) == low => h[k] * sc.theta * 0.5,
+                        (0..=2, Event::Margin) => h[k] * sc.theta * rng.random_range(1.0 - 5.0 * tol..1.0 + 5.0 * tol),
+                        (0, _) => rng.random_range(-5.0 * tol..5.0 * tol),
+                        _ => h[k] * rng.random_range(sc.theta..1.0),
+                    })
+                    .collect();
+                let f32_hmin: Vec<f64> =
+                    f64_hmin.iter().map(|&x| x + tol * (1.0 + x.abs()) * rng.random_range(-1.0..=1.0)).collect();
+                let (exact, approx) = (summary(&f64_hmin), summary(&f32_hmin));
+                let label = |s: &RolloutSummary| scorer.event(s, scorer.scores(std::slice::from_ref(s))[0]);
+                let in_band = scorer.in_band(&approx);
+                banded += usize::from(in_band);
+                if label(&exact) != label(&approx) {
+                    flips += 1;
+                    assert!(in_band, "tol {tol}: a flipped label outside the band: {f64_hmin:?} vs {f32_hmin:?}");
+                }
+            }
+            assert!(flips > 20, "tol {tol}: the test must meet flips ({flips})");
+            assert!(banded < 20_000, "tol {tol}: not everything in the band");
+        }
+    }
+
+    /// A margin score set far below θ by one pair is not in the band because another pair passes
+    /// near θ·H (the swarm's case: hundreds of pairs, a wide band), while a score near θ is.
+    #[test]
+    fn the_margin_band_follows_the_score() {
+        let sc = Scenario { agents: 3, theta: 0.1, event: Event::Margin, ..Scenario::default() };
+        let scorer = Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-2 };
+        // θ·H = 1: pair 1 passes near it, but z = 0.05 is set by pair 0, far below θ.
+        assert!(!scorer.in_band(&summary(&[0.5, 1.005, 3.0])));
+        // z = 0.0999, within the band of θ.
+        assert!(scorer.in_band(&summary(&[0.999, 2.0, 3.0])));
+        // z = 0.105: the f64 score is at least 0.103, above θ.
+        assert!(!scorer.in_band(&summary(&[1.05, 2.0, 3.0])));
+        // hmin near 0 is in the band of the violation threshold whatever the score.
+        assert!(scorer.in_band(&summary(&[0.005, 2.0, 3.0])));
     }
 }

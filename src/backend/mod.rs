@@ -59,6 +59,14 @@ pub trait Backend: Sync {
     fn tolerance(&self) -> f64 {
         0.0
     }
+    /// The relative tolerance of this backend's h̃ extremes (hmin, hmax) against the f64 ones at
+    /// `agents` agents: the band of the violation and margin thresholds. `tolerance()` unless a
+    /// kernel states a wider one (the gpu backend's swarm kernel, whose f32 QP answer is only as
+    /// close to the optimum as its KKT check demands; docs/design.md §9).
+    fn h_tolerance(&self, agents: usize) -> f64 {
+        let _ = agents;
+        self.tolerance()
+    }
     /// True when the dynamics run in f32.
     fn is_f32(&self) -> bool {
         self.tolerance() > 0.0

@@ -29,9 +29,18 @@ use std::sync::Mutex;
 pub const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 
 /// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
-/// hmax of every pair (README, "GPU vs CPU tolerance"); also the width of the band around each
-/// threshold inside which a GPU rollout is re-simulated in f64 before it is labelled.
+/// hmax of every pair at N ≤ 3 and for the smallest distance at every N (docs/guide.md, "GPU vs
+/// CPU tolerance"); also the width of the band around each threshold inside which a GPU rollout
+/// is re-simulated in f64 before it is labelled (the h̃ thresholds of the swarm kernel take
+/// `SWARM_H_TOLERANCE`).
 pub const F32_TOLERANCE: f64 = 1e-4;
+
+/// The stated tolerance of the swarm kernel's (N > 3) hmin and hmax, in the same form; its
+/// distances keep `F32_TOLERANCE`. The f32 QP answer passes a KKT check of τ = 10⁻⁵ times each
+/// constraint's scale, which lets h̃ differ from the f64 one by more than `F32_TOLERANCE`: the
+/// worst seen on lavapipe was 2.1e-3 (N = 8) and 3.6e-3 (N = 16) over 600 rollouts each, and
+/// 1–2% of the rollouts beyond 1e-4 (docs/design.md §9).
+pub const SWARM_H_TOLERANCE: f64 = 2e-2;
 
 /// A wgpu instance over every backend compiled in (Vulkan).
 pub fn instance() -> wgpu::Instance {
@@ -151,6 +160,14 @@ impl Backend for GpuBackend {
 
     fn tolerance(&self) -> f64 {
         F32_TOLERANCE
+    }
+
+    fn h_tolerance(&self, agents: usize) -> f64 {
+        if agents > crate::qp::closed::CLOSED_FORM_AGENTS {
+            SWARM_H_TOLERANCE
+        } else {
+            F32_TOLERANCE
+        }
     }
 
     /// Swarm rollouts (N > 3) re-run in f64 on the cpu backend because a QP of theirs missed its

@@ -500,9 +500,10 @@ fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>) -> Vec
 }
 
 /// The largest |h_gpu − h_cpu| / (1 + |h_cpu|) over the hmin and hmax of every pair of the
-/// rollouts both have, and how many of the gpu's passed every QP check.
-fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, usize) {
-    let (mut worst, mut clean) = (0.0f64, 0);
+/// rollouts both have, the same of the smallest distance, and how many of the gpu's passed every
+/// QP check.
+fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64, usize) {
+    let (mut worst, mut distance, mut clean) = (0.0f64, 0.0f64, 0);
     for (g, c) in gpu.iter().zip(cpu) {
         assert_eq!(g.index, c.index);
         assert_eq!(g.init_failed, c.init_failed, "rollout {}: init", g.index);
@@ -510,23 +511,25 @@ fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, usi
             continue;
         }
         clean += 1;
+        distance = distance.max((g.min_distance - c.min_distance).abs() / (1.0 + c.min_distance));
         for (x, y) in g.pairs.iter().zip(c.pairs.iter()) {
             for (a, b) in [(x.hmin, y.hmin), (x.hmax, y.hmax)] {
                 worst = worst.max((a - b).abs() / (1.0 + b.abs()));
             }
         }
     }
-    (worst, clean)
+    (worst, distance, clean)
 }
 
 /// The swarm kernel (f32, Hildreth with its KKT check, the horizon cut into dispatches) against
 /// the cpu backend (f64, exact dual QP) rollout by rollout at N = 4, 8 and 16 (K = 25 at N = 16,
-/// for the time lavapipe takes): equal init failures, hmin and hmax of every pair within the
-/// stated f32 tolerance wherever the kernel's solves all passed, and at least half of them did.
+/// for the time lavapipe takes): equal init failures, and wherever the kernel's solves all
+/// passed (at least half of the rollouts) the smallest distance within the f32 tolerance and
+/// hmin and hmax of every pair within the swarm kernel's stated h̃ tolerance.
 #[test]
 fn swarm_kernel_matches_the_cpu_backend() {
     let Some(_) = gpu() else { return };
-    for (n, steps, count) in [(4usize, 50usize, 64u64), (8, 50, 32), (16, 25, 16)] {
+    for (n, steps, count) in [(4usize, 50usize, 64u64), (8, 50, 256), (16, 25, 32)] {
         let sc = Scenario::preset_edited("swarm", &mut |sc| {
             sc.agents = n;
             sc.steps = steps;
@@ -535,10 +538,14 @@ fn swarm_kernel_matches_the_cpu_backend() {
         .unwrap();
         let raw = swarm_raw(&sc, count);
         let cpu = CpuBackend.run(&sc, 0..count).unwrap();
-        let (worst, clean) = swarm_difference(&raw, &cpu);
-        eprintln!("swarm N = {n}, K = {steps}: {clean} of {count} rollouts with every solve passed; largest difference {worst:.2e}");
+        let (worst, distance, clean) = swarm_difference(&raw, &cpu);
+        eprintln!(
+            "swarm N = {n}, K = {steps}: {clean} of {count} rollouts with every solve passed; largest difference \
+             {worst:.2e} in h̃, {distance:.2e} in the smallest distance"
+        );
         assert!(clean as u64 >= count / 2, "N = {n}: only {clean} of {count} rollouts without a failed solve");
-        assert!(worst <= super::F32_TOLERANCE, "N = {n}: difference {worst:e}");
+        assert!(worst <= super::SWARM_H_TOLERANCE, "N = {n}: h̃ difference {worst:e}");
+        assert!(distance <= super::F32_TOLERANCE, "N = {n}: distance difference {distance:e}");
     }
 }
 
