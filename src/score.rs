@@ -125,56 +125,75 @@ impl<'a> Scorer<'a> {
     }
 
     /// Whether an f32 summary lies inside the tolerance band of a threshold its label depends on:
-    /// distance = d_s (collision), h̃ = 0 (violation), h̃ = θ·H_ij (margin; fixed normalisers,
-    /// where the score must also be near θ, `score_near_theta`).
+    /// distance = d_s (collision), h̃ = 0 (violation), h̃ = θ·H_ij where its score can cross θ
+    /// (margin, `margin_can_flip`). With the group normaliser, which needs the whole batch, any
+    /// summary counts as inside (`prepare` passes the batch's H).
     pub fn in_band(&self, s: &RolloutSummary) -> bool {
-        let near = |x: f64, t: f64, tol: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
-        let (tol, tol_h) = (self.tolerance, self.h_tolerance);
-        let d2 = self.sc.d_safe * self.sc.d_safe;
-        let margin = match (&self.fixed, self.sc.normalizer) {
-            (Some(hh), _) => {
-                self.score_near_theta(s, hh)
-                    && s.pairs.iter().zip(hh).any(|(p, &h)| near(p.hmin, self.sc.theta * h.max(stats::EPS_N), tol_h))
-            }
-            (None, Normalizer::Rollout) => {
-                s.pairs.iter().any(|p| near(p.hmin, self.sc.theta * p.hmax.max(stats::EPS_N), tol_h))
-            }
-            _ => false,
-        };
-        near(s.min_distance * s.min_distance, d2, tol) || s.pairs.iter().any(|p| near(p.hmin, 0.0, tol_h)) || margin
+        self.in_band_of(s, None)
     }
 
-    /// Whether the f64 margin score of a summary could lie on the other side of θ from its f32
-    /// one, z = min_k hmin_k / H_k (H fixed). With each ratio off by at most
-    /// e_k = tol_h(1 + |hmin_k|)/H_k, the f64 score lies in [z − max_{k ∈ C} e_k, z + e_{k*}],
-    /// k* the pair that attains z and C the pairs whose ratio could fall to z (r_k − e_k ≤ z):
-    /// only those can be the f64 minimum. A label flip also needs some pair's hmin near θ·H_k
-    /// (`in_band` asks both), but this one keeps a wide band narrow where the score is set by
-    /// one pair far from θ while others pass near it (a swarm has hundreds of pairs).
-    fn score_near_theta(&self, s: &RolloutSummary, h: &[f64]) -> bool {
+    fn in_band_of(&self, s: &RolloutSummary, group_h: Option<&[f64]>) -> bool {
+        let near = |x: f64, t: f64, tol: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
+        let d2 = self.sc.d_safe * self.sc.d_safe;
+        if near(s.min_distance * s.min_distance, d2, self.tolerance)
+            || s.pairs.iter().any(|p| near(p.hmin, 0.0, self.h_tolerance))
+        {
+            return true;
+        }
+        // H, and whether it is itself an f32 value (a batch's or the rollout's largest hmax).
+        match (&self.fixed, self.sc.normalizer) {
+            (Some(h), _) => self.margin_can_flip(s, h, false),
+            // A rollout whose hmax_k could be the batch's f64 largest is re-simulated, so that
+            // the batch's H is the f64 one after `prepare` (many rollouts with a wide band).
+            (None, Normalizer::Group) => group_h.is_none_or(|h| {
+                let t = 2.0 * self.h_tolerance / (1.0 - self.h_tolerance);
+                // (NaN counts as near.)
+                s.pairs.iter().zip(h).any(|(p, &hk)| p.hmax >= hk - t * (1.0 + hk.abs()) || p.hmax.is_nan())
+                    || self.margin_can_flip(s, h, true)
+            }),
+            (None, _) => {
+                let own: Vec<f64> = s.pairs.iter().map(|p| p.hmax).collect();
+                self.margin_can_flip(s, &own, true)
+            }
+        }
+    }
+
+    /// Whether the f64 margin label of a summary could differ from its f32 one, the score
+    /// z = min_k r_k, r_k = hmin_k / H_k, against θ. Each r_k is off by at most e_k, from the
+    /// tolerance of hmin_k and, where H is an f32 value too (the rollout's own hmax, or the f32
+    /// batch's largest, which re-simulation moves to the f64 one), of H_k. Then the f64 score lies in
+    /// [z − max_{k ∈ C} e_k, z + e_{k*}], k* the pair that attains z and C the pairs whose ratio
+    /// could fall to z (r_k − e_k ≤ z), and a flip needs θ in there and some r_k within e_k of
+    /// θ. Asking both keeps a wide band narrow where the score is set by one pair far from θ
+    /// while others pass near it (a swarm has hundreds of pairs).
+    fn margin_can_flip(&self, s: &RolloutSummary, h: &[f64], h_is_f32: bool) -> bool {
         if s.violated {
             // z = 0 either way unless the violation itself flips (the band at h̃ = 0 decides).
             return false;
         }
-        // tol(1 + |hmin_f64|) ≤ tol(1 + |hmin_f32|)/(1 − tol): the bound from the f32 value.
+        // tol(1 + |x_f64|) ≤ tol(1 + |x_f32|)/(1 − tol): the bounds from the f32 values.
         let tol = self.h_tolerance / (1.0 - self.h_tolerance);
         let ratio_err = |k: usize| {
             let (hm, hk) = (s.pairs[k].hmin, h[k].max(stats::EPS_N));
-            (hm / hk, tol * (1.0 + hm.abs()) / hk)
+            let r = hm / hk;
+            let dh = if h_is_f32 { tol * (1.0 + hk.abs()) } else { 0.0 };
+            let e = (tol * (1.0 + hm.abs()) + r.abs() * dh) / (hk - dh);
+            (r, if hk > dh { e } else { f64::INFINITY })
         };
-        let (mut z, mut e_star) = (f64::INFINITY, 0.0f64);
+        let theta = self.sc.theta;
+        let (mut z, mut e_star, mut pair_near) = (f64::INFINITY, 0.0f64, false);
         for k in 0..s.pairs.len() {
             let (r, e) = ratio_err(k);
             if r < z || r.is_nan() {
                 (z, e_star) = (r, e);
             }
+            pair_near |= (r - theta).abs() <= e || r.is_nan() || e.is_nan();
         }
         if !z.is_finite() {
             return true;
         }
         let e_low = (0..s.pairs.len()).map(ratio_err).filter(|&(r, e)| r - e <= z).fold(0.0f64, |a, (_, e)| a.max(e));
-        let theta = self.sc.theta;
-        z - e_low <= theta && theta <= z + e_star
+        pair_near && z - e_low <= theta && theta <= z + e_star
     }
 
     /// For an f32 backend, replaces every summary inside the tolerance band of a threshold by
@@ -183,9 +202,11 @@ impl<'a> Scorer<'a> {
         if self.tolerance == 0.0 {
             return Ok(0);
         }
+        let group_h = (self.fixed.is_none() && matches!(self.sc.normalizer, Normalizer::Group))
+            .then(|| batch_hmax(self.sc.pairs(), batch));
         let mut n = 0;
         for s in batch.iter_mut() {
-            if self.in_band(s) {
+            if self.in_band_of(s, group_h.as_deref()) {
                 *s = CpuBackend.run(self.sc, s.index..s.index + 1)?.remove(0);
                 n += 1;
             }
@@ -294,58 +315,102 @@ pub fn score_group(sc: &Scenario, batch: &[RolloutSummary], scored: &Scored) -> 
 mod tests {
     use super::Scorer;
     use crate::dynamics::{PairExtremes, Pairs, RolloutSummary};
-    use crate::scenario::{Event, Scenario};
+    use crate::scenario::{Event, Normalizer, Scenario};
     use rand::prelude::*;
     use rand::rngs::StdRng;
 
     fn summary(hmin: &[f64]) -> RolloutSummary {
+        let hmax: Vec<f64> = hmin.iter().map(|h| h + 5.0).collect();
+        summary_with(hmin, &hmax)
+    }
+
+    fn summary_with(hmin: &[f64], hmax: &[f64]) -> RolloutSummary {
         RolloutSummary {
             init_failed: false,
             violated: hmin.iter().any(|&h| h < 0.0),
             min_distance: 10.0,
-            pairs: hmin.iter().map(|&h| PairExtremes { hmin: h, hmax: h + 5.0 }).collect::<Pairs>(),
+            pairs: hmin.iter().zip(hmax).map(|(&hmin, &hmax)| PairExtremes { hmin, hmax }).collect::<Pairs>(),
             ..RolloutSummary::init_failed(0, hmin.len())
         }
     }
 
-    /// The band rule is sound: with every f32 hmin within the stated tolerance of the f64 one,
-    /// any rollout whose margin or violation label differs between the two is in the band (so
-    /// it is re-simulated in f64 before it is labelled). Random scores near θ and hmin near 0,
-    /// many pairs (the score set by one of them), a wide and a narrow tolerance.
+    /// The band is sound: with every f32 hmin and hmax within the stated tolerance of the f64
+    /// one, re-simulating the rollouts in the band (here: taking their f64 summaries, as
+    /// `prepare` does) leaves every label equal to the f64 system's. Batches of 40 rollouts of
+    /// 28 pairs, some pairs near the threshold, now and then one far below θ·H that sets the
+    /// score; a calibrated (fixed), the group and the per-rollout normaliser; the swarm's h̃
+    /// tolerance and 1e-4; margin and violation events.
     #[test]
-    fn every_label_that_can_flip_is_in_the_band() {
+    fn re_simulating_the_band_leaves_every_label_exact() {
         let mut rng = StdRng::seed_from_u64(17);
-        for (tol, event) in [(2e-2, Event::Margin), (1e-4, Event::Margin), (2e-2, Event::Violation)] {
-            let sc = Scenario { agents: 8, theta: 0.1, event, ..Scenario::default() };
+        let cases = [
+            (2e-2, Event::Margin, Normalizer::Calibrated),
+            (1e-4, Event::Margin, Normalizer::Calibrated),
+            (2e-2, Event::Margin, Normalizer::Group),
+            (1e-4, Event::Margin, Normalizer::Group),
+            (2e-2, Event::Margin, Normalizer::Rollout),
+            (2e-2, Event::Violation, Normalizer::Calibrated),
+        ];
+        for (tol, event, normalizer) in cases {
+            let sc = Scenario { agents: 8, theta: 0.1, event, normalizer, ..Scenario::default() };
             let pairs = sc.pairs();
             let h: Vec<f64> = (0..pairs).map(|_| rng.random_range(1.0..100.0)).collect();
-            let scorer = Scorer { sc: &sc, fixed: Some(h.clone()), tolerance: 1e-4, h_tolerance: tol };
-            let (mut flips, mut banded) = (0, 0);
-            for _ in 0..20_000 {
-                // Some pairs near the event's threshold, the others above it; now and then one
-                // pair far below θ·H, which then sets the score.
-                let low = rng.random_bool(0.3).then(|| rng.random_range(0..pairs));
-                let f64_hmin: Vec<f64> = (0..pairs)
-                    .map(|k| match (rng.random_range(0..10), event) {
-                        _ if Some(k) == low => h[k] * sc.theta * 0.5,
-                        (0..=2, Event::Margin) => h[k] * sc.theta * rng.random_range(1.0 - 5.0 * tol..1.0 + 5.0 * tol),
-                        (0, _) => rng.random_range(-5.0 * tol..5.0 * tol),
-                        _ => h[k] * rng.random_range(sc.theta..1.0),
-                    })
-                    .collect();
-                let f32_hmin: Vec<f64> =
-                    f64_hmin.iter().map(|&x| x + tol * (1.0 + x.abs()) * rng.random_range(-1.0..=1.0)).collect();
-                let (exact, approx) = (summary(&f64_hmin), summary(&f32_hmin));
-                let label = |s: &RolloutSummary| scorer.event(s, scorer.scores(std::slice::from_ref(s))[0]);
-                let in_band = scorer.in_band(&approx);
-                banded += usize::from(in_band);
-                if label(&exact) != label(&approx) {
-                    flips += 1;
-                    assert!(in_band, "tol {tol}: a flipped label outside the band: {f64_hmin:?} vs {f32_hmin:?}");
+            let fixed = matches!(normalizer, Normalizer::Calibrated).then(|| h.clone());
+            let scorer = Scorer { sc: &sc, fixed, tolerance: 1e-4, h_tolerance: tol };
+            let (mut flips, mut banded, mut rollouts) = (0, 0, 0);
+            for _ in 0..500 {
+                let (mut exact, mut approx) = (Vec::new(), Vec::new());
+                for _ in 0..40 {
+                    let low = rng.random_bool(0.3).then(|| rng.random_range(0..pairs));
+                    let top: Vec<f64> = h.iter().map(|&x| x * rng.random_range(0.95..1.0)).collect();
+                    let hmin: Vec<f64> = (0..pairs)
+                        .map(|k| match (rng.random_range(0..10), event) {
+                            _ if Some(k) == low => h[k] * sc.theta * 0.5,
+                            (0..=2, Event::Margin) => {
+                                h[k] * sc.theta * rng.random_range(1.0 - 9.0 * tol..1.0 + 9.0 * tol)
+                            }
+                            (0, _) => rng.random_range(-5.0 * tol..5.0 * tol),
+                            _ => h[k] * rng.random_range(sc.theta..0.9),
+                        })
+                        .collect();
+                    let off = |x: f64, rng: &mut StdRng| x + tol * (1.0 + x.abs()) * rng.random_range(-1.0..=1.0);
+                    let hmin32: Vec<f64> = hmin.iter().map(|&x| off(x, &mut rng)).collect();
+                    let top32: Vec<f64> = top.iter().map(|&x| off(x, &mut rng)).collect();
+                    exact.push(summary_with(&hmin, &top));
+                    approx.push(summary_with(&hmin32, &top32));
                 }
+                let group_h = scorer.fixed.is_none().then(|| super::batch_hmax(pairs, &approx));
+                let mixed: Vec<RolloutSummary> = exact
+                    .iter()
+                    .zip(&approx)
+                    .map(|(e, a)| if scorer.in_band_of(a, group_h.as_deref()) { e.clone() } else { a.clone() })
+                    .collect();
+                let labels = |batch: &[RolloutSummary]| -> Vec<bool> {
+                    batch.iter().zip(scorer.scores(batch)).map(|(s, z)| scorer.event(s, z)).collect()
+                };
+                let (want, got, raw) = (labels(&exact), labels(&mixed), labels(&approx));
+                assert_eq!(
+                    want, got,
+                    "{normalizer:?} {event:?} tol {tol}: a label differs from the f64 one after the band"
+                );
+                flips += want.iter().zip(&raw).filter(|(a, b)| a != b).count();
+                banded += exact.iter().zip(&mixed).filter(|(e, m)| e == m).count();
+                rollouts += exact.len();
             }
-            assert!(flips > 20, "tol {tol}: the test must meet flips ({flips})");
-            assert!(banded < 20_000, "tol {tol}: not everything in the band");
+            // The test must meet labels that flip without the band, and the band must leave most
+            // rollouts alone — except the group normaliser's, whose H is itself an f32 value that
+            // moves with the batch (ten times the flips here; with the swarm's wide band nearly
+            // every rollout is near the batch's largest hmax of one of its 28 pairs).
+            eprintln!(
+                "{normalizer:?} {event:?} tol {tol}: {flips} flips without the band, {banded} of {rollouts} in it"
+            );
+            assert!(flips > 20, "{normalizer:?} {event:?} tol {tol}: only {flips} flips without the band");
+            if !matches!(normalizer, Normalizer::Group) {
+                assert!(
+                    banded < rollouts / 2,
+                    "{normalizer:?} {event:?} tol {tol}: {banded} of {rollouts} in the band"
+                );
+            }
         }
     }
 
