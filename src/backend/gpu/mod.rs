@@ -36,9 +36,10 @@ pub const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 pub const F32_TOLERANCE: f64 = 1e-4;
 
 /// The stated tolerance of the swarm kernel's (N > 3) hmin and hmax, in the same form; its
-/// distances keep `F32_TOLERANCE`. The f32 QP answer passes a KKT check of τ = 10⁻⁵ times each
-/// constraint's scale, which lets h̃ differ from the f64 one by more than `F32_TOLERANCE`: the
-/// worst seen on lavapipe was 2.1e-3 (N = 8) and 3.6e-3 (N = 16) over 600 rollouts each and
+/// distances keep `F32_TOLERANCE`. The f32 QP answer (accepted by a KKT check of τ = 10⁻⁵ times
+/// each constraint's scale) and the f32 state feed each other along a jammed swarm's steps, and
+/// h̃ = h + ψA·(u_i − u_j) carries both, so it differs from the f64 one by more than
+/// `F32_TOLERANCE`: the worst seen on lavapipe was 2.1e-3 (N = 8) and 3.6e-3 (N = 16) over 600 rollouts each and
 /// 1.7e-3 over 96 at N = 32, with 1–2% of the rollouts beyond 1e-4 (docs/design.md §9).
 pub const SWARM_H_TOLERANCE: f64 = 2e-2;
 
