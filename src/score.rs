@@ -142,19 +142,16 @@ impl<'a> Scorer<'a> {
         }
         // H, and whether it is itself an f32 value (a batch's or the rollout's largest hmax).
         match (&self.fixed, self.sc.normalizer) {
-            (Some(h), _) => self.margin_can_flip(s, h, false),
+            (Some(h), _) => self.margin_can_flip(s, |k| h[k], false),
             // A rollout whose hmax_k could be the batch's f64 largest is re-simulated, so that
             // the batch's H is the f64 one after `prepare` (many rollouts with a wide band).
             (None, Normalizer::Group) => group_h.is_none_or(|h| {
                 let t = 2.0 * self.h_tolerance / (1.0 - self.h_tolerance);
                 // (NaN counts as near.)
                 s.pairs.iter().zip(h).any(|(p, &hk)| p.hmax >= hk - t * (1.0 + hk.abs()) || p.hmax.is_nan())
-                    || self.margin_can_flip(s, h, true)
+                    || self.margin_can_flip(s, |k| h[k], true)
             }),
-            (None, _) => {
-                let own: Vec<f64> = s.pairs.iter().map(|p| p.hmax).collect();
-                self.margin_can_flip(s, &own, true)
-            }
+            (None, _) => self.margin_can_flip(s, |k| s.pairs[k].hmax, true),
         }
     }
 
@@ -166,7 +163,7 @@ impl<'a> Scorer<'a> {
     /// could fall to z (r_k − e_k ≤ z), and a flip needs θ in there and some r_k within e_k of
     /// θ. Asking both keeps a wide band narrow where the score is set by one pair far from θ
     /// while others pass near it (a swarm has hundreds of pairs).
-    fn margin_can_flip(&self, s: &RolloutSummary, h: &[f64], h_is_f32: bool) -> bool {
+    fn margin_can_flip(&self, s: &RolloutSummary, h: impl Fn(usize) -> f64, h_is_f32: bool) -> bool {
         if s.violated {
             // z = 0 either way unless the violation itself flips (the band at h̃ = 0 decides).
             return false;
@@ -174,7 +171,7 @@ impl<'a> Scorer<'a> {
         // tol(1 + |x_f64|) ≤ tol(1 + |x_f32|)/(1 − tol): the bounds from the f32 values.
         let tol = self.h_tolerance / (1.0 - self.h_tolerance);
         let ratio_err = |k: usize| {
-            let (hm, hk) = (s.pairs[k].hmin, h[k].max(stats::EPS_N));
+            let (hm, hk) = (s.pairs[k].hmin, h(k).max(stats::EPS_N));
             let r = hm / hk;
             let dh = if h_is_f32 { tol * (1.0 + hk.abs()) } else { 0.0 };
             let e = (tol * (1.0 + hm.abs()) + r.abs() * dh) / (hk - dh);
@@ -192,8 +189,11 @@ impl<'a> Scorer<'a> {
         if !z.is_finite() {
             return true;
         }
+        if !pair_near {
+            return false;
+        }
         let e_low = (0..s.pairs.len()).map(ratio_err).filter(|&(r, e)| r - e <= z).fold(0.0f64, |a, (_, e)| a.max(e));
-        pair_near && z - e_low <= theta && theta <= z + e_star
+        z - e_low <= theta && theta <= z + e_star
     }
 
     /// For an f32 backend, replaces every summary inside the tolerance band of a threshold by
