@@ -149,6 +149,11 @@ pub struct ReplayCheck {
     pub disagreements: u64,
     /// Largest |hmin_f32 − hmin_f64| / (1 + |hmin_f64|) over the sample's pairs.
     pub max_margin_difference: f64,
+    /// The h̃ band the run's re-simulation assumed (the backend's stated h̃ tolerance): a
+    /// `max_margin_difference` above it means that assumption failed on this run's own sample,
+    /// so labels outside the band may differ from the f64 system's (`exceeds_band`).
+    #[serde(default)]
+    pub band: f64,
     /// One-sided Clopper–Pearson upper bound on the disagreement rate at `delta`.
     pub disagreement_upper: f64,
     /// The level of `disagreement_upper`.
@@ -156,6 +161,13 @@ pub struct ReplayCheck {
     /// Whether `disagreement_upper` was added to every bound (union bound: the bounds then hold
     /// for the f64 system with confidence 1 − δ − `delta`).
     pub strict: bool,
+}
+
+impl ReplayCheck {
+    /// Whether the sample's f32 margins differed from the f64 ones by more than the band.
+    pub fn exceeds_band(&self) -> bool {
+        self.band > 0.0 && (self.max_margin_difference > self.band || self.max_margin_difference.is_nan())
+    }
 }
 
 /// Runs of more groups than this keep no per-group list (the certificate's `groups`, a state's

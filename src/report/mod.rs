@@ -153,6 +153,15 @@ pub fn table(cert: &Certificate) -> String {
             r.max_margin_difference,
             cert.counts.refined_f64
         );
+        if r.exceeds_band() {
+            let _ = writeln!(
+                out,
+                "WARNING: the largest margin difference {:.2e} exceeds the band {:.0e} that the f64 re-simulation \
+                 assumed: labels outside it may differ from the f64 system's; --replay-check strict adds the \
+                 disagreement bound to every bound, --backend cpu needs none",
+                r.max_margin_difference, r.band
+            );
+        }
     }
     let k = &cert.counts;
     let _ = writeln!(

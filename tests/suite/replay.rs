@@ -32,6 +32,28 @@ fn replay_check_samples_distinct_rollouts() {
     assert_eq!(check.disagreement_upper, psicert::stats::clopper_pearson_upper(check.disagreements, 70, sc.delta));
 }
 
+/// A replay check whose sample differed from f64 by more than the band the run's re-simulation
+/// assumed says so in the report (and `exceeds_band`); within the band, nothing is said.
+#[test]
+fn a_sample_beyond_the_band_is_reported() {
+    let sc = psicert::Scenario { groups: 2, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() };
+    let mut cert = psicert::certify(&psicert::CpuBackend, &sc).unwrap();
+    let plan = psicert::replay::ReplayPlan { sample: 8, strict: false };
+    let mut check = psicert::replay::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();
+    // The cpu backend's band is 0 (nothing is re-simulated): no claim to exceed.
+    assert_eq!(check.band, 0.0);
+    for (difference, band, warned) in
+        [(3e-2, 2e-2, true), (1e-3, 2e-2, false), (f64::NAN, 1e-4, true), (5e-5, 1e-4, false)]
+    {
+        (check.max_margin_difference, check.band) = (difference, band);
+        cert.replay_check = Some(check.clone());
+        let text = psicert::report::table(&cert);
+        assert_eq!(check.exceeds_band(), warned, "{difference} vs {band}");
+        assert_eq!(text.contains("WARNING: the largest margin difference"), warned, "{text}");
+        assert!(!warned || text.contains("--replay-check strict"), "{text}");
+    }
+}
+
 #[test]
 fn replay_shows_the_first_event() {
     let dir = tmpdir("replay");

@@ -468,6 +468,8 @@ fn band_refinement_and_replay_check() {
     assert_eq!(check.sample, 64);
     assert_eq!(check.disagreements, 0);
     assert!(check.max_margin_difference <= crate::backend::gpu::F32_TOLERANCE, "{}", check.max_margin_difference);
+    assert_eq!(check.band, crate::backend::gpu::F32_TOLERANCE);
+    assert!(!check.exceeds_band());
     let mut strict = cert.clone();
     crate::certificate::apply_strict(&mut strict, check.disagreement_upper);
     assert!((strict.summary.eps_h - cert.summary.eps_h - check.disagreement_upper).abs() < 1e-12);
