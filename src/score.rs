@@ -6,6 +6,7 @@ use crate::backend::{Backend, BackendError, CpuBackend};
 use crate::dynamics::RolloutSummary;
 use crate::scenario::{Event, NoiseForm, Normalizer, Scenario};
 use crate::stats;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// First index of the calibration batch (docs/design.md §5): disjoint from every group.
@@ -197,21 +198,25 @@ impl<'a> Scorer<'a> {
     }
 
     /// For an f32 backend, replaces every summary inside the tolerance band of a threshold by
-    /// the f64 cpu backend's (the same rollout index); returns how many were replaced.
+    /// the f64 cpu backend's (the same rollout index); returns how many were replaced. The
+    /// re-simulations run in parallel (with the group normaliser and the swarm's band they are
+    /// most of a batch).
     pub fn prepare(&self, batch: &mut [RolloutSummary]) -> Result<u64, BackendError> {
         if self.tolerance == 0.0 {
             return Ok(0);
         }
         let group_h = (self.fixed.is_none() && matches!(self.sc.normalizer, Normalizer::Group))
             .then(|| batch_hmax(self.sc.pairs(), batch));
-        let mut n = 0;
-        for s in batch.iter_mut() {
-            if self.in_band_of(s, group_h.as_deref()) {
-                *s = CpuBackend.run(self.sc, s.index..s.index + 1)?.remove(0);
-                n += 1;
-            }
+        let flagged: Vec<usize> =
+            (0..batch.len()).filter(|&k| self.in_band_of(&batch[k], group_h.as_deref())).collect();
+        let redone: Vec<RolloutSummary> = flagged
+            .par_iter()
+            .map(|&k| CpuBackend.run(self.sc, batch[k].index..batch[k].index + 1).map(|mut v| v.remove(0)))
+            .collect::<Result<_, _>>()?;
+        for (&k, s) in flagged.iter().zip(redone) {
+            batch[k] = s;
         }
-        Ok(n)
+        Ok(flagged.len() as u64)
     }
 
     /// The one scoring loop: near-threshold f32 rollouts re-simulated in f64, then Z_p (the batch
