@@ -29,7 +29,8 @@ use std::sync::Mutex;
 pub const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 
 /// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
-/// hmax of every pair at N ≤ 3 and for the smallest distance at every N (docs/guide.md, "GPU vs
+/// hmax of every pair at N ≤ 3 and for the smallest squared distance r² (what the collision
+/// band tests) at every N (docs/guide.md, "GPU vs
 /// CPU tolerance"); also the width of the band around each threshold inside which a GPU rollout
 /// is re-simulated in f64 before it is labelled (the h̃ thresholds of the swarm kernel take
 /// `SWARM_H_TOLERANCE`).

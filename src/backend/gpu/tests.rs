@@ -502,7 +502,7 @@ fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>) -> Vec
 }
 
 /// The largest |h_gpu − h_cpu| / (1 + |h_cpu|) over the hmin and hmax of every pair of the
-/// rollouts both have, the same of the smallest distance, and how many of the gpu's passed every
+/// rollouts both have, the same of the smallest squared distance, and how many of the gpu's passed every
 /// QP check.
 fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64, usize) {
     let (mut worst, mut distance, mut clean) = (0.0f64, 0.0f64, 0);
@@ -513,7 +513,8 @@ fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64
             continue;
         }
         clean += 1;
-        distance = distance.max((g.min_distance - c.min_distance).abs() / (1.0 + c.min_distance));
+        let (g2, c2) = (g.min_distance * g.min_distance, c.min_distance * c.min_distance);
+        distance = distance.max((g2 - c2).abs() / (1.0 + c2));
         for (x, y) in g.pairs.iter().zip(c.pairs.iter()) {
             for (a, b) in [(x.hmin, y.hmin), (x.hmax, y.hmax)] {
                 worst = worst.max((a - b).abs() / (1.0 + b.abs()));
@@ -526,7 +527,7 @@ fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64
 /// The swarm kernel (f32, Hildreth with its KKT check, the horizon cut into dispatches) against
 /// the cpu backend (f64, exact dual QP) rollout by rollout at N = 4, 8 and 16 (K = 25 at N = 16,
 /// for the time lavapipe takes): equal init failures, and wherever the kernel's solves all
-/// passed (at least half of the rollouts) the smallest distance within the f32 tolerance and
+/// passed (at least half of the rollouts) the smallest squared distance within the f32 tolerance and
 /// hmin and hmax of every pair within the swarm kernel's stated h̃ tolerance.
 #[test]
 fn swarm_kernel_matches_the_cpu_backend() {
@@ -543,7 +544,7 @@ fn swarm_kernel_matches_the_cpu_backend() {
         let (worst, distance, clean) = swarm_difference(&raw, &cpu);
         eprintln!(
             "swarm N = {n}, K = {steps}: {clean} of {count} rollouts with every solve passed; largest difference \
-             {worst:.2e} in h̃, {distance:.2e} in the smallest distance"
+             {worst:.2e} in h̃, {distance:.2e} in the smallest squared distance"
         );
         assert!(clean as u64 >= count / 2, "N = {n}: only {clean} of {count} rollouts without a failed solve");
         assert!(worst <= super::SWARM_H_TOLERANCE, "N = {n}: h̃ difference {worst:e}");
