@@ -1,11 +1,11 @@
 //! How many sweeps the gpu backend's swarm QP needs, replayed on the cpu: each rollout of the
 //! swarm preset runs with the exact f64 dual solver (the cpu backend's), and at every step the
 //! kernel's method — Hildreth's coordinate ascent in f32, over-relaxed, warm-started from the
-//! last two steps' multipliers extrapolated, ended by the f32 KKT check (shaders/qp_swarm.wgsl) — solves the same QP
-//! beside it. Prints the mean sweeps a solve, the sweeps a step of a group of 8 or 32 rollouts
-//! in lockstep (the slowest of the group each step), and the share of rollouts with some solve
-//! over a few sweep caps (`--qp-sweeps`; 2 000 by default): the rollouts the gpu backend hands to the
-//! cpu backend (docs/design.md §2.2).
+//! last two steps' multipliers extrapolated, ended by the f32 KKT check (shaders/qp_swarm.wgsl)
+//! — solves the same QP beside it. Prints the mean sweeps a solve, the sweeps a step of a group
+//! of 8 or 32 rollouts in lockstep (the slowest of the group each step), and the share of
+//! rollouts with some solve over a few sweep caps (`--qp-sweeps`; 2 000 by default): the
+//! rollouts the gpu backend hands to the cpu backend (docs/design.md §2.2).
 //!
 //! Run with `cargo run --release --example hildreth_replay -- AGENTS ROLLOUTS [OMEGA_LATE [BETA]]`
 //! (BETA the warm start's extrapolation, `QP_EXTRAPOLATE_F32` by default; 0 starts from the last
@@ -49,16 +49,16 @@ impl Replay {
             qp.constraints.iter().map(|c| (f(&c.c), c.b as f32, c.i, c.j)).collect();
         self.lambda.resize(cons.len(), 0.0);
         self.prev.resize(cons.len(), 0.0);
-        // The start: the last two steps' multipliers extrapolated.
-        for (l, prev) in self.lambda.iter_mut().zip(&mut self.prev) {
-            let last = *l;
-            *l = (last + self.beta * (last - *prev)).max(0.0);
-            *prev = last;
-        }
         if cons.iter().all(|&(c, b, i, j)| dot(c, sub(unom[i], unom[j])) >= b) {
             self.lambda.iter_mut().for_each(|l| *l = 0.0);
             self.prev.iter_mut().for_each(|l| *l = 0.0);
             return 0;
+        }
+        // The start, as the kernel's: the last two steps' multipliers extrapolated.
+        for (l, prev) in self.lambda.iter_mut().zip(&mut self.prev) {
+            let last = *l;
+            *l = (last + self.beta * (last - *prev)).max(0.0);
+            *prev = last;
         }
         let primal = |lambda: &[f32]| {
             let mut u = unom.clone();

@@ -147,7 +147,7 @@ impl<'a> Scorer<'a> {
             // A rollout whose hmax_k could be the batch's f64 largest is re-simulated, so that
             // the batch's H is the f64 one after `prepare` (many rollouts with a wide band).
             (None, Normalizer::Group) => group_h.is_none_or(|h| {
-                let t = 2.0 * self.h_tolerance / (1.0 - self.h_tolerance);
+                let t = 2.0 * self.h_bound();
                 // (NaN counts as near.)
                 s.pairs.iter().zip(h).any(|(p, &hk)| p.hmax >= hk - t * (1.0 + hk.abs()) || p.hmax.is_nan())
                     || self.margin_can_flip(s, |k| h[k], true)
@@ -156,11 +156,16 @@ impl<'a> Scorer<'a> {
         }
     }
 
+    /// The h̃ tolerance as a bound from the f32 value: tol(1 + |x_f64|) ≤ tol(1 + |x_f32|)/(1 − tol).
+    fn h_bound(&self) -> f64 {
+        self.h_tolerance / (1.0 - self.h_tolerance)
+    }
+
     /// Whether the f64 margin label of a summary could differ from its f32 one, the score
     /// z = min_k r_k, r_k = hmin_k / H_k, against θ. Each r_k is off by at most e_k, from the
     /// tolerance of hmin_k and, where H is an f32 value too (the rollout's own hmax, or the f32
-    /// batch's largest, which re-simulation moves to the f64 one), of H_k. Then the f64 score lies in
-    /// [z − max_{k ∈ C} e_k, z + e_{k*}], k* the pair that attains z and C the pairs whose ratio
+    /// batch's largest, which re-simulation moves to the f64 one), of H_k. Then the f64 score lies
+    /// in [z − max_{k ∈ C} e_k, z + e_{k*}], k* the pair that attains z and C the pairs whose ratio
     /// could fall to z (r_k − e_k ≤ z), and a flip needs θ in there and some r_k within e_k of
     /// θ. Asking both keeps a wide band narrow where the score is set by one pair far from θ
     /// while others pass near it (a swarm has hundreds of pairs).
@@ -169,8 +174,7 @@ impl<'a> Scorer<'a> {
             // z = 0 either way unless the violation itself flips (the band at h̃ = 0 decides).
             return false;
         }
-        // tol(1 + |x_f64|) ≤ tol(1 + |x_f32|)/(1 − tol): the bounds from the f32 values.
-        let tol = self.h_tolerance / (1.0 - self.h_tolerance);
+        let tol = self.h_bound();
         let ratio_err = |k: usize| {
             let (hm, hk) = (s.pairs[k].hmin, h(k).max(stats::EPS_N));
             let r = hm / hk;

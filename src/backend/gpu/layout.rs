@@ -462,7 +462,7 @@ fn loop_bound(head: &str, var: &str, agents: usize) -> Option<(usize, usize)> {
     let tail = head.strip_prefix(&start)?;
     let bound: String = tail.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
     let n = match bound.as_str() {
-        "MAX_PAIRS" => agents * (agents - 1) / 2,
+        "MAX_PAIRS" => pair_slots(agents),
         "MAX_AGENTS" => agents,
         literal => literal.strip_suffix('u')?.parse().ok()?,
     };

@@ -30,18 +30,18 @@ pub const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 
 /// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
 /// hmax of every pair at N ≤ 3 and for the smallest squared distance r² (what the collision
-/// band tests) at every N (docs/guide.md, "GPU vs
-/// CPU tolerance"); also the width of the band around each threshold inside which a GPU rollout
-/// is re-simulated in f64 before it is labelled (the h̃ thresholds of the swarm kernel take
-/// `SWARM_H_TOLERANCE`).
+/// band tests) at every N (docs/guide.md, "GPU vs CPU tolerance"); also the width of the band
+/// around each threshold inside which a GPU rollout is re-simulated in f64 before it is
+/// labelled (the h̃ thresholds of the swarm kernel take `SWARM_H_TOLERANCE`).
 pub const F32_TOLERANCE: f64 = 1e-4;
 
 /// The stated tolerance of the swarm kernel's (N > 3) hmin and hmax, in the same form; its
 /// distances keep `F32_TOLERANCE`. The f32 QP answer (accepted by a KKT check of τ = 10⁻⁵ times
 /// each constraint's scale) and the f32 state feed each other along a jammed swarm's steps, and
 /// h̃ = h + ψA·(u_i − u_j) carries both, so it differs from the f64 one by more than
-/// `F32_TOLERANCE`: the worst seen on lavapipe was 2.1e-3 (N = 8) and 3.6e-3 (N = 16) over 600 rollouts each and
-/// 1.7e-3 over 96 at N = 32, with 1–2% of the rollouts beyond 1e-4 (docs/design.md §9).
+/// `F32_TOLERANCE`: the worst seen on lavapipe was 2.1e-3 (N = 8) and 3.6e-3 (N = 16) over 600
+/// rollouts each and 1.7e-3 over 96 at N = 32, with 1–2% of the rollouts beyond 1e-4
+/// (docs/design.md §9).
 pub const SWARM_H_TOLERANCE: f64 = 2e-2;
 
 /// A wgpu instance over every backend compiled in (Vulkan).
