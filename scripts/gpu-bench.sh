@@ -52,9 +52,14 @@ run)
     # Swarms (the swarm kernel, N > 3): gpu beside cpu at N = 8 and 16, K = 50; the share of the
     # rollouts handed to the cpu backend in f64 is the note under each table (cpu_fallback_share
     # in the JSON), and the parity log has the tests' count.
+    # Each QP method of the kernel (--swarm-qp) in turn, so the card decides `auto`'s rule.
     for n in 8 16; do
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --json > "$out/bench-swarm-$n.json"
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
+        for qp in dual sweeps; do
+            .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --backend gpu \
+                --swarm-qp "$qp" | tee -a "$out/table.txt"
+        done
     done
     ;;
 *)

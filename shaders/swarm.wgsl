@@ -78,6 +78,18 @@ fn summary_store(out: ptr<function, Summary>, i: u32) {
     summaries[i].flags = (*out).flags;
 }
 
+// False once the driver has begun to cut this invocation group's loops (a limit counted over
+// all its loops, which then stop at their next iteration): a loop of n iterations, n known at
+// run time only, that ran fewer. Checked at the exits that are not the step loop's own, whose
+// next iteration the cut stops anyway.
+fn loops_whole(n: u32) -> bool {
+    var ran = 0u;
+    for (var t = 0u; t < n; t = t + 1u) {
+        ran = ran + 1u;
+    }
+    return ran == n;
+}
+
 @compute @workgroup_size(WORKGROUP_SIZE)
 fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x + gid.y * params.row_stride;
@@ -166,7 +178,7 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
             // of it is needed here, and its lanes stop holding up their invocation group.
             out.solver_failures = out.solver_failures + 1u;
             failed = true;
-            finished = true;
+            finished = loops_whole(P.agents);
             break;
         }
         ij = PAIR_FIRST;
@@ -178,13 +190,16 @@ fn swarm_steps(@builtin(global_invocation_id) gid: vec3<u32>) {
         noise = stream_noise_step(stream, k, n, DIM, P.w_bar);
         if (!state_update(&x, &u, &noise, n, P.dt)) {
             nonfinite = true;
-            finished = true;
+            finished = loops_whole(P.agents);
             break;
         }
         k = k + 1u;
     }
     if (!finished) {
+        // Cut by the driver (a plan made for another limit): its numbers are wrong, so the
+        // backend re-runs it in f64, as a failed solve.
         out.flags = out.flags | FLAG_TRUNCATED;
+        out.solver_failures = out.solver_failures + 1u;
     }
     if (last || nonfinite || failed || !finished) {
         finish(&out, nonfinite, P.d_safe2);

@@ -254,11 +254,36 @@ pub(crate) struct GpuArgs {
     #[arg(long, value_name = "N", default_value_t = GpuOptions::default().sweeps,
           value_parser = clap::value_parser!(u32).range(1..=i64::from(gpu::QP_MAX_SWEEPS)))]
     pub(crate) qp_sweeps: u32,
+    /// The swarm QP's method in the kernel (N > 3).
+    #[arg(long, value_enum, value_name = "METHOD", default_value_t = SwarmQpArg::Auto)]
+    pub(crate) swarm_qp: SwarmQpArg,
+}
+
+/// `--swarm-qp`.
+#[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
+pub(crate) enum SwarmQpArg {
+    /// The dual active-set method from N = 12 on a hardware GPU, else the sweeps alone
+    Auto,
+    /// The dual active-set method at every N (the sweeps where it stops without an answer)
+    Dual,
+    /// Hildreth's sweeps alone
+    Sweeps,
 }
 
 impl GpuArgs {
     fn options(&self) -> GpuOptions {
-        GpuOptions { batch: self.gpu_batch, workgroup: self.workgroup, sweeps: self.qp_sweeps, ..GpuOptions::default() }
+        let swarm_qp = match self.swarm_qp {
+            SwarmQpArg::Auto => gpu::SwarmQp::Auto,
+            SwarmQpArg::Dual => gpu::SwarmQp::Dual,
+            SwarmQpArg::Sweeps => gpu::SwarmQp::Sweeps,
+        };
+        GpuOptions {
+            batch: self.gpu_batch,
+            workgroup: self.workgroup,
+            sweeps: self.qp_sweeps,
+            swarm_qp,
+            ..GpuOptions::default()
+        }
     }
 }
 

@@ -29,11 +29,53 @@ pub struct GpuOptions {
     /// passed its f32 check by then is re-run on the cpu backend. Fewer sweeps bound a step's
     /// time at the price of more re-runs (docs/design.md §2.2).
     pub sweeps: u32,
+    /// Which method solves the swarm QP in the kernel.
+    pub swarm_qp: SwarmQp,
 }
 
 impl Default for GpuOptions {
     fn default() -> Self {
-        Self { batch: 1 << 18, workgroup: 64, int64: true, speculate: true, sweeps: super::layout::QP_MAX_SWEEPS }
+        Self {
+            batch: 1 << 18,
+            workgroup: 64,
+            int64: true,
+            speculate: true,
+            sweeps: super::layout::QP_MAX_SWEEPS,
+            swarm_qp: SwarmQp::Auto,
+        }
+    }
+}
+
+/// The swarm kernel's QP method (N > 3; shaders/qp_swarm.wgsl, docs/design.md §2.2). Both end
+/// in the same f32 KKT check; they differ in speed, and in the last bits of what passes it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SwarmQp {
+    /// The dual active-set method from `DUAL_FROM_AGENTS` agents on, on a driver without a loop
+    /// limit (a hardware GPU); the sweeps alone below, and on a driver with one (lavapipe, where
+    /// the dual method's module takes several times longer to build).
+    #[default]
+    Auto,
+    /// The dual active-set method at every N, the sweeps where it stops without an answer.
+    Dual,
+    /// The sweeps alone.
+    Sweeps,
+}
+
+/// From this N on, `SwarmQp::Auto` takes the dual active-set method on a hardware GPU: on
+/// lavapipe the dual method runs 0.37× and 0.45× the sweeps' speed at N = 4 and 8, 0.94× at
+/// N = 12 and 2.0× at N = 16 (BENCHMARKS.md, "The dual method in the kernel"); no card has
+/// measured it yet.
+pub const DUAL_FROM_AGENTS: usize = 12;
+
+impl SwarmQp {
+    /// Whether a run of `agents` agents uses the dual method, on a driver that limits the loop
+    /// iterations of a dispatch or not.
+    pub fn dual(self, agents: usize, limited: bool) -> bool {
+        match self {
+            SwarmQp::Auto => !limited && agents >= DUAL_FROM_AGENTS,
+            SwarmQp::Dual => true,
+            SwarmQp::Sweeps => false,
+        }
     }
 }
 

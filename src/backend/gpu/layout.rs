@@ -46,6 +46,15 @@ pub const QP_MAX_SWEEPS: u32 = 2000;
 /// (docs/design.md §2.2): β = 1 takes the fewest sweeps on the swarm preset.
 pub const QP_EXTRAPOLATE_F32: f32 = 1.0;
 
+/// The swarm QP's dual active-set method in f32 (shaders/qp_swarm.wgsl): a constraint enters
+/// when violated by more than this share of the check's τ·scale (so that the check passes with
+/// room for round-off), and a new normal counts as dependent on the active ones when its part
+/// outside their span is below `QP_DUAL_DEPENDENT_F32` of its length (f32 Gram–Schmidt holds
+/// ~1e-6 of a length on the spans of the swarm preset; the f64 twin uses 1e-11).
+pub const QP_DUAL_VIOLATED_F32: f32 = 0.1;
+/// See [`QP_DUAL_VIOLATED_F32`].
+pub const QP_DUAL_DEPENDENT_F32: f32 = 1e-3;
+
 /// Stand-in for ±∞ in the shader (WGSL has no infinity literal); mapped back on readback.
 const BIG: f32 = 3.0e38;
 
@@ -322,6 +331,8 @@ pub fn header_for(agents: usize) -> String {
          const QP_SWARM_TOL: f32 = {QP_SWARM_TOL_F32:e};\n\
          const QP_MAX_SWEEPS: u32 = {QP_MAX_SWEEPS}u;\n\
          const QP_EXTRAPOLATE: f32 = {QP_EXTRAPOLATE_F32:?};\n\
+         const QP_DUAL_VIOLATED: f32 = {QP_DUAL_VIOLATED_F32:?};\n\
+         const QP_DUAL_DEPENDENT: f32 = {QP_DUAL_DEPENDENT_F32:e};\n\
          {}\
          override WORKGROUP_SIZE: u32;\n",
         BALL_RADIUS2 >> 32,

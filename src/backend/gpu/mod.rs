@@ -11,7 +11,7 @@ mod swarm;
 
 #[cfg(test)]
 pub(crate) use device::compute_pipeline;
-pub use device::GpuOptions;
+pub use device::{GpuOptions, SwarmQp, DUAL_FROM_AGENTS};
 pub use engine::GpuEngine;
 /// The swarm kernel's QP settings (shaders/qp_swarm.wgsl), for programs that replay it
 /// (examples/hildreth_replay.rs).
@@ -136,6 +136,11 @@ impl GpuBackend {
         let mut adapter = describe(info);
         if opts.sweeps != QP_MAX_SWEEPS {
             adapter.push_str(&format!("; swarm QP capped at {} sweeps", opts.sweeps));
+        }
+        match opts.swarm_qp {
+            SwarmQp::Auto => {}
+            SwarmQp::Dual => adapter.push_str("; swarm QP: dual method at every N"),
+            SwarmQp::Sweeps => adapter.push_str("; swarm QP: sweeps alone"),
         }
         Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default() })
     }

@@ -191,20 +191,43 @@ fn a_break_in_a_written_out_loop_is_refused() {
 
 /// In the swarm module no loop over the pairs, the agents or the Philox rounds is left (lavapipe
 /// keeps an array indexed at run time in per-lane scratch memory and counts every loop iteration
-/// against its limit): only the step loop, the sweeps, the noise draws and the unused start
-/// draw of rng.wgsl, whose bounds are known at run time only.
+/// against its limit): only loops whose bounds are known at run time only — the step loop, the
+/// sweeps, the noise draws, the unused start draw of rng.wgsl, the dual method's loops over its
+/// active set (and its candidates) and the truncation check's.
 #[test]
 fn swarm_module_keeps_only_its_runtime_loops() {
     for int64 in [false, true] {
         let m = rollout_module_for(8, int64);
         assert!(!m.contains("< MAX_PAIRS;") && !m.contains("< MAX_AGENTS;"), "int64 {int64}");
-        let fors: Vec<&str> = m.lines().filter(|l| l.contains("for (var")).map(str::trim).collect();
-        let expected =
-            ["attempt < MAX_INIT_ATTEMPTS", "i < agents", "d < dim", "i < agents", "j < agents", "sweep < QP_SWEEPS"];
-        assert_eq!(fors.len(), expected.len(), "{fors:#?}");
-        for (line, want) in fors.iter().zip(expected) {
-            assert!(line.contains(want), "{line} (expected {want})");
+        let conditions: Vec<&str> = m
+            .lines()
+            .filter(|l| l.contains("for (var"))
+            .map(|l| l.split(';').nth(1).expect("a for loop has a condition").trim())
+            .collect();
+        let runtime = [
+            "attempt < MAX_INIT_ATTEMPTS",
+            "i < agents",
+            "d < dim",
+            "j < agents",
+            "sweep < QP_SWEEPS",
+            "t < n",
+            "k < n",
+            "l < k",
+            "kk < n",
+            "m < n",
+            "col + 1u < n",
+            "x < col + 2u",
+            "x < col",
+            "x <= col",
+            "k + 1u < n",
+            "t < looked",
+            "k < gi_q",
+        ];
+        for c in &conditions {
+            assert!(runtime.contains(c), "a loop over `{c}` is left in the swarm module (int64 {int64})");
         }
-        assert_eq!(m.matches("loop {").count(), 2, "the step loop and the noise draws");
+        assert_eq!(conditions.iter().filter(|c| **c == "sweep < QP_SWEEPS").count(), 1);
+        let loops = m.matches("loop {").count();
+        assert_eq!(loops, 4, "the step loop, the noise draws and the dual method's drops and iterations");
     }
 }

@@ -5,9 +5,7 @@
 //! (lavapipe: 65 535 in all) then runs any N and any horizon (docs/design.md §2.2).
 
 use super::checks::{loop_iterations, PROBE_ITERATIONS};
-use super::device::{
-    encode_dispatch, grid, map_for_reading, read_mapped, wait_mapped, whole, ErrorSlot, GpuOptions, Kernel,
-};
+use super::device::{encode_dispatch, grid, map_for_reading, read_mapped, wait_mapped, ErrorSlot, GpuOptions, Kernel};
 use super::layout::{init_words, record_words, rollout_module_for, state_words, GpuParams, QP_MAX_SWEEPS};
 use crate::backend::BackendError;
 use crate::dynamics::init_shape;
@@ -23,6 +21,10 @@ pub struct Plan {
     pub steps_per_dispatch: u32,
     /// The QP's sweep cap (the `QP_SWEEPS` override of shaders/qp_swarm.wgsl).
     pub sweeps: u32,
+    /// The dual method's caps a solve: its iterations (0: the sweeps alone) and the rounds of
+    /// drops of its warm start (`QP_DUAL_ITERATIONS`, `QP_DUAL_DROP_ROUNDS`; `u32::MAX`: none).
+    pub dual_iterations: u32,
+    pub drop_rounds: u32,
 }
 
 /// Fewest sweeps a step may be given; a driver that cannot fit them is refused.
@@ -33,43 +35,101 @@ const MIN_SWEEPS: u32 = 16;
 /// storing the rollout's records (shaders/swarm.wgsl) runs none.
 pub(crate) const DISPATCH_ITERATIONS: u64 = 64;
 
-/// The most loop iterations one step of the kernel runs with a cap of `sweeps`: the step loop's
-/// own, one a QP sweep (the pair updates and checks within a sweep are written out), and the
-/// noise draws (4N: an agent takes 1.9 draws on average in dim 3, and the step only stops early
-/// past 4 with a vanishing chance; a loop the driver cuts fails the run, FLAG_TRUNCATED).
-pub(crate) fn step_iterations(n: u64, sweeps: u64) -> u64 {
-    1 + sweeps + 4 * n + 1
+/// The most loop iterations one step of the kernel runs with a sweep cap of `sweeps` and the
+/// dual method's `dual` (`dual_loops`): the step loop's own, one a QP sweep (the pair updates
+/// and checks within a sweep are written out), the noise draws (4N: an agent takes 1.9 draws on
+/// average in dim 3, and the step only stops early past 4 with a vanishing chance) and the dual
+/// method's. A bound for a group of lanes in lockstep, not only for one lane: the sweeps and
+/// each phase of the dual method are one loop whose iterations the group takes together, each
+/// capped. A step the driver cuts all the same is seen by the kernel and its rollout re-run on
+/// the cpu.
+pub(crate) fn step_iterations(n: u64, sweeps: u64, dual: u64) -> u64 {
+    (1 + sweeps + 4 * n + 1).saturating_add(dual)
 }
 
-/// The plan for `agents` agents over `steps` steps with a sweep cap of `cap` on a driver that
-/// stops a dispatch's loops after `limit` iterations (`None`: no limit found): the whole horizon
-/// in one dispatch where it fits, else as many steps as fit with the full cap, else one step with
-/// the sweeps that fit.
-pub fn plan(agents: usize, steps: usize, limit: Option<u32>, cap: u32) -> Result<Plan, BackendError> {
+/// Where a driver limits the loops: the dual method's drop rounds of the warm start (more than a
+/// few are rare: the drops of a solve are 0.7% of its additions on the cpu backend), and the
+/// iterations a plan aims at (0.3, 0.8 and 1.9 a solve on average at N = 8, 16 and 12, K = 25
+/// in the f32 replay, BENCHMARKS.md); fewer where they do not fit.
+const DUAL_DROP_ROUNDS: u64 = 4;
+const DUAL_ITERATIONS: u64 = 8;
+
+/// The loop iterations of one of the dual method's iterations with nN = `nv` stacked components
+/// (shaders/qp_swarm.wgsl, each loop over the active set at most nv long): the directions (two
+/// solves with R, two subtractions, R·step: 2.5nv² + 7.5nv), the step (2nv) and an addition or
+/// a drop (1.5nv² + 1.5nv; a group in lockstep may run both), and the pass itself.
+fn dual_iteration_loops(nv: u64) -> u64 {
+    4 * nv * nv + 16 * nv + 16
+}
+
+/// The most loop iterations the dual method runs in a solve with `iterations` iterations and
+/// `drops` rounds of drops: the warm start (at most nv candidates, a column of Cholesky and its
+/// addition each), the drops (a solve with R, two scans, a drop), the iterations, and past its
+/// last cap the answer's multipliers (two loops of nv) and the truncation check (N).
+pub(crate) fn dual_loops(agents: usize, dim: usize, iterations: u64, drops: u64) -> u64 {
+    let (n, nv) = (agents as u64, (agents * dim) as u64);
+    let warm = nv * (1 + nv * (nv + 1) / 2 + nv);
+    let drop = 3 * nv * nv + 6 * nv + 1;
+    warm + drops * drop + iterations * dual_iteration_loops(nv) + 2 * nv + n
+}
+
+/// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`,
+/// the dual method where `dual`, on a driver that stops a dispatch's loops after `limit`
+/// iterations (`None`: no limit found): the whole horizon in one dispatch and no caps on the
+/// dual method where there is no limit; else as many steps as fit with the full sweep cap and
+/// the dual method's aimed caps (the same caps whatever the steps a dispatch, so that the plan
+/// changes no number); else one step with the full sweep cap and the dual iterations that fit;
+/// else the steps that fit the full cap without the dual method; else one step with the sweeps
+/// that fit.
+pub fn plan(
+    agents: usize,
+    dim: usize,
+    steps: usize,
+    limit: Option<u32>,
+    cap: u32,
+    dual: bool,
+) -> Result<Plan, BackendError> {
     if !(1..=QP_MAX_SWEEPS).contains(&cap) {
         return Err(BackendError::Gpu(format!("the QP sweep cap is {cap}: it must be in 1 … {QP_MAX_SWEEPS}")));
     }
     let n = agents as u64;
     let horizon = steps as u64 + 1;
+    let sweeps_alone =
+        |steps_per_dispatch: u32, sweeps: u32| Plan { steps_per_dispatch, sweeps, dual_iterations: 0, drop_rounds: 0 };
     let Some(limit) = limit else {
-        return Ok(Plan { steps_per_dispatch: horizon.min(u64::from(u32::MAX)) as u32, sweeps: cap });
+        let steps_per_dispatch = horizon.min(u64::from(u32::MAX)) as u32;
+        let unlimited = if dual { u32::MAX } else { 0 };
+        return Ok(Plan { steps_per_dispatch, sweeps: cap, dual_iterations: unlimited, drop_rounds: unlimited });
     };
     let room = u64::from(limit).saturating_sub(DISPATCH_ITERATIONS);
-    let full = step_iterations(n, u64::from(cap));
-    if room >= full {
-        let steps_per_dispatch = (room / full).min(horizon) as u32;
-        return Ok(Plan { steps_per_dispatch, sweeps: cap });
+    let bare = step_iterations(n, u64::from(cap), 0);
+    if dual {
+        let drops = DUAL_DROP_ROUNDS as u32;
+        let full = step_iterations(n, u64::from(cap), dual_loops(agents, dim, DUAL_ITERATIONS, DUAL_DROP_ROUNDS));
+        if room >= full {
+            let steps_per_dispatch = (room / full).min(horizon) as u32;
+            let dual_iterations = DUAL_ITERATIONS as u32;
+            return Ok(Plan { steps_per_dispatch, sweeps: cap, dual_iterations, drop_rounds: drops });
+        }
+        let base = step_iterations(n, u64::from(cap), dual_loops(agents, dim, 0, DUAL_DROP_ROUNDS));
+        let fit = room.saturating_sub(base) / dual_iteration_loops((agents * dim) as u64);
+        if room >= base && fit >= 1 {
+            return Ok(Plan { steps_per_dispatch: 1, sweeps: cap, dual_iterations: fit as u32, drop_rounds: drops });
+        }
     }
-    let sweeps = room.saturating_sub(step_iterations(n, 0));
+    if room >= bare {
+        return Ok(sweeps_alone((room / bare).min(horizon) as u32, cap));
+    }
+    let sweeps = room.saturating_sub(step_iterations(n, 0, 0));
     let least = MIN_SWEEPS.min(cap);
     if sweeps < u64::from(least) {
         return Err(BackendError::Gpu(format!(
             "this adapter stops a dispatch's loops after {limit} iterations, too few for one step of \
              {agents} agents ({least} QP sweeps need {}): use --backend cpu",
-            DISPATCH_ITERATIONS + step_iterations(n, u64::from(least))
+            DISPATCH_ITERATIONS + step_iterations(n, u64::from(least), 0)
         )));
     }
-    Ok(Plan { steps_per_dispatch: 1, sweeps: sweeps as u32 })
+    Ok(sweeps_alone(1, sweeps as u32))
 }
 
 /// The buffers of one batch.
@@ -94,7 +154,7 @@ pub struct SwarmEngine {
     /// Where the driver stops a dispatch's loops, probed on first use (`Some(None)`: no limit).
     loop_limit: Option<Option<u32>>,
     kernels: HashMap<usize, Kernel>,
-    pipelines: HashMap<([u32; 5], u32), wgpu::ComputePipeline>,
+    pipelines: HashMap<([u32; 5], u32, u32, u32), wgpu::ComputePipeline>,
     slot: Option<Slot>,
 }
 
@@ -145,12 +205,14 @@ impl SwarmEngine {
     /// The plan of `sc` on this device.
     pub fn plan(&mut self, sc: &Scenario) -> Result<Plan, BackendError> {
         let limit = self.loop_limit()?;
-        plan(sc.agents, sc.steps, limit, self.opts.sweeps)
+        let dual = self.opts.swarm_qp.dual(sc.agents, limit.is_some());
+        plan(sc.agents, sc.dim, sc.steps, limit, self.opts.sweeps, dual)
     }
 
-    fn pipeline(&mut self, sc: &Scenario, sweeps: u32) -> Result<wgpu::ComputePipeline, BackendError> {
+    fn pipeline(&mut self, sc: &Scenario, plan: Plan) -> Result<wgpu::ComputePipeline, BackendError> {
         let shape = GpuParams::new(sc, 0, 0, 0).shape();
-        if !self.pipelines.contains_key(&(shape, sweeps)) {
+        let key = (shape, plan.sweeps, plan.dual_iterations, plan.drop_rounds);
+        if !self.pipelines.contains_key(&key) {
             if !self.kernels.contains_key(&sc.agents) {
                 use wgpu::BufferBindingType as B;
                 let kernel = Kernel::new(
@@ -169,11 +231,13 @@ impl SwarmEngine {
             let kernel = &self.kernels[&sc.agents];
             let mut constants: Vec<(&str, f64)> =
                 super::layout::SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
-            constants.push(("QP_SWEEPS", f64::from(sweeps)));
+            constants.push(("QP_SWEEPS", f64::from(plan.sweeps)));
+            constants.push(("QP_DUAL_ITERATIONS", f64::from(plan.dual_iterations)));
+            constants.push(("QP_DUAL_DROP_ROUNDS", f64::from(plan.drop_rounds)));
             let pipeline = kernel.pipeline(&self.device, self.opts.workgroup, &constants)?;
-            self.pipelines.insert((shape, sweeps), pipeline);
+            self.pipelines.insert(key, pipeline);
         }
-        Ok(self.pipelines[&(shape, sweeps)].clone())
+        Ok(self.pipelines[&key].clone())
     }
 
     /// Rollouts a batch of `agents` agents holds (after the loop probe).
@@ -233,15 +297,15 @@ impl SwarmEngine {
         each: &mut dyn FnMut(u64, &[u32]),
     ) -> Result<(), BackendError> {
         let plan = self.plan(sc)?;
-        let pipeline = self.pipeline(sc, plan.sweeps)?;
+        let pipeline = self.pipeline(sc, plan)?;
         self.ensure_slot(sc.agents);
         let capacity = self.slot.as_ref().expect("made above").capacity;
-        let words = record_words(sc.agents);
         let mut first = range.start;
         while first < range.end {
             let count = (range.end - first).min(u64::from(capacity)) as u32;
+            // A rollout the driver cut short comes back as a failed solve, re-run on the cpu
+            // (shaders/swarm.wgsl): no record is refused here.
             self.batch(sc, &pipeline, plan, first, count, &mut |summaries| {
-                whole(summaries, words)?;
                 each(first, summaries);
                 Ok(())
             })?;
@@ -313,27 +377,52 @@ fn starts(sc: &Scenario, first: u64, count: u32) -> Vec<u32> {
 mod tests {
     use super::*;
 
-    /// Every plan fits its dispatches into the limit it was made for, and takes the whole
-    /// horizon at once where there is none.
+    /// Every plan fits its dispatches into the limit it was made for, takes the whole horizon at
+    /// once where there is none, and gives the dual method the same caps whatever the steps a
+    /// dispatch where its aimed caps fit.
     #[test]
     fn plans_fit_the_loop_limit() {
         for agents in [4, 8, 16, 32] {
             let n = agents as u64;
-            let whole = plan(agents, 50, None, QP_MAX_SWEEPS).unwrap();
-            assert_eq!(whole, Plan { steps_per_dispatch: 51, sweeps: QP_MAX_SWEEPS });
-            for (limit, cap) in [(65_535u32, QP_MAX_SWEEPS), (1 << 20, QP_MAX_SWEEPS), (65_535, 40), (300, 40)] {
-                let p = plan(agents, 50, Some(limit), cap).unwrap();
-                let cost =
-                    DISPATCH_ITERATIONS + u64::from(p.steps_per_dispatch) * step_iterations(n, u64::from(p.sweeps));
-                assert!(cost <= u64::from(limit), "N = {agents}, limit {limit}: {p:?} costs {cost}");
-                assert!(p.sweeps >= MIN_SWEEPS && p.sweeps <= cap && p.steps_per_dispatch >= 1);
+            for dual in [false, true] {
+                let whole = plan(agents, 2, 50, None, QP_MAX_SWEEPS, dual).unwrap();
+                let unlimited = if dual { u32::MAX } else { 0 };
+                let expected = Plan {
+                    steps_per_dispatch: 51,
+                    sweeps: QP_MAX_SWEEPS,
+                    dual_iterations: unlimited,
+                    drop_rounds: unlimited,
+                };
+                assert_eq!(whole, expected);
+                for (limit, cap) in [(65_535u32, QP_MAX_SWEEPS), (1 << 20, QP_MAX_SWEEPS), (65_535, 40), (300, 40)] {
+                    let p = plan(agents, 2, 50, Some(limit), cap, dual).unwrap();
+                    let d = if p.dual_iterations > 0 {
+                        dual_loops(agents, 2, u64::from(p.dual_iterations), u64::from(p.drop_rounds))
+                    } else {
+                        0
+                    };
+                    let cost = DISPATCH_ITERATIONS
+                        + u64::from(p.steps_per_dispatch) * step_iterations(n, u64::from(p.sweeps), d);
+                    assert!(cost <= u64::from(limit), "N = {agents}, limit {limit}: {p:?} costs {cost}");
+                    assert!(p.sweeps >= MIN_SWEEPS && p.sweeps <= cap && p.steps_per_dispatch >= 1);
+                    assert!(dual || p.dual_iterations == 0, "{p:?}");
+                    if p.dual_iterations > 0 && p.steps_per_dispatch > 1 {
+                        assert_eq!(u64::from(p.dual_iterations), DUAL_ITERATIONS, "{p:?}");
+                    }
+                }
             }
         }
+        // lavapipe's limit: the dual method up to N = 16 in dim 2, not at N = 32 (its warm start
+        // alone would not fit a dispatch).
+        for (agents, runs) in [(8, true), (16, true), (32, false)] {
+            let p = plan(agents, 2, 50, Some(65_535), QP_MAX_SWEEPS, true).unwrap();
+            assert_eq!(p.dual_iterations > 0, runs, "N = {agents}: {p:?}");
+        }
         for cap in [0, QP_MAX_SWEEPS + 1] {
-            let err = plan(8, 50, None, cap).unwrap_err().to_string();
+            let err = plan(8, 2, 50, None, cap, true).unwrap_err().to_string();
             assert!(err.contains("sweep cap") && err.contains(&format!("1 … {QP_MAX_SWEEPS}")), "{err}");
         }
-        let err = plan(32, 50, Some(200), QP_MAX_SWEEPS).unwrap_err().to_string();
+        let err = plan(32, 2, 50, Some(200), QP_MAX_SWEEPS, true).unwrap_err().to_string();
         assert!(err.contains("200") && err.contains("--backend cpu"), "{err}");
     }
 }

@@ -3,7 +3,7 @@
 //! where they fail.
 
 use crate::backend::gpu::layout::{GpuKatCase, GpuQpCase};
-use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions, QP_MAX_SWEEPS};
+use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions, SwarmQp, QP_MAX_SWEEPS};
 use crate::backend::{Backend, CpuBackend};
 use crate::dynamics::{pair_constraints, step_terms};
 use crate::qp::{ClosedForm, Qp, Vec3};
@@ -478,14 +478,15 @@ fn band_refinement_and_replay_check() {
 
 /// The swarm kernel's raw summaries (before the cpu re-runs its failed solves) of rollouts
 /// `0..count`, decoded.
-fn swarm_raw(sc: &Scenario, count: u64) -> Vec<RolloutSummary> {
-    swarm_raw_under(sc, count, None)
+fn swarm_raw(sc: &Scenario, count: u64, swarm_qp: SwarmQp) -> Vec<RolloutSummary> {
+    swarm_raw_under(sc, count, None, swarm_qp)
 }
 
 /// `swarm_raw` with the driver's loop limit taken as `limit` where given (and so another plan).
-fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>) -> Vec<RolloutSummary> {
+fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>, swarm_qp: SwarmQp) -> Vec<RolloutSummary> {
     let (device, queue, _) = gpu().expect("checked by the caller");
-    let mut engine = super::engine::GpuEngine::new(device, queue, GpuOptions::default()).unwrap();
+    let opts = GpuOptions { swarm_qp, ..GpuOptions::default() };
+    let mut engine = super::engine::GpuEngine::new(device, queue, opts).unwrap();
     if let Some(limit) = limit {
         engine.swarm_engine().assume_loop_limit(limit);
     }
@@ -502,8 +503,8 @@ fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>) -> Vec
 }
 
 /// The largest |h_gpu − h_cpu| / (1 + |h_cpu|) over the hmin and hmax of every pair of the
-/// rollouts both have, the same of the smallest squared distance, and how many of the gpu's passed every
-/// QP check.
+/// rollouts both have, the same of the smallest squared distance, and how many of the gpu's
+/// passed every QP check.
 fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64, usize) {
     let (mut worst, mut distance, mut clean) = (0.0f64, 0.0f64, 0);
     for (g, c) in gpu.iter().zip(cpu) {
@@ -524,37 +525,44 @@ fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64
     (worst, distance, clean)
 }
 
-/// The swarm kernel (f32, Hildreth with its KKT check, the horizon cut into dispatches) against
-/// the cpu backend (f64, exact dual QP) rollout by rollout at N = 4, 8 and 16 (K = 25 at N = 16,
-/// for the time lavapipe takes): equal init failures, and wherever the kernel's solves all
-/// passed (at least half of the rollouts) the smallest squared distance within the f32 tolerance and
-/// hmin and hmax of every pair within the swarm kernel's stated h̃ tolerance.
+/// The swarm kernel (f32, either QP method with its KKT check, the horizon cut into dispatches)
+/// against the cpu backend (f64, exact dual QP) rollout by rollout: the sweeps at N = 4, 8 and
+/// 16 (K = 25 at N = 16, for the time lavapipe takes), the dual method at N = 4, 8 and 12 (K = 25;
+/// lavapipe builds its module at N = 16 in minutes): equal init failures, and wherever the
+/// kernel's solves all passed (at least half of the rollouts with the sweeps; all but 1 in 32
+/// with the dual method) the smallest squared distance within the f32 tolerance and hmin and
+/// hmax of every pair within the swarm kernel's stated h̃ tolerance.
 #[test]
 fn swarm_kernel_matches_the_cpu_backend() {
     let Some(_) = gpu() else { return };
-    for (n, steps, count) in [(4usize, 50usize, 64u64), (8, 50, 256), (16, 25, 32)] {
+    let cases =
+        [(4usize, 50usize, 64u64, SwarmQp::Sweeps), (8, 50, 256, SwarmQp::Sweeps), (16, 25, 32, SwarmQp::Sweeps)];
+    let dual = [(4, 50, 64, SwarmQp::Dual), (8, 50, 256, SwarmQp::Dual), (12, 25, 32, SwarmQp::Dual)];
+    for (n, steps, count, qp) in cases.into_iter().chain(dual) {
         let sc = Scenario::preset_edited("swarm", &mut |sc| {
             sc.agents = n;
             sc.steps = steps;
             Ok(())
         })
         .unwrap();
-        let raw = swarm_raw(&sc, count);
         let cpu = CpuBackend.run(&sc, 0..count).unwrap();
+        let raw = swarm_raw(&sc, count, qp);
         let (worst, distance, clean) = swarm_difference(&raw, &cpu);
         eprintln!(
-            "swarm N = {n}, K = {steps}: {clean} of {count} rollouts with every solve passed; largest difference \
-             {worst:.2e} in h̃, {distance:.2e} in the smallest squared distance"
+            "swarm N = {n}, K = {steps}, {qp:?}: {clean} of {count} rollouts with every solve passed; largest \
+             difference {worst:.2e} in h̃, {distance:.2e} in the smallest squared distance"
         );
-        assert!(clean as u64 >= count / 2, "N = {n}: only {clean} of {count} rollouts without a failed solve");
-        assert!(worst <= super::SWARM_H_TOLERANCE, "N = {n}: h̃ difference {worst:e}");
-        assert!(distance <= super::F32_TOLERANCE, "N = {n}: distance difference {distance:e}");
+        let least = if qp == SwarmQp::Dual { count - count / 32 } else { count / 2 };
+        assert!(clean as u64 >= least, "N = {n}, {qp:?}: only {clean} of {count} rollouts without a failed solve");
+        assert!(worst <= super::SWARM_H_TOLERANCE, "N = {n}, {qp:?}: h̃ difference {worst:e}");
+        assert!(distance <= super::F32_TOLERANCE, "N = {n}, {qp:?}: distance difference {distance:e}");
     }
 }
 
 /// The dispatch plan changes no number: the state between dispatches (x, the previous h̃, both
-/// steps' multipliers of the warm start) is stored exactly. N = 8, one step a dispatch against
-/// the adapter's own plan (32 steps on lavapipe, the whole horizon where there is no limit).
+/// steps' multipliers of the warm start) is stored exactly, and the dual method's caps are the
+/// plan's whatever its steps a dispatch. N = 8, either QP method, one step a dispatch against the
+/// adapter's own plan (several steps on lavapipe, the whole horizon where there is no limit).
 #[test]
 fn swarm_plan_changes_no_number() {
     let Some(_) = gpu() else { return };
@@ -563,13 +571,57 @@ fn swarm_plan_changes_no_number() {
         Ok(())
     })
     .unwrap();
-    let one_step = super::swarm::DISPATCH_ITERATIONS + super::swarm::step_iterations(8, u64::from(QP_MAX_SWEEPS));
-    let plan = super::swarm::plan(8, sc.steps, Some(one_step as u32), QP_MAX_SWEEPS).unwrap();
-    assert_eq!((plan.steps_per_dispatch, plan.sweeps), (1, QP_MAX_SWEEPS));
-    let own = swarm_raw(&sc, 24);
-    let stepped = swarm_raw_under(&sc, 24, Some(Some(one_step as u32)));
-    assert!(own.iter().any(|s| s.solver_failures == 0 && !s.init_failed));
-    assert_eq!(own, stepped);
+    for qp in [SwarmQp::Sweeps, SwarmQp::Dual] {
+        let dual = qp.dual(sc.agents, true);
+        let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, dual).unwrap();
+        let d = if dual {
+            let (iterations, drops) = (u64::from(own.dual_iterations), u64::from(own.drop_rounds));
+            super::swarm::dual_loops(8, sc.dim, iterations, drops)
+        } else {
+            0
+        };
+        let per_step = super::swarm::step_iterations(8, u64::from(QP_MAX_SWEEPS), d);
+        let one_step = (super::swarm::DISPATCH_ITERATIONS + per_step) as u32;
+        let plan = super::swarm::plan(8, sc.dim, sc.steps, Some(one_step), QP_MAX_SWEEPS, dual).unwrap();
+        assert_eq!((plan.steps_per_dispatch, plan.sweeps), (1, QP_MAX_SWEEPS));
+        assert_eq!((plan.dual_iterations, plan.drop_rounds), (own.dual_iterations, own.drop_rounds), "{qp:?}");
+        assert!(own.steps_per_dispatch > 1, "{own:?}");
+        let mine = swarm_raw_under(&sc, 24, Some(Some(65_535)), qp);
+        let stepped = swarm_raw_under(&sc, 24, Some(Some(one_step)), qp);
+        assert!(mine.iter().any(|s| s.solver_failures == 0 && !s.init_failed));
+        assert_eq!(mine, stepped, "{qp:?}");
+    }
+}
+
+/// A dispatch the driver cuts short (a plan made for another limit) costs time, not exactness:
+/// its rollouts come back as failed solves and are re-run on the cpu. Forced here by planning the
+/// whole horizon of N = 8, K = 300 with the dual method into one dispatch on a driver that
+/// limits its loops (lavapipe: 65 535; the horizon runs ~20 times that).
+#[test]
+fn a_dispatch_cut_by_the_driver_is_rerun_on_the_cpu() {
+    let Some((device, queue, info)) = gpu() else { return };
+    let sc = Scenario::preset_edited("swarm", &mut |sc| {
+        sc.agents = 8;
+        sc.steps = 300;
+        Ok(())
+    })
+    .unwrap();
+    let opts = GpuOptions { swarm_qp: SwarmQp::Dual, ..GpuOptions::default() };
+    let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
+    {
+        let mut engine = backend.engine.lock().unwrap();
+        if engine.swarm_engine().loop_limit().unwrap().is_none() {
+            eprintln!("NOTE: this adapter has no loop limit: no dispatch is cut, nothing to test here");
+            return;
+        }
+        engine.swarm_engine().assume_loop_limit(None);
+    }
+    let gpu = backend.run(&sc, 0..16).unwrap();
+    let cpu = CpuBackend.run(&sc, 0..16).unwrap();
+    let drawn = cpu.iter().filter(|s| !s.init_failed).count() as u64;
+    eprintln!("swarm N = 8, K = 300 in one dispatch: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
+    assert_eq!(gpu, cpu, "every rollout cut short is the cpu backend's own");
+    assert_eq!(backend.cpu_fallbacks(), drawn);
 }
 
 /// Through the backend, a swarm rollout with a failed f32 solve is the cpu backend's own, bit
@@ -583,7 +635,7 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
         Ok(())
     })
     .unwrap();
-    let opts = GpuOptions { sweeps: 40, ..GpuOptions::default() };
+    let opts = GpuOptions { sweeps: 40, swarm_qp: SwarmQp::Sweeps, ..GpuOptions::default() };
     let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
     let gpu = backend.run(&sc, 0..16).unwrap();
     let cpu = CpuBackend.run(&sc, 0..16).unwrap();
