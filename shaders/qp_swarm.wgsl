@@ -104,8 +104,8 @@ fn qp_kkt(
 const QP_NV: u32 = 3u * MAX_AGENTS;
 const QP_RR: u32 = QP_NV * (QP_NV + 1u) / 2u;
 
-// Per pair, set once a solve: c_p (a copy: indexed at run time, the instance itself would leave
-// registers for memory in the whole kernel), its agents, r_p = b_p − c_p·(û_i − û_j),
+// Per pair, set once a solve: c_p (a copy, so that only the method's own arrays are indexed at
+// run time: lavapipe moves every such array to scratch memory), its agents, r_p = b_p − c_p·(û_i − û_j),
 // ‖g_p‖² = 2‖c_p‖², whether it is active; and the answer's multipliers.
 var<private> gi_c: array<vec3<f32>, MAX_PAIRS>;
 var<private> gi_pi: array<u32, MAX_PAIRS>;
@@ -315,8 +315,6 @@ fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {
     let nv = DIM * AGENTS;
     gi_q = 0u;
     var candidates = 0u;
-    // (Branch-free, as the other loops over the pairs written out: a branch in each of M copies
-    // made lavapipe's build of the module several times slower.)
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
         gi_is_act[p] = false;
         gi_list[candidates] = p;
