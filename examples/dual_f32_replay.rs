@@ -10,7 +10,7 @@
 //! Run with `cargo run --release --example dual_f32_replay -- AGENTS ROLLOUTS [STEPS]` (K = 50 by
 //! default; the preset's v_max follows K).
 
-use psicert::backend::gpu::QP_SWARM_TOL_F32;
+use psicert::backend::gpu::{QP_DUAL_DEPENDENT_F32, QP_DUAL_VIOLATED_F32, QP_SWARM_TOL_F32};
 use psicert::qp::{DualQp, Qp, QpSolver, Vec3};
 use psicert::scenario::Scenario;
 use psicert::simulate;
@@ -31,11 +31,11 @@ fn axpy(y: &mut V, t: f32, x: V) {
     }
 }
 
-/// A constraint enters when violated by more than this times its scale (a tenth of the check's).
-const VIOLATED: f32 = 0.1 * QP_SWARM_TOL_F32;
-/// A new normal is dependent on the active ones when its part outside their span is below this
-/// times its length (f32 Gram–Schmidt is good to ~1e-6 relative on well-conditioned spans).
-const DEPENDENT: f32 = 1e-3;
+/// A constraint enters when violated by more than this times its scale, and a new normal is
+/// dependent on the active ones when its part outside their span is below `DEPENDENT` of its
+/// length: the kernel's settings.
+const VIOLATED: f32 = QP_DUAL_VIOLATED_F32 * QP_SWARM_TOL_F32;
+const DEPENDENT: f32 = QP_DUAL_DEPENDENT_F32;
 
 #[derive(Default)]
 struct Gi {
@@ -257,11 +257,14 @@ impl Gi {
         self.rr = vec![0.0; at(self.nv, 0) + self.nv];
         self.v = vec![[0.0; 3]; self.unom.len()];
         self.z = self.v.clone();
-        // The warm start: the last solve's positive multipliers, factored in pair order.
-        for p in 0..m {
+        // The warm start: the last solve's positive multipliers, factored in pair order (at most
+        // n·N of them looked at, as the kernel does).
+        let candidates: Vec<usize> =
+            (0..m).filter(|&p| self.lambda[p] > 0.0 && self.g2[p] > 0.0).take(self.nv).collect();
+        for p in candidates {
             let q = self.act.len();
-            if self.lambda[p] <= 0.0 || self.g2[p] == 0.0 || q == self.nv {
-                continue;
+            if q == self.nv {
+                break;
             }
             let mut y = vec![0.0f32; q];
             for k in 0..q {

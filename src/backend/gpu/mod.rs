@@ -14,9 +14,10 @@ pub(crate) use device::compute_pipeline;
 pub use device::{GpuOptions, SwarmQp, DUAL_FROM_AGENTS};
 pub use engine::GpuEngine;
 /// The swarm kernel's QP settings (shaders/qp_swarm.wgsl), for programs that replay it
-/// (examples/hildreth_replay.rs).
+/// (examples/hildreth_replay.rs, examples/dual_f32_replay.rs).
 pub use layout::{
-    QP_EXTRAPOLATE_F32, QP_MAX_SWEEPS, QP_OMEGA_F32, QP_OMEGA_LATE_F32, QP_OMEGA_SWITCH, QP_SWARM_TOL_F32,
+    QP_DUAL_DEPENDENT_F32, QP_DUAL_VIOLATED_F32, QP_EXTRAPOLATE_F32, QP_MAX_SWEEPS, QP_OMEGA_F32, QP_OMEGA_LATE_F32,
+    QP_OMEGA_SWITCH, QP_SWARM_TOL_F32,
 };
 
 use super::{Backend, BackendError};
