@@ -55,7 +55,8 @@ pub enum SwarmQp {
     /// the dual method's module takes several times longer to build).
     #[default]
     Auto,
-    /// The dual active-set method at every N, the sweeps where it stops without an answer.
+    /// The dual active-set method at every N where a driver's loop limit leaves it room (lavapipe:
+    /// up to N = 20 in dim 2, 13 in dim 3), the sweeps where it stops without an answer.
     Dual,
     /// The sweeps alone.
     Sweeps,

@@ -140,7 +140,7 @@ impl GpuBackend {
         }
         match opts.swarm_qp {
             SwarmQp::Auto => {}
-            SwarmQp::Dual => adapter.push_str("; swarm QP: dual method at every N"),
+            SwarmQp::Dual => adapter.push_str("; swarm QP: dual method wherever it fits"),
             SwarmQp::Sweeps => adapter.push_str("; swarm QP: sweeps alone"),
         }
         Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default() })

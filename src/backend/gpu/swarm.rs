@@ -412,11 +412,14 @@ mod tests {
                 }
             }
         }
-        // lavapipe's limit: the dual method up to N = 16 in dim 2, not at N = 32 (its warm start
-        // alone would not fit a dispatch).
-        for (agents, runs) in [(8, true), (16, true), (32, false)] {
-            let p = plan(agents, 2, 50, Some(65_535), QP_MAX_SWEEPS, true).unwrap();
-            assert_eq!(p.dual_iterations > 0, runs, "N = {agents}: {p:?}");
+        // lavapipe's limit: the dual method up to N = 20 in dim 2 and N = 13 in dim 3, not beyond
+        // (its warm start alone would not fit a dispatch), as the guide says.
+        for (agents, dim, runs) in [(8, 2, true), (16, 2, true), (20, 2, true), (21, 2, false), (32, 2, false)]
+            .into_iter()
+            .chain([(13, 3, true), (14, 3, false)])
+        {
+            let p = plan(agents, dim, 50, Some(65_535), QP_MAX_SWEEPS, true).unwrap();
+            assert_eq!(p.dual_iterations > 0, runs, "N = {agents}, dim {dim}: {p:?}");
         }
         for cap in [0, QP_MAX_SWEEPS + 1] {
             let err = plan(8, 2, 50, None, cap, true).unwrap_err().to_string();
