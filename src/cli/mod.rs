@@ -264,7 +264,7 @@ pub(crate) struct GpuArgs {
 pub(crate) enum SwarmQpArg {
     /// The dual active-set method from N = 12 on a hardware GPU, else the sweeps alone
     Auto,
-    /// The dual active-set method wherever it fits the driver's loop limit (the sweeps where it stops without an answer)
+    /// The dual active-set method wherever the driver's loop limit lets it, the sweeps behind it
     Dual,
     /// Hildreth's sweeps alone
     Sweeps,
