@@ -292,22 +292,6 @@ fn gi_drop(l: u32) {
     gi_q = n - 1u;
 }
 
-// The instance's per-pair terms into the method's arrays; true (a term of the condition that
-// runs the method).
-fn qp_dual_start(q: ptr<function, Qp>) -> bool {
-    var ij = PAIR_FIRST;
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-        let c = (*q).c[p];
-        gi_c[p] = c;
-        gi_pi[p] = ij.x;
-        gi_pj[p] = ij.y;
-        gi_g2[p] = 2.0 * dot(c, c);
-        gi_r[p] = (*q).b[p] - dot(c, (*q).unom[ij.x] - (*q).unom[ij.y]);
-        ij = pair_next(ij);
-    }
-    return true;
-}
-
 // The method from the last step's active set (the pairs with λ > 0 in `qp_lambda`): false when
 // it stops without an answer (a cap, or a constraint no step can meet); else the active set and
 // its multipliers hold the answer.
@@ -490,11 +474,19 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         g_inv[p] = select(0.0, 1.0 / g, g > 0.0);
         still[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p])) * g_inv[p];
         tol[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p]) + length(c) * (len[ij.x] + len[ij.y]));
+        // The dual method's per-pair terms (a condition the pipeline's constants decide).
+        if (QP_DUAL_ITERATIONS > 0u) {
+            gi_c[p] = c;
+            gi_pi[p] = ij.x;
+            gi_pj[p] = ij.y;
+            gi_g2[p] = g;
+            gi_r[p] = (*q).b[p] - dot(c, (*q).unom[ij.x] - (*q).unom[ij.y]);
+        }
         ij = pair_next(ij);
     }
-    // The dual method first (where the plan gives it loops); its answer stands if it passes the
-    // check.
-    if (QP_DUAL_ITERATIONS > 0u && qp_dual_start(q) && qp_dual(&tol)) {
+    // The dual method first (where the plan gives it iterations); its answer stands if it passes
+    // the check.
+    if (QP_DUAL_ITERATIONS > 0u && qp_dual(&tol)) {
         for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
             gi_lam[p] = 0.0;
         }

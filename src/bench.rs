@@ -131,7 +131,7 @@ pub fn table(rows: &[BenchRow]) -> String {
     }
     for r in rows.iter().filter(|r| r.cpu_fallback_share > 0.0) {
         out.push_str(&format!(
-            "note: {} {} N = {}: {:.1}% of the rollouts were re-run on the cpu backend (a QP missed its f32 check; docs/design.md §2.2), and their time is in the figure\n",
+            "note: {} {} N = {}: {:.1}% of the rollouts were re-run on the cpu backend (a QP missed its f32 check, or the driver cut a dispatch; docs/design.md §2.2), and their time is in the figure\n",
             r.backend,
             r.preset,
             r.agents,

@@ -72,7 +72,8 @@ pub trait Backend: Sync {
         self.tolerance() > 0.0
     }
     /// Rollouts this backend handed to the cpu backend so far, whose records are therefore the
-    /// cpu backend's (the gpu backend's swarm rollouts with a QP that missed its f32 check): a
+    /// cpu backend's (the gpu backend's swarm rollouts with a QP that missed its f32 check, or
+    /// cut short by the driver): a
     /// speed figure of this backend includes their f64 time.
     fn cpu_fallbacks(&self) -> u64 {
         0
