@@ -50,31 +50,32 @@ impl Default for GpuOptions {
 /// in the same f32 KKT check; they differ in speed, and in the last bits of what passes it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum SwarmQp {
-    /// The dual active-set method from `DUAL_FROM_AGENTS` agents on, on a driver without a loop
-    /// limit (a hardware GPU); the sweeps alone below, and on a driver with one (lavapipe, where
-    /// the dual method's module takes several times longer to build).
+    /// The dual active-set method wherever it is written out (nN ≤ 32), the sweeps behind it:
+    /// at every such N on a driver that limits the loops of a dispatch (lavapipe, where it runs
+    /// 1.1× the sweeps' speed at N = 4 and 8, 2.2× at 12 and 4× at 16), from `DUAL_FROM_AGENTS`
+    /// agents on elsewhere (no card has measured it yet).
     #[default]
     Auto,
-    /// The dual active-set method at every N where a driver's loop limit leaves it room (lavapipe:
-    /// up to N = 20 in dim 2, 13 in dim 3), the sweeps where it stops without an answer.
+    /// The dual active-set method wherever it is written out, the sweeps where it stops without
+    /// an answer.
     Dual,
     /// The sweeps alone.
     Sweeps,
 }
 
-/// From this N on, `SwarmQp::Auto` takes the dual active-set method on a hardware GPU: on
-/// lavapipe the dual method runs 0.37× and 0.45× the sweeps' speed at N = 4 and 8, 0.94× at
-/// N = 12 and 2.0× at N = 16 (BENCHMARKS.md, "The dual method in the kernel"); no card has
-/// measured it yet.
+/// From this N on, `SwarmQp::Auto` takes the dual active-set method on a driver without a loop
+/// limit (a hardware GPU); it takes it at every N on lavapipe (BENCHMARKS.md, "The dual method
+/// in the kernel").
 pub const DUAL_FROM_AGENTS: usize = 12;
 
 impl SwarmQp {
-    /// Whether a run of `agents` agents uses the dual method, on a driver that limits the loop
-    /// iterations of a dispatch or not.
-    pub fn dual(self, agents: usize, limited: bool) -> bool {
+    /// Whether a run of `agents` agents in `dim` dimensions uses the dual method, on a driver that
+    /// limits the loop iterations of a dispatch or not.
+    pub fn dual(self, agents: usize, dim: usize, limited: bool) -> bool {
+        let fits = super::dual::dual_fits(agents, dim);
         match self {
-            SwarmQp::Auto => !limited && agents >= DUAL_FROM_AGENTS,
-            SwarmQp::Dual => true,
+            SwarmQp::Auto => fits && (limited || agents >= DUAL_FROM_AGENTS),
+            SwarmQp::Dual => fits,
             SwarmQp::Sweeps => false,
         }
     }

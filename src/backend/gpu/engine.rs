@@ -83,7 +83,7 @@ impl GpuEngine {
         let int64 = opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64);
         let kernel = Kernel::new(
             device,
-            &rollout_module_for(CLOSED_FORM_AGENTS, int64),
+            &rollout_module_for(CLOSED_FORM_AGENTS, 2, int64),
             "rollout",
             &[
                 (0, wgpu::BufferBindingType::Uniform),

@@ -396,25 +396,29 @@ pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 /// `rollout`), with Philox and the ball test in 32-bit integers (any device).
 #[cfg(test)]
 pub fn rollout_module() -> String {
-    rollout_module_for(MAX_AGENTS, false)
+    rollout_module_for(MAX_AGENTS, 2, false)
 }
 
 /// The rollout module for `agents` agents: the N ≤ 3 kernel with the closed form (entry point
-/// `rollout`), or the swarm kernel built for this N (entry point `swarm_steps`), with 64-bit
-/// integer arithmetic where `int64` (a device with SHADER_INT64).
-pub fn rollout_module_for(agents: usize, int64: bool) -> String {
-    let (noise, qp, kernel) = if agents <= MAX_AGENTS {
-        (NOISE_WGSL, QP_WGSL, DYNAMICS_WGSL)
-    } else {
-        (NOISE_SWARM_WGSL, QP_SWARM_WGSL, SWARM_WGSL)
-    };
-    let source =
-        [header_for(agents).as_str(), integer_kernels(int64), RNG_WGSL, noise, qp, STEP_WGSL, kernel].join("\n");
+/// `rollout`), or the swarm kernel built for this N and `dim` (entry point `swarm_steps`), with
+/// 64-bit integer arithmetic where `int64` (a device with SHADER_INT64).
+pub fn rollout_module_for(agents: usize, dim: usize, int64: bool) -> String {
     if agents <= MAX_AGENTS {
-        source
-    } else {
-        unroll_loops(&source, agents)
+        let header = header_for(agents);
+        return [&header, integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_WGSL, STEP_WGSL, DYNAMICS_WGSL].join("\n");
     }
+    let source = [
+        header_for(agents).as_str(),
+        integer_kernels(int64),
+        RNG_WGSL,
+        NOISE_SWARM_WGSL,
+        QP_SWARM_WGSL,
+        STEP_WGSL,
+        SWARM_WGSL,
+    ]
+    .join("\n");
+    // The dual method is written out already (no loop of it to unroll).
+    unroll_loops(&source, agents) + &super::dual::qp_dual_source(agents, dim)
 }
 
 /// Every loop `for (var v = 0u; v < B; v = v + 1u) { … }` of `source` whose bound B is MAX_PAIRS,

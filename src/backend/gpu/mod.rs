@@ -5,6 +5,7 @@
 
 pub(crate) mod checks;
 mod device;
+mod dual;
 mod engine;
 pub(crate) mod layout;
 mod swarm;

@@ -77,15 +77,16 @@ fn rollout_module_validates_and_layouts_match() {
     assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
 }
 
-/// The swarm module of every N it is built for: valid, `Summary` of `record_words` words (the
-/// engine's stride), the same `Params`.
+/// The swarm module of every N it is built for (in dim 3 where its dual method is written out
+/// for the most agents): valid, `Summary` of `record_words` words (the engine's stride), the same
+/// `Params`.
 #[test]
 fn swarm_modules_validate_and_layouts_match() {
-    for n in [4, 5, 8, 16, 31, 32] {
+    for (n, dim) in [(4, 2), (5, 2), (8, 2), (10, 3), (16, 2), (31, 2), (32, 2)] {
         for int64 in [false, true] {
             let caps =
                 if int64 { naga::valid::Capabilities::SHADER_INT64 } else { naga::valid::Capabilities::default() };
-            let m = validate_with(&format!("swarm module N = {n}"), &rollout_module_for(n, int64), caps);
+            let m = validate_with(&format!("swarm module N = {n}"), &rollout_module_for(n, dim, int64), caps);
             assert_eq!(struct_size(&m, "Summary") as usize, 4 * record_words(n), "N = {n}");
             assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
             assert!(m.entry_points.iter().any(|e| e.name == "swarm_steps"));
@@ -111,7 +112,7 @@ fn checks_module_validates_and_layouts_match() {
 #[test]
 fn int64_variants_validate() {
     let caps = naga::valid::Capabilities::SHADER_INT64;
-    let r = validate_with("rollout module (int64)", &crate::backend::gpu::layout::rollout_module_for(3, true), caps);
+    let r = validate_with("rollout module (int64)", &crate::backend::gpu::layout::rollout_module_for(3, 2, true), caps);
     assert!(r.entry_points.iter().any(|e| e.name == "rollout"));
     let c = validate_with("checks module (int64)", &crate::backend::gpu::layout::checks_module_for(true), caps);
     assert!(c.entry_points.iter().any(|e| e.name == "philox_kat"));
@@ -192,42 +193,25 @@ fn a_break_in_a_written_out_loop_is_refused() {
 /// In the swarm module no loop over the pairs, the agents or the Philox rounds is left (lavapipe
 /// keeps an array indexed at run time in per-lane scratch memory and counts every loop iteration
 /// against its limit): only loops whose bounds are known at run time only — the step loop, the
-/// sweeps, the noise draws, the unused start draw of rng.wgsl, the dual method's loops over its
-/// active set (and its candidates) and the truncation check's.
+/// sweeps, the noise draws, the unused start draw of rng.wgsl and the truncation check's (the
+/// dual method, written out, has one loop, of its passes).
 #[test]
 fn swarm_module_keeps_only_its_runtime_loops() {
     for int64 in [false, true] {
-        let m = rollout_module_for(8, int64);
+        let m = rollout_module_for(8, 2, int64);
         assert!(!m.contains("< MAX_PAIRS;") && !m.contains("< MAX_AGENTS;"), "int64 {int64}");
         let conditions: Vec<&str> = m
             .lines()
             .filter(|l| l.contains("for (var"))
             .map(|l| l.split(';').nth(1).expect("a for loop has a condition").trim())
             .collect();
-        let runtime = [
-            "attempt < MAX_INIT_ATTEMPTS",
-            "i < agents",
-            "d < dim",
-            "j < agents",
-            "sweep < QP_SWEEPS",
-            "t < n",
-            "k < n",
-            "l < k",
-            "kk < n",
-            "m < n",
-            "col + 1u < n",
-            "x < col + 2u",
-            "x < col",
-            "x <= col",
-            "k + 1u < n",
-            "t < looked",
-            "k < gi_q",
-        ];
+        let runtime =
+            ["attempt < MAX_INIT_ATTEMPTS", "i < agents", "d < dim", "j < agents", "sweep < QP_SWEEPS", "t < n"];
         for c in &conditions {
             assert!(runtime.contains(c), "a loop over `{c}` is left in the swarm module (int64 {int64})");
         }
         assert_eq!(conditions.iter().filter(|c| **c == "sweep < QP_SWEEPS").count(), 1);
         let loops = m.matches("loop {").count();
-        assert_eq!(loops, 4, "the step loop, the noise draws and the dual method's drops and iterations");
+        assert_eq!(loops, 3, "the step loop, the noise draws and the dual method's passes");
     }
 }

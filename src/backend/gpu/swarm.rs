@@ -47,30 +47,29 @@ pub(crate) fn step_iterations(n: u64, sweeps: u64, dual: u64) -> u64 {
     (1 + sweeps + 4 * n + 1).saturating_add(dual)
 }
 
-/// Where a driver limits the loops: the dual method's drop rounds of the warm start (more than a
-/// few are rare: the drops of a solve are 0.7% of its additions on the cpu backend), and the
-/// iterations a plan aims at (0.3, 0.8 and 1.9 a solve on average at N = 8, 16 and 12, K = 25
-/// in the f32 replay, BENCHMARKS.md); fewer where they do not fit.
-const DUAL_DROP_ROUNDS: u64 = 4;
-const DUAL_ITERATIONS: u64 = 8;
+/// The dual method's caps a solve where a driver limits the loops: its own iteration cap,
+/// 4(M + nN) + 16 (shaders/qp_swarm.wgsl; the cpu twin's), and nN drops of the warm start (each
+/// empties one of its nN slots). Each is one pass of the method's one loop, so both fit a
+/// dispatch beside the sweeps at every N.
+fn dual_caps(agents: usize, dim: usize) -> (u64, u64) {
+    let (m, nv) = ((agents * (agents - 1) / 2) as u64, (agents * dim) as u64);
+    (4 * (m + nv) + 16, nv)
+}
 
-/// The loop iterations of one of the dual method's iterations with nN = `nv` stacked components
-/// (shaders/qp_swarm.wgsl, each loop over the active set at most nv long): the directions (two
-/// solves with R, two subtractions, R·step: 2.5nv² + 7.5nv), the step (2nv) and an addition or
-/// a drop (1.5nv² + 1.5nv; a group in lockstep may run both), and the pass itself.
-fn dual_iteration_loops(nv: u64) -> u64 {
-    4 * nv * nv + 16 * nv + 16
+/// The loop iterations of one of the dual method's iterations: one pass of its loop (the method
+/// is written out, src/backend/gpu/dual.rs, with no loop of its own but that one).
+fn dual_iteration_loops() -> u64 {
+    1
 }
 
 /// The most loop iterations the dual method runs in a solve with `iterations` iterations and
-/// `drops` rounds of drops: the warm start (at most nv candidates, a column of Cholesky and its
-/// addition each), the drops (a solve with R, two scans, a drop), the iterations, and past its
-/// last cap the answer's multipliers (two loops of nv) and the truncation check (N).
+/// `drops` rounds of drops: one pass of its loop each, and the pass that finds no violated
+/// constraint; none where it is not written out for `agents` agents in `dim` dimensions.
 pub(crate) fn dual_loops(agents: usize, dim: usize, iterations: u64, drops: u64) -> u64 {
-    let (n, nv) = (agents as u64, (agents * dim) as u64);
-    let warm = nv * (1 + nv * (nv + 1) / 2 + nv);
-    let drop = 3 * nv * nv + 6 * nv + 1;
-    warm + drops * drop + iterations * dual_iteration_loops(nv) + 2 * nv + n
+    if !super::dual::dual_fits(agents, dim) {
+        return 0;
+    }
+    drops + iterations * dual_iteration_loops() + 1
 }
 
 /// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`,
@@ -92,6 +91,7 @@ pub fn plan(
     if !(1..=QP_MAX_SWEEPS).contains(&cap) {
         return Err(BackendError::Gpu(format!("the QP sweep cap is {cap}: it must be in 1 … {QP_MAX_SWEEPS}")));
     }
+    let dual = dual && super::dual::dual_fits(agents, dim);
     let n = agents as u64;
     let horizon = steps as u64 + 1;
     let sweeps_alone =
@@ -104,15 +104,16 @@ pub fn plan(
     let room = u64::from(limit).saturating_sub(DISPATCH_ITERATIONS);
     let bare = step_iterations(n, u64::from(cap), 0);
     if dual {
-        let drops = DUAL_DROP_ROUNDS as u32;
-        let full = step_iterations(n, u64::from(cap), dual_loops(agents, dim, DUAL_ITERATIONS, DUAL_DROP_ROUNDS));
+        let (iterations, drop_rounds) = dual_caps(agents, dim);
+        let drops = drop_rounds as u32;
+        let full = step_iterations(n, u64::from(cap), dual_loops(agents, dim, iterations, drop_rounds));
         if room >= full {
             let steps_per_dispatch = (room / full).min(horizon) as u32;
-            let dual_iterations = DUAL_ITERATIONS as u32;
+            let dual_iterations = iterations as u32;
             return Ok(Plan { steps_per_dispatch, sweeps: cap, dual_iterations, drop_rounds: drops });
         }
-        let base = step_iterations(n, u64::from(cap), dual_loops(agents, dim, 0, DUAL_DROP_ROUNDS));
-        let fit = room.saturating_sub(base) / dual_iteration_loops((agents * dim) as u64);
+        let base = step_iterations(n, u64::from(cap), dual_loops(agents, dim, 0, drop_rounds));
+        let fit = room.saturating_sub(base) / dual_iteration_loops();
         if room >= base && fit >= 1 {
             return Ok(Plan { steps_per_dispatch: 1, sweeps: cap, dual_iterations: fit as u32, drop_rounds: drops });
         }
@@ -134,7 +135,9 @@ pub fn plan(
 
 /// The buffers of one batch.
 struct Slot {
+    /// N and n: the bind group is of that module's layout.
     agents: usize,
+    dim: usize,
     capacity: u32,
     params: wgpu::Buffer,
     out: wgpu::Buffer,
@@ -153,7 +156,8 @@ pub struct SwarmEngine {
     max_groups: u32,
     /// Where the driver stops a dispatch's loops, probed on first use (`Some(None)`: no limit).
     loop_limit: Option<Option<u32>>,
-    kernels: HashMap<usize, Kernel>,
+    /// One module per N and n (the dual method is written out for both).
+    kernels: HashMap<(usize, usize), Kernel>,
     pipelines: HashMap<([u32; 5], u32, u32, u32), wgpu::ComputePipeline>,
     slot: Option<Slot>,
 }
@@ -205,7 +209,7 @@ impl SwarmEngine {
     /// The plan of `sc` on this device.
     pub fn plan(&mut self, sc: &Scenario) -> Result<Plan, BackendError> {
         let limit = self.loop_limit()?;
-        let dual = self.opts.swarm_qp.dual(sc.agents, limit.is_some());
+        let dual = self.opts.swarm_qp.dual(sc.agents, sc.dim, limit.is_some());
         plan(sc.agents, sc.dim, sc.steps, limit, self.opts.sweeps, dual)
     }
 
@@ -213,11 +217,11 @@ impl SwarmEngine {
         let shape = GpuParams::new(sc, 0, 0, 0).shape();
         let key = (shape, plan.sweeps, plan.dual_iterations, plan.drop_rounds);
         if !self.pipelines.contains_key(&key) {
-            if !self.kernels.contains_key(&sc.agents) {
+            if !self.kernels.contains_key(&(sc.agents, sc.dim)) {
                 use wgpu::BufferBindingType as B;
                 let kernel = Kernel::new(
                     &self.device,
-                    &rollout_module_for(sc.agents, self.int64),
+                    &rollout_module_for(sc.agents, sc.dim, self.int64),
                     "swarm_steps",
                     &[
                         (0, B::Uniform),
@@ -226,9 +230,9 @@ impl SwarmEngine {
                         (3, B::Storage { read_only: false }),
                     ],
                 )?;
-                self.kernels.insert(sc.agents, kernel);
+                self.kernels.insert((sc.agents, sc.dim), kernel);
             }
-            let kernel = &self.kernels[&sc.agents];
+            let kernel = &self.kernels[&(sc.agents, sc.dim)];
             let mut constants: Vec<(&str, f64)> =
                 super::layout::SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
             constants.push(("QP_SWEEPS", f64::from(plan.sweeps)));
@@ -250,8 +254,8 @@ impl SwarmEngine {
         u64::from(self.opts.batch).min(most).min(budget).clamp(1, u64::from(u32::MAX)) as u32
     }
 
-    fn ensure_slot(&mut self, agents: usize) {
-        if self.slot.as_ref().is_some_and(|s| s.agents == agents) {
+    fn ensure_slot(&mut self, agents: usize, dim: usize) {
+        if self.slot.as_ref().is_some_and(|s| s.agents == agents && s.dim == dim) {
             return;
         }
         let capacity = self.capacity(agents);
@@ -274,7 +278,7 @@ impl SwarmEngine {
         let staging = buffer("swarm readback", record_words(agents), U::MAP_READ | U::COPY_DST);
         let inits = buffer("swarm starts", init_words(agents), U::STORAGE | U::COPY_DST);
         let states = buffer("swarm states", state_words(agents), U::STORAGE);
-        let bgl = &self.kernels[&agents].bgl;
+        let bgl = &self.kernels[&(agents, dim)].bgl;
         let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("swarm"),
             layout: bgl,
@@ -285,7 +289,7 @@ impl SwarmEngine {
                 wgpu::BindGroupEntry { binding: 3, resource: states.as_entire_binding() },
             ],
         });
-        self.slot = Some(Slot { agents, capacity, params, out, staging, inits, bind });
+        self.slot = Some(Slot { agents, dim, capacity, params, out, staging, inits, bind });
     }
 
     /// Runs rollouts `range`, handing each batch (first index, its summaries' words, one
@@ -298,7 +302,7 @@ impl SwarmEngine {
     ) -> Result<(), BackendError> {
         let plan = self.plan(sc)?;
         let pipeline = self.pipeline(sc, plan)?;
-        self.ensure_slot(sc.agents);
+        self.ensure_slot(sc.agents, sc.dim);
         let capacity = self.slot.as_ref().expect("made above").capacity;
         let mut first = range.start;
         while first < range.end {
@@ -378,15 +382,15 @@ mod tests {
     use super::*;
 
     /// Every plan fits its dispatches into the limit it was made for, takes the whole horizon at
-    /// once where there is none, and gives the dual method the same caps whatever the steps a
-    /// dispatch where its aimed caps fit.
+    /// once where there is none, and gives the dual method its own caps whatever the steps a
+    /// dispatch where they fit.
     #[test]
     fn plans_fit_the_loop_limit() {
         for agents in [4, 8, 16, 32] {
             let n = agents as u64;
             for dual in [false, true] {
                 let whole = plan(agents, 2, 50, None, QP_MAX_SWEEPS, dual).unwrap();
-                let unlimited = if dual { u32::MAX } else { 0 };
+                let unlimited = if dual && agents <= 16 { u32::MAX } else { 0 };
                 let expected = Plan {
                     steps_per_dispatch: 51,
                     sweeps: QP_MAX_SWEEPS,
@@ -407,16 +411,16 @@ mod tests {
                     assert!(p.sweeps >= MIN_SWEEPS && p.sweeps <= cap && p.steps_per_dispatch >= 1);
                     assert!(dual || p.dual_iterations == 0, "{p:?}");
                     if p.dual_iterations > 0 && p.steps_per_dispatch > 1 {
-                        assert_eq!(u64::from(p.dual_iterations), DUAL_ITERATIONS, "{p:?}");
+                        assert_eq!(u64::from(p.dual_iterations), dual_caps(agents, 2).0, "{p:?}");
                     }
                 }
             }
         }
-        // lavapipe's limit: the dual method up to N = 20 in dim 2 and N = 13 in dim 3, not beyond
-        // (its warm start alone would not fit a dispatch), as the guide says.
-        for (agents, dim, runs) in [(8, 2, true), (16, 2, true), (20, 2, true), (21, 2, false), (32, 2, false)]
+        // lavapipe's limit: the dual method wherever it is written out (nN ≤ 32: up to N = 16 in
+        // dim 2 and N = 10 in dim 3), as the guide says.
+        for (agents, dim, runs) in [(4, 2, true), (8, 2, true), (16, 2, true), (17, 2, false), (32, 2, false)]
             .into_iter()
-            .chain([(13, 3, true), (14, 3, false)])
+            .chain([(10, 3, true), (11, 3, false)])
         {
             let p = plan(agents, dim, 50, Some(65_535), QP_MAX_SWEEPS, true).unwrap();
             assert_eq!(p.dual_iterations > 0, runs, "N = {agents}, dim {dim}: {p:?}");

@@ -572,7 +572,7 @@ fn swarm_plan_changes_no_number() {
     })
     .unwrap();
     for qp in [SwarmQp::Sweeps, SwarmQp::Dual] {
-        let dual = qp.dual(sc.agents, true);
+        let dual = qp.dual(sc.agents, sc.dim, true);
         let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, dual).unwrap();
         let d = if dual {
             let (iterations, drops) = (u64::from(own.dual_iterations), u64::from(own.drop_rounds));
@@ -595,14 +595,15 @@ fn swarm_plan_changes_no_number() {
 
 /// A dispatch the driver cuts short (a plan made for another limit) costs time, not exactness:
 /// its rollouts come back as failed solves and are re-run on the cpu. Forced here by planning the
-/// whole horizon of N = 8, K = 300 with the dual method into one dispatch on a driver that
-/// limits its loops (lavapipe: 65 535; the horizon runs ~20 times that).
+/// whole horizon of N = 8, K = 20 000 with the dual method into one dispatch on a driver that
+/// limits its loops (lavapipe: 65 535; the horizon runs several times that: a step takes one
+/// iteration of the step loop, one a noise draw and one a pass of the dual method).
 #[test]
 fn a_dispatch_cut_by_the_driver_is_rerun_on_the_cpu() {
     let Some((device, queue, info)) = gpu() else { return };
     let sc = Scenario::preset_edited("swarm", &mut |sc| {
         sc.agents = 8;
-        sc.steps = 300;
+        sc.steps = 20_000;
         Ok(())
     })
     .unwrap();
@@ -619,7 +620,7 @@ fn a_dispatch_cut_by_the_driver_is_rerun_on_the_cpu() {
     let gpu = backend.run(&sc, 0..16).unwrap();
     let cpu = CpuBackend.run(&sc, 0..16).unwrap();
     let drawn = cpu.iter().filter(|s| !s.init_failed).count() as u64;
-    eprintln!("swarm N = 8, K = 300 in one dispatch: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
+    eprintln!("swarm N = 8, K = 20 000 in one dispatch: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
     assert_eq!(gpu, cpu, "every rollout cut short is the cpu backend's own");
     assert_eq!(backend.cpu_fallbacks(), drawn);
 }
