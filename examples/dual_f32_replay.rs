@@ -6,6 +6,9 @@
 //! of solves whose f32 answer passes the check, the method's iterations, the loop iterations a
 //! solve runs over the active set (what lavapipe counts against its limit a dispatch, and what a
 //! group of lanes in lockstep waits for), and the f32 answer's distance from the f64 optimum.
+//! (The kernel now holds the method written out, src/backend/gpu/dual.rs: the same steps, with a
+//! drop rebuilding R by Cholesky of the packed slots where this twin turns it by Givens rotations,
+//! so its last bits differ; the loop counts here are those of the earlier form with arrays.)
 //!
 //! Run with `cargo run --release --example dual_f32_replay -- AGENTS ROLLOUTS [STEPS]` (K = 50 by
 //! default; the preset's v_max follows K).

@@ -1,8 +1,9 @@
 // The pair-constrained QP for N > 3 in f32, solved in two ways (docs/design.md §2.2):
 //   1. the dual active-set method of Goldfarb and Idnani, the f32 twin of src/qp/dual.rs (the
 //      cpu backend's, f64): from the active set of the rollout's last step, violated constraints
-//      are added one at a time and the multipliers kept ≥ 0, with R of N_A = QR packed column by
-//      column; it ends in a handful of iterations where coordinate sweeps crawl;
+//      are added one at a time and the multipliers kept ≥ 0, with R of N_A = QR; it ends in a
+//      handful of iterations where coordinate sweeps crawl. It is written out for this N and n
+//      by the host (`qp_dual`, below);
 //   2. where 1 stops without an answer that passes the check (its iteration cap
 //      QP_DUAL_ITERATIONS, a constraint it cannot meet, or round-off), dual coordinate ascent
 //      (Hildreth's method, over-relaxed: ω = QP_OMEGA, and QP_OMEGA_LATE from sweep
@@ -25,12 +26,11 @@
 // The sweep cap: QP_MAX_SWEEPS, or fewer where the engine must fit a step into a driver's
 // limit on the loop iterations of a dispatch (src/backend/gpu/swarm.rs).
 override QP_SWEEPS: u32 = QP_MAX_SWEEPS;
-// The dual method's iterations (0: not run), and the rounds of drops of its warm start, before
-// it hands the solve to the sweeps: a driver that limits a dispatch's loops gets a plan with
-// few (src/backend/gpu/swarm.rs), unlimited by default. Each of its loops over the active set
-// runs at most n·N iterations, and each phase of it (warm start, drops, iterations) is one loop
-// whose iterations every lane of a group in lockstep takes together, so the loops a group runs
-// are bounded by these caps alone, however its lanes' active sets differ.
+// The dual method's iterations (0: not run), and the drops of its warm start, before it hands
+// the solve to the sweeps (src/backend/gpu/swarm.rs plans them; unlimited by default, its own
+// caps 4(M + nN) + 16 and nN then). Each is one pass of the method's one loop, so the passes a
+// group of lanes in lockstep runs are bounded by these caps, however its lanes' active sets
+// differ.
 override QP_DUAL_ITERATIONS: u32 = 4294967295u;
 override QP_DUAL_DROP_ROUNDS: u32 = 4294967295u;
 

@@ -262,9 +262,9 @@ pub(crate) struct GpuArgs {
 /// `--swarm-qp`.
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub(crate) enum SwarmQpArg {
-    /// The dual active-set method from N = 12 on a hardware GPU, else the sweeps alone
+    /// The dual method where written out (nN ≤ 32; on a GPU from N = 12), else sweeps
     Auto,
-    /// The dual active-set method wherever the driver's loop limit lets it, the sweeps behind it
+    /// The dual method wherever written out (nN ≤ 32), the sweeps behind it
     Dual,
     /// Hildreth's sweeps alone
     Sweeps,

@@ -52,8 +52,8 @@ impl Default for GpuOptions {
 pub enum SwarmQp {
     /// The dual active-set method wherever it is written out (nN ≤ 32), the sweeps behind it:
     /// at every such N on a driver that limits the loops of a dispatch (lavapipe, where it runs
-    /// 1.1× the sweeps' speed at N = 4 and 8, 2.2× at 12 and 4× at 16), from `DUAL_FROM_AGENTS`
-    /// agents on elsewhere (no card has measured it yet).
+    /// at the sweeps' speed at N = 4, 1.5× it at N = 8, 3.2× at 12 and 5.9× at 16), from
+    /// `DUAL_FROM_AGENTS` agents on elsewhere (no card has measured it yet).
     #[default]
     Auto,
     /// The dual active-set method wherever it is written out, the sweeps where it stops without

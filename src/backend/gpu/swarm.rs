@@ -40,7 +40,7 @@ pub(crate) const DISPATCH_ITERATIONS: u64 = 64;
 /// and checks within a sweep are written out), the noise draws (4N: an agent takes 1.9 draws on
 /// average in dim 3, and the step only stops early past 4 with a vanishing chance) and the dual
 /// method's. A bound for a group of lanes in lockstep, not only for one lane: the sweeps and
-/// each phase of the dual method are one loop whose iterations the group takes together, each
+/// the dual method's passes are each one loop whose iterations the group takes together, each
 /// capped. A step the driver cuts all the same is seen by the kernel and its rollout re-run on
 /// the cpu.
 pub(crate) fn step_iterations(n: u64, sweeps: u64, dual: u64) -> u64 {
@@ -74,9 +74,10 @@ pub(crate) fn dual_loops(agents: usize, dim: usize, iterations: u64, drops: u64)
 
 /// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`,
 /// the dual method where `dual`, on a driver that stops a dispatch's loops after `limit`
-/// iterations (`None`: no limit found): the whole horizon in one dispatch and no caps on the
-/// dual method where there is no limit; else as many steps as fit with the full sweep cap and
-/// the dual method's aimed caps (the same caps whatever the steps a dispatch, so that the plan
+/// iterations (`None`: no limit found), the dual method only where it is written out
+/// (`dual::dual_fits`): the whole horizon in one dispatch and no caps on the dual method but its
+/// own where there is no limit; else as many steps as fit with the full sweep cap and the dual
+/// method's own caps (`dual_caps`: the same whatever the steps a dispatch, so that the plan
 /// changes no number); else one step with the full sweep cap and the dual iterations that fit;
 /// else the steps that fit the full cap without the dual method; else one step with the sweeps
 /// that fit.
