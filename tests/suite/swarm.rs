@@ -193,8 +193,8 @@ fn swarm_runs_on_the_gpu_backend() {
 }
 
 /// A gpu run says how many of its rollouts it handed to the cpu backend (f32 QPs that missed
-/// their check); with `--qp-sweeps 40` at N = 8 (where a third of the rollouts have a solve of
-/// more) some always are. A cap out of range is refused, naming the flag.
+/// their check); with the sweeps alone and `--qp-sweeps 40` at N = 8 (where a third of the
+/// rollouts have a solve of more) some always are. A cap out of range is refused, naming the flag.
 #[test]
 fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     let Some(_) = adapter_listing(&[]) else { return };
@@ -211,6 +211,8 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
         "off",
         "--qp-sweeps",
         "40",
+        "--swarm-qp",
+        "sweeps",
         "--out",
         &json,
     ];
@@ -226,7 +228,7 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     assert!((1..=40).contains(&handed), "{l}");
     // The cap changes which rollouts are the cpu's: the file records it.
     let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert!(cert["adapter"].as_str().unwrap().ends_with("; swarm QP capped at 40 sweeps"), "{}", cert["adapter"]);
+    assert!(cert["adapter"].as_str().unwrap().contains("; swarm QP capped at 40 sweeps"), "{}", cert["adapter"]);
     for bad in ["0", "2001"] {
         let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--qp-sweeps", bad]);
         let err = String::from_utf8_lossy(&o.stderr);

@@ -527,17 +527,22 @@ fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64
 
 /// The swarm kernel (f32, either QP method with its KKT check, the horizon cut into dispatches)
 /// against the cpu backend (f64, exact dual QP) rollout by rollout: the sweeps at N = 4, 8 and
-/// 16 (K = 25 at N = 16, for the time lavapipe takes), the dual method at N = 4, 8 and 12 (K = 25;
-/// lavapipe builds its module at N = 16 in minutes): equal init failures, and wherever the
-/// kernel's solves all passed (at least half of the rollouts with the sweeps; all but 1 in 32
-/// with the dual method) the smallest squared distance within the f32 tolerance and hmin and
-/// hmax of every pair within the swarm kernel's stated h̃ tolerance.
+/// 16 (K = 25 at N = 16, for the time lavapipe takes), the dual method at N = 4, 8, 12 and 16
+/// (K = 25 from N = 12; lavapipe builds its N = 16 module in about 80 s): equal init failures,
+/// and wherever the kernel's solves all passed (at least half of the rollouts with the sweeps;
+/// all but 1 in 32 with the dual method) the smallest squared distance within the f32 tolerance
+/// and hmin and hmax of every pair within the swarm kernel's stated h̃ tolerance.
 #[test]
 fn swarm_kernel_matches_the_cpu_backend() {
     let Some(_) = gpu() else { return };
     let cases =
         [(4usize, 50usize, 64u64, SwarmQp::Sweeps), (8, 50, 256, SwarmQp::Sweeps), (16, 25, 32, SwarmQp::Sweeps)];
-    let dual = [(4, 50, 64, SwarmQp::Dual), (8, 50, 256, SwarmQp::Dual), (12, 25, 32, SwarmQp::Dual)];
+    let dual = [
+        (4, 50, 64, SwarmQp::Dual),
+        (8, 50, 256, SwarmQp::Dual),
+        (12, 25, 32, SwarmQp::Dual),
+        (16, 25, 32, SwarmQp::Dual),
+    ];
     for (n, steps, count, qp) in cases.into_iter().chain(dual) {
         let sc = Scenario::preset_edited("swarm", &mut |sc| {
             sc.agents = n;
