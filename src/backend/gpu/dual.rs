@@ -80,6 +80,9 @@ impl Writer {
         (0..self.d).map(|e| format!("sc{k}_{e} * {}", x(e))).collect::<Vec<_>>().join(" + ")
     }
 
+    /// All of `qp_dual`: the declarations, the warm start's fill, then one loop whose pass builds
+    /// R again where asked (with the warm start's drops), looks for the entering constraint where
+    /// there is none, and takes one iteration; then the multipliers per pair.
     fn function(mut self) -> String {
         let (s, m, n, d) = (self.s, self.pairs.len(), self.n, self.d);
         self.line("// g_aᵀg_b of two pairs (a_i, a_j), (b_i, b_j): ±1 for each agent they share.");
