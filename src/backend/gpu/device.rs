@@ -65,7 +65,7 @@ pub enum SwarmQp {
 
 /// From this N on, `SwarmQp::Auto` takes the dual active-set method on a driver without a loop
 /// limit (a hardware GPU); it takes it at every N on lavapipe (BENCHMARKS.md, "The dual method
-/// in the kernel").
+/// written out").
 pub const DUAL_FROM_AGENTS: usize = 12;
 
 impl SwarmQp {

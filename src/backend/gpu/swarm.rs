@@ -58,9 +58,7 @@ fn dual_caps(agents: usize, dim: usize) -> (u64, u64) {
 
 /// The loop iterations of one of the dual method's iterations: one pass of its loop (the method
 /// is written out, src/backend/gpu/dual.rs, with no loop of its own but that one).
-fn dual_iteration_loops() -> u64 {
-    1
-}
+const DUAL_PASS_LOOPS: u64 = 1;
 
 /// The most loop iterations the dual method runs in a solve with `iterations` iterations and
 /// `drops` rounds of drops: one pass of its loop each, and the pass that finds no violated
@@ -69,7 +67,7 @@ pub(crate) fn dual_loops(agents: usize, dim: usize, iterations: u64, drops: u64)
     if !super::dual::dual_fits(agents, dim) {
         return 0;
     }
-    drops + iterations * dual_iteration_loops() + 1
+    drops + iterations * DUAL_PASS_LOOPS + 1
 }
 
 /// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`,
@@ -114,7 +112,7 @@ pub fn plan(
             return Ok(Plan { steps_per_dispatch, sweeps: cap, dual_iterations, drop_rounds: drops });
         }
         let base = step_iterations(n, u64::from(cap), dual_loops(agents, dim, 0, drop_rounds));
-        let fit = room.saturating_sub(base) / dual_iteration_loops();
+        let fit = room.saturating_sub(base) / DUAL_PASS_LOOPS;
         if room >= base && fit >= 1 {
             return Ok(Plan { steps_per_dispatch: 1, sweeps: cap, dual_iterations: fit as u32, drop_rounds: drops });
         }
