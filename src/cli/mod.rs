@@ -446,6 +446,14 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             backend.adapter(),
             rayon::current_num_threads()
         );
+        if backend.name() == "gpu" && sc.agents > crate::qp::closed::CLOSED_FORM_AGENTS {
+            // Written out for N, the swarm module takes a software adapter a while to build.
+            eprintln!(
+                "psicert: the swarm kernel for N = {} is built first, once a process (a software adapter may \
+                 take seconds at N = 8, over a minute at N = 16)",
+                sc.agents
+            );
+        }
     }
     let started = std::time::Instant::now();
     let st = execute(args, &sc, backend.as_ref(), shard, resume, total, &mut outs)?;
