@@ -528,24 +528,30 @@ fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64
 /// The swarm kernel (f32, either QP method with its KKT check, the horizon cut into dispatches)
 /// against the cpu backend (f64, exact dual QP) rollout by rollout: the sweeps at N = 4, 8 and
 /// 16 (K = 25 at N = 16, for the time lavapipe takes), the dual method at N = 4, 8, 12 and 16
-/// (K = 25 from N = 12; lavapipe builds its N = 16 module in about 80 s): equal init failures,
+/// (K = 25 from N = 12; lavapipe builds its N = 16 module in about 80 s) and at N = 6 in dim 3:
+/// equal init failures,
 /// and wherever the kernel's solves all passed (at least half of the rollouts with the sweeps;
 /// all but 1 in 32 with the dual method) the smallest squared distance within the f32 tolerance
 /// and hmin and hmax of every pair within the swarm kernel's stated h̃ tolerance.
 #[test]
 fn swarm_kernel_matches_the_cpu_backend() {
     let Some(_) = gpu() else { return };
-    let cases =
-        [(4usize, 50usize, 64u64, SwarmQp::Sweeps), (8, 50, 256, SwarmQp::Sweeps), (16, 25, 32, SwarmQp::Sweeps)];
-    let dual = [
-        (4, 50, 64, SwarmQp::Dual),
-        (8, 50, 256, SwarmQp::Dual),
-        (12, 25, 32, SwarmQp::Dual),
-        (16, 25, 32, SwarmQp::Dual),
+    let cases = [
+        (4usize, 2usize, 50usize, 64u64, SwarmQp::Sweeps),
+        (8, 2, 50, 256, SwarmQp::Sweeps),
+        (16, 2, 25, 32, SwarmQp::Sweeps),
     ];
-    for (n, steps, count, qp) in cases.into_iter().chain(dual) {
+    let dual = [
+        (4, 2, 50, 64, SwarmQp::Dual),
+        (8, 2, 50, 256, SwarmQp::Dual),
+        (12, 2, 25, 32, SwarmQp::Dual),
+        (16, 2, 25, 32, SwarmQp::Dual),
+        (6, 3, 50, 64, SwarmQp::Dual),
+    ];
+    for (n, dim, steps, count, qp) in cases.into_iter().chain(dual) {
         let sc = Scenario::preset_edited("swarm", &mut |sc| {
             sc.agents = n;
+            sc.dim = dim;
             sc.steps = steps;
             Ok(())
         })
@@ -554,7 +560,7 @@ fn swarm_kernel_matches_the_cpu_backend() {
         let raw = swarm_raw(&sc, count, qp);
         let (worst, distance, clean) = swarm_difference(&raw, &cpu);
         eprintln!(
-            "swarm N = {n}, K = {steps}, {qp:?}: {clean} of {count} rollouts with every solve passed; largest \
+            "swarm N = {n}, dim {dim}, K = {steps}, {qp:?}: {clean} of {count} rollouts with every solve passed; largest \
              difference {worst:.2e} in h̃, {distance:.2e} in the smallest squared distance"
         );
         let least = if qp == SwarmQp::Dual { count - count / 32 } else { count / 2 };
