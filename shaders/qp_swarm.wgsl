@@ -124,12 +124,8 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         *u = (*q).unom;
         return true;
     }
-    // Per pair, once a solve: 1/G_pp (0 where c = 0: such a pair has no step, and the check
-    // decides it), the bound on a step's |Δλ| of the sweep's movement test, and the check's
-    // τ·scale_p (a group of lanes in lockstep runs the check whenever one of them is ready, so
-    // several times a solve).
-    var g_inv: array<f32, MAX_PAIRS>;
-    var still: array<f32, MAX_PAIRS>;
+    // Per pair, once a solve: the check's τ·scale_p (a group of lanes in lockstep runs the check
+    // whenever one of them is ready, so several times a solve), and the dual method's terms.
     var tol: array<f32, MAX_PAIRS>;
     var len: array<f32, MAX_AGENTS>;
     for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
@@ -138,14 +134,11 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
     ij = PAIR_FIRST;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
         let c = (*q).c[p];
-        let g = 2.0 * dot(c, c);
-        g_inv[p] = select(0.0, 1.0 / g, g > 0.0);
-        still[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p])) * g_inv[p];
         tol[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p]) + length(c) * (len[ij.x] + len[ij.y]));
-        // The dual method's per-pair terms (a condition the pipeline's constants decide).
+        // (A condition the pipeline's constants decide.)
         if (QP_DUAL_ITERATIONS > 0u) {
             gi_c[p] = c;
-            gi_g2[p] = g;
+            gi_g2[p] = 2.0 * dot(c, c);
             gi_r[p] = (*q).b[p] - dot(c, (*q).unom[ij.x] - (*q).unom[ij.y]);
         }
         ij = pair_next(ij);
@@ -169,6 +162,16 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
         let l = qp_lambda[p];
         qp_lambda[p] = max(0.0, l + QP_EXTRAPOLATE * (l - qp_lambda_prev[p]));
         qp_lambda_prev[p] = l;
+    }
+    // The sweeps' terms, only where they run: 1/G_pp (0 where c = 0: such a pair has no step,
+    // and the check decides it) and the bound on a step's |Δλ| of the movement test.
+    var g_inv: array<f32, MAX_PAIRS>;
+    var still: array<f32, MAX_PAIRS>;
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        let c = (*q).c[p];
+        let g = 2.0 * dot(c, c);
+        g_inv[p] = select(0.0, 1.0 / g, g > 0.0);
+        still[p] = QP_SWARM_TOL * (1.0 + abs((*q).b[p])) * g_inv[p];
     }
     qp_primal(&qp_lambda, q, u);
     for (var sweep = 0u; sweep < QP_SWEEPS; sweep = sweep + 1u) {

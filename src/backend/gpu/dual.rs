@@ -26,6 +26,14 @@ pub fn dual_fits(agents: usize, dim: usize) -> bool {
     agents * dim <= DUAL_MAX_SLOTS
 }
 
+/// The method's caps a solve: 4(M + nN) + 16 iterations (the cpu twin's cap) and nN drops of
+/// the warm start (each empties one of its nN slots); each is one pass of its one loop, so a
+/// driver's loop limit leaves room for both beside the sweeps at every N it is written out for.
+pub fn dual_caps(agents: usize, dim: usize) -> (u64, u64) {
+    let (m, nv) = (super::layout::pair_slots(agents) as u64, (agents * dim) as u64);
+    (4 * (m + nv) + 16, nv)
+}
+
 /// `qp_dual(tol)` for `agents` agents in `dim` dimensions: true with the answer's multipliers in
 /// `gi_lam`, false when it stops without one (a cap, a constraint no step meets, round-off).
 /// Reads the solve's per-pair terms (`gi_c`, `gi_r`, `gi_g2`) and the last step's multipliers
@@ -89,10 +97,15 @@ impl Writer {
         self.line("fn gi_sign(ai: u32, aj: u32, bi: u32, bj: u32) -> f32 {");
         self.line("    return select(0.0, 1.0, ai == bi) - select(0.0, 1.0, ai == bj) - select(0.0, 1.0, aj == bi) + select(0.0, 1.0, aj == bj);");
         self.line("}");
+        self.line("// Whether a slot is in use: it holds a pair (index below M).");
+        self.line("fn gi_on(sid: u32) -> bool {");
+        self.line(&format!("    return sid < {m}u;"));
+        self.line("}");
         self.line("fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {");
-        // The slots: pair, agents, c, r, μ, in use; R by columns, 1/R_kk.
+        // The slots: pair (M where the slot is not in use), agents, c, r, μ; R by columns, 1/R_kk.
         for k in 0..s {
-            let mut decl = format!("    var sid{k} = {m}u; var si{k} = 0u; var sj{k} = 0u; var sr{k} = 0.0; var smu{k} = 0.0; var son{k} = false;");
+            let mut decl =
+                format!("    var sid{k} = {m}u; var si{k} = 0u; var sj{k} = 0u; var sr{k} = 0.0; var smu{k} = 0.0;");
             for e in 0..d {
                 write!(decl, " var sc{k}_{e} = 0.0;").unwrap();
             }
@@ -108,7 +121,7 @@ impl Writer {
             self.line(&format!("   {decl}"));
         }
         self.fill();
-        let cap = 4 * (m + s) + 16;
+        let (cap, _) = dual_caps(n, d);
         self.line(&format!("    let cap = min({cap}u, QP_DUAL_ITERATIONS);"));
         self.line("    var warm = true;");
         self.line("    var refactor = true;");
@@ -194,7 +207,7 @@ impl Writer {
         for k in 0..s.min(m) {
             let f = format!("f{stage}_{k}");
             let mut l = format!(
-                "    son{k} = {f}_v; sid{k} = select({m}u, {f}_k & 65535u, {f}_v); si{k} = ({f}_k >> 16u) & 255u; sj{k} = {f}_k >> 24u; sr{k} = {f}_r;"
+                "    sid{k} = select({m}u, {f}_k & 65535u, {f}_v); si{k} = ({f}_k >> 16u) & 255u; sj{k} = {f}_k >> 24u; sr{k} = {f}_r;"
             );
             for e in 0..d {
                 write!(l, " sc{k}_{e} = {f}_c{e};").unwrap();
@@ -234,16 +247,16 @@ impl Writer {
         self.line("            refactor = false;");
         self.line("            let pos0 = 0u;");
         for k in 1..s {
-            self.line(&format!("            let pos{k} = pos{} + select(0u, 1u, son{});", k - 1, k - 1));
+            self.line(&format!("            let pos{k} = pos{} + select(0u, 1u, gi_on(sid{}));", k - 1, k - 1));
         }
         // (Only where a slot was emptied: the warm start's fill leaves none.)
-        self.line(&format!("            let used = pos{} + select(0u, 1u, son{});", s - 1, s - 1));
+        self.line(&format!("            let used = pos{} + select(0u, 1u, gi_on(sid{}));", s - 1, s - 1));
         self.line("            if (used < cnt) {");
         self.line("            cnt = used;");
         for t in 0..s {
             for k in t + 1..s {
                 let mut l = format!(
-                    "            {{ let h = son{k} && pos{k} == {t}u; sid{t} = select(sid{t}, sid{k}, h); si{t} = select(si{t}, si{k}, h); sj{t} = select(sj{t}, sj{k}, h); sr{t} = select(sr{t}, sr{k}, h); smu{t} = select(smu{t}, smu{k}, h);"
+                    "            {{ let h = gi_on(sid{k}) && pos{k} == {t}u; sid{t} = select(sid{t}, sid{k}, h); si{t} = select(si{t}, si{k}, h); sj{t} = select(sj{t}, sj{k}, h); sr{t} = select(sr{t}, sr{k}, h); smu{t} = select(smu{t}, smu{k}, h);"
                 );
                 for e in 0..d {
                     write!(l, " sc{t}_{e} = select(sc{t}_{e}, sc{k}_{e}, h);").unwrap();
@@ -251,10 +264,7 @@ impl Writer {
                 l.push_str(" }");
                 self.line(&l);
             }
-            self.line(&format!(
-                "            son{t} = {t}u < cnt; sid{t} = select({}u, sid{t}, son{t});",
-                self.pairs.len()
-            ));
+            self.line(&format!("            sid{t} = select({}u, sid{t}, {t}u < cnt);", self.pairs.len()));
         }
         self.line("            }");
         // Cholesky, column by column; a column whose part outside the span of the earlier ones
@@ -267,13 +277,13 @@ impl Writer {
                     format!("gi_sign(si{l}, sj{l}, si{k}, sj{k}) * ({})", self.dot_slot(l, |e| format!("sc{k}_{e}")));
                 let terms: Vec<String> = (0..l).map(|x| format!("r{x}_{l} * r{x}_{k}")).collect();
                 self.line(&format!(
-                    "            r{l}_{k} = select(0.0, ({}) * iv{l}, son{l} && son{k});",
+                    "            r{l}_{k} = select(0.0, ({}) * iv{l}, gi_on(sid{l}) && gi_on(sid{k}));",
                     minus(&g, &terms)
                 ));
             }
             let terms: Vec<String> = (0..k).map(|x| format!("r{x}_{k} * r{x}_{k}")).collect();
             self.line(&format!(
-                "            {{ let g = 2.0 * ({}); let dd = {}; let ok = son{k} && dd > QP_DUAL_DEPENDENT * QP_DUAL_DEPENDENT * g; let out = son{k} && !ok; lost = lost || out; son{k} = ok;",
+                "            {{ let g = 2.0 * ({}); let dd = {}; let ok = gi_on(sid{k}) && dd > QP_DUAL_DEPENDENT * QP_DUAL_DEPENDENT * g; let out = gi_on(sid{k}) && !ok; lost = lost || out;",
                 self.dot_slot(k, |e| format!("sc{k}_{e}")),
                 minus("g", &terms)
             ));
@@ -287,14 +297,14 @@ impl Writer {
         self.line("            if (lost && !warm) { return false; }");
         self.line("            if (warm) {");
         for k in 0..s {
-            self.line(&format!("                w{k} = select(0.0, sr{k}, son{k});"));
+            self.line(&format!("                w{k} = select(0.0, sr{k}, gi_on(sid{k}));"));
         }
         self.solve("w");
         self.line(&format!("                var worst = {s}u;"));
         self.line("                var least = 0.0;");
         for k in 0..s {
             self.line(&format!(
-                "                {{ let h = son{k} && w{k} < least; least = select(least, w{k}, h); worst = select(worst, {k}u, h); }}"
+                "                {{ let h = gi_on(sid{k}) && w{k} < least; least = select(least, w{k}, h); worst = select(worst, {k}u, h); }}"
             ));
         }
         self.line(&format!("                if (worst < {s}u) {{"));
@@ -321,9 +331,7 @@ impl Writer {
         let id: Vec<String> = (0..s).map(|k| format!("select(0u, sid{k}, {which} == {k}u)")).collect();
         self.line(&format!("{indent}let gone = {};", id.join(" + ")));
         for k in 0..s {
-            self.line(&format!(
-                "{indent}son{k} = son{k} && {which} != {k}u; sid{k} = select(sid{k}, {m}u, {which} == {k}u);"
-            ));
+            self.line(&format!("{indent}sid{k} = select(sid{k}, {m}u, {which} == {k}u);"));
         }
         self.set_active("gone", false, &format!("gone < {m}u"), indent);
     }
@@ -334,7 +342,7 @@ impl Writer {
         for k in 0..s {
             let terms: Vec<String> = (0..k).map(|l| format!("r{l}_{k} * {x}{l}")).collect();
             self.line(&format!(
-                "                {x}{k} = select(0.0, ({}) * iv{k}, son{k});",
+                "                {x}{k} = select(0.0, ({}) * iv{k}, gi_on(sid{k}));",
                 minus(&format!("{x}{k}"), &terms)
             ));
         }
@@ -403,7 +411,7 @@ impl Writer {
         self.incidences(ind);
         for k in 0..s {
             self.line(&format!(
-                "{ind}st{k} = select(0.0, gi_sign(si{k}, sj{k}, ei, ej) * ({}), son{k});",
+                "{ind}st{k} = select(0.0, gi_sign(si{k}, sj{k}, ei, ej) * ({}), gi_on(sid{k}));",
                 self.dot_slot(k, |e| format!("ec{e}"))
             ));
         }
@@ -424,7 +432,7 @@ impl Writer {
                     )
                 })
                 .collect();
-            self.line(&format!("{ind}w{k} = select(0.0, {}, son{k});", terms.join(" + ")));
+            self.line(&format!("{ind}w{k} = select(0.0, {}, gi_on(sid{k}));", terms.join(" + ")));
         }
         self.solve("w");
         self.agent_sum("z", "-=", "w", ind);
@@ -443,7 +451,7 @@ impl Writer {
         self.line(&format!("{ind}var limit = {s}u;"));
         for k in 0..s {
             self.line(&format!(
-                "{ind}{{ let h = son{k} && st{k} > 0.0 && smu{k} / st{k} < t1; t1 = select(t1, smu{k} / st{k}, h); limit = select(limit, {k}u, h); }}"
+                "{ind}{{ let h = gi_on(sid{k}) && st{k} > 0.0 && smu{k} / st{k} < t1; t1 = select(t1, smu{k} / st{k}, h); limit = select(limit, {k}u, h); }}"
             ));
         }
         let slack: Vec<String> = (0..d)
@@ -461,7 +469,7 @@ impl Writer {
         }
         self.line(&format!("{ind}}}"));
         for k in 0..s {
-            self.line(&format!("{ind}smu{k} = select(smu{k}, max(smu{k} - t * st{k}, 0.0), son{k});"));
+            self.line(&format!("{ind}smu{k} = select(smu{k}, max(smu{k} - t * st{k}, 0.0), gi_on(sid{k}));"));
         }
         self.line(&format!("{ind}emu = emu + t;"));
         self.line(&format!("{ind}if (t2 <= t1) {{"));
@@ -469,7 +477,7 @@ impl Writer {
         self.line(&format!("{ind}    let zn = sqrt(zg);"));
         for k in 0..s {
             let mut l = format!(
-                "{ind}    {{ let h = cnt == {k}u; sid{k} = select(sid{k}, pp, h); si{k} = select(si{k}, ei, h); sj{k} = select(sj{k}, ej, h); sr{k} = select(sr{k}, er, h); smu{k} = select(smu{k}, emu, h); son{k} = son{k} || h; r{k}_{k} = select(r{k}_{k}, zn, h); iv{k} = select(iv{k}, 1.0 / zn, h);"
+                "{ind}    {{ let h = cnt == {k}u; sid{k} = select(sid{k}, pp, h); si{k} = select(si{k}, ei, h); sj{k} = select(sj{k}, ej, h); sr{k} = select(sr{k}, er, h); smu{k} = select(smu{k}, emu, h); r{k}_{k} = select(r{k}_{k}, zn, h); iv{k} = select(iv{k}, 1.0 / zn, h);"
             );
             for e in 0..d {
                 write!(l, " sc{k}_{e} = select(sc{k}_{e}, ec{e}, h);").unwrap();

@@ -47,26 +47,14 @@ pub(crate) fn step_iterations(n: u64, sweeps: u64, dual: u64) -> u64 {
     (1 + sweeps + 4 * n + 1).saturating_add(dual)
 }
 
-/// The dual method's caps a solve where a driver limits the loops: its own iteration cap,
-/// 4(M + nN) + 16 (shaders/qp_swarm.wgsl; the cpu twin's), and nN drops of the warm start (each
-/// empties one of its nN slots). Each is one pass of the method's one loop, so both fit a
-/// dispatch beside the sweeps at every N.
-fn dual_caps(agents: usize, dim: usize) -> (u64, u64) {
-    let (m, nv) = ((agents * (agents - 1) / 2) as u64, (agents * dim) as u64);
-    (4 * (m + nv) + 16, nv)
-}
-
 /// The loop iterations of one of the dual method's iterations: one pass of its loop (the method
 /// is written out, src/backend/gpu/dual.rs, with no loop of its own but that one).
 const DUAL_PASS_LOOPS: u64 = 1;
 
 /// The most loop iterations the dual method runs in a solve with `iterations` iterations and
 /// `drops` rounds of drops: one pass of its loop each, and the pass that finds no violated
-/// constraint; none where it is not written out for `agents` agents in `dim` dimensions.
-pub(crate) fn dual_loops(agents: usize, dim: usize, iterations: u64, drops: u64) -> u64 {
-    if !super::dual::dual_fits(agents, dim) {
-        return 0;
-    }
+/// constraint.
+pub(crate) fn dual_loops(iterations: u64, drops: u64) -> u64 {
     drops + iterations * DUAL_PASS_LOOPS + 1
 }
 
@@ -75,7 +63,7 @@ pub(crate) fn dual_loops(agents: usize, dim: usize, iterations: u64, drops: u64)
 /// iterations (`None`: no limit found), the dual method only where it is written out
 /// (`dual::dual_fits`): the whole horizon in one dispatch and no caps on the dual method but its
 /// own where there is no limit; else as many steps as fit with the full sweep cap and the dual
-/// method's own caps (`dual_caps`: the same whatever the steps a dispatch, so that the plan
+/// method's own caps (`dual::dual_caps`: the same whatever the steps a dispatch, so that the plan
 /// changes no number); else one step with the full sweep cap and the dual iterations that fit;
 /// else the steps that fit the full cap without the dual method; else one step with the sweeps
 /// that fit.
@@ -103,15 +91,15 @@ pub fn plan(
     let room = u64::from(limit).saturating_sub(DISPATCH_ITERATIONS);
     let bare = step_iterations(n, u64::from(cap), 0);
     if dual {
-        let (iterations, drop_rounds) = dual_caps(agents, dim);
+        let (iterations, drop_rounds) = super::dual::dual_caps(agents, dim);
         let drops = drop_rounds as u32;
-        let full = step_iterations(n, u64::from(cap), dual_loops(agents, dim, iterations, drop_rounds));
+        let full = step_iterations(n, u64::from(cap), dual_loops(iterations, drop_rounds));
         if room >= full {
             let steps_per_dispatch = (room / full).min(horizon) as u32;
             let dual_iterations = iterations as u32;
             return Ok(Plan { steps_per_dispatch, sweeps: cap, dual_iterations, drop_rounds: drops });
         }
-        let base = step_iterations(n, u64::from(cap), dual_loops(agents, dim, 0, drop_rounds));
+        let base = step_iterations(n, u64::from(cap), dual_loops(0, drop_rounds));
         let fit = room.saturating_sub(base) / DUAL_PASS_LOOPS;
         if room >= base && fit >= 1 {
             return Ok(Plan { steps_per_dispatch: 1, sweeps: cap, dual_iterations: fit as u32, drop_rounds: drops });
@@ -400,7 +388,7 @@ mod tests {
                 for (limit, cap) in [(65_535u32, QP_MAX_SWEEPS), (1 << 20, QP_MAX_SWEEPS), (65_535, 40), (300, 40)] {
                     let p = plan(agents, 2, 50, Some(limit), cap, dual).unwrap();
                     let d = if p.dual_iterations > 0 {
-                        dual_loops(agents, 2, u64::from(p.dual_iterations), u64::from(p.drop_rounds))
+                        dual_loops(u64::from(p.dual_iterations), u64::from(p.drop_rounds))
                     } else {
                         0
                     };
@@ -410,7 +398,7 @@ mod tests {
                     assert!(p.sweeps >= MIN_SWEEPS && p.sweeps <= cap && p.steps_per_dispatch >= 1);
                     assert!(dual || p.dual_iterations == 0, "{p:?}");
                     if p.dual_iterations > 0 && p.steps_per_dispatch > 1 {
-                        assert_eq!(u64::from(p.dual_iterations), dual_caps(agents, 2).0, "{p:?}");
+                        assert_eq!(u64::from(p.dual_iterations), super::super::dual::dual_caps(agents, 2).0, "{p:?}");
                     }
                 }
             }

@@ -587,7 +587,7 @@ fn swarm_plan_changes_no_number() {
         let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, dual).unwrap();
         let d = if dual {
             let (iterations, drops) = (u64::from(own.dual_iterations), u64::from(own.drop_rounds));
-            super::swarm::dual_loops(8, sc.dim, iterations, drops)
+            super::swarm::dual_loops(iterations, drops)
         } else {
             0
         };
