@@ -1,6 +1,6 @@
 //! Helpers shared by the tests that drive the `psicert` binary.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// The binary under test.
@@ -13,12 +13,37 @@ pub fn psicert(args: &[&str]) -> Output {
     bin().args(args).output().expect("run psicert")
 }
 
-/// A fresh, empty temporary folder for one test.
-pub fn tmpdir(name: &str) -> PathBuf {
+/// A fresh, empty temporary folder for one test, removed when the test passes (kept, for a
+/// look at what was written, when it fails).
+pub fn tmpdir(name: &str) -> TempDir {
     let d = std::env::temp_dir().join(format!("psicert-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TempDir(d)
+}
+
+/// See `tmpdir`.
+pub struct TempDir(PathBuf);
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// Asserts success, showing stderr otherwise.

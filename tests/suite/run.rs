@@ -156,7 +156,7 @@ fn slurm_array_script_runs_shards_and_merges() {
             .arg("run")
             .args(args)
             .env("PSICERT", env!("CARGO_BIN_EXE_psicert"))
-            .env("OUT_DIR", &dir)
+            .env("OUT_DIR", &*dir)
             .env("SHARDS", "3")
             .env("SLURM_ARRAY_TASK_ID", i.to_string())
             .output()
@@ -166,7 +166,7 @@ fn slurm_array_script_runs_shards_and_merges() {
     let o = Command::new("bash")
         .args([script, "merge"])
         .env("PSICERT", env!("CARGO_BIN_EXE_psicert"))
-        .env("OUT_DIR", &dir)
+        .env("OUT_DIR", &*dir)
         .output()
         .unwrap();
     ok(&o);
