@@ -56,9 +56,21 @@ fn main(@builtin(global_invocation_id) g: vec3<u32>, @builtin(local_invocation_i
 }
 
 fn main() {
-    let sizes: Vec<u32> = std::env::args().skip(1).map(|a| a.parse().expect("a workgroup size")).collect();
-    let sizes = if sizes.is_empty() { vec![8, 32, 64] } else { sizes };
     let (device, queue, info) = open_device().expect("a wgpu adapter");
+    let most = device.limits().max_compute_invocations_per_workgroup.min(device.limits().max_compute_workgroup_size_x);
+    let mut sizes = Vec::new();
+    for a in std::env::args().skip(1) {
+        match a.parse::<u32>() {
+            Ok(s) if s.is_power_of_two() && s <= most.min(WORDS) => sizes.push(s),
+            _ => {
+                eprintln!("lane_costs: workgroup size `{a}`: must be a power of two in 1 ..= {}", most.min(WORDS));
+                std::process::exit(2);
+            }
+        }
+    }
+    if sizes.is_empty() {
+        sizes = vec![8, 32, 64];
+    }
     println!("adapter: {} ({:?})", info.name, info.device_type);
     let out = device.create_buffer(&wgpu::BufferDescriptor {
         label: None,
