@@ -56,7 +56,7 @@ run)
     for n in 8 16; do
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --json > "$out/bench-swarm-$n.json"
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
-        for qp in dual sweeps; do
+        for qp in dual dual-alone sweeps; do
             .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --backend gpu \
                 --swarm-qp "$qp" | tee -a "$out/table.txt"
         done

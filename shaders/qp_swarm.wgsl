@@ -24,10 +24,12 @@
 // counted solver failure, and the swarm engine re-runs that rollout in f64 on the cpu.
 
 // The sweep cap: QP_MAX_SWEEPS, or fewer where the engine must fit a step into a driver's
-// limit on the loop iterations of a dispatch (src/backend/gpu/swarm.rs).
+// limit on the loop iterations of a dispatch (src/backend/gpu/swarm.rs); 0 where no sweeps
+// stand behind the dual method, so that a solve it leaves fails (lavapipe runs a block that no
+// lane takes all the same, so there the sweeps' code would cost every solve).
 override QP_SWEEPS: u32 = QP_MAX_SWEEPS;
 // The dual method's iterations (0: not run), and the drops of its warm start, before it hands
-// the solve to the sweeps (src/backend/gpu/swarm.rs plans them; unlimited by default, its own
+// the solve to the sweeps or fails it (src/backend/gpu/swarm.rs plans them; unlimited by default, its own
 // caps 4(M + nN) + 16 and nN then). Each is one pass of the method's one loop, so the passes a
 // group of lanes in lockstep runs are bounded by these caps, however its lanes' active sets
 // differ.
@@ -154,6 +156,10 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
             }
             return true;
         }
+    }
+    // No sweeps behind the dual method (the plan's choice): the solve has failed.
+    if (QP_SWEEPS == 0u) {
+        return false;
     }
     // From the last two steps' multipliers extrapolated, λ + β(λ − λ_prev), clipped at 0 (zero at
     // a rollout's first QP): multipliers move smoothly along a rollout, and any λ ≥ 0 is a valid

@@ -262,10 +262,12 @@ pub(crate) struct GpuArgs {
 /// `--swarm-qp`.
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub(crate) enum SwarmQpArg {
-    /// The dual method where written out (nN ≤ 32; on a GPU from N = 12), else sweeps
+    /// The dual method where written out (nN ≤ 32; on a GPU from N = 12, the sweeps behind it; alone on lavapipe), else sweeps
     Auto,
     /// The dual method wherever written out (nN ≤ 32), the sweeps behind it
     Dual,
+    /// The dual method wherever written out, what it leaves re-run on the cpu (f64)
+    DualAlone,
     /// Hildreth's sweeps alone
     Sweeps,
 }
@@ -275,6 +277,7 @@ impl GpuArgs {
         let swarm_qp = match self.swarm_qp {
             SwarmQpArg::Auto => gpu::SwarmQp::Auto,
             SwarmQpArg::Dual => gpu::SwarmQp::Dual,
+            SwarmQpArg::DualAlone => gpu::SwarmQp::DualAlone,
             SwarmQpArg::Sweeps => gpu::SwarmQp::Sweeps,
         };
         GpuOptions {

@@ -50,15 +50,19 @@ impl Default for GpuOptions {
 /// in the same f32 KKT check; they differ in speed, and in the last bits of what passes it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum SwarmQp {
-    /// The dual active-set method wherever it is written out (nN ≤ 32), the sweeps behind it:
-    /// at every such N on a driver that limits the loops of a dispatch (lavapipe, where it runs
-    /// at the sweeps' speed at N = 4, 1.5× it at N = 8, 3.2× at 12 and 5.9× at 16), from
-    /// `DUAL_FROM_AGENTS` agents on elsewhere (no card has measured it yet).
+    /// The dual active-set method wherever it is written out (nN ≤ 32): at every such N on a
+    /// driver that limits the loops of a dispatch (lavapipe, where it runs at the sweeps' speed
+    /// at N = 4, 1.5× it at N = 8, 3.2× at 12 and 5.9× at 16), alone (`DualAlone`: lavapipe pays
+    /// for the sweeps' code in every solve, run or not); from `DUAL_FROM_AGENTS` agents on
+    /// elsewhere (no card has measured it yet), the sweeps behind it.
     #[default]
     Auto,
     /// The dual active-set method wherever it is written out, the sweeps where it stops without
     /// an answer.
     Dual,
+    /// The dual active-set method wherever it is written out, nothing behind it: a solve it
+    /// stops without an answer is a failed solve, its rollout re-run on the cpu backend (f64).
+    DualAlone,
     /// The sweeps alone.
     Sweeps,
 }
@@ -75,8 +79,18 @@ impl SwarmQp {
         let fits = super::dual::dual_fits(agents, dim);
         match self {
             SwarmQp::Auto => fits && (limited || agents >= DUAL_FROM_AGENTS),
-            SwarmQp::Dual => fits,
+            SwarmQp::Dual | SwarmQp::DualAlone => fits,
             SwarmQp::Sweeps => false,
+        }
+    }
+
+    /// Whether the sweeps take over a solve the dual method leaves, where it runs, on a driver
+    /// that limits the loop iterations of a dispatch or not (false: the rollout goes to the cpu).
+    pub fn sweeps_behind(self, limited: bool) -> bool {
+        match self {
+            SwarmQp::Auto => !limited,
+            SwarmQp::Dual | SwarmQp::Sweeps => true,
+            SwarmQp::DualAlone => false,
         }
     }
 }

@@ -142,6 +142,7 @@ impl GpuBackend {
         match opts.swarm_qp {
             SwarmQp::Auto => {}
             SwarmQp::Dual => adapter.push_str("; swarm QP: dual method wherever it fits"),
+            SwarmQp::DualAlone => adapter.push_str("; swarm QP: dual method alone wherever it fits"),
             SwarmQp::Sweeps => adapter.push_str("; swarm QP: sweeps alone"),
         }
         Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default() })

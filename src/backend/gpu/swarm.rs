@@ -19,7 +19,8 @@ use std::ops::Range;
 pub struct Plan {
     /// Steps a dispatch runs.
     pub steps_per_dispatch: u32,
-    /// The QP's sweep cap (the `QP_SWEEPS` override of shaders/qp_swarm.wgsl).
+    /// The QP's sweep cap (the `QP_SWEEPS` override of shaders/qp_swarm.wgsl; 0: no sweeps
+    /// behind the dual method, whose failed solves go to the cpu).
     pub sweeps: u32,
     /// The dual method's caps a solve: its iterations (0: the sweeps alone) and the rounds of
     /// drops of its warm start (`QP_DUAL_ITERATIONS`, `QP_DUAL_DROP_ROUNDS`; `u32::MAX`: none).
@@ -59,7 +60,7 @@ pub(crate) fn dual_loops(iterations: u64, drops: u64) -> u64 {
 }
 
 /// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`,
-/// the dual method where `dual`, on a driver that stops a dispatch's loops after `limit`
+/// the dual method where `dual` (the sweeps behind it where `behind`, else none), on a driver that stops a dispatch's loops after `limit`
 /// iterations (`None`: no limit found), the dual method only where it is written out
 /// (`dual::dual_fits`): the whole horizon in one dispatch and no caps on the dual method but its
 /// own where there is no limit; else as many steps as fit with the full sweep cap and the dual
@@ -74,35 +75,39 @@ pub fn plan(
     limit: Option<u32>,
     cap: u32,
     dual: bool,
+    behind: bool,
 ) -> Result<Plan, BackendError> {
     if !(1..=QP_MAX_SWEEPS).contains(&cap) {
         return Err(BackendError::Gpu(format!("the QP sweep cap is {cap}: it must be in 1 … {QP_MAX_SWEEPS}")));
     }
     let dual = dual && super::dual::dual_fits(agents, dim);
+    // The sweeps a step with the dual method.
+    let dual_sweeps = if behind { cap } else { 0 };
     let n = agents as u64;
     let horizon = steps as u64 + 1;
     let sweeps_alone =
         |steps_per_dispatch: u32, sweeps: u32| Plan { steps_per_dispatch, sweeps, dual_iterations: 0, drop_rounds: 0 };
     let Some(limit) = limit else {
         let steps_per_dispatch = horizon.min(u64::from(u32::MAX)) as u32;
-        let unlimited = if dual { u32::MAX } else { 0 };
-        return Ok(Plan { steps_per_dispatch, sweeps: cap, dual_iterations: unlimited, drop_rounds: unlimited });
+        let (sweeps, unlimited) = if dual { (dual_sweeps, u32::MAX) } else { (cap, 0) };
+        return Ok(Plan { steps_per_dispatch, sweeps, dual_iterations: unlimited, drop_rounds: unlimited });
     };
     let room = u64::from(limit).saturating_sub(DISPATCH_ITERATIONS);
     let bare = step_iterations(n, u64::from(cap), 0);
     if dual {
         let (iterations, drop_rounds) = super::dual::dual_caps(agents, dim);
         let drops = drop_rounds as u32;
-        let full = step_iterations(n, u64::from(cap), dual_loops(iterations, drop_rounds));
+        let full = step_iterations(n, u64::from(dual_sweeps), dual_loops(iterations, drop_rounds));
         if room >= full {
             let steps_per_dispatch = (room / full).min(horizon) as u32;
             let dual_iterations = iterations as u32;
-            return Ok(Plan { steps_per_dispatch, sweeps: cap, dual_iterations, drop_rounds: drops });
+            return Ok(Plan { steps_per_dispatch, sweeps: dual_sweeps, dual_iterations, drop_rounds: drops });
         }
-        let base = step_iterations(n, u64::from(cap), dual_loops(0, drop_rounds));
+        let base = step_iterations(n, u64::from(dual_sweeps), dual_loops(0, drop_rounds));
         let fit = room.saturating_sub(base) / DUAL_PASS_LOOPS;
         if room >= base && fit >= 1 {
-            return Ok(Plan { steps_per_dispatch: 1, sweeps: cap, dual_iterations: fit as u32, drop_rounds: drops });
+            let dual_iterations = fit as u32;
+            return Ok(Plan { steps_per_dispatch: 1, sweeps: dual_sweeps, dual_iterations, drop_rounds: drops });
         }
     }
     if room >= bare {
@@ -197,7 +202,8 @@ impl SwarmEngine {
     pub fn plan(&mut self, sc: &Scenario) -> Result<Plan, BackendError> {
         let limit = self.loop_limit()?;
         let dual = self.opts.swarm_qp.dual(sc.agents, sc.dim, limit.is_some());
-        plan(sc.agents, sc.dim, sc.steps, limit, self.opts.sweeps, dual)
+        let behind = self.opts.swarm_qp.sweeps_behind(limit.is_some());
+        plan(sc.agents, sc.dim, sc.steps, limit, self.opts.sweeps, dual, behind)
     }
 
     fn pipeline(&mut self, sc: &Scenario, plan: Plan) -> Result<wgpu::ComputePipeline, BackendError> {
@@ -369,24 +375,25 @@ mod tests {
     use super::*;
 
     /// Every plan fits its dispatches into the limit it was made for, takes the whole horizon at
-    /// once where there is none, and gives the dual method its own caps whatever the steps a
-    /// dispatch where they fit.
+    /// once where there is none, gives the dual method its own caps whatever the steps a
+    /// dispatch where they fit, and no sweeps behind it where none are asked for.
     #[test]
     fn plans_fit_the_loop_limit() {
         for agents in [4, 8, 16, 32] {
             let n = agents as u64;
-            for dual in [false, true] {
-                let whole = plan(agents, 2, 50, None, QP_MAX_SWEEPS, dual).unwrap();
-                let unlimited = if dual && agents <= 16 { u32::MAX } else { 0 };
+            for (dual, behind) in [(false, true), (true, true), (true, false)] {
+                let whole = plan(agents, 2, 50, None, QP_MAX_SWEEPS, dual, behind).unwrap();
+                let runs = dual && agents <= 16;
+                let unlimited = if runs { u32::MAX } else { 0 };
                 let expected = Plan {
                     steps_per_dispatch: 51,
-                    sweeps: QP_MAX_SWEEPS,
+                    sweeps: if runs && !behind { 0 } else { QP_MAX_SWEEPS },
                     dual_iterations: unlimited,
                     drop_rounds: unlimited,
                 };
                 assert_eq!(whole, expected);
                 for (limit, cap) in [(65_535u32, QP_MAX_SWEEPS), (1 << 20, QP_MAX_SWEEPS), (65_535, 40), (300, 40)] {
-                    let p = plan(agents, 2, 50, Some(limit), cap, dual).unwrap();
+                    let p = plan(agents, 2, 50, Some(limit), cap, dual, behind).unwrap();
                     let d = if p.dual_iterations > 0 {
                         dual_loops(u64::from(p.dual_iterations), u64::from(p.drop_rounds))
                     } else {
@@ -395,7 +402,9 @@ mod tests {
                     let cost = DISPATCH_ITERATIONS
                         + u64::from(p.steps_per_dispatch) * step_iterations(n, u64::from(p.sweeps), d);
                     assert!(cost <= u64::from(limit), "N = {agents}, limit {limit}: {p:?} costs {cost}");
-                    assert!(p.sweeps >= MIN_SWEEPS && p.sweeps <= cap && p.steps_per_dispatch >= 1);
+                    let alone = p.dual_iterations > 0 && !behind;
+                    assert!(p.sweeps <= cap && p.steps_per_dispatch >= 1, "{p:?}");
+                    assert!(if alone { p.sweeps == 0 } else { p.sweeps >= MIN_SWEEPS }, "{p:?}");
                     assert!(dual || p.dual_iterations == 0, "{p:?}");
                     if p.dual_iterations > 0 && p.steps_per_dispatch > 1 {
                         assert_eq!(u64::from(p.dual_iterations), super::super::dual::dual_caps(agents, 2).0, "{p:?}");
@@ -409,14 +418,14 @@ mod tests {
             .into_iter()
             .chain([(10, 3, true), (11, 3, false)])
         {
-            let p = plan(agents, dim, 50, Some(65_535), QP_MAX_SWEEPS, true).unwrap();
+            let p = plan(agents, dim, 50, Some(65_535), QP_MAX_SWEEPS, true, true).unwrap();
             assert_eq!(p.dual_iterations > 0, runs, "N = {agents}, dim {dim}: {p:?}");
         }
         for cap in [0, QP_MAX_SWEEPS + 1] {
-            let err = plan(8, 2, 50, None, cap, true).unwrap_err().to_string();
+            let err = plan(8, 2, 50, None, cap, true, true).unwrap_err().to_string();
             assert!(err.contains("sweep cap") && err.contains(&format!("1 … {QP_MAX_SWEEPS}")), "{err}");
         }
-        let err = plan(32, 2, 50, Some(200), QP_MAX_SWEEPS, true).unwrap_err().to_string();
+        let err = plan(32, 2, 50, Some(200), QP_MAX_SWEEPS, true, true).unwrap_err().to_string();
         assert!(err.contains("200") && err.contains("--backend cpu"), "{err}");
     }
 }

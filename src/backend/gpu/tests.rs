@@ -582,19 +582,20 @@ fn swarm_plan_changes_no_number() {
         Ok(())
     })
     .unwrap();
-    for qp in [SwarmQp::Sweeps, SwarmQp::Dual] {
+    for qp in [SwarmQp::Sweeps, SwarmQp::Dual, SwarmQp::DualAlone] {
         let dual = qp.dual(sc.agents, sc.dim, true);
-        let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, dual).unwrap();
+        let behind = qp.sweeps_behind(true);
+        let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, dual, behind).unwrap();
         let d = if dual {
             let (iterations, drops) = (u64::from(own.dual_iterations), u64::from(own.drop_rounds));
             super::swarm::dual_loops(iterations, drops)
         } else {
             0
         };
-        let per_step = super::swarm::step_iterations(8, u64::from(QP_MAX_SWEEPS), d);
+        let per_step = super::swarm::step_iterations(8, u64::from(own.sweeps), d);
         let one_step = (super::swarm::DISPATCH_ITERATIONS + per_step) as u32;
-        let plan = super::swarm::plan(8, sc.dim, sc.steps, Some(one_step), QP_MAX_SWEEPS, dual).unwrap();
-        assert_eq!((plan.steps_per_dispatch, plan.sweeps), (1, QP_MAX_SWEEPS));
+        let plan = super::swarm::plan(8, sc.dim, sc.steps, Some(one_step), QP_MAX_SWEEPS, dual, behind).unwrap();
+        assert_eq!((plan.steps_per_dispatch, plan.sweeps), (1, own.sweeps));
         assert_eq!((plan.dual_iterations, plan.drop_rounds), (own.dual_iterations, own.drop_rounds), "{qp:?}");
         assert!(own.steps_per_dispatch > 1, "{own:?}");
         let mine = swarm_raw_under(&sc, 24, Some(Some(65_535)), qp);
@@ -657,4 +658,43 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     assert_eq!(exact, backend.cpu_fallbacks());
     assert!(gpu.iter().all(|s| s.solver_failures == 0 || cpu[s.index as usize].solver_failures > 0));
     assert!((1..16).contains(&exact), "expected some but not all rollouts re-run at 40 sweeps: {exact}");
+}
+
+/// With the dual method alone, a solve it leaves is a failed solve: its rollout is the cpu
+/// backend's own, bit for bit, and counted (forced at N = 8 by a loop limit that leaves the
+/// method one iteration a solve: every rollout's first solve needs more). Under the adapter's
+/// own plan, where the method leaves no solve, its rollouts are those of the method with the
+/// sweeps behind it.
+#[test]
+fn dual_alone_hands_what_it_leaves_to_the_cpu() {
+    let Some((device, queue, info)) = gpu() else { return };
+    let sc = Scenario::preset_edited("swarm", &mut |sc| {
+        sc.agents = 8;
+        Ok(())
+    })
+    .unwrap();
+    let opts = GpuOptions { swarm_qp: SwarmQp::DualAlone, ..GpuOptions::default() };
+    let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
+    let (_, drops) = super::dual::dual_caps(8, sc.dim);
+    let one =
+        super::swarm::DISPATCH_ITERATIONS + super::swarm::step_iterations(8, 0, super::swarm::dual_loops(1, drops));
+    let plan = {
+        let mut engine = backend.engine.lock().unwrap();
+        engine.swarm_engine().assume_loop_limit(Some(one as u32));
+        engine.swarm_engine().plan(&sc).unwrap()
+    };
+    assert_eq!((plan.steps_per_dispatch, plan.sweeps, plan.dual_iterations), (1, 0, 1), "{plan:?}");
+    let gpu = backend.run(&sc, 0..16).unwrap();
+    let cpu = CpuBackend.run(&sc, 0..16).unwrap();
+    let drawn = cpu.iter().filter(|s| !s.init_failed).count() as u64;
+    eprintln!(
+        "swarm N = 8, the dual method alone, one iteration a solve: {} of 16 rollouts re-run in f64",
+        backend.cpu_fallbacks()
+    );
+    assert_eq!(gpu, cpu, "every rollout with a solve the method left is the cpu backend's own");
+    assert_eq!(backend.cpu_fallbacks(), drawn);
+    let alone = swarm_raw(&sc, 64, SwarmQp::DualAlone);
+    let behind = swarm_raw(&sc, 64, SwarmQp::Dual);
+    assert!(alone.iter().all(|s| s.solver_failures == 0), "a solve the method left under its own plan");
+    assert_eq!(alone, behind);
 }
