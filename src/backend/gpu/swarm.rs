@@ -60,10 +60,10 @@ pub(crate) fn dual_loops(iterations: u64, drops: u64) -> u64 {
 }
 
 /// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`,
-/// the dual method where `dual` (the sweeps behind it where `behind`, else none), on a driver that stops a dispatch's loops after `limit`
-/// iterations (`None`: no limit found), the dual method only where it is written out
-/// (`dual::dual_fits`): the whole horizon in one dispatch and no caps on the dual method but its
-/// own where there is no limit; else as many steps as fit with the full sweep cap and the dual
+/// the dual method where `dual` (the sweeps behind it where `behind`, else none), on a driver
+/// that stops a dispatch's loops after `limit` iterations (`None`: no limit found), the dual
+/// method only where it is written out (`dual::dual_fits`): the whole horizon in one dispatch
+/// and no caps on the dual method but its own where there is no limit; else as many steps as fit with the full sweep cap and the dual
 /// method's own caps (`dual::dual_caps`: the same whatever the steps a dispatch, so that the plan
 /// changes no number); else one step with the full sweep cap and the dual iterations that fit;
 /// else the steps that fit the full cap without the dual method; else one step with the sweeps
