@@ -152,7 +152,7 @@ fn swarm_preset_follows_the_agents() {
     assert!((v - v32 / 2.0).abs() < 1e-9, "v_max = 2.5 R / (K Δt)");
 }
 
-/// The gpu backend runs a swarm end to end on any adapter (lavapipe in CI), with either QP
+/// The gpu backend runs a swarm end to end on any adapter (lavapipe in CI), with each QP
 /// method of its kernel: the certificate records it (and a method other than `auto` with the
 /// adapter), its rollout CSV has the cpu's columns and rows, and the replay check against the
 /// f64 reference finds no label that differs. An unknown method is refused, naming the flag.
@@ -165,7 +165,9 @@ fn swarm_runs_on_the_gpu_backend() {
     let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let small = ["--set", "reference_rollouts=40", "--set", "calibration_rollouts=20", "--set", "agents=5"];
     let mut runs = Vec::new();
-    for (name, backend, qp) in [("gpu", "gpu", "auto"), ("dual", "gpu", "dual"), ("cpu", "cpu", "auto")] {
+    let methods =
+        [("gpu", "gpu", "auto"), ("dual", "gpu", "dual"), ("alone", "gpu", "dual-alone"), ("cpu", "cpu", "auto")];
+    for (name, backend, qp) in methods {
         let (json, csv) = (p(&format!("{name}.json")), p(&format!("{name}.csv")));
         let mut extra = vec!["--backend", backend, "--swarm-qp", qp, "--out", &json, "--rollouts-csv", &csv];
         extra.extend(small);
@@ -173,9 +175,9 @@ fn swarm_runs_on_the_gpu_backend() {
         let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         runs.push((cert, std::fs::read_to_string(&csv).unwrap()));
     }
-    let (cpu, cpu_csv) = &runs[2];
+    let (cpu, cpu_csv) = &runs[3];
     let body = |s: &str| s.lines().filter(|l| !l.starts_with('#')).map(String::from).collect::<Vec<_>>();
-    for (gpu, gpu_csv) in &runs[..2] {
+    for (gpu, gpu_csv) in &runs[..3] {
         assert_eq!(gpu["backend"], "gpu");
         assert_eq!(gpu["normalizer_values"].as_array().unwrap().len(), 10);
         assert_eq!(gpu["replay_check"]["disagreements"], 0, "{}", gpu["replay_check"]);
@@ -187,6 +189,7 @@ fn swarm_runs_on_the_gpu_backend() {
     let adapter = |k: usize| runs[k].0["adapter"].as_str().unwrap().to_string();
     assert!(!adapter(0).contains("swarm QP"), "{}", adapter(0));
     assert!(adapter(1).ends_with("; swarm QP: dual method wherever it fits"), "{}", adapter(1));
+    assert!(adapter(2).ends_with("; swarm QP: dual method alone wherever it fits"), "{}", adapter(2));
     let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--swarm-qp", "fast"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("--swarm-qp") && err.contains("dual"), "{err}");
