@@ -476,6 +476,15 @@ fn band_refinement_and_replay_check() {
     assert!(strict.summary.cp >= cert.summary.cp);
 }
 
+/// The swarm preset at N = 8.
+fn swarm_of_8() -> Scenario {
+    Scenario::preset_edited("swarm", &mut |sc| {
+        sc.agents = 8;
+        Ok(())
+    })
+    .unwrap()
+}
+
 /// The swarm kernel's raw summaries (before the cpu re-runs its failed solves) of rollouts
 /// `0..count`, decoded.
 fn swarm_raw(sc: &Scenario, count: u64, swarm_qp: SwarmQp) -> Vec<RolloutSummary> {
@@ -577,11 +586,7 @@ fn swarm_kernel_matches_the_cpu_backend() {
 #[test]
 fn swarm_plan_changes_no_number() {
     let Some(_) = gpu() else { return };
-    let sc = Scenario::preset_edited("swarm", &mut |sc| {
-        sc.agents = 8;
-        Ok(())
-    })
-    .unwrap();
+    let sc = swarm_of_8();
     for qp in [SwarmQp::Sweeps, SwarmQp::Dual, SwarmQp::DualAlone] {
         let dual = qp.dual(sc.agents, sc.dim, true);
         let behind = qp.sweeps_behind(true);
@@ -643,11 +648,7 @@ fn a_dispatch_cut_by_the_driver_is_rerun_on_the_cpu() {
 #[test]
 fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     let Some((device, queue, info)) = gpu() else { return };
-    let sc = Scenario::preset_edited("swarm", &mut |sc| {
-        sc.agents = 8;
-        Ok(())
-    })
-    .unwrap();
+    let sc = swarm_of_8();
     let opts = GpuOptions { sweeps: 40, swarm_qp: SwarmQp::Sweeps, ..GpuOptions::default() };
     let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
     let gpu = backend.run(&sc, 0..16).unwrap();
@@ -668,11 +669,7 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
 #[test]
 fn dual_alone_hands_what_it_leaves_to_the_cpu() {
     let Some((device, queue, info)) = gpu() else { return };
-    let sc = Scenario::preset_edited("swarm", &mut |sc| {
-        sc.agents = 8;
-        Ok(())
-    })
-    .unwrap();
+    let sc = swarm_of_8();
     let opts = GpuOptions { swarm_qp: SwarmQp::DualAlone, ..GpuOptions::default() };
     let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
     let (_, drops) = super::dual::dual_caps(8, sc.dim);
