@@ -57,13 +57,14 @@ fn main(@builtin(global_invocation_id) g: vec3<u32>, @builtin(local_invocation_i
 
 fn main() {
     let (device, queue, info) = open_device().expect("a wgpu adapter");
-    let most = device.limits().max_compute_invocations_per_workgroup.min(device.limits().max_compute_workgroup_size_x);
+    let limits = device.limits();
+    let most = limits.max_compute_invocations_per_workgroup.min(limits.max_compute_workgroup_size_x).min(WORDS);
     let mut sizes = Vec::new();
     for a in std::env::args().skip(1) {
         match a.parse::<u32>() {
-            Ok(s) if s.is_power_of_two() && s <= most.min(WORDS) => sizes.push(s),
+            Ok(s) if s.is_power_of_two() && s <= most => sizes.push(s),
             _ => {
-                eprintln!("lane_costs: workgroup size `{a}`: must be a power of two in 1 ..= {}", most.min(WORDS));
+                eprintln!("lane_costs: workgroup size `{a}`: must be a power of two in 1 ..= {most}");
                 std::process::exit(2);
             }
         }

@@ -30,9 +30,9 @@
 override QP_SWEEPS: u32 = QP_MAX_SWEEPS;
 // The dual method's iterations (0: not run), and the drops of its warm start, before it hands
 // the solve to the sweeps or fails it (src/backend/gpu/swarm.rs plans them; unlimited by
-// default, its own caps 4(M + nN) + 16 and nN then). Each is one pass of the method's one loop, so the passes a
-// group of lanes in lockstep runs are bounded by these caps, however its lanes' active sets
-// differ.
+// default, its own caps 4(M + nN) + 16 and nN then). Each is one pass of the method's one
+// loop, so the passes a group of lanes in lockstep runs are bounded by these caps, however its
+// lanes' active sets differ.
 override QP_DUAL_ITERATIONS: u32 = 4294967295u;
 override QP_DUAL_DROP_ROUNDS: u32 = 4294967295u;
 

@@ -5,7 +5,9 @@
 //! (lavapipe: 65 535 in all) then runs any N and any horizon (docs/design.md §2.2).
 
 use super::checks::{loop_iterations, PROBE_ITERATIONS};
-use super::device::{encode_dispatch, grid, map_for_reading, read_mapped, wait_mapped, ErrorSlot, GpuOptions, Kernel};
+use super::device::{
+    encode_dispatch, grid, map_for_reading, read_mapped, wait_mapped, ErrorSlot, GpuOptions, Kernel, SwarmQp,
+};
 use super::layout::{init_words, record_words, rollout_module_for, state_words, GpuParams, QP_MAX_SWEEPS};
 use crate::backend::BackendError;
 use crate::dynamics::init_shape;
@@ -59,30 +61,29 @@ pub(crate) fn dual_loops(iterations: u64, drops: u64) -> u64 {
     drops + iterations * DUAL_PASS_LOOPS + 1
 }
 
-/// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`,
-/// the dual method where `dual` (the sweeps behind it where `behind`, else none), on a driver
-/// that stops a dispatch's loops after `limit` iterations (`None`: no limit found), the dual
-/// method only where it is written out (`dual::dual_fits`): the whole horizon in one dispatch
-/// and no caps on the dual method but its own where there is no limit; else as many steps as fit with the full sweep cap and the dual
-/// method's own caps (`dual::dual_caps`: the same whatever the steps a dispatch, so that the plan
-/// changes no number); else one step with the full sweep cap and the dual iterations that fit;
-/// else the steps that fit the full cap without the dual method; else one step with the sweeps
-/// that fit.
+/// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`
+/// and the QP method `qp` (which decides, given whether the driver limits its loops, where the
+/// dual method runs and whether the sweeps stand behind it), on a driver that stops a
+/// dispatch's loops after `limit` iterations (`None`: no limit found): the whole horizon in one
+/// dispatch and no caps on the dual method but its own where there is no limit; else as many
+/// steps as fit with the full sweep cap and the dual method's own caps (`dual::dual_caps`: the
+/// same whatever the steps a dispatch, so that the plan changes no number); else one step with
+/// the full sweep cap and the dual iterations that fit; else the steps that fit the full cap
+/// without the dual method; else one step with the sweeps that fit.
 pub fn plan(
     agents: usize,
     dim: usize,
     steps: usize,
     limit: Option<u32>,
     cap: u32,
-    dual: bool,
-    behind: bool,
+    qp: SwarmQp,
 ) -> Result<Plan, BackendError> {
     if !(1..=QP_MAX_SWEEPS).contains(&cap) {
         return Err(BackendError::Gpu(format!("the QP sweep cap is {cap}: it must be in 1 … {QP_MAX_SWEEPS}")));
     }
-    let dual = dual && super::dual::dual_fits(agents, dim);
+    let dual = qp.dual(agents, dim, limit.is_some());
     // The sweeps a step with the dual method.
-    let dual_sweeps = if behind { cap } else { 0 };
+    let dual_sweeps = if qp.sweeps_behind(limit.is_some()) { cap } else { 0 };
     let n = agents as u64;
     let horizon = steps as u64 + 1;
     let sweeps_alone =
@@ -201,9 +202,7 @@ impl SwarmEngine {
     /// The plan of `sc` on this device.
     pub fn plan(&mut self, sc: &Scenario) -> Result<Plan, BackendError> {
         let limit = self.loop_limit()?;
-        let dual = self.opts.swarm_qp.dual(sc.agents, sc.dim, limit.is_some());
-        let behind = self.opts.swarm_qp.sweeps_behind(limit.is_some());
-        plan(sc.agents, sc.dim, sc.steps, limit, self.opts.sweeps, dual, behind)
+        plan(sc.agents, sc.dim, sc.steps, limit, self.opts.sweeps, self.opts.swarm_qp)
     }
 
     fn pipeline(&mut self, sc: &Scenario, plan: Plan) -> Result<wgpu::ComputePipeline, BackendError> {
@@ -381,8 +380,9 @@ mod tests {
     fn plans_fit_the_loop_limit() {
         for agents in [4, 8, 16, 32] {
             let n = agents as u64;
-            for (dual, behind) in [(false, true), (true, true), (true, false)] {
-                let whole = plan(agents, 2, 50, None, QP_MAX_SWEEPS, dual, behind).unwrap();
+            for qp in [SwarmQp::Sweeps, SwarmQp::Dual, SwarmQp::DualAlone] {
+                let (dual, behind) = (qp != SwarmQp::Sweeps, qp != SwarmQp::DualAlone);
+                let whole = plan(agents, 2, 50, None, QP_MAX_SWEEPS, qp).unwrap();
                 let runs = dual && agents <= 16;
                 let unlimited = if runs { u32::MAX } else { 0 };
                 let expected = Plan {
@@ -393,7 +393,7 @@ mod tests {
                 };
                 assert_eq!(whole, expected);
                 for (limit, cap) in [(65_535u32, QP_MAX_SWEEPS), (1 << 20, QP_MAX_SWEEPS), (65_535, 40), (300, 40)] {
-                    let p = plan(agents, 2, 50, Some(limit), cap, dual, behind).unwrap();
+                    let p = plan(agents, 2, 50, Some(limit), cap, qp).unwrap();
                     let d = if p.dual_iterations > 0 {
                         dual_loops(u64::from(p.dual_iterations), u64::from(p.drop_rounds))
                     } else {
@@ -418,14 +418,14 @@ mod tests {
             .into_iter()
             .chain([(10, 3, true), (11, 3, false)])
         {
-            let p = plan(agents, dim, 50, Some(65_535), QP_MAX_SWEEPS, true, true).unwrap();
+            let p = plan(agents, dim, 50, Some(65_535), QP_MAX_SWEEPS, SwarmQp::Auto).unwrap();
             assert_eq!(p.dual_iterations > 0, runs, "N = {agents}, dim {dim}: {p:?}");
         }
         for cap in [0, QP_MAX_SWEEPS + 1] {
-            let err = plan(8, 2, 50, None, cap, true, true).unwrap_err().to_string();
+            let err = plan(8, 2, 50, None, cap, SwarmQp::Dual).unwrap_err().to_string();
             assert!(err.contains("sweep cap") && err.contains(&format!("1 … {QP_MAX_SWEEPS}")), "{err}");
         }
-        let err = plan(32, 2, 50, Some(200), QP_MAX_SWEEPS, true, true).unwrap_err().to_string();
+        let err = plan(32, 2, 50, Some(200), QP_MAX_SWEEPS, SwarmQp::Dual).unwrap_err().to_string();
         assert!(err.contains("200") && err.contains("--backend cpu"), "{err}");
     }
 }

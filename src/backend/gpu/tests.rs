@@ -589,8 +589,7 @@ fn swarm_plan_changes_no_number() {
     let sc = swarm_of_8();
     for qp in [SwarmQp::Sweeps, SwarmQp::Dual, SwarmQp::DualAlone] {
         let dual = qp.dual(sc.agents, sc.dim, true);
-        let behind = qp.sweeps_behind(true);
-        let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, dual, behind).unwrap();
+        let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, qp).unwrap();
         let d = if dual {
             let (iterations, drops) = (u64::from(own.dual_iterations), u64::from(own.drop_rounds));
             super::swarm::dual_loops(iterations, drops)
@@ -599,7 +598,7 @@ fn swarm_plan_changes_no_number() {
         };
         let per_step = super::swarm::step_iterations(8, u64::from(own.sweeps), d);
         let one_step = (super::swarm::DISPATCH_ITERATIONS + per_step) as u32;
-        let plan = super::swarm::plan(8, sc.dim, sc.steps, Some(one_step), QP_MAX_SWEEPS, dual, behind).unwrap();
+        let plan = super::swarm::plan(8, sc.dim, sc.steps, Some(one_step), QP_MAX_SWEEPS, qp).unwrap();
         assert_eq!((plan.steps_per_dispatch, plan.sweeps), (1, own.sweeps));
         assert_eq!((plan.dual_iterations, plan.drop_rounds), (own.dual_iterations, own.drop_rounds), "{qp:?}");
         assert!(own.steps_per_dispatch > 1, "{own:?}");
