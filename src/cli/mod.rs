@@ -339,12 +339,14 @@ pub(crate) fn backend_for(
         BackendChoice::Cpu => Box::new(CpuBackend),
         BackendChoice::Reference => Box::new(ReferenceBackend::default()),
         BackendChoice::Gpu => Box::new(GpuBackend::new(gpu.options())?),
-        // The swarm kernel (N > 3) has not yet been timed on a hardware GPU, and on lavapipe it
-        // is far slower than the cpu backend (BENCHMARKS.md): auto keeps swarms on cpu.
+        // The swarm kernel (N > 3) has not yet been timed on a hardware GPU. On lavapipe it leads
+        // the cpu backend up to N = 12 (1.1–2.6×), about ties at N = 16 and is far behind beyond,
+        // and its module takes lavapipe seconds to minutes to build (BENCHMARKS.md), which a run
+        // of ordinary size does not earn back: auto keeps swarms on the cpu backend.
         BackendChoice::Auto if sc.agents > AUTO_GPU_AGENTS => {
             note(format!(
-                "cpu backend (agents = {} > {AUTO_GPU_AGENTS}: the gpu swarm kernel is untimed on hardware; \
-                 --backend gpu runs it)",
+                "cpu backend (agents = {} > {AUTO_GPU_AGENTS}: the gpu swarm kernel is untimed on hardware \
+                 and slow to build on a software adapter; --backend gpu runs it)",
                 sc.agents
             ));
             Box::new(CpuBackend)
