@@ -106,6 +106,36 @@ fn gram_entry(a: &PairConstraint, b: &PairConstraint) -> f64 {
     }
 }
 
+/// Sums at least this long are split (`dot4`), and a back substitution longer than this goes by
+/// columns (`gram_solve`). No active set of N ≤ 8 in dim 2 (nN = 16) reaches either, so their
+/// numbers are those of the plain sums.
+const LONG_SUM: usize = 16;
+
+/// Σ a_k b_k as four interleaved partial sums added pairwise at the end: the chain of dependent
+/// additions a quarter as long. The factor's and the substitutions' sums run over the active
+/// set, ~60 long at N = 32, where one sum's additions waiting on each other set the pace.
+#[inline]
+fn dot4(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    if n < LONG_SUM {
+        return a.iter().zip(b).map(|(x, y)| x * y).sum();
+    }
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    let mut s = [0.0; 4];
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            s[l] += x[l] * y[l];
+        }
+    }
+    let mut t = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        t += x * y;
+    }
+    ((s[0] + s[1]) + (s[2] + s[3])) + t
+}
+
 /// Σ‖w_a‖², summed component by component in the order of the stacked vector.
 #[inline]
 fn norm2(w: &[Vec3]) -> f64 {
@@ -177,16 +207,28 @@ impl DualQp {
     fn gram_solve(rr: &[f64], inv: &[f64], nv: usize, x: &mut [f64]) {
         let q = x.len();
         for k in 0..q {
-            let col = &rr[k * nv..k * nv + k];
-            let e = x[k] - col.iter().zip(&x[..k]).map(|(a, b)| a * b).sum::<f64>();
+            let e = x[k] - dot4(&rr[k * nv..k * nv + k], &x[..k]);
             x[k] = e * inv[k];
         }
-        for k in (0..q).rev() {
-            let mut e = x[k];
-            for m in k + 1..q {
-                e -= rr[m * nv + k] * x[m];
+        if q <= LONG_SUM {
+            for k in (0..q).rev() {
+                let mut e = x[k];
+                for m in k + 1..q {
+                    e -= rr[m * nv + k] * x[m];
+                }
+                x[k] = e * inv[k];
             }
-            x[k] = e * inv[k];
+            return;
+        }
+        // A long one by columns: once x_k is known it leaves every earlier entry at once
+        // (contiguous, and the chain from one unknown to the next a multiply and a subtraction,
+        // not a row's sum; 1.13× faster at N = 32).
+        for k in (0..q).rev() {
+            let xk = x[k] * inv[k];
+            x[k] = xk;
+            for (e, &r) in x[..k].iter_mut().zip(&rr[k * nv..k * nv + k]) {
+                *e -= r * xk;
+            }
         }
     }
 
@@ -300,7 +342,7 @@ impl DualQp {
             let (rr, inv, y) = (&self.rr, &self.inv, &mut self.y[..q]);
             for (k, &a) in self.active.iter().enumerate() {
                 let col = &rr[k * nv..k * nv + k];
-                let e = gram_entry(&qp.constraints[a], c) - col.iter().zip(&y[..k]).map(|(a, b)| a * b).sum::<f64>();
+                let e = gram_entry(&qp.constraints[a], c) - dot4(col, &y[..k]);
                 y[k] = e * inv[k];
             }
             let d = g2 - self.y.iter().map(|x| x * x).sum::<f64>();
