@@ -63,6 +63,9 @@ pub struct DualQp {
     w: Vec<f64>,
     /// The active set of the previous step of this rollout: the next solve starts from it.
     warm: Vec<usize>,
+    /// The Gram matrix of a long warm start's set, and which of its constraints it keeps.
+    gram: Vec<f64>,
+    rows: Vec<usize>,
     /// The multipliers of the last solve, per constraint, and the KKT check's Σ μ g.
     mu: Vec<f64>,
     sum: Vec<Vec3>,
@@ -110,6 +113,9 @@ fn gram_entry(a: &PairConstraint, b: &PairConstraint) -> f64 {
 /// columns (`gram_solve`). No active set of N ≤ 8 in dim 2 (nN = 16) reaches either, so their
 /// numbers are those of the plain sums.
 const LONG_SUM: usize = 16;
+/// A warm start's set longer than this is factored row by row (`warm_factor_by_rows`): 0.87–0.92
+/// of the time at N = 32 (q ≈ 58), more instructions and no gain at N = 16 (q ≈ 27).
+pub(crate) const LONG_WARM: usize = 32;
 
 /// Σ a_k b_k as four interleaved partial sums added pairwise at the end: the chain of dependent
 /// additions a quarter as long. The factor's and the substitutions' sums run over the active
@@ -321,6 +327,69 @@ impl DualQp {
         self.stats.dropped += 1;
     }
 
+    /// The warm start's factor of a long set W in the right-looking order: each kept row
+    /// updates all the rows below it at once, updates that do not wait on one another, where the
+    /// column-by-column substitutions are chains q long. The same rule keeps or leaves out each
+    /// constraint; `warm` is emptied (its constraints are in the active set or left out).
+    fn warm_factor_by_rows(&mut self, qp: &Qp, warm: &mut Vec<usize>) {
+        let nv = self.nv;
+        warm.retain(|&m| m < qp.constraints.len() && self.g2[m] != 0.0);
+        let n = warm.len();
+        // The Gram matrix of W, upper triangle, row-major with stride n.
+        let mut g = std::mem::take(&mut self.gram);
+        g.clear();
+        g.resize(n * n, 0.0);
+        for a in 0..n {
+            let ca = &qp.constraints[warm[a]];
+            g[a * n + a] = self.g2[warm[a]];
+            for b in a + 1..n {
+                g[a * n + b] = gram_entry(ca, &qp.constraints[warm[b]]);
+            }
+        }
+        let mut rows = std::mem::take(&mut self.rows);
+        rows.clear();
+        for k in 0..n {
+            let d = g[k * n + k];
+            // (False for a NaN d, as the column-by-column rule's test.)
+            let outside = d > 1e-8 * self.g2[warm[k]];
+            if rows.len() == nv || !outside {
+                continue;
+            }
+            let rkk = d.sqrt();
+            let inv = 1.0 / rkk;
+            g[k * n + k] = rkk;
+            for x in &mut g[k * n + k + 1..k * n + n] {
+                *x *= inv;
+            }
+            let (upper, lower) = g.split_at_mut((k + 1) * n);
+            let rk = &upper[k * n..k * n + n];
+            for i in k + 1..n {
+                let f = rk[i];
+                if f != 0.0 {
+                    let row = &mut lower[(i - k - 1) * n..(i - k) * n];
+                    for (x, &r) in row[i..].iter_mut().zip(&rk[i..]) {
+                        *x -= f * r;
+                    }
+                }
+            }
+            rows.push(k);
+            self.inv.push(inv);
+        }
+        for (p, &kp) in rows.iter().enumerate() {
+            for (t, &kt) in rows[..=p].iter().enumerate() {
+                self.rr[p * nv + t] = g[kt * n + kp];
+            }
+            let m = warm[kp];
+            self.active.push(m);
+            self.mu_a.push(0.0);
+            self.is_active[m] = true;
+        }
+        self.stats.warm += rows.len() as u64;
+        self.gram = g;
+        self.rows = rows;
+        warm.clear();
+    }
+
     /// The start of the method from the previous step's active set W (docs/design.md §2.1):
     /// the optimum of min ½‖v‖² s.t. g_wᵀv = r_w over W, whose multipliers μ = (N_WᵀN_W)⁻¹r_W
     /// are dropped from W while one is negative. Any subset of constraints with μ ≥ 0 is a valid
@@ -331,6 +400,9 @@ impl DualQp {
     fn warm_start(&mut self, qp: &Qp) {
         let nv = self.nv;
         let mut warm = std::mem::take(&mut self.warm);
+        if warm.len() > LONG_WARM {
+            self.warm_factor_by_rows(qp, &mut warm);
+        }
         for &m in &warm {
             let q = self.active.len();
             if m >= qp.constraints.len() || self.g2[m] == 0.0 || q == nv {

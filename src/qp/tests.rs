@@ -390,11 +390,12 @@ fn dual_infeasible_is_a_failure() {
     assert!(u.iter().all(|v| v.is_finite()));
 }
 
-/// States visited by real swarm rollouts (N = 8 and 16, the filter active at nearly every
+/// States visited by real swarm rollouts (N = 8, 16 and 24, the filter active at nearly every
 /// step, the warm start in use): the dual solver against Clarabel.
 #[test]
 fn dual_on_swarm_rollouts() {
-    for (n_agents, rollouts) in [(8, 6), (16, 2)] {
+    // N = 24: warm starts of ~43 constraints, past LONG_WARM, factored row by row.
+    for (n_agents, rollouts) in [(8, 6), (16, 2), (24, 1)] {
         let sc = Scenario { agents: n_agents, ..Scenario::default() }.swarm();
         let mut states: Vec<(Vec<Vec3>, Vec<Vec3>)> = Vec::new();
         for p in 0..rollouts {
@@ -420,5 +421,9 @@ fn dual_on_swarm_rollouts() {
         }
         assert_eq!(states.len(), rollouts as usize * sc.steps);
         assert!(active > states.len() * 3 / 4, "N={n_agents}: only {active} of {} states active", states.len());
+        if n_agents == 24 {
+            let mean_warm = dual.stats.warm as f64 / dual.stats.active_solves as f64;
+            assert!(mean_warm > super::dual::LONG_WARM as f64, "N = 24: warm starts of {mean_warm} on average");
+        }
     }
 }
