@@ -113,8 +113,8 @@ fn gram_entry(a: &PairConstraint, b: &PairConstraint) -> f64 {
 /// columns (`gram_solve`). No active set of N ≤ 8 in dim 2 (nN = 16) reaches either, so their
 /// numbers are those of the plain sums.
 const LONG_SUM: usize = 16;
-/// A warm start's set longer than this is factored row by row (`warm_factor_by_rows`): 0.87–0.92
-/// of the time at N = 32 (q ≈ 58), more instructions and no gain at N = 16 (q ≈ 27).
+/// A warm start's set longer than this is factored row by row (`warm_factor_by_rows`): 0.87–0.93
+/// of the time at N = 24 and 32 (q ≈ 43, 58); at N = 16 (q ≈ 27) more instructions, no gain.
 pub(crate) const LONG_WARM: usize = 32;
 
 /// Σ a_k b_k as four interleaved partial sums added pairwise at the end: the chain of dependent
