@@ -330,7 +330,7 @@ impl DualQp {
     /// The warm start's factor of a long set W in the right-looking order: each kept row
     /// updates all the rows below it at once, updates that do not wait on one another, where the
     /// column-by-column substitutions are chains q long. The same rule keeps or leaves out each
-    /// constraint; `warm` is emptied (its constraints are in the active set or left out).
+    /// constraint.
     fn warm_factor_by_rows(&mut self, qp: &Qp, warm: &mut Vec<usize>) {
         let nv = self.nv;
         warm.retain(|&m| m < qp.constraints.len() && self.g2[m] != 0.0);
@@ -373,21 +373,17 @@ impl DualQp {
                 }
             }
             rows.push(k);
-            self.inv.push(inv);
         }
-        for (p, &kp) in rows.iter().enumerate() {
-            for (t, &kt) in rows[..=p].iter().enumerate() {
-                self.rr[p * nv + t] = g[kt * n + kp];
-            }
-            let m = warm[kp];
-            self.active.push(m);
-            self.mu_a.push(0.0);
-            self.is_active[m] = true;
+        // Each kept row's column of R joins the set as the column-by-column start adds it.
+        for &kp in &rows {
+            self.y.clear();
+            self.y.extend(rows.iter().take_while(|&&kt| kt < kp).map(|&kt| g[kt * n + kp]));
+            self.add(warm[kp], 0.0, g[kp * n + kp]);
+            self.stats.added -= 1;
+            self.stats.warm += 1;
         }
-        self.stats.warm += rows.len() as u64;
         self.gram = g;
         self.rows = rows;
-        warm.clear();
     }
 
     /// The start of the method from the previous step's active set W (docs/design.md §2.1):
@@ -402,26 +398,27 @@ impl DualQp {
         let mut warm = std::mem::take(&mut self.warm);
         if warm.len() > LONG_WARM {
             self.warm_factor_by_rows(qp, &mut warm);
-        }
-        for &m in &warm {
-            let q = self.active.len();
-            if m >= qp.constraints.len() || self.g2[m] == 0.0 || q == nv {
-                continue;
-            }
-            let (c, g2) = (&qp.constraints[m], self.g2[m]);
-            self.y.clear();
-            self.y.resize(q, 0.0);
-            let (rr, inv, y) = (&self.rr, &self.inv, &mut self.y[..q]);
-            for (k, &a) in self.active.iter().enumerate() {
-                let col = &rr[k * nv..k * nv + k];
-                let e = gram_entry(&qp.constraints[a], c) - dot4(col, &y[..k]);
-                y[k] = e * inv[k];
-            }
-            let d = g2 - self.y.iter().map(|x| x * x).sum::<f64>();
-            if d > 1e-8 * g2 {
-                self.add(m, 0.0, d.sqrt());
-                self.stats.added -= 1;
-                self.stats.warm += 1;
+        } else {
+            for &m in &warm {
+                let q = self.active.len();
+                if m >= qp.constraints.len() || self.g2[m] == 0.0 || q == nv {
+                    continue;
+                }
+                let (c, g2) = (&qp.constraints[m], self.g2[m]);
+                self.y.clear();
+                self.y.resize(q, 0.0);
+                let (rr, inv, y) = (&self.rr, &self.inv, &mut self.y[..q]);
+                for (k, &a) in self.active.iter().enumerate() {
+                    let col = &rr[k * nv..k * nv + k];
+                    let e = gram_entry(&qp.constraints[a], c) - dot4(col, &y[..k]);
+                    y[k] = e * inv[k];
+                }
+                let d = g2 - self.y.iter().map(|x| x * x).sum::<f64>();
+                if d > 1e-8 * g2 {
+                    self.add(m, 0.0, d.sqrt());
+                    self.stats.added -= 1;
+                    self.stats.warm += 1;
+                }
             }
         }
         loop {

@@ -31,7 +31,7 @@ pub fn dual_fits(agents: usize, dim: usize) -> bool {
 /// driver's loop limit leaves room for both beside the sweeps at every N it is written out for.
 pub fn dual_caps(agents: usize, dim: usize) -> (u64, u64) {
     // M pairs, as the cpu twin counts its constraints.
-    let (m, nv) = ((agents * agents.saturating_sub(1) / 2) as u64, (agents * dim) as u64);
+    let (m, nv) = (pair_list(agents).len() as u64, (agents * dim) as u64);
     (4 * (m + nv) + 16, nv)
 }
 
