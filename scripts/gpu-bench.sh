@@ -61,6 +61,15 @@ run)
                 --swarm-qp "$qp" | tee -a "$out/table.txt"
         done
     done
+    # Beyond nN = 32 the dual method's array form (private arrays, 35 KB an invocation at N = 32)
+    # against the sweeps alone, in the table only ($OUT returns at most 8 files); last and small,
+    # since no card has timed it yet.
+    # (`auto` takes the array form there, the sweeps behind it.)
+    for n in 24 32; do
+        .devbin/psicert bench --preset swarm --agents "$n" --rollouts 4096 --reps 1 | tee -a "$out/table.txt"
+        .devbin/psicert bench --preset swarm --agents "$n" --rollouts 4096 --reps 1 --backend gpu \
+            --swarm-qp sweeps | tee -a "$out/table.txt"
+    done
     ;;
 *)
     echo "usage: scripts/gpu-bench.sh prepare|run" >&2

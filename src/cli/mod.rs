@@ -90,9 +90,11 @@ pub(crate) enum Preset {
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub(crate) enum BackendChoice {
-    /// A hardware GPU if there is one and it runs N, else cpu; never the software adapter.
+    /// A hardware GPU for N ≤ 3 if there is one, else cpu (swarms, N > 3, on cpu: their kernel is
+    /// untimed on a card); never the software adapter.
     Auto,
-    /// WGSL kernel on a wgpu adapter, f32: closed-form QP in-shader (N ≤ 3), Hildreth beyond (N ≤ 32).
+    /// WGSL kernel on a wgpu adapter, f32: closed-form QP in-shader (N ≤ 3), beyond it the dual
+    /// active-set method (nN ≤ 32) and Hildreth's sweeps (N ≤ 32).
     Gpu,
     /// rayon over rollouts, f64: closed-form QP (N ≤ 3), dual active-set QP beyond (N ≤ 32).
     Cpu,
@@ -262,11 +264,11 @@ pub(crate) struct GpuArgs {
 /// `--swarm-qp`.
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
 pub(crate) enum SwarmQpArg {
-    /// The dual method where written out (nN ≤ 32; on a GPU from N = 12, the sweeps behind it; alone on lavapipe), else sweeps
+    /// On a GPU the dual method from N = 12, the sweeps behind it; on lavapipe the dual method alone where written out (nN ≤ 32), the sweeps behind it beyond where its loops fit; else sweeps
     Auto,
-    /// The dual method wherever written out (nN ≤ 32), the sweeps behind it
+    /// The dual method (written out to nN = 32, its array form beyond), the sweeps behind it
     Dual,
-    /// The dual method wherever written out, what it leaves re-run on the cpu (f64)
+    /// The dual method, what it leaves re-run on the cpu (f64)
     DualAlone,
     /// Hildreth's sweeps alone
     Sweeps,

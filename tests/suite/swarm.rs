@@ -188,8 +188,8 @@ fn swarm_runs_on_the_gpu_backend() {
     }
     let adapter = |k: usize| runs[k].0["adapter"].as_str().unwrap().to_string();
     assert!(!adapter(0).contains("swarm QP"), "{}", adapter(0));
-    assert!(adapter(1).ends_with("; swarm QP: dual method wherever it fits"), "{}", adapter(1));
-    assert!(adapter(2).ends_with("; swarm QP: dual method alone wherever it fits"), "{}", adapter(2));
+    assert!(adapter(1).ends_with("; swarm QP: dual method, the sweeps behind it"), "{}", adapter(1));
+    assert!(adapter(2).ends_with("; swarm QP: dual method alone"), "{}", adapter(2));
     let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--swarm-qp", "fast"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("--swarm-qp") && err.contains("dual"), "{err}");

@@ -47,48 +47,51 @@ impl Default for GpuOptions {
 }
 
 /// The swarm kernel's QP method (N > 3; shaders/qp_swarm.wgsl, docs/design.md §2.2). Both end
-/// in the same f32 KKT check; they differ in speed, and in the last bits of what passes it.
+/// in the same f32 KKT check; they differ in speed, and in the last bits of what passes it. The
+/// dual method is written out up to nN = 32 and runs in its array form beyond.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum SwarmQp {
-    /// The dual active-set method wherever it is written out (nN ≤ 32): at every such N on a
-    /// driver that limits the loops of a dispatch (lavapipe, where it runs at the sweeps' speed
-    /// at N = 4, 1.5× it at N = 8, 3.2× at 12 and 5.9× at 16), alone (`DualAlone`: lavapipe pays
-    /// for the sweeps' code in every solve, run or not); from `DUAL_FROM_AGENTS` agents on
-    /// elsewhere (no card has measured it yet), the sweeps behind it.
+    /// On a driver that limits the loops of a dispatch (lavapipe): the dual method alone where
+    /// it is written out (it runs at the sweeps' speed at N = 4, 1.5× it at N = 8, 3.2× at 12
+    /// and 5.9× at 16, and lavapipe pays for the sweeps' code in every solve, run or not), its
+    /// array form with the sweeps behind it beyond (1.2–1.6× the sweeps alone at N = 17; where its
+    /// loops do not fit a dispatch, from N = 19 in dim 2, the sweeps alone). Elsewhere (no card
+    /// has measured it yet) the dual method from `DUAL_FROM_AGENTS` agents on, the sweeps
+    /// behind it.
     #[default]
     Auto,
-    /// The dual active-set method wherever it is written out, the sweeps where it stops without
-    /// an answer.
+    /// The dual method, the sweeps where it stops without an answer.
     Dual,
-    /// The dual active-set method wherever it is written out, nothing behind it: a solve it
-    /// stops without an answer is a failed solve, its rollout re-run on the cpu backend (f64).
+    /// The dual method, nothing behind it: a solve it stops without an answer is a failed solve,
+    /// its rollout re-run on the cpu backend (f64).
     DualAlone,
     /// The sweeps alone.
     Sweeps,
 }
 
-/// From this N on, `SwarmQp::Auto` takes the dual active-set method on a driver without a loop
-/// limit (a hardware GPU); it takes it at every N on lavapipe (BENCHMARKS.md, "The dual method
-/// written out").
+/// From this N on, `SwarmQp::Auto` takes the dual method on a driver without a loop limit (a
+/// hardware GPU); on lavapipe it takes it at every N (BENCHMARKS.md, "The dual method written
+/// out").
 pub const DUAL_FROM_AGENTS: usize = 12;
 
 impl SwarmQp {
-    /// Whether a run of `agents` agents in `dim` dimensions uses the dual method, on a driver that
-    /// limits the loop iterations of a dispatch or not.
-    pub fn dual(self, agents: usize, dim: usize, limited: bool) -> bool {
-        let fits = super::dual::dual_fits(agents, dim);
+    /// Whether a run of `agents` agents uses the dual method, on a driver that
+    /// limits the loop iterations of a dispatch or not (the plan may still find that it does not
+    /// fit the limit).
+    pub fn dual(self, agents: usize, limited: bool) -> bool {
         match self {
-            SwarmQp::Auto => fits && (limited || agents >= DUAL_FROM_AGENTS),
-            SwarmQp::Dual | SwarmQp::DualAlone => fits,
+            SwarmQp::Auto => limited || agents >= DUAL_FROM_AGENTS,
+            SwarmQp::Dual | SwarmQp::DualAlone => true,
             SwarmQp::Sweeps => false,
         }
     }
 
-    /// Whether the sweeps take over a solve the dual method leaves, where it runs, on a driver
-    /// that limits the loop iterations of a dispatch or not (false: the rollout goes to the cpu).
-    pub fn sweeps_behind(self, limited: bool) -> bool {
+    /// Whether the sweeps take over a solve the dual method leaves, where it runs, for `agents`
+    /// agents in `dim` dimensions on a driver that limits the loop iterations of a dispatch or
+    /// not (false: the rollout goes to the cpu).
+    pub fn sweeps_behind(self, agents: usize, dim: usize, limited: bool) -> bool {
         match self {
-            SwarmQp::Auto => !limited,
+            SwarmQp::Auto => !limited || !super::dual::written_out(agents, dim),
             SwarmQp::Dual | SwarmQp::Sweeps => true,
             SwarmQp::DualAlone => false,
         }

@@ -11,6 +11,12 @@
 //! drop clears its slot and R is built again, the slots packed, by Cholesky of their Gram
 //! matrix (instead of Givens rotations, which move R's columns). A slot that is not in use is a
 //! unit column of R, so every solve runs over all slots.
+//!
+//! Beyond nN = 32 the method's array form (shaders/qp_dual_arrays.wgsl) stands in: the same
+//! method over arrays indexed by the active set, R kept and restored by Givens rotations after a
+//! drop, code that grows like nN. A driver keeps its arrays in memory, slower than registers,
+//! but it ends a solve in a few iterations at every N, where the sweeps alone leave many of a
+//! jammed swarm's solves without an answer after their cap (docs/design.md §2.2).
 
 use crate::dynamics::pair_list;
 use std::fmt::Write;
@@ -21,8 +27,9 @@ use std::fmt::Write;
 /// it the method) in about 80 s, and half that N in 6 s.
 pub const DUAL_MAX_SLOTS: usize = 32;
 
-/// Whether the method is written out for `agents` agents in `dim` dimensions.
-pub fn dual_fits(agents: usize, dim: usize) -> bool {
+/// Whether the method is written out for `agents` agents in `dim` dimensions (else its array
+/// form stands in).
+pub fn written_out(agents: usize, dim: usize) -> bool {
     agents * dim <= DUAL_MAX_SLOTS
 }
 
@@ -38,14 +45,16 @@ pub fn dual_caps(agents: usize, dim: usize) -> (u64, u64) {
 /// `qp_dual(tol)` for `agents` agents in `dim` dimensions: true with the answer's multipliers in
 /// `gi_lam`, false when it stops without one (a cap, a constraint no step meets, round-off).
 /// Reads the solve's per-pair terms (`gi_c`, `gi_r`, `gi_g2`) and the last step's multipliers
-/// (`qp_lambda`, the warm start); where the method is not written out, a `qp_dual` that returns
-/// false.
+/// (`qp_lambda`, the warm start). Written out where it fits, else the array form, sized for nN
+/// (the module builder writes out its loops over pairs and agents as it does the kernel's).
 pub fn qp_dual_source(agents: usize, dim: usize) -> String {
-    if !dual_fits(agents, dim) {
-        return "fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool { return false; }\n".into();
+    if !written_out(agents, dim) {
+        return format!("const QP_NV: u32 = {}u;\n{ARRAYS_WGSL}", agents * dim);
     }
     Writer::new(agents, dim).function()
 }
+
+const ARRAYS_WGSL: &str = include_str!("../../../shaders/qp_dual_arrays.wgsl");
 
 struct Writer {
     n: usize,
@@ -542,11 +551,15 @@ mod tests {
     }
 
     /// Written out only where it fits, and with none of the arrays the driver would have to keep
-    /// in memory: every name of the method is a value of its own.
+    /// in memory: every name of the method is a value of its own. Beyond, the array form, sized
+    /// for nN.
     #[test]
     fn the_method_is_written_out_where_it_fits() {
-        assert!(dual_fits(16, 2) && dual_fits(10, 3) && !dual_fits(17, 2) && !dual_fits(11, 3));
-        assert!(qp_dual_source(17, 2).contains("return false; }"));
+        assert!(written_out(16, 2) && written_out(10, 3) && !written_out(17, 2) && !written_out(11, 3));
+        let arrays = qp_dual_source(17, 2);
+        assert!(
+            arrays.contains("const QP_NV: u32 = 34u;") && arrays.contains("var<private> gi_rr: array<f32, QP_RR>;")
+        );
         let src = qp_dual_source(8, 2);
         assert!(!src.lines().any(|l| l.contains("var ") && l.contains("array<")));
         assert!(!src.contains("for (") && src.matches("loop {").count() == 1);

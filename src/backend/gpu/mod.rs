@@ -141,8 +141,8 @@ impl GpuBackend {
         }
         match opts.swarm_qp {
             SwarmQp::Auto => {}
-            SwarmQp::Dual => adapter.push_str("; swarm QP: dual method wherever it fits"),
-            SwarmQp::DualAlone => adapter.push_str("; swarm QP: dual method alone wherever it fits"),
+            SwarmQp::Dual => adapter.push_str("; swarm QP: dual method, the sweeps behind it"),
+            SwarmQp::DualAlone => adapter.push_str("; swarm QP: dual method alone"),
             SwarmQp::Sweeps => adapter.push_str("; swarm QP: sweeps alone"),
         }
         Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default() })

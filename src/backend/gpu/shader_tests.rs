@@ -82,11 +82,16 @@ fn rollout_module_validates_and_layouts_match() {
 /// `Params`.
 #[test]
 fn swarm_modules_validate_and_layouts_match() {
-    for (n, dim) in [(4, 2), (5, 2), (8, 2), (10, 3), (16, 2), (31, 2), (32, 2)] {
+    // Written out to nN = 32; beyond, the dual method's array form (N = 11 in dim 3, 31 and 32).
+    for (n, dim) in [(4, 2), (5, 2), (8, 2), (10, 3), (11, 3), (16, 2), (31, 2), (32, 2)] {
         for int64 in [false, true] {
             let caps =
                 if int64 { naga::valid::Capabilities::SHADER_INT64 } else { naga::valid::Capabilities::default() };
-            let m = validate_with(&format!("swarm module N = {n}"), &rollout_module_for(n, dim, int64), caps);
+            let source = rollout_module_for(n, dim, int64);
+            // Every loop over pairs or agents written out, the array form's too.
+            assert!(!source.contains("< MAX_PAIRS;") && !source.contains("< MAX_AGENTS;"), "N = {n}");
+            assert_eq!(source.contains("var<private> gi_rr"), n * dim > 32, "N = {n}");
+            let m = validate_with(&format!("swarm module N = {n}"), &source, caps);
             assert_eq!(struct_size(&m, "Summary") as usize, 4 * record_words(n), "N = {n}");
             assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
             assert!(m.entry_points.iter().any(|e| e.name == "swarm_steps"));

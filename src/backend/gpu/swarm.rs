@@ -50,15 +50,52 @@ pub(crate) fn step_iterations(n: u64, sweeps: u64, dual: u64) -> u64 {
     (1 + sweeps + 4 * n + 1).saturating_add(dual)
 }
 
-/// The loop iterations of one of the dual method's iterations: one pass of its loop (the method
-/// is written out, src/backend/gpu/dual.rs, with no loop of its own but that one).
-const DUAL_PASS_LOOPS: u64 = 1;
+/// Where a driver limits the loops, the array form's caps a solve (the written-out method keeps
+/// its own, `dual::dual_caps`): rounds of drops of the warm start, the last the one that finds
+/// none to drop (0.5 drops a solve at N = 32 on the cpu backend), and iterations (1.7 and 2.6 a
+/// solve on average at N = 24 and 32 in the f32 replay, BENCHMARKS.md); fewer iterations where
+/// they do not fit.
+const ARRAY_DROP_ROUNDS: u64 = 4;
+const ARRAY_ITERATIONS: u64 = 8;
+
+/// The dual method's caps a solve that a plan starts from: its own where it is written out,
+/// else the array form's aimed ones.
+fn planned_caps(agents: usize, dim: usize) -> (u64, u64) {
+    if super::dual::written_out(agents, dim) {
+        super::dual::dual_caps(agents, dim)
+    } else {
+        (ARRAY_ITERATIONS, ARRAY_DROP_ROUNDS)
+    }
+}
+
+/// The loop iterations of one of the dual method's iterations. Written out, one pass of its one
+/// loop (src/backend/gpu/dual.rs). In the array form (shaders/qp_dual_arrays.wgsl; each loop
+/// over the active set at most nN long, its loops over pairs and agents written out): the
+/// directions (two solves with R, two subtractions, R·step: 2.5(nN)² + 7.5nN), the step (2nN)
+/// and an addition or a drop (1.5(nN)² + 1.5nN; a group in lockstep may run both), and the pass.
+fn dual_iteration_loops(agents: usize, dim: usize) -> u64 {
+    let nv = (agents * dim) as u64;
+    if super::dual::written_out(agents, dim) {
+        1
+    } else {
+        4 * nv * nv + 16 * nv + 16
+    }
+}
 
 /// The most loop iterations the dual method runs in a solve with `iterations` iterations and
-/// `drops` rounds of drops: one pass of its loop each, and the pass that finds no violated
-/// constraint.
-pub(crate) fn dual_loops(iterations: u64, drops: u64) -> u64 {
-    drops + iterations * DUAL_PASS_LOOPS + 1
+/// `drops` rounds of drops, and the pass that finds no violated constraint. Written out, one
+/// pass of its loop each. In the array form also the warm start (at most nN candidates, a
+/// column of Cholesky and its addition each), each round of drops and the one that ends them (a
+/// solve with R, two scans, a drop), and the answer (its v and its multipliers, two loops of
+/// nN).
+pub(crate) fn dual_loops(agents: usize, dim: usize, iterations: u64, drops: u64) -> u64 {
+    let nv = (agents * dim) as u64;
+    if super::dual::written_out(agents, dim) {
+        return drops + iterations + 1;
+    }
+    let warm = nv * (1 + nv * (nv + 1) / 2 + nv);
+    let drop = 3 * nv * nv + 6 * nv + 1;
+    warm + (drops + 1) * drop + (iterations + 1) * dual_iteration_loops(agents, dim) + 2 * nv
 }
 
 /// The plan for `agents` agents in `dim` dimensions over `steps` steps with a sweep cap of `cap`
@@ -66,7 +103,7 @@ pub(crate) fn dual_loops(iterations: u64, drops: u64) -> u64 {
 /// dual method runs and whether the sweeps stand behind it), on a driver that stops a
 /// dispatch's loops after `limit` iterations (`None`: no limit found): the whole horizon in one
 /// dispatch and no caps on the dual method but its own where there is no limit; else as many
-/// steps as fit with the full sweep cap and the dual method's own caps (`dual::dual_caps`: the
+/// steps as fit with the full sweep cap and the dual method's planned caps (`planned_caps`: the
 /// same whatever the steps a dispatch, so that the plan changes no number); else one step with
 /// the full sweep cap and the dual iterations that fit; else the steps that fit the full cap
 /// without the dual method; else one step with the sweeps that fit.
@@ -81,9 +118,9 @@ pub fn plan(
     if !(1..=QP_MAX_SWEEPS).contains(&cap) {
         return Err(BackendError::Gpu(format!("the QP sweep cap is {cap}: it must be in 1 … {QP_MAX_SWEEPS}")));
     }
-    let dual = qp.dual(agents, dim, limit.is_some());
+    let dual = qp.dual(agents, limit.is_some());
     // The sweeps a step with the dual method.
-    let dual_sweeps = if qp.sweeps_behind(limit.is_some()) { cap } else { 0 };
+    let dual_sweeps = if qp.sweeps_behind(agents, dim, limit.is_some()) { cap } else { 0 };
     let n = agents as u64;
     let horizon = steps as u64 + 1;
     let sweeps_alone =
@@ -96,16 +133,16 @@ pub fn plan(
     let room = u64::from(limit).saturating_sub(DISPATCH_ITERATIONS);
     let bare = step_iterations(n, u64::from(cap), 0);
     if dual {
-        let (iterations, drop_rounds) = super::dual::dual_caps(agents, dim);
+        let (iterations, drop_rounds) = planned_caps(agents, dim);
         let drops = drop_rounds as u32;
-        let full = step_iterations(n, u64::from(dual_sweeps), dual_loops(iterations, drop_rounds));
+        let full = step_iterations(n, u64::from(dual_sweeps), dual_loops(agents, dim, iterations, drop_rounds));
         if room >= full {
             let steps_per_dispatch = (room / full).min(horizon) as u32;
             let dual_iterations = iterations as u32;
             return Ok(Plan { steps_per_dispatch, sweeps: dual_sweeps, dual_iterations, drop_rounds: drops });
         }
-        let base = step_iterations(n, u64::from(dual_sweeps), dual_loops(0, drop_rounds));
-        let fit = room.saturating_sub(base) / DUAL_PASS_LOOPS;
+        let base = step_iterations(n, u64::from(dual_sweeps), dual_loops(agents, dim, 0, drop_rounds));
+        let fit = room.saturating_sub(base) / dual_iteration_loops(agents, dim);
         if room >= base && fit >= 1 {
             let dual_iterations = fit as u32;
             return Ok(Plan { steps_per_dispatch: 1, sweeps: dual_sweeps, dual_iterations, drop_rounds: drops });
@@ -149,7 +186,10 @@ pub struct SwarmEngine {
     max_groups: u32,
     /// Where the driver stops a dispatch's loops, probed on first use (`Some(None)`: no limit).
     loop_limit: Option<Option<u32>>,
-    /// One module per N and n (the dual method is written out for both).
+    /// A plan a test takes instead of the one made for the driver.
+    #[cfg(test)]
+    forced_plan: Option<Plan>,
+    /// One module per N and n (the dual method written out for both, or in its array form).
     kernels: HashMap<(usize, usize), Kernel>,
     pipelines: HashMap<([u32; 5], u32, u32, u32), wgpu::ComputePipeline>,
     slot: Option<Slot>,
@@ -177,6 +217,8 @@ impl SwarmEngine {
             errors,
             max_groups: device.limits().max_compute_workgroups_per_dimension,
             loop_limit: None,
+            #[cfg(test)]
+            forced_plan: None,
             kernels: HashMap::new(),
             pipelines: HashMap::new(),
             slot: None,
@@ -199,8 +241,19 @@ impl SwarmEngine {
         self.loop_limit = Some(limit);
     }
 
+    /// Takes `plan` for every run instead of planning for the driver: a test runs the dual
+    /// method under its own caps one step a dispatch, within lavapipe's limit.
+    #[cfg(test)]
+    pub fn force_plan(&mut self, plan: Plan) {
+        self.forced_plan = Some(plan);
+    }
+
     /// The plan of `sc` on this device.
     pub fn plan(&mut self, sc: &Scenario) -> Result<Plan, BackendError> {
+        #[cfg(test)]
+        if let Some(p) = self.forced_plan {
+            return Ok(p);
+        }
         let limit = self.loop_limit()?;
         plan(sc.agents, sc.dim, sc.steps, limit, self.opts.sweeps, self.opts.swarm_qp)
     }
@@ -383,7 +436,8 @@ mod tests {
             for qp in [SwarmQp::Sweeps, SwarmQp::Dual, SwarmQp::DualAlone] {
                 let (dual, behind) = (qp != SwarmQp::Sweeps, qp != SwarmQp::DualAlone);
                 let whole = plan(agents, 2, 50, None, QP_MAX_SWEEPS, qp).unwrap();
-                let runs = dual && agents <= 16;
+                // Every N: written out to nN = 32, the array form beyond.
+                let runs = dual;
                 let unlimited = if runs { u32::MAX } else { 0 };
                 let expected = Plan {
                     steps_per_dispatch: 51,
@@ -395,7 +449,7 @@ mod tests {
                 for (limit, cap) in [(65_535u32, QP_MAX_SWEEPS), (1 << 20, QP_MAX_SWEEPS), (65_535, 40), (300, 40)] {
                     let p = plan(agents, 2, 50, Some(limit), cap, qp).unwrap();
                     let d = if p.dual_iterations > 0 {
-                        dual_loops(u64::from(p.dual_iterations), u64::from(p.drop_rounds))
+                        dual_loops(agents, 2, u64::from(p.dual_iterations), u64::from(p.drop_rounds))
                     } else {
                         0
                     };
@@ -407,19 +461,28 @@ mod tests {
                     assert!(if alone { p.sweeps == 0 } else { p.sweeps >= MIN_SWEEPS }, "{p:?}");
                     assert!(dual || p.dual_iterations == 0, "{p:?}");
                     if p.dual_iterations > 0 && p.steps_per_dispatch > 1 {
-                        assert_eq!(u64::from(p.dual_iterations), super::super::dual::dual_caps(agents, 2).0, "{p:?}");
+                        assert_eq!(u64::from(p.dual_iterations), planned_caps(agents, 2).0, "{p:?}");
                     }
                 }
             }
         }
-        // lavapipe's limit: the dual method wherever it is written out (nN ≤ 32: up to N = 16 in
-        // dim 2 and N = 10 in dim 3), as the guide says.
-        for (agents, dim, runs) in [(4, 2, true), (8, 2, true), (16, 2, true), (17, 2, false), (32, 2, false)]
+        // lavapipe's limit: the array form's loops fit a step at N = 17 (its aimed caps do not:
+        // one step a dispatch, fewer iterations), not at N = 32, where its warm start alone
+        // would overrun a dispatch and the sweeps run alone.
+        let p = plan(17, 2, 50, Some(65_535), QP_MAX_SWEEPS, SwarmQp::Dual).unwrap();
+        assert!(p.steps_per_dispatch == 1 && (1..ARRAY_ITERATIONS as u32).contains(&p.dual_iterations), "{p:?}");
+        let p = plan(32, 2, 50, Some(65_535), QP_MAX_SWEEPS, SwarmQp::Dual).unwrap();
+        assert_eq!((p.dual_iterations, p.sweeps), (0, QP_MAX_SWEEPS), "{p:?}");
+        // With `auto`, the dual method alone wherever it is written out (nN ≤ 32: up to N = 16 in
+        // dim 2 and N = 10 in dim 3), its array form with the sweeps behind it where its loops
+        // fit (to N = 18 in dim 2), the sweeps alone beyond, as the guide says.
+        for (agents, dim, runs, behind) in [(4, 2, true, false), (16, 2, true, false), (18, 2, true, true)]
             .into_iter()
-            .chain([(10, 3, true), (11, 3, false)])
+            .chain([(19, 2, false, true), (32, 2, false, true)])
+            .chain([(10, 3, true, false), (11, 3, true, true)])
         {
             let p = plan(agents, dim, 50, Some(65_535), QP_MAX_SWEEPS, SwarmQp::Auto).unwrap();
-            assert_eq!(p.dual_iterations > 0, runs, "N = {agents}, dim {dim}: {p:?}");
+            assert_eq!((p.dual_iterations > 0, p.sweeps > 0), (runs, behind), "N = {agents}, dim {dim}: {p:?}");
         }
         for cap in [0, QP_MAX_SWEEPS + 1] {
             let err = plan(8, 2, 50, None, cap, SwarmQp::Dual).unwrap_err().to_string();

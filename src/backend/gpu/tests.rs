@@ -493,12 +493,24 @@ fn swarm_raw(sc: &Scenario, count: u64, swarm_qp: SwarmQp) -> Vec<RolloutSummary
 
 /// `swarm_raw` with the driver's loop limit taken as `limit` where given (and so another plan).
 fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>, swarm_qp: SwarmQp) -> Vec<RolloutSummary> {
+    swarm_raw_with(sc, count, swarm_qp, |engine| {
+        if let Some(limit) = limit {
+            engine.assume_loop_limit(limit);
+        }
+    })
+}
+
+/// `swarm_raw` on a swarm engine that `setup` has prepared (a limit or a plan to take).
+fn swarm_raw_with(
+    sc: &Scenario,
+    count: u64,
+    swarm_qp: SwarmQp,
+    setup: impl FnOnce(&mut super::swarm::SwarmEngine),
+) -> Vec<RolloutSummary> {
     let (device, queue, _) = gpu().expect("checked by the caller");
     let opts = GpuOptions { swarm_qp, ..GpuOptions::default() };
     let mut engine = super::engine::GpuEngine::new(device, queue, opts).unwrap();
-    if let Some(limit) = limit {
-        engine.swarm_engine().assume_loop_limit(limit);
-    }
+    setup(engine.swarm_engine());
     let (slots, words) = (super::layout::pair_slots(sc.agents), super::layout::record_words(sc.agents));
     let mut out = Vec::new();
     engine
@@ -537,8 +549,8 @@ fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64
 /// The swarm kernel (f32, either QP method with its KKT check, the horizon cut into dispatches)
 /// against the cpu backend (f64, exact dual QP) rollout by rollout: the sweeps at N = 4, 8 and
 /// 16 (K = 25 at N = 16, for the time lavapipe takes), the dual method at N = 4, 8, 12 and 16
-/// (K = 25 from N = 12; lavapipe builds its N = 16 module in about 80 s) and at N = 6 in dim 3:
-/// equal init failures,
+/// (K = 25 from N = 12; lavapipe builds its N = 16 module in about 80 s), at N = 6 in dim 3 and,
+/// in its array form with the driver's plan, at N = 11 in dim 3: equal init failures,
 /// and wherever the kernel's solves all passed (at least half of the rollouts with the sweeps;
 /// all but 1 in 32 with the dual method) the smallest squared distance within the f32 tolerance
 /// and hmin and hmax of every pair within the swarm kernel's stated h̃ tolerance.
@@ -556,6 +568,8 @@ fn swarm_kernel_matches_the_cpu_backend() {
         (12, 2, 25, 32, SwarmQp::Dual),
         (16, 2, 25, 32, SwarmQp::Dual),
         (6, 3, 50, 64, SwarmQp::Dual),
+        // The array form (nN = 33), its iterations capped by lavapipe's plan, the sweeps behind.
+        (11, 3, 25, 32, SwarmQp::Dual),
     ];
     for (n, dim, steps, count, qp) in cases.into_iter().chain(dual) {
         let sc = Scenario::preset_edited("swarm", &mut |sc| {
@@ -588,11 +602,11 @@ fn swarm_plan_changes_no_number() {
     let Some(_) = gpu() else { return };
     let sc = swarm_of_8();
     for qp in [SwarmQp::Sweeps, SwarmQp::Dual, SwarmQp::DualAlone] {
-        let dual = qp.dual(sc.agents, sc.dim, true);
+        let dual = qp.dual(sc.agents, true);
         let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, qp).unwrap();
         let d = if dual {
             let (iterations, drops) = (u64::from(own.dual_iterations), u64::from(own.drop_rounds));
-            super::swarm::dual_loops(iterations, drops)
+            super::swarm::dual_loops(8, sc.dim, iterations, drops)
         } else {
             0
         };
@@ -672,8 +686,8 @@ fn dual_alone_hands_what_it_leaves_to_the_cpu() {
     let opts = GpuOptions { swarm_qp: SwarmQp::DualAlone, ..GpuOptions::default() };
     let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
     let (_, drops) = super::dual::dual_caps(8, sc.dim);
-    let one =
-        super::swarm::DISPATCH_ITERATIONS + super::swarm::step_iterations(8, 0, super::swarm::dual_loops(1, drops));
+    let one = super::swarm::DISPATCH_ITERATIONS
+        + super::swarm::step_iterations(8, 0, super::swarm::dual_loops(8, sc.dim, 1, drops));
     let plan = {
         let mut engine = backend.engine.lock().unwrap();
         engine.swarm_engine().assume_loop_limit(Some(one as u32));
@@ -693,4 +707,38 @@ fn dual_alone_hands_what_it_leaves_to_the_cpu() {
     let behind = swarm_raw(&sc, 64, SwarmQp::Dual);
     assert!(alone.iter().all(|s| s.solver_failures == 0), "a solve the method left under its own plan");
     assert_eq!(alone, behind);
+}
+
+/// The dual method's array form (nN > 32; N = 11 in dim 3, nN = 33) alone, under its own caps,
+/// against the cpu backend rollout by rollout. One step a dispatch, which keeps the method's
+/// loops within lavapipe's limit (a plan made for that limit gives the form too few iterations
+/// for a first step's solve from no warm start, and the sweeps take those solves over): the
+/// first step's solve of many additions and warm-started steps after it. Every solve passes its
+/// check (a dispatch the driver cut would come back as a failed solve) and the summaries agree
+/// within the f32 tolerances.
+#[test]
+fn dual_array_form_matches_the_cpu_backend() {
+    let Some(_) = gpu() else { return };
+    let sc = Scenario::preset_edited("swarm", &mut |sc| {
+        sc.agents = 11;
+        sc.dim = 3;
+        sc.steps = 25;
+        Ok(())
+    })
+    .unwrap();
+    assert!(!super::dual::written_out(sc.agents, sc.dim));
+    let count = 32;
+    let cpu = CpuBackend.run(&sc, 0..count).unwrap();
+    let own = super::swarm::Plan { steps_per_dispatch: 1, sweeps: 0, dual_iterations: u32::MAX, drop_rounds: u32::MAX };
+    let raw = swarm_raw_with(&sc, count, SwarmQp::DualAlone, |engine| engine.force_plan(own));
+    let (worst, distance, clean) = swarm_difference(&raw, &cpu);
+    let drawn = cpu.iter().filter(|s| !s.init_failed).count();
+    eprintln!(
+        "swarm N = {}, dim {}, K = {}, the dual method's array form alone: {clean} of {drawn} rollouts with every \
+         solve passed; largest difference {worst:.2e} in h̃, {distance:.2e} in the smallest squared distance",
+        sc.agents, sc.dim, sc.steps
+    );
+    assert_eq!(clean, drawn, "a solve the array form left without an answer under its own caps");
+    assert!(worst <= super::SWARM_H_TOLERANCE, "h̃ difference {worst:e}");
+    assert!(distance <= super::F32_TOLERANCE, "distance difference {distance:e}");
 }
