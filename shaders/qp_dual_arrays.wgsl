@@ -336,6 +336,11 @@ fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {
         }
         mu_p = mu_p + t;
         if (t2 <= t1) {
+            // nN independent normals span everything, so a full set takes no more: round-off
+            // found a part outside their span, and the solve has no answer.
+            if (gi_q == nv) {
+                return false;
+            }
             gi_add(p, mu_p, sqrt(zg));
             p = MAX_PAIRS;
         } else {
