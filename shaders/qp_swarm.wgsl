@@ -3,7 +3,8 @@
 //      cpu backend's, f64): from the active set of the rollout's last step, violated constraints
 //      are added one at a time and the multipliers kept ≥ 0, with R of N_A = QR; it ends in a
 //      handful of iterations where coordinate sweeps crawl. It is written out for this N and n
-//      by the host (`qp_dual`, below);
+//      by the host (`qp_dual`, below) where nN ≤ 32, and beyond is its array form
+//      (shaders/qp_dual_arrays.wgsl);
 //   2. where 1 stops without an answer that passes the check (its iteration cap
 //      QP_DUAL_ITERATIONS, a constraint it cannot meet, or round-off), dual coordinate ascent
 //      (Hildreth's method, over-relaxed: ω = QP_OMEGA, and QP_OMEGA_LATE from sweep
@@ -98,11 +99,11 @@ fn qp_kkt(
     return ok;
 }
 
-// The dual active-set method (1 of the header comment), `qp_dual(tol)`, is written out for this
-// N and n by the host (src/backend/gpu/dual.rs) after this file: its state is named values, not
-// arrays, so that no index of it is known only at run time. It reads, per pair, set once a solve:
-// c_p, r_p = b_p − c_p·(û_i − û_j) and ‖g_p‖² = 2‖c_p‖²; it leaves the answer's multipliers in
-// gi_lam.
+// The dual active-set method (1 of the header comment), `qp_dual(tol)`, follows this file: written
+// out for this N and n by the host (src/backend/gpu/dual.rs), its state named values, not arrays,
+// so that no index of it is known only at run time (nN ≤ 32), or its array form (beyond). It
+// reads, per pair, set once a solve: c_p, r_p = b_p − c_p·(û_i − û_j) and ‖g_p‖² = 2‖c_p‖²; it
+// leaves the answer's multipliers in gi_lam.
 var<private> gi_c: array<vec3<f32>, MAX_PAIRS>;
 var<private> gi_r: array<f32, MAX_PAIRS>;
 var<private> gi_g2: array<f32, MAX_PAIRS>;
