@@ -113,6 +113,9 @@ fn gram_entry(a: &PairConstraint, b: &PairConstraint) -> f64 {
 /// columns (`gram_solve`). No active set of N ≤ 8 in dim 2 (nN = 16) reaches either, so their
 /// numbers are those of the plain sums.
 const LONG_SUM: usize = 16;
+/// A warm start's constraint is kept when the square of its part outside the span of those kept
+/// before it exceeds this times ‖g‖² (10⁻⁴ of its length); the others the method adds if needed.
+const WARM_KEPT: f64 = 1e-8;
 /// A warm start's set longer than this is factored row by row (`warm_factor_by_rows`): 0.87–0.93
 /// of the time at N = 24 and 32 (q ≈ 43, 58); at N = 16 (q ≈ 27) more instructions, no gain.
 pub(crate) const LONG_WARM: usize = 32;
@@ -327,6 +330,38 @@ impl DualQp {
         self.stats.dropped += 1;
     }
 
+    /// Adds a constraint the warm start keeps, `rkk` its part outside the span of those before it.
+    fn add_warm(&mut self, m: usize, rkk: f64) {
+        self.add(m, 0.0, rkk);
+        self.stats.added -= 1;
+        self.stats.warm += 1;
+    }
+
+    /// The warm start's factor of W column by column: each constraint's column of R by forward
+    /// substitution against the columns kept before it.
+    fn warm_factor_by_columns(&mut self, qp: &Qp, warm: &[usize]) {
+        let nv = self.nv;
+        for &m in warm {
+            let q = self.active.len();
+            if m >= qp.constraints.len() || self.g2[m] == 0.0 || q == nv {
+                continue;
+            }
+            let (c, g2) = (&qp.constraints[m], self.g2[m]);
+            self.y.clear();
+            self.y.resize(q, 0.0);
+            let (rr, inv, y) = (&self.rr, &self.inv, &mut self.y[..q]);
+            for (k, &a) in self.active.iter().enumerate() {
+                let col = &rr[k * nv..k * nv + k];
+                let e = gram_entry(&qp.constraints[a], c) - dot4(col, &y[..k]);
+                y[k] = e * inv[k];
+            }
+            let d = g2 - self.y.iter().map(|x| x * x).sum::<f64>();
+            if d > WARM_KEPT * g2 {
+                self.add_warm(m, d.sqrt());
+            }
+        }
+    }
+
     /// The warm start's factor of a long set W in the right-looking order: each kept row
     /// updates all the rows below it at once, updates that do not wait on one another, where the
     /// column-by-column substitutions are chains q long. The same rule keeps or leaves out each
@@ -351,7 +386,7 @@ impl DualQp {
         for k in 0..n {
             let d = g[k * n + k];
             // (False for a NaN d, as the column-by-column rule's test.)
-            let outside = d > 1e-8 * self.g2[warm[k]];
+            let outside = d > WARM_KEPT * self.g2[warm[k]];
             if rows.len() == nv || !outside {
                 continue;
             }
@@ -378,9 +413,7 @@ impl DualQp {
         for &kp in &rows {
             self.y.clear();
             self.y.extend(rows.iter().take_while(|&&kt| kt < kp).map(|&kt| g[kt * n + kp]));
-            self.add(warm[kp], 0.0, g[kp * n + kp]);
-            self.stats.added -= 1;
-            self.stats.warm += 1;
+            self.add_warm(warm[kp], g[kp * n + kp]);
         }
         self.gram = g;
         self.rows = rows;
@@ -399,27 +432,7 @@ impl DualQp {
         if warm.len() > LONG_WARM {
             self.warm_factor_by_rows(qp, &mut warm);
         } else {
-            for &m in &warm {
-                let q = self.active.len();
-                if m >= qp.constraints.len() || self.g2[m] == 0.0 || q == nv {
-                    continue;
-                }
-                let (c, g2) = (&qp.constraints[m], self.g2[m]);
-                self.y.clear();
-                self.y.resize(q, 0.0);
-                let (rr, inv, y) = (&self.rr, &self.inv, &mut self.y[..q]);
-                for (k, &a) in self.active.iter().enumerate() {
-                    let col = &rr[k * nv..k * nv + k];
-                    let e = gram_entry(&qp.constraints[a], c) - dot4(col, &y[..k]);
-                    y[k] = e * inv[k];
-                }
-                let d = g2 - self.y.iter().map(|x| x * x).sum::<f64>();
-                if d > 1e-8 * g2 {
-                    self.add(m, 0.0, d.sqrt());
-                    self.stats.added -= 1;
-                    self.stats.warm += 1;
-                }
-            }
+            self.warm_factor_by_columns(qp, &warm);
         }
         loop {
             self.w.clear();

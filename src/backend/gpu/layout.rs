@@ -417,11 +417,9 @@ pub fn rollout_module_for(agents: usize, dim: usize, int64: bool) -> String {
         SWARM_WGSL,
     ]
     .join("\n");
-    // The written-out dual method has no loop to unroll (and is large to scan); its array form's
-    // loops over pairs and agents are written out as the kernel's are.
-    let dual = super::dual::qp_dual_source(agents, dim);
-    let dual = if super::dual::written_out(agents, dim) { dual } else { unroll_loops(&dual, agents) };
-    unroll_loops(&source, agents) + &dual
+    // The dual method after it: written out (no loop to unroll) or its array form, whose loops
+    // over pairs and agents are written out as the kernel's are.
+    unroll_loops(&(source + "\n" + &super::dual::qp_dual_source(agents, dim)), agents)
 }
 
 /// Every loop `for (var v = 0u; v < B; v = v + 1u) { … }` of `source` whose bound B is MAX_PAIRS,
