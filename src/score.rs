@@ -78,6 +78,9 @@ pub struct Scorer<'a> {
     /// f64 before it is labelled.
     tolerance: f64,
     h_tolerance: f64,
+    /// Whether Z_p must be exact, so that the margin's band is re-simulated: always, but for a
+    /// scorer of events alone under another event.
+    margin_band: bool,
 }
 
 /// What scoring can fail with: re-simulating a rollout in f64.
@@ -102,7 +105,24 @@ pub struct Scored {
 impl<'a> Scorer<'a> {
     /// For `calibrated`, runs the calibration batch (its summaries are counted into `counts`).
     pub fn new(backend: &dyn Backend, sc: &'a Scenario, counts: &mut Counts) -> Result<Self, BackendError> {
+        Self::calibrated(backend, sc, counts, true)
+    }
+
+    /// A scorer for the events alone (the sequential procedure, which keeps no Z_p): the
+    /// calibration batch is run only for the margin event, the one event that reads the
+    /// normaliser.
+    pub fn for_events(backend: &dyn Backend, sc: &'a Scenario, counts: &mut Counts) -> Result<Self, BackendError> {
+        Self::calibrated(backend, sc, counts, sc.event == Event::Margin)
+    }
+
+    fn calibrated(
+        backend: &dyn Backend,
+        sc: &'a Scenario,
+        counts: &mut Counts,
+        calibrate: bool,
+    ) -> Result<Self, BackendError> {
         let fixed = match sc.normalizer {
+            Normalizer::Calibrated if !calibrate => None,
             Normalizer::Calibrated => {
                 let mut h = vec![f64::NEG_INFINITY; sc.pairs()];
                 let range = CALIBRATION_BASE..CALIBRATION_BASE + sc.calibration_rollouts as u64;
@@ -115,14 +135,26 @@ impl<'a> Scorer<'a> {
             Normalizer::Fixed(v) => Some(vec![v; sc.pairs()]),
             Normalizer::Group | Normalizer::Rollout => None,
         };
-        Ok(Self { sc, fixed, tolerance: backend.tolerance(), h_tolerance: backend.h_tolerance(sc.agents) })
+        Ok(Self {
+            sc,
+            fixed,
+            tolerance: backend.tolerance(),
+            h_tolerance: backend.h_tolerance(sc.agents),
+            margin_band: calibrate,
+        })
     }
 
     /// A scorer with the normaliser values of an earlier run (no calibration batch is re-run),
     /// for the rollouts of `backend`.
     pub fn with_values(sc: &'a Scenario, values: &[f64], backend: &dyn Backend) -> Self {
         let fixed = matches!(sc.normalizer, Normalizer::Calibrated | Normalizer::Fixed(_)).then(|| values.to_vec());
-        Self { sc, fixed, tolerance: backend.tolerance(), h_tolerance: backend.h_tolerance(sc.agents) }
+        Self {
+            sc,
+            fixed,
+            tolerance: backend.tolerance(),
+            h_tolerance: backend.h_tolerance(sc.agents),
+            margin_band: true,
+        }
     }
 
     /// Whether an f32 summary lies inside the tolerance band of a threshold its label depends on:
@@ -136,10 +168,17 @@ impl<'a> Scorer<'a> {
     fn in_band_of(&self, s: &RolloutSummary, group_h: Option<&[f64]>) -> bool {
         let near = |x: f64, t: f64, tol: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
         let d2 = self.sc.d_safe * self.sc.d_safe;
-        if near(s.min_distance * s.min_distance, d2, self.tolerance)
+        // A failed f32 rollout (an unsolved step, an overflow) is an event, which the f64 system
+        // might not have: re-simulated, so that its label is the f64 one.
+        if s.solver_failures > 0
+            || s.nonfinite
+            || near(s.min_distance * s.min_distance, d2, self.tolerance)
             || s.pairs.iter().any(|p| near(p.hmin, 0.0, self.h_tolerance))
         {
             return true;
+        }
+        if !self.margin_band {
+            return false;
         }
         // H, and whether it is itself an f32 value (a batch's or the rollout's largest hmax).
         match (&self.fixed, self.sc.normalizer) {
@@ -248,25 +287,29 @@ impl<'a> Scorer<'a> {
         };
         batch
             .iter()
-            .map(|s| {
-                let hmin = s.pairs.iter().map(|p| p.hmin);
-                match &norm {
-                    Some(h) => stats::margin_score(s.violated, hmin, h.iter().copied()),
-                    None => stats::margin_score(s.violated, hmin, s.pairs.iter().map(|p| p.hmax)),
-                }
+            .map(|s| match &norm {
+                Some(h) => rollout_score(s, h.iter().copied()),
+                None => rollout_score(s, s.pairs.iter().map(|p| p.hmax)),
             })
             .collect()
     }
 
-    /// X_p for one rollout with score z. Non-finite and init-failed rollouts count as events.
+    /// X_p for one rollout with score z. A failed rollout (a solver failure, a non-finite value,
+    /// a failed init) is an event whatever the event type (docs/design.md §3).
     pub fn event(&self, s: &RolloutSummary, z: f64) -> bool {
         let base = match self.sc.event {
             Event::Margin => z < self.sc.theta,
             Event::Violation => s.violated,
             Event::Collision => s.collided,
         };
-        base || s.nonfinite || s.init_failed
+        base || s.failed()
     }
+}
+
+/// Z_p of one rollout with normaliser values `norm` (paper eq. 9): 0 for a violating or a
+/// failed rollout (docs/design.md §3), else the clamped smallest ratio hmin_ij / H_ij.
+pub fn rollout_score(s: &RolloutSummary, norm: impl IntoIterator<Item = f64>) -> f64 {
+    stats::margin_score(s.violated || s.failed(), s.pairs.iter().map(|p| p.hmin), norm)
 }
 
 /// The plug-in constants of Theorem 2 over a batch: (h_min, σ², c).
@@ -365,7 +408,7 @@ mod tests {
             let pairs = sc.pairs();
             let h: Vec<f64> = (0..pairs).map(|_| rng.random_range(1.0..100.0)).collect();
             let fixed = matches!(normalizer, Normalizer::Calibrated).then(|| h.clone());
-            let scorer = Scorer { sc: &sc, fixed, tolerance: 1e-4, h_tolerance: tol };
+            let scorer = Scorer { sc: &sc, fixed, tolerance: 1e-4, h_tolerance: tol, margin_band: true };
             let (mut flips, mut banded, mut rollouts) = (0, 0, 0);
             for _ in 0..500 {
                 let (mut exact, mut approx) = (Vec::new(), Vec::new());
@@ -423,12 +466,45 @@ mod tests {
         }
     }
 
+    /// A rollout the controller did not compute to its end — a solver failure, a non-finite
+    /// value, a failed init — is an event for every event type, with Z = 0, however safe its
+    /// margins and distances look; on an f32 backend it is re-simulated in f64 first.
+    #[test]
+    fn failed_rollouts_are_events_of_every_type() {
+        let safe = || RolloutSummary { min_distance: 10.0, ..summary(&[4.0, 4.0, 4.0]) };
+        let failures: [(&str, fn(&mut RolloutSummary)); 3] = [
+            ("solver failure", |s| s.solver_failures = 1),
+            ("non-finite", |s| s.nonfinite = true),
+            ("init failed", |s| s.init_failed = true),
+        ];
+        for event in [Event::Margin, Event::Violation, Event::Collision] {
+            let sc = Scenario { agents: 3, theta: 0.1, event, ..Scenario::default() };
+            let scorer =
+                Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-4, margin_band: true };
+            let ok = safe();
+            assert!(!scorer.event(&ok, scorer.scores(std::slice::from_ref(&ok))[0]), "{event:?}: a safe rollout");
+            assert!(!scorer.in_band(&ok));
+            for (name, fail) in failures {
+                let mut s = safe();
+                fail(&mut s);
+                assert!(s.failed(), "{name}");
+                let z = scorer.scores(std::slice::from_ref(&s))[0];
+                assert_eq!(z, 0.0, "{event:?}, {name}: Z");
+                assert!(scorer.event(&s, z), "{event:?}, {name}: not an event");
+                if name != "init failed" {
+                    assert!(scorer.in_band(&s), "{event:?}, {name}: an f32 failure is re-simulated");
+                }
+            }
+        }
+    }
+
     /// A margin score set far below θ by one pair is not in the band because another pair passes
     /// near θ·H (the swarm's case: hundreds of pairs, a wide band), while a score near θ is.
     #[test]
     fn the_margin_band_follows_the_score() {
         let sc = Scenario { agents: 3, theta: 0.1, event: Event::Margin, ..Scenario::default() };
-        let scorer = Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-2 };
+        let scorer =
+            Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-2, margin_band: true };
         // θ·H = 1: pair 1 passes near it, but z = 0.05 is set by pair 0, far below θ.
         assert!(!scorer.in_band(&summary(&[0.5, 1.005, 3.0])));
         // z = 0.0999, within the band of θ.

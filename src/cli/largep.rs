@@ -97,7 +97,7 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     let violation = first(&|ht, _, _| ht.iter().position(|&v| v < 0.0));
     let collision = first(&|_, d, dp| (d < sc.d_safe).then_some(dp));
     let margin = first(&|ht, _, _| ht.iter().zip(&norm).position(|(&v, &n)| v / n.max(crate::stats::EPS_N) < sc.theta));
-    let z = crate::stats::margin_score(summary.violated, summary.pairs.iter().map(|p| p.hmin), norm.iter().copied());
+    let z = crate::score::rollout_score(&summary, norm.iter().copied());
     if let Some(id) = csv_out {
         files.write(id, csv.as_bytes())?;
     }
@@ -128,6 +128,12 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     let _ = writeln!(out, "violation (h̃ < 0):           {}", show(violation));
     let _ = writeln!(out, "collision (distance < {}):   {}", report::sig(sc.d_safe), show(collision));
     let _ = writeln!(out, "margin event (h̃/H < θ = {}): {}", report::sig(sc.theta), show(margin));
+    if summary.failed() {
+        let _ = writeln!(
+            out,
+            "not computed to its end (a solver failure, a non-finite value or a failed init): an event for every event type, Z = 0"
+        );
+    }
     let _ = writeln!(
         out,
         "Z = {z:.6}; min distance {:.6}; solver failures {}; non-finite {}; init failed {}",
@@ -228,15 +234,16 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         );
     }
     let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
-    let (seq, counts, normalizer_values) =
+    let run =
         state::sequential(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
     drop(bar);
     let prov = report::Provenance::new(backend.as_ref(), &sc);
     let json = serde_json::json!({
         "psicert_version": prov.version, "backend": prov.backend, "adapter": prov.adapter, "seed": sc.seed,
-        "config": sc, "normalizer_values": normalizer_values, "event": sc.event,
-        "sequential": seq, "counts": counts,
+        "config": sc, "normalizer_values": run.normalizer_values, "event": sc.event,
+        "sequential": run.sequential, "counts": run.counts, "calibration_counts": run.calibration_counts,
     });
+    let seq = &run.sequential;
     if let Some(id) = out {
         files.write(id, (serde_json::to_string_pretty(&json)? + "\n").as_bytes())?;
     }
@@ -261,11 +268,8 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
             report::bound_text(l.upper, 4, true, true)
         );
     }
-    let _ = writeln!(
-        text,
-        "decision: {:?} after {} rollouts ({} events); solver failures {}, non-finite {}, init failed {}",
-        seq.decision, seq.rollouts_used, seq.events, counts.solver_failures, counts.nonfinite, counts.init_failed
-    );
+    let _ = writeln!(text, "decision: {:?} after {} rollouts ({} events)", seq.decision, seq.rollouts_used, seq.events);
+    text.push_str(&report::sequential_failures(&run.counts, &run.calibration_counts));
     files.commit(text.as_bytes())?;
     Ok(ExitCode::SUCCESS)
 }

@@ -353,14 +353,13 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     let mut points = Vec::with_capacity(scenarios.len());
     for (values, sc) in sweep::points(axes).into_iter().zip(scenarios) {
         let mut ran = 0;
-        let (sequential, counts, normalizer_values) =
-            state::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
-                ran += n;
-                bar.inc(n)
-            })?;
+        let run = state::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
+            ran += n;
+            bar.inc(n)
+        })?;
         // A point that decided early leaves the rest of its budget: the bar moves past it.
         bar.inc(args.max_rollouts.saturating_sub(ran));
-        points.push(out::SequentialPoint { values, config: sc.clone(), sequential, counts, normalizer_values });
+        points.push(out::SequentialPoint { values, config: sc.clone(), run });
     }
     drop(bar);
     if !quiet {
@@ -371,7 +370,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     files.write(ids[1], out::sequential_markdown(&prov, &points, axes).as_bytes())?;
     files.write(ids[2], out::sequential_json(&prov, &points, axes).as_bytes())?;
     let last = |k: usize| out::final_bounds(&points[k]);
-    let certified = |k: usize| points[k].sequential.decision == crate::sequential::Decision::Certified;
+    let certified = |k: usize| points[k].run.sequential.decision == crate::sequential::Decision::Certified;
     let png = match axes {
         [axis] => {
             let (x, _) = positions(axis);

@@ -114,7 +114,8 @@ pub struct RolloutSummary {
     pub collided: bool,
     /// min over k = 0 … K and pairs of ‖x_i − x_j‖.
     pub min_distance: f64,
-    /// Steps whose QP was not solved (the control applied was the solver's best attempt).
+    /// Steps whose QP was not solved (the control applied was the solver's best attempt); one
+    /// makes the rollout an event (`failed`).
     pub solver_failures: u32,
     /// A NaN or infinity appeared; the rollout stopped there.
     pub nonfinite: bool,
@@ -145,6 +146,14 @@ impl RolloutSummary {
             max_r2: 0.0,
             max_step_change: 0.0,
         }
+    }
+
+    /// Whether the controller did not compute this rollout to its end: a step whose QP was not
+    /// solved, a non-finite value, or no initial configuration. Such a rollout is an event for
+    /// every event type, with Z_p = 0 (docs/design.md §3): a certificate never rests on a step the
+    /// controller did not compute.
+    pub fn failed(&self) -> bool {
+        self.solver_failures > 0 || self.nonfinite || self.init_failed
     }
 
     /// min over pairs of hmin_ij.

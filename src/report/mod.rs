@@ -166,7 +166,7 @@ pub fn table(cert: &Certificate) -> String {
     let k = &cert.counts;
     let _ = writeln!(
         out,
-        "rollouts {} (groups {}, reference {}{}); solver failures {} steps in {} rollouts; non-finite {}; init failed {}",
+        "rollouts {} (groups {}, reference {}{}); {}",
         k.rollouts,
         c.groups * c.per_group,
         cert.reference.rollouts,
@@ -175,11 +175,35 @@ pub fn table(cert: &Certificate) -> String {
         } else {
             format!(", calibration {}", c.calibration_rollouts)
         },
-        k.solver_failures,
-        k.rollouts_with_solver_failures,
-        k.nonfinite,
-        k.init_failed
+        failures(k)
     );
+    out
+}
+
+/// The failure counts of a set of rollouts, each rollout with one an event (docs/design.md §3).
+fn failures(k: &crate::score::Counts) -> String {
+    format!(
+        "solver failures {} steps in {} rollouts; non-finite {}; init failed {}",
+        k.solver_failures, k.rollouts_with_solver_failures, k.nonfinite, k.init_failed
+    )
+}
+
+/// The failure counts of the rollouts `certify` decided on, and of its calibration batch (not
+/// part of the decision) when it ran one: each scope on a line of its own.
+pub fn sequential_failures(decided: &crate::score::Counts, calibration: &crate::score::Counts) -> String {
+    let mut out = format!(
+        "in the {} rollouts decided on: {} (each such rollout an event)\n",
+        decided.rollouts,
+        failures(decided)
+    );
+    if calibration.rollouts > 0 {
+        let _ = writeln!(
+            out,
+            "in the calibration batch of {} rollouts (not part of the decision): {}",
+            calibration.rollouts,
+            failures(calibration)
+        );
+    }
     out
 }
 

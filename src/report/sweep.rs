@@ -217,24 +217,22 @@ pub struct SequentialPoint {
     pub values: Vec<(String, String)>,
     /// Every config key of the point.
     pub config: crate::scenario::Scenario,
-    /// The sequential record: every look and the decision.
-    pub sequential: crate::sequential::Sequential,
-    /// Counts over every rollout the point ran.
-    pub counts: crate::score::Counts,
-    /// H_ij of its normaliser.
-    pub normalizer_values: Vec<f64>,
+    /// The sequential record, its counts (the decision's rollouts and the calibration batch
+    /// apart) and the normaliser values.
+    #[serde(flatten)]
+    pub run: crate::run::SequentialRun,
 }
 
 /// The (lower, upper) bounds of a sequential point's final look (its deciding one).
 pub fn final_bounds(p: &SequentialPoint) -> (f64, f64) {
-    p.sequential.looks.last().map_or((0.0, 1.0), |l| (l.lower, l.upper))
+    p.run.sequential.looks.last().map_or((0.0, 1.0), |l| (l.lower, l.upper))
 }
 
 /// `sweep.csv` of a sequential sweep.
 pub fn sequential_csv(prov: &Provenance, points: &[SequentialPoint], axes: &[Axis]) -> String {
     let mut out = prov.csv_comment();
     out.push_str(&format!("# grid: {}\n", grid_line(axes)));
-    let s = &points[0].sequential;
+    let s = &points[0].run.sequential;
     out.push_str(&format!(
         "# sequential certify per point: target {}, delta {}, budget {} rollouts\n",
         sig(s.target),
@@ -258,12 +256,12 @@ fn sequential_cells(p: &SequentialPoint, bound: &dyn Fn(f64, bool) -> String) ->
     let (lo, hi) = final_bounds(p);
     let mut row: Vec<String> = p.values.iter().map(|(_, v)| v.clone()).collect();
     row.extend([
-        format!("{:?}", p.sequential.decision).to_lowercase(),
-        p.sequential.rollouts_used.to_string(),
-        p.sequential.events.to_string(),
+        format!("{:?}", p.run.sequential.decision).to_lowercase(),
+        p.run.sequential.rollouts_used.to_string(),
+        p.run.sequential.events.to_string(),
         bound(lo, false),
         bound(hi, true),
-        p.counts.solver_failures.to_string(),
+        p.run.counts.solver_failures.to_string(),
     ]);
     row
 }
@@ -278,7 +276,7 @@ fn sequential_rows(points: &[SequentialPoint], axes: &[Axis]) -> (Vec<String>, V
 /// `sweep.md` of a sequential sweep.
 pub fn sequential_markdown(prov: &Provenance, points: &[SequentialPoint], axes: &[Axis]) -> String {
     let (head, rows) = sequential_rows(points, axes);
-    let s = &points[0].sequential;
+    let s = &points[0].run.sequential;
     let note = format!("each point certified sequentially: target {}, delta {}", sig(s.target), sig(s.delta));
     markdown(prov, axes, &note, &head, &rows)
 }

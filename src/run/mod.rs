@@ -277,9 +277,24 @@ pub fn rollouts_left(sc: &Scenario, shard: Shard, resume: Option<&RunState>) -> 
     calibration + (groups.end - g0.min(groups.end)) * sc.per_group as u64 + (reference.end - r0.min(reference.end))
 }
 
-/// The sequential procedure of `crate::sequential` on `sc` (its calibration batch first), as
-/// `psicert certify` and a sequential sweep run it: the record, the counts of every rollout
-/// run, the normaliser values; `progress(n)` as each n further rollouts are done.
+/// A sequential run (`psicert certify`, a sequential sweep's point): the record and the counts,
+/// each scope apart — the rollouts the decision rests on, and the calibration batch before them.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SequentialRun {
+    /// Every look and the decision.
+    pub sequential: crate::sequential::Sequential,
+    /// Counts of the sequential rollouts (0 … the last look), the decision's own.
+    pub counts: Counts,
+    /// Counts of the calibration batch (empty when none was run: only the margin event reads
+    /// the normaliser).
+    pub calibration_counts: Counts,
+    /// H_ij of the calibrated or fixed normaliser (empty otherwise).
+    pub normalizer_values: Vec<f64>,
+}
+
+/// The sequential procedure of `crate::sequential` on `sc` (its calibration batch first, for the
+/// margin event only), as `psicert certify` and a sequential sweep run it; `progress(n)` as each
+/// n further rollouts are done.
 pub fn sequential(
     backend: &dyn Backend,
     sc: &Scenario,
@@ -287,9 +302,13 @@ pub fn sequential(
     delta: f64,
     max_rollouts: u64,
     progress: &mut dyn FnMut(u64),
-) -> Result<(crate::sequential::Sequential, Counts, Vec<f64>), Error> {
+) -> Result<SequentialRun, Error> {
+    sc.validate()?;
+    backend.check(sc)?;
+    let mut calibration_counts = Counts::default();
+    let scorer = Scorer::for_events(backend, sc, &mut calibration_counts)?;
+    progress(calibration_counts.rollouts);
     let mut counts = Counts::default();
-    let scorer = Scorer::new(backend, sc, &mut counts)?;
     let seq = crate::sequential::certify(target, delta, max_rollouts, |from, to| {
         let mut batch = Vec::new();
         let (mut events, mut failed) = (0, None);
@@ -309,7 +328,7 @@ pub fn sequential(
         progress(to - from);
         Ok::<u64, Error>(events)
     })?;
-    Ok((seq, counts, scorer.normalizer_values()))
+    Ok(SequentialRun { sequential: seq, counts, calibration_counts, normalizer_values: scorer.normalizer_values() })
 }
 
 /// Events of a batch, counted into `counts`; empties the batch.

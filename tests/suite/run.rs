@@ -86,6 +86,73 @@ fn merged_shards_are_byte_identical_to_the_whole_run() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("normalizer = \"group\""));
 }
 
+/// A run whose QP fails at every step certifies nothing, for any event type: every rollout is an
+/// event (p̂ = 1 in every group, p_ref = 1), and so in the shards that merge to it and in the
+/// per-rollout CSV (z = 0); a sweep over the event types says the same.
+#[test]
+fn rollouts_with_solver_failures_are_events_of_every_type() {
+    let dir = tmpdir("failed-solves");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let small = [
+        "-q",
+        "--backend",
+        "cpu",
+        "--preset",
+        "swarm",
+        "--set",
+        "agents=4",
+        "--set",
+        "psi=1e160",
+        "--set",
+        "groups=3",
+        "--set",
+        "per_group=4",
+        "--set",
+        "reference_rollouts=9",
+        "--set",
+        "calibration_rollouts=4",
+    ];
+    for event in ["margin", "violation", "collision"] {
+        let (whole, csv) = (p(&format!("{event}.json")), p(&format!("{event}.csv")));
+        let ev = format!("event={event}");
+        let mut a = vec!["run"];
+        a.extend(small);
+        a.extend(["--set", &ev, "--out", &whole, "--rollouts-csv", &csv]);
+        ok(&psicert(&a));
+        let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&whole).unwrap()).unwrap();
+        assert_eq!(j["summary"]["p_hat"].as_f64(), Some(1.0), "{event}: {}", j["summary"]);
+        assert_eq!(j["reference"]["events"].as_u64(), Some(9), "{event}");
+        assert_eq!(j["counts"]["rollouts_with_solver_failures"], j["counts"]["rollouts"], "{event}");
+        let rows = std::fs::read_to_string(&csv).unwrap();
+        let data: Vec<&str> = rows.lines().filter(|l| !l.starts_with('#') && !l.starts_with("rollout")).collect();
+        assert_eq!(data.len(), 12);
+        assert!(data.iter().all(|l| l.ends_with(",0.0")), "{event}: z of a failed rollout is 0\n{rows}");
+        let parts: Vec<String> = (1..=2).map(|i| p(&format!("{event}-{i}.json"))).collect();
+        for (i, part) in parts.iter().enumerate() {
+            let shard = format!("{}/2", i + 1);
+            let mut a = vec!["run"];
+            a.extend(small);
+            a.extend(["--set", &ev, "--shard", &shard, "--out", part]);
+            ok(&psicert(&a));
+        }
+        let merged = p(&format!("{event}-merged.json"));
+        ok(&psicert(&["merge", &parts[0], &parts[1], "--out", &merged]));
+        assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&merged).unwrap(), "{event}: merged differs");
+    }
+    let out = p("sweep");
+    let mut a = vec!["sweep"];
+    a.extend(small);
+    a.extend(["--grid", "event=margin,violation,collision", "--out-dir", &out]);
+    ok(&psicert(&a));
+    let sweep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("sweep/sweep.json")).unwrap()).unwrap();
+    let points = sweep["points"].as_array().unwrap();
+    assert_eq!(points.len(), 3);
+    for point in points {
+        assert_eq!(point["certificate"]["reference"]["p_ref"].as_f64(), Some(1.0), "{}", point["values"]);
+    }
+}
+
 /// Waits until `path` holds a checkpoint, then kills the child with SIGKILL mid-run.
 fn kill_at_checkpoint(mut child: std::process::Child, path: &std::path::Path, after: Duration) {
     let start = Instant::now();

@@ -72,6 +72,61 @@ fn certify_does_not_certify_a_rate_above_the_target() {
     assert!(text.contains("decision: Refuted"), "{text}");
 }
 
+/// A controller whose QP fails at every step is not certified: each rollout with a solver
+/// failure is an event, whatever the event type (here the swarm's collision event, which no
+/// rollout has). The decision's rollouts and the calibration batch are reported apart, and the
+/// collision event runs no calibration batch at all.
+#[test]
+fn certify_refutes_a_controller_whose_solves_fail() {
+    let dir = tmpdir("certify-failures");
+    let out = dir.join("seq.json");
+    let o = psicert(&[
+        "certify",
+        "-q",
+        "--backend",
+        "cpu",
+        "--preset",
+        "swarm",
+        "--set",
+        "psi=1e160",
+        "--target",
+        "0.3",
+        "--delta",
+        "0.1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    ok(&o);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("decision: Refuted"), "{text}");
+    assert!(!text.contains("calibration batch"), "{text}");
+    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let used = j["sequential"]["rollouts_used"].as_u64().unwrap();
+    assert_eq!(j["sequential"]["events"].as_u64(), Some(used), "every rollout failed, every one is an event");
+    assert_eq!(j["counts"]["rollouts"].as_u64(), Some(used), "the counts are the decision's rollouts");
+    assert_eq!(j["counts"]["rollouts_with_solver_failures"].as_u64(), Some(used));
+    assert_eq!(j["calibration_counts"]["rollouts"].as_u64(), Some(0), "no calibration batch for collisions");
+    assert!(text.contains(&format!("in the {used} rollouts decided on: solver failures")), "{text}");
+    // The margin event reads the normaliser: its calibration batch is run and reported apart.
+    let o = psicert(&[
+        "certify",
+        "-q",
+        "--backend",
+        "cpu",
+        "--preset",
+        "paper",
+        "--set",
+        "calibration_rollouts=300",
+        "--target",
+        "0.9",
+        "--delta",
+        "0.1",
+    ]);
+    ok(&o);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("in the calibration batch of 300 rollouts (not part of the decision)"), "{text}");
+}
+
 /// `plan` at the extremes: the exact counts of two high-rate cases (from 40-digit arithmetic),
 /// "more than 10^15" where the count is beyond it, and δ printed, not rounded into the confidence.
 #[test]
