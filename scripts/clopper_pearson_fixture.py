@@ -58,8 +58,11 @@ def tails(c, n, p):
     return 1 - total, total
 
 
-def solve(c, n, delta, upper):
-    """Newton in t = ln p on ln(tail) - ln(delta), with a bracket (lo, hi) kept in t."""
+def solve(c, n, delta, upper, mirrored=False):
+    """(p, q = 1 - p) of a bound: Newton in t = ln p on ln(tail) - ln(delta), with a bracket
+    (lo, hi) kept in t. A bound
+    above 1/2 is solved as 1 minus the other bound of the mirrored count (n - c events of
+    probability q = 1 - p), so that a bound within 1e-50 of 1 keeps its digits in q."""
     ln_d = mp.log(delta)
 
     def g(t):
@@ -72,13 +75,19 @@ def solve(c, n, delta, upper):
         slope = (-1 if upper else 1) * p * dens / tail
         return mp.log(tail) - ln_d, slope
 
-    z = math.sqrt(2) * float(mp.erfinv(1 - 2 * float(delta)))
+    # A normal quantile for the first guess (|z|: for delta > 1/2 the bound lies on the other
+    # side of c/n, and the bracket finds it from there).
+    with mp.workdps(400):  # 1 - 2 delta keeps delta's digits down to 5e-324
+        z = abs(float(mp.sqrt(2) * mp.erfinv(1 - 2 * delta)))
     phat = c / n
     centre = (c + z * z / 2) / (n + z * z)
     half = z * math.sqrt(phat * (1 - phat) / n + z * z / (4 * n * n)) * n / (n + z * z)
     guess = centre + half if upper else centre - half
+    if guess > 0.5 and not mirrored:
+        q, p = solve(n - c, n, delta, not upper, True)
+        return p, q
     guess = min(max(guess, 1e-300), 1 - 1e-16)
-    lo, hi = mp.mpf(-745), mp.mpf(0)  # ln p bracket; the root lies inside for these cases
+    lo, hi = mp.mpf(-2000), mp.mpf(0)  # ln p bracket; the root lies inside for these cases
     t = mp.log(mp.mpf(guess))
     for _ in range(400):
         v, s = g(t)
@@ -92,7 +101,8 @@ def solve(c, n, delta, upper):
         if not (lo < nt < hi):
             nt = (lo + hi) / 2
         if abs(nt - t) < mp.mpf(10) ** -36 or hi - lo < mp.mpf(10) ** -36:
-            return mp.exp(nt)
+            p = mp.exp(nt)
+            return p, -mp.expm1(nt)
         t = nt
     raise RuntimeError(f"no convergence at {(c, n, delta, upper)}")
 
@@ -100,10 +110,11 @@ def solve(c, n, delta, upper):
 CHECKED = [0, 0]  # bounds recomputed with betainc, and those where betainc did not converge
 
 
-def check_with_betainc(c, n, delta, p, upper):
+def check_with_betainc(c, n, delta, pq, upper):
+    p, q = pq
     try:
         if upper:
-            tail = mp.betainc(n - c, c + 1, 0, 1 - p, regularized=True)
+            tail = mp.betainc(n - c, c + 1, 0, q, regularized=True)
         else:
             tail = mp.betainc(c, n - c + 1, 0, p, regularized=True)
     except (ValueError, mp.libmp.NoConvergence):
@@ -125,35 +136,44 @@ def as_double(x, up):
 
 def bounds(c, n, delta):
     d = mp.mpf(delta)  # the double's exact value
+    small = n <= 10**4 or c <= 10 or n - c <= 10  # where mpmath's betainc converges
     if c == n:
         upper = mp.mpf(1)
     elif c == 0:
         upper = -mp.expm1(mp.log(d) / n)
     else:
-        upper = solve(c, n, d, True)
+        pq = solve(c, n, d, True)
+        upper = pq[0]
+        if small:
+            check_with_betainc(c, n, d, pq, True)
     if c == 0:
         lower = mp.mpf(0)
     elif c == n:
         lower = mp.exp(mp.log(d) / n)
     else:
-        lower = solve(c, n, d, False)
-    small = n <= 10**4 or c <= 10 or n - c <= 10
-    if small and 0 < c < n:
-        check_with_betainc(c, n, d, upper, True)
-        check_with_betainc(c, n, d, lower, False)
+        pq = solve(c, n, d, False)
+        lower = pq[0]
+        if small:
+            check_with_betainc(c, n, d, pq, False)
     return upper, lower
 
 
 def cases():
     ns = [1, 2, 3, 5, 10, 30, 50, 100, 777, 1000, 10**4, 10**5, 123456, 10**6, 10**7, 98765432,
-          10**8, 10**9, 10**10]
+          10**8, 10**9, 10**10, 10**12]
     deltas = [0.5, 0.1, 1e-3, 1e-6, 1e-9, 1e-15]
+    # The edges of the level: delta above 1/2 up to 1 - 1e-12 (the bound then lies on the other
+    # side of c/n) and down to the smallest double.
+    edges = [0.9, 0.999, 1 - 1e-6, 1 - 1e-12, 1e-100, 1e-300, 5e-324]
     out = []
     for n in ns:
         cs = sorted({c for c in [0, 1, 2, 5, n // 2, (9 * n) // 10, (99 * n) // 100, n - 1, n] if 0 <= c <= n})
         for c in cs:
-            heavy = n >= 10**9 and 10 < c < n - 10
-            for delta in ([0.5, 1e-3, 1e-15] if heavy else deltas):
+            interior = 10 < c < n - 10
+            if n > 10**10 and interior:
+                continue
+            heavy = n >= 10**9 and interior
+            for delta in ([0.5, 1e-3, 1e-15] if heavy else deltas + (edges if n <= 10**6 or not interior else [])):
                 out.append((c, n, delta))
     return out
 

@@ -158,8 +158,9 @@ pub struct ReplayCheck {
     pub disagreement_upper: f64,
     /// The level of `disagreement_upper`.
     pub delta: f64,
-    /// Whether `disagreement_upper` was added to every bound (union bound: the bounds then hold
-    /// for the f64 system with confidence 1 − δ − `delta`).
+    /// Whether `disagreement_upper` was added to the PAC bounds B, H, CP and to ε_S (union
+    /// bound: they then hold for the f64 system with confidence 1 − δ − `delta`); the plug-in
+    /// Theorem 2 line and p_ref are not bounds of that kind and are left as they are.
     pub strict: bool,
 }
 
@@ -209,7 +210,7 @@ impl GroupBounds {
         }
     }
 
-    /// Every bound raised by `q` (a union bound with another event of probability ≤ q).
+    /// B, H, CP and ε_S raised by `q` (a union bound with another event of probability ≤ q).
     pub fn widened(self, q: f64) -> Self {
         Self {
             eps_b: self.eps_b + q,

@@ -135,14 +135,16 @@ pub struct Table2Row {
     pub mean_min_distance_ci: Interval,
     /// The smallest minimum distance.
     pub smallest_min_distance: f64,
-    /// Paired difference against ψ = 0 (same rollouts): rate and mean distance, with
-    /// t-intervals; `*_supported` when the interval excludes 0.
+    /// Paired difference against ψ = 0 (same rollouts) of the rate; `*_supported` when its
+    /// interval excludes 0.
     pub rate_diff: f64,
-    /// 95% t-interval of the paired rate difference.
+    /// Conservative 95% interval of the paired rate difference (exact Clopper–Pearson bounds on
+    /// the two discordant rates, `stats::paired_difference_interval`).
     pub rate_diff_ci: Interval,
     /// Whether that interval excludes 0.
     pub rate_diff_supported: bool,
-    /// Paired difference of the mean minimum distance against ψ = 0.
+    /// Paired difference of the mean minimum distance against ψ = 0 (a t-interval: the
+    /// distances are continuous).
     pub distance_diff: f64,
     /// Its 95% t-interval.
     pub distance_diff_ci: Interval,
@@ -190,7 +192,11 @@ pub fn table2(
             let (x0, d0) = baseline.get_or_insert_with(|| (x.clone(), d.clone()));
             let dx: Vec<f64> = x.iter().zip(x0.iter()).map(|(a, b)| a - b).collect();
             let dd: Vec<f64> = d.iter().zip(d0.iter()).map(|(a, b)| a - b).collect();
-            let (rate_diff, rate_diff_ci) = mean_interval(&dx);
+            let discordant = |sign: f64| dx.iter().filter(|&&v| v == sign).count() as u64;
+            let (point_only, base_only) = (discordant(1.0), discordant(-1.0));
+            let rate_diff = (point_only as f64 - base_only as f64) / rollouts as f64;
+            let (d_lo, d_hi) = stats::paired_difference_interval(point_only, base_only, rollouts as u64, CONFIDENCE);
+            let rate_diff_ci = Interval { lo: d_lo, hi: d_hi };
             let (distance_diff, distance_diff_ci) = mean_interval(&dd);
             rows.push(Table2Row {
                 agents,

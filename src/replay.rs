@@ -16,7 +16,7 @@ const REPLAY_BLOCK: u64 = 32;
 pub struct ReplayPlan {
     /// Rollouts to replay (at most the run's).
     pub sample: u64,
-    /// Add the disagreement bound to every bound.
+    /// Add the disagreement bound to the PAC bounds (B, H, CP) and to ε_S.
     pub strict: bool,
 }
 

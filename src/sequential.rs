@@ -101,9 +101,11 @@ pub fn certify<E>(
         let (lower, upper) =
             (stats::clopper_pearson_lower_ln(c, n, ln_side), stats::clopper_pearson_upper_ln(c, n, ln_side));
         looks.push(Look { rollouts: n, events: c, delta: d, lower, upper });
-        let decision = if upper < target {
+        // The exact tests behind the bounds (upper < ε ⟺ P_ε[X ≤ c] < δ_j/2), so that the
+        // decision and `first_look` rest on one computation.
+        let decision = if stats::certifies_ln(c, n, target, ln_side) {
             Some(Decision::Certified)
-        } else if lower > target {
+        } else if stats::refutes_ln(c, n, target, ln_side) {
             Some(Decision::Refuted)
         } else if n >= max_rollouts {
             Some(Decision::Inconclusive)

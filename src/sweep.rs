@@ -157,22 +157,10 @@ impl Paired {
         (self.point_only as f64 - self.base_only as f64) / self.rollouts as f64
     }
 
-    /// A two-sided interval on p_point − p_base = q₁₀ − q₀₁ (q₁₀, q₀₁: the probabilities of
-    /// the two discordant outcomes) at `confidence`, conservative: the exact Clopper–Pearson
-    /// bounds on q₁₀ and q₀₁ at (1 − confidence)/4 each side, so that all four hold together
-    /// with probability at least `confidence` (union bound), and then the difference lies in
-    /// [lower(q₁₀) − upper(q₀₁), upper(q₁₀) − lower(q₀₁)].
+    /// A conservative two-sided interval on p_point − p_base at `confidence`
+    /// (`stats::paired_difference_interval`).
     pub fn interval(&self, confidence: f64) -> (f64, f64) {
-        if self.rollouts == 0 {
-            return (-1.0, 1.0);
-        }
-        let a = (1.0 - confidence) / 4.0;
-        let n = self.rollouts;
-        let (lo10, hi10) =
-            (stats::clopper_pearson_lower(self.point_only, n, a), stats::clopper_pearson_upper(self.point_only, n, a));
-        let (lo01, hi01) =
-            (stats::clopper_pearson_lower(self.base_only, n, a), stats::clopper_pearson_upper(self.base_only, n, a));
-        ((lo10 - hi01).max(-1.0), (hi10 - lo01).min(1.0))
+        stats::paired_difference_interval(self.point_only, self.base_only, self.rollouts, confidence)
     }
 
     fn merge(&mut self, other: &Paired) {

@@ -162,7 +162,8 @@ pub(crate) struct RunArgs {
     pub(crate) split: SplitArgs,
     /// After an f32 (gpu) run, replay a seeded sample of its rollouts in f64 and report the
     /// disagreement: `off`, `N` (sample size), `strict` or `strict:N` (add the disagreement
-    /// bound to every bound).
+    /// bound to the PAC bounds B, H, CP and to ε_S; the plug-in Theorem 2 line and p_ref are
+    /// left as they are).
     #[arg(long, value_name = "N|strict|off", default_value = "256")]
     pub(crate) replay_check: crate::replay::ReplayChoice,
 }

@@ -107,7 +107,7 @@ fn table1_figures(t: &Table1, backend: &dyn Backend, prov: &Provenance, files: &
                 series("p_hat", &|s| s.p_hat, 0),
                 series("Bernstein p_hat + ε_B", &|s| s.p_hat + s.eps_b, 1),
                 series("Hoeffding p_hat + ε_H", &|s| s.p_hat + s.eps_h, 2),
-                series("scenario ε_S", &|s| s.eps_s, 3),
+                series("scenario ε_S (bounds P[Z < min Z], not P[event])", &|s| s.eps_s, 3),
                 series("Clopper–Pearson", &|s| s.cp, 4),
                 p_ref,
             ],
@@ -123,7 +123,7 @@ fn table1_figures(t: &Table1, backend: &dyn Backend, prov: &Provenance, files: &
             z_series.push(Series::new(format!("N = {agents} ({} rollouts)", z.len()), pts, PALETTE[k]));
         }
     }
-    let title = "Table I: bounds against w_bar, with the reference rate p_ref";
+    let title = "Table I: the bounds on P[event], and ε_S, against w_bar, with the reference rate p_ref";
     files.put("fig_table1_bounds.png", &plot::figure_png(title, &panels, &prov.line())?)?;
     {
         let panel = Panel {

@@ -149,7 +149,7 @@ pub fn table(cert: &Certificate) -> String {
             r.disagreements,
             r.sample,
             bound_text(r.disagreement_upper, 3, true, true),
-            if r.strict { " (added to every bound)" } else { "" },
+            if r.strict { " (added to B, H, CP and ε_S; not to the plug-in line or p_ref)" } else { "" },
             r.max_margin_difference,
             cert.counts.refined_f64
         );
@@ -158,7 +158,7 @@ pub fn table(cert: &Certificate) -> String {
                 out,
                 "WARNING: the largest margin difference {:.2e} exceeds the band {:.0e} that the f64 re-simulation \
                  assumed: labels outside it may differ from the f64 system's; --replay-check strict adds the \
-                 disagreement bound to every bound, --backend cpu needs none",
+                 disagreement bound to the PAC bounds, --backend cpu needs none",
                 r.max_margin_difference, r.band
             );
         }

@@ -96,6 +96,25 @@ impl Prob {
         let ln_q = if p < 0.5 { (-p).ln_1p() } else { q.ln() };
         Self { p, q, ln_p: p.ln(), ln_q }
     }
+
+    /// From q = 1 − p, exact where p is near 1 and p itself cannot carry q's digits (p then off
+    /// by at most half an ulp of itself: a relative perturbation, which every evaluation allows).
+    fn from_q(q: f64) -> Self {
+        if q > 0.5 {
+            return Self::new(1.0 - q);
+        }
+        Self { p: 1.0 - q, q, ln_p: (-q).ln_1p(), ln_q: q.ln() }
+    }
+
+    /// `x` moved outwards by `ulps` units of the smaller of p and q (`up`: towards 1): where p
+    /// is above ½ the move is made on q, which holds the digits there.
+    fn nudged(x: f64, ulps: u64, up: bool) -> Self {
+        if x < 0.5 {
+            Self::new(nudge(x, ulps, up))
+        } else {
+            Self::from_q(nudge(1.0 - x, ulps, !up))
+        }
+    }
 }
 
 /// ln P[Bin(n, p) = k] by Loader's saddle-point form (exact in the log to a few ulps of its
@@ -225,18 +244,22 @@ const DIRECT_BELOW: f64 = 0.01;
 /// ln P[Bin(n, p) ≤ k] and ln P[Bin(n, p) > k] for any n ≥ 1, k and p ∈ [0, 1].
 pub fn ln_tails(k: u64, n: u64, p: f64) -> Tails {
     assert!((0.0..=1.0).contains(&p), "binomial tail at p = {p}: p must be in [0, 1]");
+    tails_at(k, n, Prob::new(p))
+}
+
+fn tails_at(k: u64, n: u64, pr: Prob) -> Tails {
     let certain = |below: bool| Tails {
         ln_le: if below { 0.0 } else { f64::NEG_INFINITY },
         ln_gt: if below { f64::NEG_INFINITY } else { 0.0 },
         err: 0.0,
     };
-    if k >= n || p == 0.0 {
+    if k >= n || pr.p == 0.0 {
         return certain(true);
     }
-    if p == 1.0 {
+    if pr.q == 0.0 {
         return certain(false);
     }
-    let pr = Prob::new(p);
+    let p = pr.p;
     let (kf, nf) = (k as f64, n as f64);
     // The tail away from the mean is computed; the other is its complement. With λ = (n + 1)p −
     // (k + 1): P[X > k] = I_p(k + 1, n − k) when λ ≤ 0, P[X ≤ k] = I_q(n − k, k + 1) when λ > 0.
@@ -282,8 +305,54 @@ fn nudge(x: f64, ulps: u64, up: bool) -> f64 {
 }
 
 /// Ulps every bound is moved outwards: the round-off of the closed forms (≤ 3 ulps) and the
-/// relative perturbation of p inside an evaluation (a few ulps; see [`Tails::err`]).
+/// relative perturbation of p or q inside an evaluation (a few ulps; see [`Tails::err`]).
 const OUTWARD_ULPS: u64 = 8;
+
+/// A bound p moved `OUTWARD_ULPS` outwards (`up`: towards 1), the move made on q = 1 − p where p
+/// is above ½ and rounded outwards back to p, so that a bound near 1 does not jump to 1.
+fn outward(pr: Prob, up: bool) -> f64 {
+    if pr.p < 0.5 {
+        return nudge(pr.p, OUTWARD_ULPS, up);
+    }
+    let q = nudge(pr.q, OUTWARD_ULPS, !up);
+    let p = 1.0 - q;
+    // 1 − p is exact here (Sterbenz): step p once more where the rounding went inwards.
+    match (up, 1.0 - p) {
+        (true, r) if r > q => nudge(p, 1, true),
+        (false, r) if r < q => nudge(p, 1, false),
+        _ => p,
+    }
+}
+
+/// ln δ as the tests below compare with it, moved by its own rounding (a few ulps of itself,
+/// from the caller's ln) to the strict side, and ln(1 − δ) from it for the complement form.
+#[derive(Clone, Copy, Debug)]
+struct Level {
+    ln_delta: f64,
+    /// ln(1 − δ), and whether the condition is tested on the complementary tail: where δ > ½ the
+    /// tail at the root is 1 − (1 − δ), whose rounding is relative to 1 and not to 1 − δ, so
+    /// P[tail] ≤ δ is tested as P[other tail] ≥ 1 − δ, which keeps the error relative to 1 − δ.
+    ln_one_minus: f64,
+    complement: bool,
+}
+
+impl Level {
+    fn new(ln_delta: f64) -> Self {
+        let complement = ln_delta > -std::f64::consts::LN_2;
+        let ln_one_minus = if complement { ln_1m_exp(ln_delta) } else { f64::NAN };
+        Self { ln_delta: ln_delta * (1.0 + 4.0 * EPS), ln_one_minus: ln_one_minus * (1.0 - 4.0 * EPS), complement }
+    }
+
+    /// f ≤ 0 exactly where the tail with logarithm `tail` (its complement `other`, both off by at
+    /// most `err`) is surely at most δ: ln tail + err − ln δ, or ln(1 − δ) − (ln other − err).
+    fn excess(&self, tail: f64, other: f64, err: f64) -> f64 {
+        if self.complement {
+            self.ln_one_minus - (other - err)
+        } else {
+            tail + err - self.ln_delta
+        }
+    }
+}
 
 /// The boundary of a monotone condition on p ∈ [0, 1]: `f(p)` (with its derivative in ln p) is
 /// ≤ 0 exactly on the valid side of the root — above it when `f` decreases, below it when it
@@ -339,17 +408,23 @@ pub fn clopper_pearson_upper_ln(c: u64, n: u64, ln_delta: f64) -> f64 {
         return 1.0;
     }
     if c == 0 {
-        // (1 − p)ⁿ = δ.
-        return nudge(-(ln_delta / n as f64).exp_m1(), OUTWARD_ULPS, true);
+        // (1 − p)ⁿ = δ: q = δ^(1/n), p = −expm1(ln δ / n), each exact to an ulp of itself.
+        let x = ln_delta / n as f64;
+        let q = x.exp();
+        let pr = if q < 0.5 { Prob::from_q(q) } else { Prob::new(-x.exp_m1()) };
+        return outward(pr, true);
     }
+    let level = Level::new(ln_delta);
     let f = |p: f64| {
         let t = ln_tails(c, n, p);
-        // d ln P[X ≤ c] / d ln p = −n p pmf_{n−1}(c) / P[X ≤ c].
+        // d ln P[X ≤ c] / d ln p = −n p pmf_{n−1}(c) / P[X ≤ c]; that of −ln P[X > c] is
+        // P[X ≤ c] / P[X > c] times it.
         let slope = -(((n as f64).ln() + p.ln() + ln_pmf(c, n - 1, Prob::new(p))) - t.ln_le).exp();
-        (t.ln_le + t.err - ln_delta, slope)
+        let slope = if level.complement { slope * (t.ln_le - t.ln_gt).exp() } else { slope };
+        (level.excess(t.ln_le, t.ln_gt, t.err), slope)
     };
     let guess = ((c + 1) as f64 / (n + 1) as f64).min(0.5 + 0.5 * c as f64 / n as f64);
-    nudge(conservative_root(f, true, guess), OUTWARD_ULPS, true)
+    outward(Prob::new(conservative_root(f, true, guess)), true)
 }
 
 /// One-sided Clopper–Pearson lower bound from ln δ: the p at which P[Bin(n, p) ≥ c] = δ,
@@ -360,30 +435,56 @@ pub fn clopper_pearson_lower_ln(c: u64, n: u64, ln_delta: f64) -> f64 {
         return 0.0;
     }
     if c >= n {
-        // pⁿ = δ.
-        return nudge((ln_delta / n as f64).exp(), OUTWARD_ULPS, false);
+        // pⁿ = δ: p = δ^(1/n), q = −expm1(ln δ / n), each exact to an ulp of itself.
+        let x = ln_delta / n as f64;
+        let p = x.exp();
+        let pr = if p < 0.5 { Prob::new(p) } else { Prob::from_q(-x.exp_m1()) };
+        return outward(pr, false);
     }
+    let level = Level::new(ln_delta);
     let f = |p: f64| {
         let t = ln_tails(c - 1, n, p);
-        // d ln P[X ≥ c] / d ln p = n p pmf_{n−1}(c − 1) / P[X ≥ c].
+        // d ln P[X ≥ c] / d ln p = n p pmf_{n−1}(c − 1) / P[X ≥ c]; that of −ln P[X < c] is
+        // P[X ≥ c] / P[X < c] times it.
         let slope = (((n as f64).ln() + p.ln() + ln_pmf(c - 1, n - 1, Prob::new(p))) - t.ln_gt).exp();
-        (t.ln_gt + t.err - ln_delta, slope)
+        let slope = if level.complement { slope * (t.ln_gt - t.ln_le).exp() } else { slope };
+        (level.excess(t.ln_gt, t.ln_le, t.err), slope)
     };
     let guess = c as f64 / (n + 1) as f64;
-    nudge(conservative_root(f, false, guess), OUTWARD_ULPS, false)
+    outward(Prob::new(conservative_root(f, false, guess)), false)
 }
 
-/// Whether c events in n trials certify P < ε at level δ (the exact test P_ε[X ≤ c] ≤ δ,
-/// decided on the conservative side of the tail's error): the condition under which the
-/// Clopper–Pearson upper bound is below ε, at the cost of one tail instead of a root.
+/// Whether c events in n trials certify P < ε at level δ: the exact test P_ε[X ≤ c] < δ,
+/// decided on the strict side of the tail's error (so a tie, or a case within round-off of one,
+/// does not certify) — the condition under which the Clopper–Pearson upper bound is below ε, at
+/// the cost of one tail instead of a root.
 pub fn certifies_ln(c: u64, n: u64, target: f64, ln_delta: f64) -> bool {
     if c >= n {
         return false;
     }
     if c == 0 {
-        return clopper_pearson_upper_ln(0, n, ln_delta) < target;
+        // (1 − ε)ⁿ < δ, in logarithms: n ln(1 − ε) carries at most 3 ulps of rounding.
+        let v = n as f64 * Prob::new(target).ln_q;
+        return v * (1.0 - 4.0 * EPS) < ln_delta * (1.0 + 4.0 * EPS);
     }
     // Below ε by the perturbation an evaluation may carry, so that P at ε itself is covered.
-    let t = ln_tails(c, n, nudge(target, OUTWARD_ULPS, false));
-    t.ln_le + t.err < ln_delta
+    let t = tails_at(c, n, Prob::nudged(target, OUTWARD_ULPS, false));
+    Level::new(ln_delta).excess(t.ln_le, t.ln_gt, t.err) < 0.0
+}
+
+/// Whether c events in n trials refute P < ε at level δ: the exact test P_ε[X ≥ c] < δ, on the
+/// strict side of the tail's error — the condition under which the Clopper–Pearson lower bound
+/// is above ε.
+pub fn refutes_ln(c: u64, n: u64, target: f64, ln_delta: f64) -> bool {
+    if c == 0 {
+        return false;
+    }
+    if c >= n {
+        // εⁿ < δ.
+        let v = n as f64 * Prob::new(target).ln_p;
+        return v * (1.0 - 4.0 * EPS) < ln_delta * (1.0 + 4.0 * EPS);
+    }
+    // Above ε by the perturbation an evaluation may carry.
+    let t = tails_at(c - 1, n, Prob::nudged(target, OUTWARD_ULPS, true));
+    Level::new(ln_delta).excess(t.ln_gt, t.ln_le, t.err) < 0.0
 }

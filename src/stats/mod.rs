@@ -2,7 +2,7 @@
 
 mod binomial;
 
-pub use binomial::{certifies_ln, clopper_pearson_lower_ln, clopper_pearson_upper_ln, ln_tails, Tails};
+pub use binomial::{certifies_ln, clopper_pearson_lower_ln, clopper_pearson_upper_ln, ln_tails, refutes_ln, Tails};
 
 /// ε_n, the floor of the normaliser in Z_p (docs/design.md §5).
 pub const EPS_N: f64 = 1e-9;
@@ -28,22 +28,28 @@ pub fn pairwise_variance(c: u64, p: u64) -> f64 {
     c * (p - c) / (p * (p - 1.0))
 }
 
+/// ln(2/δ) = ln 2 − ln δ, which stays finite for every δ > 0 (2/δ overflows below ~1e-308).
+fn ln_two_over(delta: f64) -> f64 {
+    std::f64::consts::LN_2 - delta.ln()
+}
+
 /// Empirical Bernstein deviation (paper Theorem 3; Maurer & Pontil 2009, Thm 11):
 /// ε_B = sqrt(2 σ̂² ln(2/δ) / P) + 7 ln(2/δ) / (3 (P − 1)).
 pub fn bernstein_eps(variance: f64, p: u64, delta: f64) -> f64 {
-    let l = (2.0 / delta).ln();
+    let l = ln_two_over(delta);
     let p = p as f64;
     (2.0 * variance * l / p).sqrt() + 7.0 * l / (3.0 * (p - 1.0))
 }
 
 /// Hoeffding deviation ε_H = sqrt(ln(2/δ) / (2P)) (as printed in the paper's Table I).
 pub fn hoeffding_eps(p: u64, delta: f64) -> f64 {
-    ((2.0 / delta).ln() / (2.0 * p as f64)).sqrt()
+    (ln_two_over(delta) / (2.0 * p as f64)).sqrt()
 }
 
-/// Scenario bound ε_S = (d_k + ln(1/δ)) / P (Campi & Garatti 2008, as used in the paper).
+/// Scenario bound ε_S = (d_k + ln(1/δ)) / P (Campi & Garatti 2008, as used in the paper), with
+/// ln(1/δ) = −ln δ.
 pub fn scenario_eps(support: usize, p: u64, delta: f64) -> f64 {
-    (support as f64 + (1.0 / delta).ln()) / p as f64
+    (support as f64 - delta.ln()) / p as f64
 }
 
 /// Support constraints of "maximise γ s.t. γ ≤ Z_p ∀p, γ ≤ θ": removing a rollout changes the
@@ -66,9 +72,27 @@ pub fn clopper_pearson_lower(c: u64, n: u64, delta: f64) -> f64 {
     clopper_pearson_lower_ln(c, n, delta.ln())
 }
 
-/// Two-sided Clopper–Pearson interval of confidence 1 − δ (δ/2 in each tail).
+/// Two-sided Clopper–Pearson interval of confidence 1 − δ (δ/2 in each tail, ln δ − ln 2).
 pub fn clopper_pearson_interval(c: u64, n: u64, delta: f64) -> (f64, f64) {
-    (clopper_pearson_lower(c, n, delta / 2.0), clopper_pearson_upper(c, n, delta / 2.0))
+    let side = delta.ln() - std::f64::consts::LN_2;
+    (clopper_pearson_lower_ln(c, n, side), clopper_pearson_upper_ln(c, n, side))
+}
+
+/// A two-sided interval on a paired difference of two rates over the same n trials,
+/// p_a − p_b = q₁₀ − q₀₁ (q₁₀: the probability of the event under a and not b, q₀₁ the reverse),
+/// at `confidence`, conservative: the exact Clopper–Pearson bounds on q₁₀ and q₀₁ at
+/// (1 − confidence)/4 each side, so that all four hold together with probability at least
+/// `confidence` (union bound), and then the difference lies in
+/// [lower(q₁₀) − upper(q₀₁), upper(q₁₀) − lower(q₀₁)]. (A t-interval on the ±1/0 differences
+/// covers far less where discordance is rare.) `a_only`, `b_only`: the two discordant counts.
+pub fn paired_difference_interval(a_only: u64, b_only: u64, n: u64, confidence: f64) -> (f64, f64) {
+    if n == 0 {
+        return (-1.0, 1.0);
+    }
+    let side = (1.0 - confidence).ln() - 2.0 * std::f64::consts::LN_2;
+    let (lo10, hi10) = (clopper_pearson_lower_ln(a_only, n, side), clopper_pearson_upper_ln(a_only, n, side));
+    let (lo01, hi01) = (clopper_pearson_lower_ln(b_only, n, side), clopper_pearson_upper_ln(b_only, n, side));
+    ((lo10 - hi01).max(-1.0), (hi10 - lo01).min(1.0))
 }
 
 /// σ² of the paper's Theorem 2 (eq. 18), σ² = 4 w̄² sup‖∇h_ij‖² s², with the gradient taken over

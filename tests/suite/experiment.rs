@@ -76,7 +76,7 @@ fn reproduce_writes_every_file() {
         for g in c["groups"].as_array().unwrap() {
             if g["support"] == 0 {
                 assert_eq!(g["eps_s"].as_f64().unwrap(), psicert::stats::scenario_eps(0, 50, 0.1));
-                assert_eq!(psicert::stats::scenario_eps(0, 50, 0.1), 10f64.ln() / 50.0);
+                assert!((psicert::stats::scenario_eps(0, 50, 0.1) - 10f64.ln() / 50.0).abs() < 1e-17);
             }
             assert_eq!(g["eps_h"].as_f64().unwrap(), 0.17308183826022852);
         }
@@ -89,6 +89,11 @@ fn reproduce_writes_every_file() {
         assert_eq!(r[2], "40");
         if r[1] == "0.0" {
             assert_eq!(r[11].parse::<f64>().unwrap(), 0.0, "ψ = 0 differs from itself");
+            // No discordant rollout: the conservative paired interval is ±(1 − a^(1/R)),
+            // a = 0.05/4 (a t-interval would be [0, 0]).
+            let half = -(0.0125f64.ln() / 40.0).exp_m1();
+            let (lo, hi): (f64, f64) = (r[12].parse().unwrap(), r[13].parse().unwrap());
+            assert!((hi - half).abs() < 1e-12 && (lo + half).abs() < 1e-12, "[{lo}, {hi}] vs ±{half}");
         }
     }
     let md = std::fs::read_to_string(dir.join("table2.md")).unwrap();

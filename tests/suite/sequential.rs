@@ -149,6 +149,39 @@ fn plan_at_the_extremes() {
     assert_eq!((r.looks[0].rollouts, r.decision), (1000, Decision::Refuted));
 }
 
+/// `plan` and the first look against exact sample sizes (scripts/plan_fixture.py, 60-digit
+/// sums): never fewer rollouts than the exact count, at most round-off more, over k ∈ {0, 1, 5,
+/// 100}, ε from 1e-15 to 1 − 2⁻⁵³ and δ from the smallest double to 1 − 1e-12 — the strict rule
+/// P[Bin(n, ε) ≤ k] < δ, so an exact tie (ε = δ = ½ at n = 1) does not certify.
+#[test]
+fn plan_against_exact_sample_sizes() {
+    let text = include_str!("../fixtures/plan.csv");
+    let parse = |x: &str| (x != "none").then(|| x.parse::<u64>().unwrap());
+    // Exact or larger, by at most round-off; "more than 10^15" only where the exact count is there.
+    let check = |ours: Option<u64>, exact: Option<u64>, what: &str| match (ours, exact) {
+        (Some(a), Some(b)) => assert!(a >= b && a - b <= 1 + b / 1_000_000_000_000, "{what}: {a} vs exact {b}"),
+        (None, Some(b)) => {
+            assert!(b >= sequential::PLAN_LIMIT - sequential::PLAN_LIMIT / 1_000_000_000_000, "{what}: none vs {b}")
+        }
+        (Some(a), None) => panic!("{what}: {a}, exactly more than 10^15"),
+        (None, None) => {}
+    };
+    let mut cases = 0;
+    for line in text.lines().filter(|l| !l.starts_with('#') && !l.starts_with("k,")) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (k, eps, delta): (u64, f64, f64) = (f[0].parse().unwrap(), f[1].parse().unwrap(), f[2].parse().unwrap());
+        let what = format!("k = {k}, ε = {eps:e}, δ = {delta:e}");
+        check(sequential::n_clopper_pearson(k, eps, delta), parse(f[3]), &what);
+        check(sequential::first_look(eps, delta), parse(f[4]), &format!("{what}: first look"));
+        cases += 1;
+    }
+    assert!(cases >= 160, "{cases} cases");
+    assert_eq!(sequential::n_clopper_pearson(0, 0.5, 0.5), Some(2), "the tie at n = 1 does not certify");
+    // Bernstein and Hoeffding from ln δ: finite at the smallest double (2/δ overflows there).
+    assert_eq!(sequential::n_hoeffding(0, 0.5, 5e-324), Some(1491));
+    assert!(sequential::n_bernstein(0, 0.5, 5e-324).is_some());
+}
+
 #[test]
 fn sequential_stops_early_when_p_is_far_from_the_target() {
     let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.0001, 1)).unwrap();

@@ -31,6 +31,18 @@ fn pairwise_by_definition(x: &[f64]) -> f64 {
     s / (p * (p - 1.0))
 }
 
+/// ε_B, ε_H and ε_S from ln δ: finite down to the smallest double, where 2/δ and 1/δ overflow.
+#[test]
+fn deviations_hold_at_the_smallest_delta() {
+    for delta in [1e-300f64, 1e-320, 5e-324] {
+        let l2 = std::f64::consts::LN_2 - delta.ln();
+        assert!((hoeffding_eps(50, delta) - (l2 / 100.0).sqrt()).abs() < 1e-15, "δ = {delta:e}");
+        assert!((scenario_eps(1, 50, delta) - (1.0 - delta.ln()) / 50.0).abs() < 1e-15, "δ = {delta:e}");
+        let b = bernstein_eps(0.25, 50, delta);
+        assert!(b.is_finite() && (b - ((0.5 * l2 / 50.0).sqrt() + 7.0 * l2 / 147.0)).abs() < 1e-12, "δ = {delta:e}");
+    }
+}
+
 #[test]
 fn pairwise_variance_closed_form() {
     let mut rng = StdRng::seed_from_u64(5);
@@ -225,6 +237,31 @@ fn coverage_on_bernoulli_data() {
             let frac = n as f64 / groups as f64;
             assert!(frac >= 1.0 - delta - slack, "{name} at p = {p_true}: coverage {frac}");
         }
+    }
+}
+
+/// Table II's paired interval on Δp̂_v at its own size, R = 100 rollouts a ψ, where
+/// discordance is rare (a t-interval covered 80–86% there) and where it is not: at least 95%
+/// coverage, simulated pair by pair.
+#[test]
+fn paired_interval_covers_at_table2_size() {
+    let mut rng = StdRng::seed_from_u64(13);
+    let trials = 4000;
+    let floor = 0.95 - 3.0 * (0.95f64 * 0.05 / trials as f64).sqrt();
+    for (q10, q01) in [(0.01, 0.0), (0.02, 0.0), (0.01, 0.01), (0.03, 0.01), (0.2, 0.1), (0.5, 0.0)] {
+        let mut covered = 0;
+        for _ in 0..trials {
+            let (mut a, mut b) = (0u64, 0u64);
+            for _ in 0..100 {
+                let u: f64 = rng.random();
+                a += u64::from(u < q10);
+                b += u64::from(u >= q10 && u < q10 + q01);
+            }
+            let (lo, hi) = paired_difference_interval(a, b, 100, 0.95);
+            covered += usize::from(lo <= q10 - q01 && q10 - q01 <= hi);
+        }
+        let rate = covered as f64 / trials as f64;
+        assert!(rate >= floor, "q10 = {q10}, q01 = {q01}: coverage {rate}");
     }
 }
 
