@@ -135,9 +135,23 @@ impl fmt::Display for Normalizer {
             Normalizer::Calibrated => f.write_str("calibrated"),
             Normalizer::Group => f.write_str("group"),
             Normalizer::Rollout => f.write_str("rollout"),
-            // Scientific outside [1e-4, 1e6): `{}` would print 1e300 with 300 digits.
-            Normalizer::Fixed(v) if (1e-4..1e6).contains(&v.abs()) => write!(f, "{v}"),
-            Normalizer::Fixed(v) => write!(f, "{v:e}"),
+            Normalizer::Fixed(v) => write!(f, "{}", Num(*v)),
+        }
+    }
+}
+
+/// A number as a message shows it: as given inside [1e-4, 1e6) (and 0), in scientific form
+/// outside, where `{}` would print 1e-300 with 300 digits. Round-trips either way.
+#[derive(Clone, Copy, Debug)]
+pub struct Num(pub f64);
+
+impl fmt::Display for Num {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let v = self.0;
+        if v == 0.0 || !v.is_finite() || (1e-4..1e6).contains(&v.abs()) {
+            write!(f, "{v}")
+        } else {
+            write!(f, "{v:e}")
         }
     }
 }
@@ -386,8 +400,8 @@ fn type_err(key: &str, v: &toml::Value, expected: &str) -> ScenarioError {
 /// The documented range of a key, for messages.
 fn allowed(key: &str) -> String {
     let a = KEYS.iter().find(|k| k.key == key).map_or("in range", |k| k.allowed);
-    if a.starts_with("integer") {
-        format!("an {a}")
+    if let Some(range) = a.strip_prefix("integer ") {
+        format!("an integer in {range}")
     } else {
         a.into()
     }
@@ -639,13 +653,13 @@ impl Scenario {
         fn err(key: &str, value: impl fmt::Display, allowed: impl Into<String>) -> ScenarioError {
             ScenarioError::OutOfRange { key: key.into(), value: value.to_string(), allowed: allowed.into() }
         }
-        let finite = |key: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(err(key, v, "a finite number")) };
+        let finite = |key: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(err(key, Num(v), "a finite number")) };
         let positive = |key: &str, v: f64| {
             finite(key, v)?;
             if v > 0.0 {
                 Ok(())
             } else {
-                Err(err(key, v, "> 0"))
+                Err(err(key, Num(v), "> 0"))
             }
         };
         let nonneg = |key: &str, v: f64| {
@@ -653,21 +667,22 @@ impl Scenario {
             if v >= 0.0 {
                 Ok(())
             } else {
-                Err(err(key, v, "≥ 0"))
+                Err(err(key, Num(v), "≥ 0"))
             }
         };
+        // The range as `KEYS` writes it, the text a negative count gets too (`as_count`).
         let int_range = |key: &str, v: usize, lo: usize, hi: usize| {
             if (lo..=hi).contains(&v) {
                 Ok(())
             } else {
-                Err(err(key, v, format!("an integer in {lo}..={hi}")))
+                Err(err(key, v, allowed(key)))
             }
         };
         let open_unit = |key: &str, v: f64| {
             if v.is_finite() && v > 0.0 && v < 1.0 {
                 Ok(())
             } else {
-                Err(err(key, v, "in the open interval (0, 1)"))
+                Err(err(key, Num(v), "in the open interval (0, 1)"))
             }
         };
 
@@ -676,16 +691,26 @@ impl Scenario {
         int_range("steps", self.steps, 1, 1_000_000)?;
         positive("dt", self.dt)?;
         if self.dt > 10.0 {
-            return Err(err("dt", self.dt, "0 < dt ≤ 10"));
+            return Err(err("dt", Num(self.dt), "0 < dt ≤ 10"));
         }
         positive("d_safe", self.d_safe)?;
+        // Before the keys a preset derives from it (the swarm's radius and v_max follow
+        // min_separation), so that its own error is the one shown.
+        finite("min_separation", self.min_separation)?;
+        if self.min_separation < self.d_safe {
+            return Err(err(
+                "min_separation",
+                Num(self.min_separation),
+                format!("≥ d_safe = {} so that every rollout starts safe", Num(self.d_safe)),
+            ));
+        }
         nonneg("w_bar", self.w_bar)?;
         nonneg("psi", self.psi)?;
         positive("alpha", self.alpha)?;
         // With a·Δt ≤ 1 the discrete closed loop keeps h ≥ 0 (README, "Choices"), so Theorem 1
         // holds step by step and not only in continuous time.
         if self.alpha * self.dt > 1.0 + 1e-12 {
-            return Err(err("alpha", self.alpha, format!("0 < alpha ≤ 1/dt = {}", 1.0 / self.dt)));
+            return Err(err("alpha", Num(self.alpha), format!("0 < alpha ≤ 1/dt = {}", Num(1.0 / self.dt))));
         }
         positive("epsilon", self.epsilon)?;
         nonneg("kp", self.kp)?;
@@ -693,19 +718,11 @@ impl Scenario {
         finite("box_lo", self.box_lo)?;
         finite("box_hi", self.box_hi)?;
         if self.box_hi <= self.box_lo {
-            return Err(err("box_hi", self.box_hi, format!("> box_lo = {}", self.box_lo)));
+            return Err(err("box_hi", Num(self.box_hi), format!("> box_lo = {}", Num(self.box_lo))));
         }
         positive("radius", self.radius)?;
-        finite("min_separation", self.min_separation)?;
-        if self.min_separation < self.d_safe {
-            return Err(err(
-                "min_separation",
-                self.min_separation,
-                format!("≥ d_safe = {} so that every rollout starts safe", self.d_safe),
-            ));
-        }
         if self.seed > i64::MAX as u64 {
-            return Err(err("seed", self.seed, "an integer in 0..=2^63−1"));
+            return Err(err("seed", self.seed, allowed("seed")));
         }
         int_range("groups", self.groups, 1, 1_000_000_000)?;
         int_range("per_group", self.per_group, 2, 1_000_000_000)?;

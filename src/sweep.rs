@@ -55,13 +55,14 @@ pub enum GridError {
     /// More points than `MAX_POINTS`.
     #[error("the grid has {0} points: at most {MAX_POINTS}")]
     TooLarge(u128),
-    /// A value the key does not take (the scenario's own message names the key and the range).
-    #[error("--grid {key}: {source}")]
+    /// A value the key does not take (the scenario's own message names the key and the range;
+    /// it is the message's text, not a `source`, so that a chain of causes says it once).
+    #[error("--grid {key}: {reason}")]
     Value {
         /// The key.
         key: String,
         /// What the scenario said.
-        source: ScenarioError,
+        reason: ScenarioError,
     },
 }
 
@@ -109,7 +110,7 @@ pub fn check_grid(axes: &[Axis], fixed_keys: &[String], point: &PointFn) -> Resu
         // Each value alone on the base: the first error names the key and the value.
         for v in &axis.values {
             point(&[(axis.key.clone(), v.clone())])
-                .map_err(|source| GridError::Value { key: axis.key.clone(), source })?;
+                .map_err(|reason| GridError::Value { key: axis.key.clone(), reason })?;
         }
     }
     let n = axes.iter().map(|a| a.values.len() as u128).product::<u128>();

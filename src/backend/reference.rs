@@ -1,5 +1,6 @@
 //! The `reference` backend: the same loop as `cpu` with Clarabel solving every step's QP; slow
-//! (tens of µs a step) but any N ≥ 2, and the referee the closed form is checked against.
+//! (tens of µs a step) but any N of a scenario (2..=32), and the referee the closed form is
+//! checked against.
 
 use super::{rayon_adapter, Backend, BackendError};
 use crate::dynamics::{simulate, RolloutSummary, StepView};
@@ -8,7 +9,7 @@ use crate::scenario::Scenario;
 use rayon::prelude::*;
 use std::ops::Range;
 
-/// The same f64 loop with Clarabel solving every step's QP: any N, slow; the referee.
+/// The same f64 loop with Clarabel solving every step's QP: any N ≤ 32, slow; the referee.
 #[derive(Clone, Debug, Default)]
 pub struct ReferenceBackend {
     solver: ClarabelQp,

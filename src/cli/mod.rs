@@ -98,7 +98,7 @@ pub(crate) enum BackendChoice {
     Gpu,
     /// rayon over rollouts, f64: closed-form QP (N ≤ 3), dual active-set QP beyond (N ≤ 32).
     Cpu,
-    /// rayon over rollouts, f64, Clarabel QP per step (any N; slow).
+    /// rayon over rollouts, f64, Clarabel QP per step (any N ≤ 32; slow).
     Reference,
 }
 

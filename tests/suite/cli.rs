@@ -455,6 +455,31 @@ fn messages_say_what_is_wrong() {
     assert!(String::from_utf8_lossy(&o.stdout).lines().all(|l| l.chars().count() < 200));
 }
 
+/// Range errors read alike however the value arrived (a negative count fails when it is read, a
+/// large one when the scenario is checked), name the key the user gave (not one a preset derived
+/// from it), print extreme numbers in scientific form, and say their reason once.
+#[test]
+fn range_errors_read_alike() {
+    let stderr = |args: &[&str]| {
+        let o = psicert(args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&o.stderr).trim().to_string()
+    };
+    for (key, low, high) in [("agents", "-3", "40"), ("dim", "-2", "4"), ("steps", "-1", "2000000")] {
+        let (a, b) =
+            (stderr(&["run", "--set", &format!("{key}={low}")]), stderr(&["run", "--set", &format!("{key}={high}")]));
+        let reason = |e: &str| e.split_once(": must be").map(|(_, r)| r.to_string()).unwrap_or_default();
+        assert!(!reason(&a).is_empty() && reason(&a) == reason(&b), "{a}\n{b}");
+        assert!(a.contains(&format!("{key} = {low}: must be")), "{a}");
+    }
+    let e = stderr(&["run", "--preset", "swarm", "--set", "min_separation=0"]);
+    assert!(e.contains("min_separation = 0: must be ≥ d_safe = 1") && !e.contains("v_max"), "{e}");
+    let e = stderr(&["run", "--preset", "swarm", "--set", "min_separation=1e-300"]);
+    assert!(e.contains("min_separation = 1e-300:") && e.chars().count() < 120, "{e}");
+    let e = stderr(&["sweep", "--grid", "w_bar=-1,2", "--out-dir", "/nonexistent/never"]);
+    assert_eq!(e.matches("must be ≥ 0").count(), 1, "{e}");
+}
+
 /// The library refuses what the command line refuses, with an error instead of a panic.
 #[test]
 fn the_library_validates_its_scenario() {
