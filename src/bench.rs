@@ -57,9 +57,15 @@ fn peak_mib() -> Option<f64> {
 /// of the summaries (so the work cannot be skipped, and runs can be compared).
 pub fn time_once(backend: &dyn Backend, sc: &Scenario, rollouts: u64) -> Result<(f64, u64), BackendError> {
     let start = Instant::now();
-    let mut events = 0u64;
-    backend.stream(sc, 0..rollouts, &mut |s| events += u64::from(s.violated) + u64::from(s.min_distance < 1.5))?;
-    Ok((start.elapsed().as_secs_f64(), events))
+    let (mut events, mut counts) = (0u64, crate::score::Counts::default());
+    backend.stream(sc, 0..rollouts, &mut |s| {
+        events += u64::from(s.violated) + u64::from(s.min_distance < 1.5);
+        counts.add(&s);
+    })?;
+    let seconds = start.elapsed().as_secs_f64();
+    // A speed of rollouts that never started would be no speed at all.
+    crate::score::check_starts(sc, &counts)?;
+    Ok((seconds, events))
 }
 
 /// Times `backend` on rollouts 0 … `rollouts` − 1 of `sc`: one warm-up (which also builds GPU

@@ -55,6 +55,25 @@ pub enum ScenarioError {
     /// `--set` text without `=`.
     #[error("--set {0}: expected key=value")]
     Assignment(String),
+    /// Starts the sampler fails to draw for more than `score::MAX_INIT_FAILED_SHARE` of a batch
+    /// (found while running: the configuration is possible, but rarely drawn).
+    #[error(
+        "init failed in {failed} of {rollouts} rollouts of one batch, more than {percent}%: the sampler found \
+         no start with every pair min_separation = {separation} apart within its 1000 attempts; a smaller \
+         min_separation, a larger {room} or fewer agents"
+    )]
+    Starts {
+        /// Rollouts whose starts could not be drawn.
+        failed: u64,
+        /// Rollouts of the batch.
+        rollouts: u64,
+        /// The share allowed, in percent.
+        percent: f64,
+        /// min_separation.
+        separation: Num,
+        /// What holds the starts: the box or the radius.
+        room: &'static str,
+    },
 }
 
 /// A value given as text that does not parse (a flag's argument, an environment variable); the
@@ -142,8 +161,19 @@ impl fmt::Display for Normalizer {
 
 /// A number as a message shows it: as given inside [1e-4, 1e6) (and 0), in scientific form
 /// outside, where `{}` would print 1e-300 with 300 digits. Round-trips either way.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Num(pub f64);
+
+impl Num {
+    /// `x` rounded up to four significant digits: a least value as a message states it.
+    pub fn up(x: f64) -> Num {
+        if !x.is_finite() || x <= 0.0 {
+            return Num(x);
+        }
+        let m = 10f64.powi(3 - x.log10().floor() as i32);
+        Num((x * m).ceil() / m)
+    }
+}
 
 impl fmt::Display for Num {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -287,7 +317,7 @@ pub const KEYS: &[KeyDoc] = &[
     KeyDoc { key: "steps", allowed: "integer 1..=1000000", meaning: "horizon K (steps of dt)" },
     KeyDoc { key: "dt", allowed: "0 < dt ≤ 10", meaning: "step Δt" },
     KeyDoc { key: "d_safe", allowed: "> 0", meaning: "safety distance d_s in h = ‖x_i − x_j‖² − d_s²" },
-    KeyDoc { key: "w_bar", allowed: "≥ 0", meaning: "disturbance bound ‖w_i‖ ≤ w̄" },
+    KeyDoc { key: "w_bar", allowed: "0 or 1e-18 ≤ w_bar ≤ 1e18", meaning: "disturbance bound ‖w_i‖ ≤ w̄" },
     KeyDoc {
         key: "noise_form",
         allowed: "\"velocity\" | \"displacement\"",
@@ -313,12 +343,16 @@ pub const KEYS: &[KeyDoc] = &[
         allowed: "\"box\" | \"circle\"",
         meaning: "initial configuration: uniform box, or circle/sphere with antipodal goals",
     },
-    KeyDoc { key: "box_lo", allowed: "finite, < box_hi", meaning: "lower corner of the box (every coordinate)" },
-    KeyDoc { key: "box_hi", allowed: "finite, > box_lo", meaning: "upper corner of the box (every coordinate)" },
-    KeyDoc { key: "radius", allowed: "> 0", meaning: "radius R of the circle (sphere for dim = 3)" },
+    KeyDoc { key: "box_lo", allowed: "|box_lo| ≤ 1e18, < box_hi", meaning: "lower corner of the box (every coordinate)" },
+    KeyDoc { key: "box_hi", allowed: "|box_hi| ≤ 1e18, > box_lo", meaning: "upper corner of the box (every coordinate)" },
+    KeyDoc {
+        key: "radius",
+        allowed: "1e-18 ≤ radius ≤ 1e18, room for the starts",
+        meaning: "radius R of the circle (sphere for dim = 3)",
+    },
     KeyDoc {
         key: "min_separation",
-        allowed: "≥ d_safe",
+        allowed: "≥ d_safe, ≤ 1e18, room for the starts",
         meaning: "every pair of starts (and of box goals) at least this far apart",
     },
     KeyDoc {
@@ -733,9 +767,111 @@ impl Scenario {
         }
         int_range("calibration_rollouts", self.calibration_rollouts, 1, 1_000_000_000)?;
         int_range("reference_rollouts", self.reference_rollouts, 1, 10_000_000_000)?;
+        self.check_sampled_range()?;
+        self.check_starts_fit()
+    }
+
+    /// The starts, goals and noise are drawn in f32 on every backend (docs/design.md §4): the keys
+    /// they are drawn from must keep their squares (the sampler's distance test) inside f32's
+    /// normal range, with room to spare.
+    fn check_sampled_range(&self) -> Result<(), ScenarioError> {
+        let (lo, hi) = F32_SAMPLED_RANGE;
+        let mut keys = vec![("min_separation", self.min_separation), ("w_bar", self.w_bar)];
+        match self.init {
+            Init::Box => keys.extend([("box_lo", self.box_lo), ("box_hi", self.box_hi)]),
+            Init::Circle => keys.push(("radius", self.radius)),
+        }
+        for (key, v) in keys {
+            // A coordinate may be 0 or tiny; a length (a separation, the noise, a radius) is a
+            // scale, and one below the range would vanish in f32.
+            let scale = !matches!(key, "box_lo" | "box_hi");
+            if v.abs() > hi || (scale && v != 0.0 && v.abs() < lo) {
+                return Err(ScenarioError::OutOfRange {
+                    key: key.into(),
+                    value: Num(v).to_string(),
+                    allowed: format!(
+                        "{}{} in magnitude: starts, goals and noise are drawn in f32 on every backend",
+                        if scale { format!("0 or {} to ", Num(lo)) } else { "at most ".into() },
+                        Num(hi)
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Refuses, before any work, starts that cannot exist: N points every pair at least
+    /// `min_separation` = s apart (and N box goals likewise) in the box, or on the circle or
+    /// sphere (docs/design.md §3). Each test is a necessary condition, exact or proven: on the
+    /// circle N ≤ π / asin(s/2R) (equal spacing attains it); on the sphere the caps of angular
+    /// radius asin(s/2R) are disjoint, so N(1 − cos)/2 ≤ 1; in the square Oler's inequality
+    /// N ≤ (2/√3)(L/s)² + 2L/s + 1; in the cube the balls of radius s/2 lie disjoint in the cube
+    /// grown by s/2, so N (π/6) s³ ≤ (L + s)³, and s ≤ L√3. Each is taken with a relative slack of
+    /// 1e-9, so that round-off never refuses a possible configuration; a possible one the sampler
+    /// still cannot draw is caught by the share of failed inits (`score::MAX_INIT_FAILED_SHARE`).
+    fn check_starts_fit(&self) -> Result<(), ScenarioError> {
+        let (n, s) = (self.agents as f64, self.min_separation);
+        let slack = 1.0 + 1e-9;
+        let refuse = |key: &str, value: f64, allowed: String| {
+            Err(ScenarioError::OutOfRange { key: key.into(), value: Num(value).to_string(), allowed })
+        };
+        match (self.init, self.dim) {
+            (Init::Circle, dim) => {
+                // The least radius with room for N points s apart.
+                let least = if dim == 2 {
+                    s / (2.0 * (std::f64::consts::PI / n).sin())
+                } else {
+                    let c = 1.0 - 2.0 / n;
+                    s / (2.0 * (1.0 - c * c).sqrt())
+                };
+                if self.radius * slack < least {
+                    let shape = if dim == 2 { "circle" } else { "sphere" };
+                    return refuse(
+                        "radius",
+                        self.radius,
+                        format!(
+                            "≥ {} for {} starts on a {shape}, every pair min_separation = {} apart (no such starts \
+                             exist below it); a larger radius, a smaller min_separation or fewer agents",
+                            Num::up(least),
+                            self.agents,
+                            Num(s)
+                        ),
+                    );
+                }
+            }
+            (Init::Box, dim) => {
+                let l = self.box_hi - self.box_lo;
+                let x = l / s;
+                let fit = if dim == 2 {
+                    (2.0 / 3f64.sqrt()) * x * x + 2.0 * x + 1.0
+                } else if x * 3f64.sqrt() * slack < 1.0 {
+                    1.0
+                } else {
+                    (x + 1.0).powi(3) / (std::f64::consts::PI / 6.0)
+                };
+                if fit * slack < n {
+                    return refuse(
+                        "min_separation",
+                        s,
+                        format!(
+                            "small enough for {} starts (and goals) every pair this far apart in the box [{}, {}]^{dim}: \
+                             at most {} fit there; a smaller min_separation, a wider box_lo..box_hi or fewer agents",
+                            self.agents,
+                            Num(self.box_lo),
+                            Num(self.box_hi),
+                            fit.floor().max(1.0)
+                        ),
+                    );
+                }
+            }
+        }
         Ok(())
     }
 }
+
+/// The magnitudes the f32 sampler is given (docs/design.md §4): their squares stay within f32's
+/// normal range (1.2e-38 … 3.4e38) with a factor of 100 to spare for the sums of a distance.
+pub const F32_SAMPLED_RANGE: (f64, f64) = (1e-18, 1e18);
 
 #[cfg(test)]
 mod tests {

@@ -4,10 +4,35 @@
 
 use crate::backend::{Backend, BackendError, CpuBackend};
 use crate::dynamics::RolloutSummary;
-use crate::scenario::{Event, NoiseForm, Normalizer, Scenario};
+use crate::scenario::{Event, Init, NoiseForm, Normalizer, Num, Scenario, ScenarioError};
 use crate::stats;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+
+/// The share of a batch's rollouts whose starts may fail to be drawn before the run stops with
+/// an error (`ScenarioError::Starts`): such rollouts are events, so a certificate would be one of
+/// the sampler rather than of the controller. Judged once a batch has more than
+/// `INIT_FAILED_FLOOR` failures, so that a rare failure in a small group is never an error.
+pub const MAX_INIT_FAILED_SHARE: f64 = 0.01;
+const INIT_FAILED_FLOOR: u64 = 10;
+
+/// Refuses a batch whose failed inits exceed `MAX_INIT_FAILED_SHARE`.
+pub fn check_starts(sc: &Scenario, k: &Counts) -> Result<(), BackendError> {
+    if k.init_failed <= INIT_FAILED_FLOOR || (k.init_failed as f64) <= MAX_INIT_FAILED_SHARE * k.rollouts as f64 {
+        return Ok(());
+    }
+    Err(ScenarioError::Starts {
+        failed: k.init_failed,
+        rollouts: k.rollouts,
+        percent: 100.0 * MAX_INIT_FAILED_SHARE,
+        separation: Num(sc.min_separation),
+        room: match sc.init {
+            Init::Box => "box (box_lo, box_hi)",
+            Init::Circle => "radius",
+        },
+    }
+    .into())
+}
 
 /// First index of the calibration batch (docs/design.md §5): disjoint from every group.
 pub const CALIBRATION_BASE: u64 = 1 << 62;
@@ -29,6 +54,10 @@ pub struct Counts {
     /// f32 rollouts inside the tolerance band of a threshold, re-simulated in f64 before labelling.
     #[serde(default)]
     pub refined_f64: u64,
+    /// f32 rollouts run again in f64 on the cpu because a QP of theirs missed its f32 check, or
+    /// the driver cut their dispatch (`RolloutSummary::rerun_f64`).
+    #[serde(default)]
+    pub rerun_f64: u64,
 }
 
 impl Counts {
@@ -39,6 +68,7 @@ impl Counts {
         self.rollouts_with_solver_failures += u64::from(s.solver_failures > 0);
         self.nonfinite += u64::from(s.nonfinite);
         self.init_failed += u64::from(s.init_failed);
+        self.rerun_f64 += u64::from(s.rerun_f64);
     }
 
     /// Adds another set of counts.
@@ -49,6 +79,7 @@ impl Counts {
         self.nonfinite += o.nonfinite;
         self.init_failed += o.init_failed;
         self.refined_f64 += o.refined_f64;
+        self.rerun_f64 += o.rerun_f64;
     }
 }
 
@@ -126,10 +157,13 @@ impl<'a> Scorer<'a> {
             Normalizer::Calibrated => {
                 let mut h = vec![f64::NEG_INFINITY; sc.pairs()];
                 let range = CALIBRATION_BASE..CALIBRATION_BASE + sc.calibration_rollouts as u64;
+                let mut batch = Counts::default();
                 backend.stream(sc, range, &mut |s| {
-                    counts.add(&s);
+                    batch.add(&s);
                     fold_hmax(&mut h, &s);
                 })?;
+                check_starts(sc, &batch)?;
+                counts.merge(&batch);
                 Some(h)
             }
             Normalizer::Fixed(v) => Some(vec![v; sc.pairs()]),
@@ -166,6 +200,10 @@ impl<'a> Scorer<'a> {
     }
 
     fn in_band_of(&self, s: &RolloutSummary, group_h: Option<&[f64]>) -> bool {
+        if s.rerun_f64 {
+            // Already the f64 record.
+            return false;
+        }
         let near = |x: f64, t: f64, tol: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
         let d2 = self.sc.d_safe * self.sc.d_safe;
         // A failed f32 rollout (an unsolved step, an overflow) is an event, which the f64 system
@@ -270,6 +308,7 @@ impl<'a> Scorer<'a> {
         let x: Vec<bool> = batch.iter().zip(&z).map(|(s, &z)| self.event(s, z)).collect();
         let mut counts = Counts::default();
         batch.iter().for_each(|s| counts.add(s));
+        check_starts(self.sc, &counts)?;
         Ok(Scored { events: x.iter().filter(|&&e| e).count() as u64, z, x, counts, refined })
     }
 

@@ -470,7 +470,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         let handed = backend.cpu_fallbacks();
         if handed > 0 {
             eprintln!(
-                "psicert: {handed} rollouts had a QP that missed its f32 check (or a dispatch the driver cut) and were run on the cpu backend in f64 (docs/design.md §2.2)"
+                "psicert: {handed} rollouts had a QP that missed its f32 check (or a dispatch the driver cut) and were run on the cpu backend in f64 (docs/design.md §2.2; counted as rerun_f64 in the outputs)"
             );
         }
     }

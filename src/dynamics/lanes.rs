@@ -175,6 +175,7 @@ impl<const P: usize, const L: usize> Acc<P, L> {
             h0_min: self.h0_min[l],
             max_r2: self.max_r2[l],
             max_step_change: self.max_step_change[l],
+            rerun_f64: false,
         }
     }
 }

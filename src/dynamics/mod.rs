@@ -127,6 +127,9 @@ pub struct RolloutSummary {
     pub max_r2: f64,
     /// max over pairs and steps of |h̃_ij(k+1) − h̃_ij(k)|: the plug-in increment bound c.
     pub max_step_change: f64,
+    /// Run again in f64 on the cpu by an f32 backend (a QP of its missed the f32 check, or the
+    /// driver cut its dispatch): the record is then the cpu backend's, flag aside.
+    pub rerun_f64: bool,
 }
 
 impl RolloutSummary {
@@ -145,6 +148,7 @@ impl RolloutSummary {
             h0_min: f64::INFINITY,
             max_r2: 0.0,
             max_step_change: 0.0,
+            rerun_f64: false,
         }
     }
 

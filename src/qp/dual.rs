@@ -26,8 +26,9 @@
 
 use super::{PairConstraint, Qp, QpSolver, Vec3};
 
-/// τ of the KKT check (docs/design.md §2.1): each constraint may be violated by τ times its scale
-/// 1 + |b| + ‖c‖(‖u_i‖ + ‖u_j‖), an active one (λ > 0) may be slack by as much, and the
+/// τ of the KKT check (docs/design.md §2.1): each constraint may be violated by τ(1 + |b|) (the
+/// exactness contract's own scale, which does not grow with u), an active one (λ > 0) may be
+/// slack by τ(1 + |b| + ‖c‖(‖u_i‖ + ‖u_j‖)) (the magnitude of the terms its slack sums), and the
 /// stationarity residual ‖v − Σ μ_m g_m‖ may be τ(1 + ‖v‖ + Σ μ_m ‖g_m‖).
 pub const KKT_TOLERANCE: f64 = 1e-9;
 /// A constraint enters when violated by more than this times its scale: far below the check's τ,
@@ -526,8 +527,8 @@ impl DualQp {
             // A constraint met with μ = 0 passes whatever its scale (no square root for it).
             if slack < 0.0 || mu > 0.0 {
                 let cn = c.c.length();
-                let scale = 1.0 + c.b.abs() + cn * (self.lens[c.i] + self.lens[c.j]);
-                if slack < -tau * scale || (mu > 0.0 && slack > tau * scale) {
+                let terms = 1.0 + c.b.abs() + cn * (self.lens[c.i] + self.lens[c.j]);
+                if slack < -tau * (1.0 + c.b.abs()) || (mu > 0.0 && slack > tau * terms) {
                     self.sum = sum;
                     return false;
                 }

@@ -427,3 +427,28 @@ fn dual_on_swarm_rollouts() {
         }
     }
 }
+
+/// The KKT check holds each constraint to the exactness contract's τ(1 + |b|) (docs/design.md
+/// §2.1), a scale that does not grow with ‖u‖: a solution moved off an active constraint by
+/// 1e-8 — far beyond τ(1 + |b|) = 2e-9, far within τ(1 + |b| + ‖c‖(‖u_i‖ + ‖u_j‖)) ≈ 2 for a
+/// normal of length 10⁶ and inputs of 10³ — fails it, while the solution itself passes.
+#[test]
+fn kkt_check_holds_feasibility_to_tau_one_plus_b() {
+    use crate::qp::{DualQp, QpSolver};
+    let big = Vec3::new(1e6, 0.0, 0.0);
+    let far = |i, j| PairConstraint { i, j, c: Vec3::new(0.0, 1.0, 0.0), b: -1e3 };
+    let constraints =
+        [PairConstraint { i: 0, j: 1, c: big, b: 1.0 }, far(0, 2), far(0, 3), far(1, 2), far(1, 3), far(2, 3)];
+    let u_nom = [Vec3::new(0.0, 1e3, 0.0); 4];
+    let qp = Qp { dim: 2, u_nom: &u_nom, constraints: &constraints };
+    let mut solver = DualQp::default();
+    let mut u = [Vec3::ZERO; 4];
+    assert!(solver.solve(&qp, &mut u), "the QP is solved");
+    assert!(solver.kkt_holds(&qp, &u));
+    assert!(constraints[0].slack(&u).abs() <= 1e-9 * 2.0, "active: {}", constraints[0].slack(&u));
+    // Off the active constraint by 1e-8: its slack is now −1e-8.
+    u[0] -= big * (1e-8 / big.length_squared());
+    let slack = constraints[0].slack(&u);
+    assert!(slack < -5e-9 && slack > -2e-8, "{slack}");
+    assert!(!solver.kkt_holds(&qp, &u), "a violation of 1e-8 against τ(1 + |b|) = 2e-9 passed");
+}

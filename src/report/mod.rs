@@ -180,12 +180,17 @@ pub fn table(cert: &Certificate) -> String {
     out
 }
 
-/// The failure counts of a set of rollouts, each rollout with one an event (docs/design.md §3).
+/// The failure counts of a set of rollouts, each rollout with one an event (docs/design.md §3),
+/// and the f32 rollouts run again in f64 where there were any.
 fn failures(k: &crate::score::Counts) -> String {
-    format!(
+    let mut text = format!(
         "solver failures {} steps in {} rollouts; non-finite {}; init failed {}",
         k.solver_failures, k.rollouts_with_solver_failures, k.nonfinite, k.init_failed
-    )
+    );
+    if k.rerun_f64 > 0 {
+        let _ = write!(text, "; f32 rollouts run again in f64 {}", k.rerun_f64);
+    }
+    text
 }
 
 /// The failure counts of the rollouts `certify` decided on, and of its calibration batch (not
@@ -240,13 +245,13 @@ pub fn rollouts_csv_rows(out: &mut String, group: usize, batch: &[RolloutSummary
 
 /// The per-group CSV header (`--groups-csv`): a row's fields as the certificate names them, less
 /// the satisfaction flags (p_ref is known only at the end; compare with the certificate's).
-pub const GROUPS_CSV_HEADER: &str = "group,events,p_hat,variance,eps_b,bound_b,eps_h,bound_h,support,eps_s,cp,plugin,plugin_h_min,plugin_sigma2,plugin_c,z_min,rollouts,solver_failures,rollouts_with_solver_failures,nonfinite,init_failed\n";
+pub const GROUPS_CSV_HEADER: &str = "group,events,p_hat,variance,eps_b,bound_b,eps_h,bound_h,support,eps_s,cp,plugin,plugin_h_min,plugin_sigma2,plugin_c,z_min,rollouts,solver_failures,rollouts_with_solver_failures,nonfinite,init_failed,rerun_f64\n";
 
 /// One group's row of the per-group CSV; floats use `{:?}`, which round-trips.
 pub fn groups_csv_row(r: &crate::certificate::GroupRow) -> String {
     let c = &r.counts;
     format!(
-        "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{},{},{}\n",
+        "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{},{},{},{}\n",
         r.group,
         r.events,
         r.p_hat,
@@ -267,7 +272,8 @@ pub fn groups_csv_row(r: &crate::certificate::GroupRow) -> String {
         c.solver_failures,
         c.rollouts_with_solver_failures,
         c.nonfinite,
-        c.init_failed
+        c.init_failed,
+        c.rerun_f64
     )
 }
 

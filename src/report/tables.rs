@@ -109,7 +109,7 @@ pub fn table1_markdown(t: &Table1) -> String {
 }
 
 /// Table I's CSV header.
-pub const TABLE1_CSV_HEADER: &str = "agents,w_bar,p_hat,eps_b,eps_h,eps_s,b_sat,h_sat,s_sat,cp,cp_sat,plugin,p_ref,p_ref_lo,p_ref_hi,rollouts,solver_failures,nonfinite,init_failed";
+pub const TABLE1_CSV_HEADER: &str = "agents,w_bar,p_hat,eps_b,eps_h,eps_s,b_sat,h_sat,s_sat,cp,cp_sat,plugin,p_ref,p_ref_lo,p_ref_hi,rollouts,solver_failures,nonfinite,init_failed,rerun_f64";
 
 /// Table I as CSV.
 pub fn table1_csv(t: &Table1) -> String {
@@ -118,7 +118,7 @@ pub fn table1_csv(t: &Table1) -> String {
         let s = &r.summary;
         let _ = writeln!(
             out,
-            "{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{},{}",
+            "{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{},{},{}",
             r.agents,
             r.w_bar,
             s.p_hat,
@@ -137,7 +137,8 @@ pub fn table1_csv(t: &Table1) -> String {
             r.counts.rollouts,
             r.counts.solver_failures,
             r.counts.nonfinite,
-            r.counts.init_failed
+            r.counts.init_failed,
+            r.counts.rerun_f64
         );
     }
     out

@@ -166,6 +166,7 @@ impl RunState {
                 && c.solver_failures <= n.saturating_mul(steps)
                 && c.nonfinite <= n
                 && c.init_failed <= n
+                && c.rerun_f64 <= n
                 && c.refined_f64 <= n;
             if fine {
                 Ok(())

@@ -308,13 +308,15 @@ fn nudge(x: f64, ulps: u64, up: bool) -> f64 {
 /// relative perturbation of p or q inside an evaluation (a few ulps; see [`Tails::err`]).
 const OUTWARD_ULPS: u64 = 8;
 
-/// A bound p moved `OUTWARD_ULPS` outwards (`up`: towards 1), the move made on q = 1 − p where p
-/// is above ½ and rounded outwards back to p, so that a bound near 1 does not jump to 1.
-fn outward(pr: Prob, up: bool) -> f64 {
+/// A bound p moved `OUTWARD_ULPS` + `extra` ulps outwards (`up`: towards 1), the move made on
+/// q = 1 − p where p is above ½ and rounded outwards back to p, so that a bound near 1 does not
+/// jump to 1.
+fn outward(pr: Prob, up: bool, extra: u64) -> f64 {
+    let ulps = OUTWARD_ULPS + extra;
     if pr.p < 0.5 {
-        return nudge(pr.p, OUTWARD_ULPS, up);
+        return nudge(pr.p, ulps, up);
     }
-    let q = nudge(pr.q, OUTWARD_ULPS, !up);
+    let q = nudge(pr.q, ulps, !up);
     let p = 1.0 - q;
     // 1 − p is exact here (Sterbenz): step p once more where the rounding went inwards.
     match (up, 1.0 - p) {
@@ -322,6 +324,13 @@ fn outward(pr: Prob, up: bool) -> f64 {
         (false, r) if r < q => nudge(p, 1, false),
         _ => p,
     }
+}
+
+/// Ulps of relative error that e^x carries beyond its own rounding when x = ln δ / n comes with a
+/// few ulps of its own (from ln δ): an absolute error of about 5ε|x| in x, so 5|x| ulps of e^x
+/// (at ln δ = −690, δ = 1e-300, some 3 500), taken as 6|x|.
+fn exp_ulps(x: f64) -> u64 {
+    (6.0 * x.abs()).ceil() as u64
 }
 
 /// ln δ as the tests below compare with it, moved by its own rounding (a few ulps of itself,
@@ -378,7 +387,9 @@ fn conservative_root(f: impl Fn(f64) -> (f64, f64), decreasing: bool, guess: f64
             break;
         }
         let newton = p * step.exp();
-        let converged = step.is_finite() && step.abs() < 1e-15;
+        // (A tiny step far from the root — where the condition is steep, as the complementary
+        // tail's is far out — is no convergence: the bracket's bisection takes over.)
+        let converged = step.is_finite() && step.abs() < 1e-15 && v.abs() < 1e-3;
         let next = if converged {
             // Newton has the root to round-off: step just past it into the valid side.
             let past = if decreasing { p * (1.0 + 4e-15) } else { p * (1.0 - 4e-15) };
@@ -412,7 +423,7 @@ pub fn clopper_pearson_upper_ln(c: u64, n: u64, ln_delta: f64) -> f64 {
         let x = ln_delta / n as f64;
         let q = x.exp();
         let pr = if q < 0.5 { Prob::from_q(q) } else { Prob::new(-x.exp_m1()) };
-        return outward(pr, true);
+        return outward(pr, true, exp_ulps(x));
     }
     let level = Level::new(ln_delta);
     let f = |p: f64| {
@@ -424,7 +435,7 @@ pub fn clopper_pearson_upper_ln(c: u64, n: u64, ln_delta: f64) -> f64 {
         (level.excess(t.ln_le, t.ln_gt, t.err), slope)
     };
     let guess = ((c + 1) as f64 / (n + 1) as f64).min(0.5 + 0.5 * c as f64 / n as f64);
-    outward(Prob::new(conservative_root(f, true, guess)), true)
+    outward(Prob::new(conservative_root(f, true, guess)), true, 0)
 }
 
 /// One-sided Clopper–Pearson lower bound from ln δ: the p at which P[Bin(n, p) ≥ c] = δ,
@@ -439,7 +450,7 @@ pub fn clopper_pearson_lower_ln(c: u64, n: u64, ln_delta: f64) -> f64 {
         let x = ln_delta / n as f64;
         let p = x.exp();
         let pr = if p < 0.5 { Prob::new(p) } else { Prob::from_q(-x.exp_m1()) };
-        return outward(pr, false);
+        return outward(pr, false, exp_ulps(x));
     }
     let level = Level::new(ln_delta);
     let f = |p: f64| {
@@ -451,7 +462,7 @@ pub fn clopper_pearson_lower_ln(c: u64, n: u64, ln_delta: f64) -> f64 {
         (level.excess(t.ln_gt, t.ln_le, t.err), slope)
     };
     let guess = c as f64 / (n + 1) as f64;
-    outward(Prob::new(conservative_root(f, false, guess)), false)
+    outward(Prob::new(conservative_root(f, false, guess)), false, 0)
 }
 
 /// Whether c events in n trials certify P < ε at level δ: the exact test P_ε[X ≤ c] < δ,

@@ -450,9 +450,11 @@ fn messages_say_what_is_wrong() {
     );
     let o = bin().args(["plan", "--target", "0.1", "--delta", "0.1"]).env("PSICERT_SIMD", "avx9").output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("PSICERT_SIMD=avx9"));
-    let o = run_with(&["-q", "--set", "w_bar=1e300"]);
+    let o = run_with(&["-q", "--set", "psi=1e300"]);
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stdout).lines().all(|l| l.chars().count() < 200));
+    // The noise is drawn in f32 on every backend: a bound beyond its range is refused.
+    assert_fails(&["run", "--set", "w_bar=1e300"], &["w_bar = 1e300", "f32"]);
 }
 
 /// Range errors read alike however the value arrived (a negative count fails when it is read, a
@@ -478,6 +480,50 @@ fn range_errors_read_alike() {
     assert!(e.contains("min_separation = 1e-300:") && e.chars().count() < 120, "{e}");
     let e = stderr(&["sweep", "--grid", "w_bar=-1,2", "--out-dir", "/nonexistent/never"]);
     assert_eq!(e.matches("must be ≥ 0").count(), 1, "{e}");
+}
+
+/// Starts that cannot exist are refused before any work, naming the key and the least value
+/// (the packing bounds of docs/design.md §3), in `run`, `certify` and `bench`; starts that exist
+/// but that the sampler rarely draws stop the run with an error once more than 1% of a batch
+/// failed; a range the f32 sampler cannot hold is refused on every backend.
+#[test]
+fn impossible_starts_are_refused() {
+    let quick = ["--set", "groups=2", "--set", "reference_rollouts=200", "--set", "calibration_rollouts=100"];
+    let cases: [(&[&str], &[&str]); 5] = [
+        (&["--preset", "swarm", "--set", "radius=0.1"], &["radius = 0.1", "≥ 1.307", "circle"]),
+        (&["--preset", "swarm", "--set", "agents=32", "--set", "radius=1"], &["radius = 1", "≥ 5.102"]),
+        (&["--preset", "swarm", "--set", "agents=32", "--set", "dim=3", "--set", "radius=1"], &["sphere"]),
+        (&["--set", "agents=32", "--set", "box_hi=3"], &["min_separation = 1", "at most 17 fit"]),
+        (&["--set", "init=box", "--set", "box_hi=1e39"], &["box_hi = 1e39", "f32"]),
+    ];
+    for (set, needles) in cases {
+        for cmd in [&["run", "-q"][..], &["certify", "-q", "--target", "0.1", "--delta", "0.1"]] {
+            let mut a = cmd.to_vec();
+            a.extend(quick);
+            a.extend(set);
+            let o = psicert(&a);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(!o.status.success(), "{a:?} succeeded");
+            assert!(needles.iter().all(|n| err.contains(n)), "{a:?}: {err}");
+        }
+        let mut a = vec!["bench", "--rollouts", "100", "--reps", "1", "--backend", "cpu"];
+        a.extend(set);
+        let o = psicert(&a);
+        assert!(!o.status.success() && !String::from_utf8_lossy(&o.stdout).contains("rollouts/s"), "bench {set:?}");
+    }
+    // Possible (15 balls of diameter 1 fit the cube grown by ½), but never drawn.
+    let rare = ["--set", "agents=8", "--set", "dim=3", "--set", "box_hi=1"];
+    for cmd in
+        [&["run", "-q"][..], &["certify", "-q", "--target", "0.1", "--delta", "0.1"], &["bench", "--rollouts", "100"]]
+    {
+        let mut a = cmd.to_vec();
+        a.extend(quick.iter().filter(|_| cmd[0] != "bench"));
+        a.extend(rare);
+        let o = psicert(&a);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains("init failed in") && err.contains("more than 1%"), "{a:?}: {err}");
+        assert!(err.contains("min_separation") && err.contains("box_lo"), "{err}");
+    }
 }
 
 /// The library refuses what the command line refuses, with an error instead of a panic.

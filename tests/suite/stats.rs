@@ -55,7 +55,8 @@ fn pairwise_variance_closed_form() {
 }
 
 /// The committed fixture (scripts/clopper_pearson_fixture.py, 50-digit arithmetic): psicert's
-/// bounds are never on the wrong side of the exact value and within 1e-9 relative of it.
+/// bounds are never on the wrong side of the exact value and within 1e-11 relative of it (in
+/// absolute terms below the normal range), δ from 5e-324 to 1 − 1e-12.
 #[test]
 fn clopper_pearson_against_high_precision_values() {
     let text = include_str!("../fixtures/clopper_pearson.csv");
@@ -70,9 +71,18 @@ fn clopper_pearson_against_high_precision_values() {
         assert!(u >= upper_ceil, "{case}: upper {u:e} below the exact {upper:e}");
         assert!(l <= lower_floor, "{case}: lower {l:e} above the exact {lower:e}");
         let ru = (u - upper) / upper;
-        assert!(ru <= 1e-9, "{case}: upper {u:e} vs exact {upper:e} ({ru:e} relative)");
-        let rl = if lower == 0.0 { l } else { (lower - l) / lower };
-        assert!(rl <= 1e-9, "{case}: lower {l:e} vs exact {lower:e} ({rl:e} relative)");
+        assert!(ru <= 1e-11, "{case}: upper {u:e} vs exact {upper:e} ({ru:e} relative)");
+        // Below the normal range (δ near 5e-324 gives lower bounds there) a double has no
+        // relative precision to speak of: there the error is judged in absolute terms.
+        let rl = if lower == 0.0 {
+            l
+        } else if lower < 1e-290 {
+            assert!(lower - l <= 1e-300, "{case}: lower {l:e} vs exact {lower:e}");
+            0.0
+        } else {
+            (lower - l) / lower
+        };
+        assert!(rl <= 1e-11, "{case}: lower {l:e} vs exact {lower:e} ({rl:e} relative)");
         if ru > worst_upper.0 {
             worst_upper = (ru, case.clone());
         }

@@ -204,6 +204,7 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     let sets = ["agents=8", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
     let dir = tmpdir("swarm-sweeps");
     let json = dir.join("run.json").to_str().unwrap().to_string();
+    let groups = dir.join("groups.csv").to_str().unwrap().to_string();
     let mut a = vec![
         "run",
         "--preset",
@@ -218,6 +219,8 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
         "sweeps",
         "--out",
         &json,
+        "--groups-csv",
+        &groups,
     ];
     for s in &sets {
         a.extend(["--set", s]);
@@ -231,6 +234,16 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     assert!((1..=40).contains(&handed), "{l}");
     // The cap changes which rollouts are the cpu's: the file records it.
     let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // And the outputs count them (the certificate's totals hold the calibration batch too),
+    // the groups CSV per group.
+    assert_eq!(cert["counts"]["rerun_f64"].as_u64(), Some(handed), "{}", cert["counts"]);
+    let rows = std::fs::read_to_string(&groups).unwrap();
+    let lines: Vec<&str> = rows.lines().filter(|l| !l.starts_with('#')).collect();
+    assert!(lines[0].ends_with(",rerun_f64"), "{}", lines[0]);
+    let in_groups: u64 = lines[1..].iter().map(|l| l.rsplit(',').next().unwrap().parse::<u64>().unwrap()).sum();
+    assert!(in_groups <= handed, "{rows}");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains(&format!("f32 rollouts run again in f64 {handed}")), "{text}");
     assert!(cert["adapter"].as_str().unwrap().contains("; swarm QP capped at 40 sweeps"), "{}", cert["adapter"]);
     for bad in ["0", "2001"] {
         let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--qp-sweeps", bad]);

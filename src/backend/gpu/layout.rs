@@ -220,6 +220,7 @@ pub fn decode(words: &[u32], slots: usize, pairs: usize, index: u64) -> RolloutS
         h0_min: widen(tail.h0_min),
         max_r2: widen(tail.max_r2),
         max_step_change: widen(tail.max_step_change),
+        rerun_f64: false,
     }
 }
 

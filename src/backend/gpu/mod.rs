@@ -159,6 +159,65 @@ impl GpuBackend {
     }
 }
 
+/// The largest term of a step the f32 kernel is given: a factor of 10² below f32's largest
+/// (3.4e38), for the sums and products of one step.
+const F32_STEP_LIMIT: f64 = 1e36;
+
+/// Refuses a scenario the f32 kernel cannot represent: a dynamics key outside the magnitudes the
+/// sampler allows (`scenario::F32_SAMPLED_RANGE`), or starts whose largest barrier term
+/// a·(1 + ψ)·(4n·E² + d_s²) — E the largest coordinate of a start — is beyond
+/// `F32_STEP_LIMIT` (every rollout would turn non-finite, or lose its digits, in f32).
+fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
+    use crate::scenario::{Init, Num, ScenarioError};
+    let (lo, hi) = crate::scenario::F32_SAMPLED_RANGE;
+    let out = |key: &str, v: f64, allowed: String| {
+        Err(BackendError::Scenario(ScenarioError::OutOfRange { key: key.into(), value: Num(v).to_string(), allowed }))
+    };
+    let keys = [
+        ("dt", sc.dt),
+        ("d_safe", sc.d_safe),
+        ("psi", sc.psi),
+        ("alpha", sc.alpha),
+        ("epsilon", sc.epsilon),
+        ("kp", sc.kp),
+        ("v_max", sc.v_max),
+    ];
+    for (key, v) in keys {
+        if v.abs() > hi || (v != 0.0 && v.abs() < lo) {
+            let range = format!("0 or {} to {}", Num(lo), Num(hi));
+            return out(
+                key,
+                v,
+                format!("{range} on the gpu backend, which computes in f32; --backend cpu runs it in f64"),
+            );
+        }
+    }
+    let (key, e) = match sc.init {
+        Init::Box => {
+            if sc.box_lo.abs() > sc.box_hi.abs() {
+                ("box_lo", sc.box_lo)
+            } else {
+                ("box_hi", sc.box_hi)
+            }
+        }
+        Init::Circle => ("radius", sc.radius),
+    };
+    let term = sc.alpha.max(1.0) * (1.0 + sc.psi) * (4.0 * sc.dim as f64 * e * e + sc.d_safe * sc.d_safe);
+    if term > F32_STEP_LIMIT {
+        return out(
+            key,
+            e,
+            format!(
+                "smaller on the gpu backend, which computes in f32: with this {key}, alpha and psi a step's \
+                 barrier terms reach {} (allowed {}); a smaller {key}, alpha or psi, or --backend cpu (f64)",
+                Num(term),
+                Num(F32_STEP_LIMIT)
+            ),
+        );
+    }
+    Ok(())
+}
+
 impl Backend for GpuBackend {
     fn name(&self) -> &'static str {
         "gpu"
@@ -191,7 +250,7 @@ impl Backend for GpuBackend {
         if sc.agents > GPU_AGENTS {
             return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint: "" });
         }
-        Ok(())
+        check_f32_range(sc)
     }
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
@@ -230,8 +289,9 @@ impl Backend for GpuBackend {
                 let redo: Vec<usize> = (0..converted.len()).filter(|&k| converted[k].solver_failures > 0).collect();
                 let redone: Vec<RolloutSummary> = redo
                     .par_iter()
-                    .map(|&k| {
-                        crate::dynamics::simulate(sc, converted[k].index, &mut crate::qp::DualQp::default(), None)
+                    .map(|&k| RolloutSummary {
+                        rerun_f64: true,
+                        ..crate::dynamics::simulate(sc, converted[k].index, &mut crate::qp::DualQp::default(), None)
                     })
                     .collect();
                 self.fallbacks.fetch_add(redo.len() as u64, std::sync::atomic::Ordering::Relaxed);

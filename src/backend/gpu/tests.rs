@@ -628,6 +628,12 @@ fn swarm_plan_changes_no_number() {
 /// whole horizon of N = 8, K = 20 000 with the dual method into one dispatch on a driver that
 /// limits its loops (lavapipe: 65 535; the horizon runs several times that: a step takes one
 /// iteration of the step loop, one a noise draw and one a pass of the dual method).
+/// The gpu records with their `rerun_f64` flags cleared, and how many carried it.
+fn without_rerun_flags(gpu: &[RolloutSummary]) -> (Vec<RolloutSummary>, u64) {
+    let flagged = gpu.iter().filter(|s| s.rerun_f64).count() as u64;
+    (gpu.iter().map(|s| RolloutSummary { rerun_f64: false, ..s.clone() }).collect(), flagged)
+}
+
 #[test]
 fn a_dispatch_cut_by_the_driver_is_rerun_on_the_cpu() {
     let Some((device, queue, info)) = gpu() else { return };
@@ -651,8 +657,10 @@ fn a_dispatch_cut_by_the_driver_is_rerun_on_the_cpu() {
     let cpu = CpuBackend.run(&sc, 0..16).unwrap();
     let drawn = cpu.iter().filter(|s| !s.init_failed).count() as u64;
     eprintln!("swarm N = 8, K = 20 000 in one dispatch: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
+    let (gpu, flagged) = without_rerun_flags(&gpu);
     assert_eq!(gpu, cpu, "every rollout cut short is the cpu backend's own");
     assert_eq!(backend.cpu_fallbacks(), drawn);
+    assert_eq!(flagged, drawn, "each re-run rollout says so (rerun_f64)");
 }
 
 /// Through the backend, a swarm rollout with a failed f32 solve is the cpu backend's own, bit
@@ -664,12 +672,13 @@ fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
     let sc = swarm_of_8();
     let opts = GpuOptions { sweeps: 40, swarm_qp: SwarmQp::Sweeps, ..GpuOptions::default() };
     let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
-    let gpu = backend.run(&sc, 0..16).unwrap();
+    let (gpu, flagged) = without_rerun_flags(&backend.run(&sc, 0..16).unwrap());
     let cpu = CpuBackend.run(&sc, 0..16).unwrap();
     let exact = gpu.iter().zip(&cpu).filter(|(g, c)| g == c).count() as u64;
     // What `psicert bench` and `run` report.
     eprintln!("swarm N = 8: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
     assert_eq!(exact, backend.cpu_fallbacks());
+    assert_eq!(flagged, exact, "each re-run rollout says so (rerun_f64), and only those");
     assert!(gpu.iter().all(|s| s.solver_failures == 0 || cpu[s.index as usize].solver_failures > 0));
     assert!((1..16).contains(&exact), "expected some but not all rollouts re-run at 40 sweeps: {exact}");
 }
@@ -701,8 +710,10 @@ fn dual_alone_hands_what_it_leaves_to_the_cpu() {
         "swarm N = 8, the dual method alone, one iteration a solve: {} of 16 rollouts re-run in f64",
         backend.cpu_fallbacks()
     );
+    let (gpu, flagged) = without_rerun_flags(&gpu);
     assert_eq!(gpu, cpu, "every rollout with a solve the method left is the cpu backend's own");
     assert_eq!(backend.cpu_fallbacks(), drawn);
+    assert_eq!(flagged, drawn);
     let alone = swarm_raw(&sc, 64, SwarmQp::DualAlone);
     let behind = swarm_raw(&sc, 64, SwarmQp::Dual);
     assert!(alone.iter().all(|s| s.solver_failures == 0), "a solve the method left under its own plan");
@@ -741,4 +752,26 @@ fn dual_array_form_matches_the_cpu_backend() {
     assert_eq!(clean, drawn, "a solve the array form left without an answer under its own caps");
     assert!(worst <= super::SWARM_H_TOLERANCE, "h̃ difference {worst:e}");
     assert!(distance <= super::F32_TOLERANCE, "distance difference {distance:e}");
+}
+
+/// The f32 kernel refuses, before any work and with no adapter needed, a scenario it cannot
+/// represent: a dynamics key beyond the f32 range (ψ = 1e160), and starts whose barrier terms
+/// would overflow f32 with this box, alpha and psi; the same scenario within range passes.
+#[test]
+fn scenarios_beyond_f32_are_refused() {
+    let within = Scenario { box_hi: 1e16, ..Scenario::default() };
+    assert!(super::check_f32_range(&within).is_ok());
+    let cases = [
+        (Scenario { psi: 1e160, ..Scenario::default() }, "psi = 1e160"),
+        (Scenario { dt: 1e-20, alpha: 1.0, ..Scenario::default() }, "dt = 1e-20"),
+        (Scenario { box_hi: 1e17, psi: 100.0, ..Scenario::default() }, "box_hi = 1e17"),
+        (
+            Scenario { init: crate::scenario::Init::Circle, radius: 1e17, psi: 100.0, ..Scenario::default() },
+            "radius = 1e17",
+        ),
+    ];
+    for (sc, needle) in cases {
+        let e = super::check_f32_range(&sc).unwrap_err().to_string();
+        assert!(e.contains(needle) && e.contains("f32") && e.contains("--backend cpu"), "{e}");
+    }
 }
