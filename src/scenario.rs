@@ -343,8 +343,16 @@ pub const KEYS: &[KeyDoc] = &[
         allowed: "\"box\" | \"circle\"",
         meaning: "initial configuration: uniform box, or circle/sphere with antipodal goals",
     },
-    KeyDoc { key: "box_lo", allowed: "|box_lo| ≤ 1e18, < box_hi", meaning: "lower corner of the box (every coordinate)" },
-    KeyDoc { key: "box_hi", allowed: "|box_hi| ≤ 1e18, > box_lo", meaning: "upper corner of the box (every coordinate)" },
+    KeyDoc {
+        key: "box_lo",
+        allowed: "|box_lo| ≤ 1e18, < box_hi",
+        meaning: "lower corner of the box (every coordinate)",
+    },
+    KeyDoc {
+        key: "box_hi",
+        allowed: "|box_hi| ≤ 1e18, > box_lo",
+        meaning: "upper corner of the box (every coordinate)",
+    },
     KeyDoc {
         key: "radius",
         allowed: "1e-18 ≤ radius ≤ 1e18, room for the starts",
