@@ -511,7 +511,8 @@ mod tests {
     #[test]
     fn failed_rollouts_are_events_of_every_type() {
         let safe = || RolloutSummary { min_distance: 10.0, ..summary(&[4.0, 4.0, 4.0]) };
-        let failures: [(&str, fn(&mut RolloutSummary)); 3] = [
+        type Fail = fn(&mut RolloutSummary);
+        let failures: [(&str, Fail); 3] = [
             ("solver failure", |s| s.solver_failures = 1),
             ("non-finite", |s| s.nonfinite = true),
             ("init failed", |s| s.init_failed = true),

@@ -482,6 +482,20 @@ fn range_errors_read_alike() {
     assert_eq!(e.matches("must be ≥ 0").count(), 1, "{e}");
 }
 
+/// δ below 1e-308, where 2/δ overflows: every deviation is finite in the certificate (JSON
+/// null is what an infinity becomes).
+#[test]
+fn a_tiny_delta_gives_finite_bounds() {
+    let dir = tmpdir("tiny-delta");
+    let out = dir.join("c.json");
+    ok(&run_with(&["-q", "--set", "delta=1e-320", "--out", out.to_str().unwrap()]));
+    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    for key in ["eps_b", "eps_h", "eps_s", "cp"] {
+        let v = j["summary"][key].as_f64().unwrap_or_else(|| panic!("{key} = {}", j["summary"][key]));
+        assert!(v.is_finite() && v > 0.0, "{key} = {v}");
+    }
+}
+
 /// Starts that cannot exist are refused before any work, naming the key and the least value
 /// (the packing bounds of docs/design.md §3), in `run`, `certify` and `bench`; starts that exist
 /// but that the sampler rarely draws stop the run with an error once more than 1% of a batch
