@@ -226,7 +226,7 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
     let quiet = args.engine.quiet;
     let reach = crate::sequential::first_look(args.target, args.delta);
     if !quiet && reach.is_none_or(|n| n > args.max_rollouts) {
-        eprintln!(
+        note!(
             "psicert: zero events certify P < {} only after {} rollouts, beyond --max-rollouts {}: one look at the budget, which can refute but not certify",
             report::sig(args.target),
             reach.map_or(format!("more than 10^{}", crate::sequential::PLAN_LIMIT.ilog10()), |n| n.to_string()),

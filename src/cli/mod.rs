@@ -1,5 +1,14 @@
 //! The command line: clap arguments → a validated `Scenario` → a backend → exporters.
 
+/// `eprintln!` that never panics: a message to a closed or full stderr is dropped, so a
+/// diagnostic can never cost the outputs of a command (`2>/dev/full`).
+macro_rules! note {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 /// The most agents `--backend auto` sends to a hardware GPU: the closed-form kernel's.
 const AUTO_GPU_AGENTS: usize = crate::qp::closed::CLOSED_FORM_AGENTS;
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
@@ -335,7 +344,7 @@ pub(crate) fn backend_for(
 ) -> Result<Box<dyn Backend>> {
     let note = |msg: String| {
         if !quiet {
-            eprintln!("psicert: --backend auto: {msg}");
+            note!("psicert: --backend auto: {msg}");
         }
     };
     Ok(match choice {
@@ -447,7 +456,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     let backend = args.engine.open(&sc)?;
     let total = state::rollouts_left(&sc, shard, resume.as_ref().map(|(_, st)| st));
     if !quiet {
-        eprintln!(
+        note!(
             "psicert: {total} rollouts{} on backend {} ({}, {} CPU threads)",
             if shard == Shard::WHOLE { String::new() } else { format!(" (shard {}/{})", shard.index + 1, shard.count) },
             backend.name(),
@@ -456,7 +465,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         );
         if backend.name() == "gpu" && sc.agents > crate::qp::closed::CLOSED_FORM_AGENTS {
             // Written out for N, the swarm module takes a software adapter a while to build.
-            eprintln!(
+            note!(
                 "psicert: the swarm kernel for N = {} is built first, once a process (a software adapter may \
                  take seconds at N = 8, over a minute at N = 16)",
                 sc.agents
@@ -466,10 +475,10 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     let started = std::time::Instant::now();
     let st = execute(args, &sc, backend.as_ref(), shard, resume, total, &mut outs)?;
     if !quiet {
-        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+        note!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
         let handed = backend.cpu_fallbacks();
         if handed > 0 {
-            eprintln!(
+            note!(
                 "psicert: {handed} rollouts had a QP that missed its f32 check (or a dispatch the driver cut) and were run on the cpu backend in f64 (docs/design.md §2.2; counted as rerun_f64 in the outputs)"
             );
         }
@@ -640,7 +649,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
         match GpuBackend::new(args.gpu.options()) {
             Ok(g) => Some(g),
             Err(e) if args.backends.is_empty() => {
-                eprintln!("psicert bench: no gpu backend ({e})");
+                note!("psicert bench: no gpu backend ({e})");
                 None
             }
             Err(e) => return Err(e.into()),
@@ -663,14 +672,14 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
             if let Some(g) = &gpu_backend {
                 match g.check(&sc) {
                     Ok(()) => backends.push((g, args.rollouts, args.reps)),
-                    Err(e) => eprintln!("psicert bench: gpu skipped for {name} N = {n}: {e}"),
+                    Err(e) => note!("psicert bench: gpu skipped for {name} N = {n}: {e}"),
                 }
             }
             if wanted(Timed::Reference) {
                 backends.push((&reference, args.rollouts.min(reference_rollouts(sc.pairs())), 1));
             }
             for (b, p, reps) in backends {
-                eprintln!("psicert bench: {} {name} N = {n}, {p} rollouts × {reps}", b.name());
+                note!("psicert bench: {} {name} N = {n}, {p} rollouts × {reps}", b.name());
                 rows.push(crate::bench::time_backend(b, &sc, name, p, reps)?);
             }
         }
@@ -758,15 +767,35 @@ pub(crate) fn print(text: &str) -> Result<()> {
     out.write_all(text.as_bytes()).and_then(|_| out.flush()).map_err(|e| report::files::FileError::Stdout(e).into())
 }
 
+/// Runs the command line and maps its result to an exit code: 0, or 2 with the error on stderr.
+/// A closed stdout (`psicert … | head`) ends the command quietly with 0; an output file that
+/// cannot be written — a FIFO whose reader left, a full disk — is an error like any other.
+pub fn main() -> ExitCode {
+    match run_cli() {
+        Ok(code) => code,
+        Err(e) => {
+            let stdout_closed = e.chain().any(|c| {
+                matches!(c.downcast_ref::<report::files::FileError>(), Some(report::files::FileError::Stdout(io))
+                    if io.kind() == std::io::ErrorKind::BrokenPipe)
+            });
+            if stdout_closed {
+                return ExitCode::SUCCESS;
+            }
+            note!("psicert: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 /// Parses the arguments and runs the command.
-pub fn main() -> Result<ExitCode> {
+fn run_cli() -> Result<ExitCode> {
     // An interrupted command removes its temporary files instead of leaving them behind.
     report::files::remove_temporaries_on_signal();
     let cli = Cli::parse();
     use crate::dynamics::lanes::Simd;
     if let Some(w) = Simd::from_env()? {
         if !Simd::available().contains(&w) {
-            eprintln!("psicert: PSICERT_SIMD: this CPU lacks {}; using {}", w.name(), Simd::chosen().name());
+            note!("psicert: PSICERT_SIMD: this CPU lacks {}; using {}", w.name(), Simd::chosen().name());
         }
     }
     match &cli.command {

@@ -160,7 +160,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     scenarios.iter().try_for_each(|sc| backend.check(sc))?;
     let total = sweep::rollouts_left(&scenarios, shard, resume.as_ref().map(|(_, st)| st));
     if !quiet {
-        eprintln!(
+        note!(
             "psicert: sweep of {} points, {total} rollouts{} on backend {} ({})",
             scenarios.len(),
             if shard == Shard::WHOLE { String::new() } else { format!(" (shard {}/{})", shard.index + 1, shard.count) },
@@ -181,7 +181,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     let st = sweep::run(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.split.checkpoint_every, hooks)?;
     drop(bar);
     if !quiet {
-        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+        note!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
     }
     if let Some(id) = part {
         files.write(id, st.to_json().as_bytes())?;
@@ -363,7 +363,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     }
     drop(bar);
     if !quiet {
-        eprintln!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
+        note!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
     }
     let prov = report::Provenance::new(backend.as_ref(), &scenarios[0]);
     files.write(ids[0], out::sequential_csv(&prov, &points, axes).as_bytes())?;

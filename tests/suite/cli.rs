@@ -312,11 +312,13 @@ fn output_collisions_are_refused_before_any_work() {
     }
     assert!(!std::path::Path::new(&x).exists());
     assert_eq!(std::fs::read_to_string(&cfg).unwrap(), "w_bar = 0.02\n");
-    // A hard link is the same file under another name.
+    // A hard link is the same file under another name (and one with other links is refused
+    // on its own: replacing it would split them).
     std::fs::write(p("a"), "a").unwrap();
     std::fs::hard_link(p("a"), p("b")).unwrap();
     let o = run_with(&["--out", &p("a"), "--rollouts-csv", &p("b")]);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("are the same file"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && (err.contains("are the same file") || err.contains("hard links")), "{err}");
     // merge may not overwrite a part.
     let parts: Vec<String> = (1..=2).map(|i| p(&format!("part{i}.json"))).collect();
     for (i, part) in parts.iter().enumerate() {
