@@ -101,9 +101,16 @@ pub enum StateError {
         /// What the first part holds.
         expected: u64,
     },
-    /// Shard `.0` of `.1` is not among the parts.
-    #[error("shard {0}/{1} is missing")]
-    Missing(u64, u64),
+    /// Shards not among the parts: `missing` lists them (1-based, ranges as a..b), of `count`.
+    #[error("{missing} {} missing (of {count} shards)", if *several { "are" } else { "is" })]
+    Missing {
+        /// The missing shards, as `shard 3/8` or `shards 2/8, 5/8 … 7/8`.
+        missing: String,
+        /// The shard count.
+        count: u64,
+        /// More than one is missing.
+        several: bool,
+    },
     /// A shard given twice.
     #[error("{file}: shard {index}/{count} appears twice (also in {other})")]
     Duplicate {

@@ -164,7 +164,9 @@ impl<'a> Scorer<'a> {
                 })?;
                 check_starts(sc, &batch)?;
                 counts.merge(&batch);
-                Some(h)
+                // Floored at ε_n, as Z_p floors it (a pair with no finite hmax in the batch gets
+                // ε_n, not −∞): the same scores, and a value every file can hold.
+                Some(h.into_iter().map(|v| v.max(stats::EPS_N)).collect())
             }
             Normalizer::Fixed(v) => Some(vec![v; sc.pairs()]),
             Normalizer::Group | Normalizer::Rollout => None,
@@ -351,12 +353,16 @@ pub fn rollout_score(s: &RolloutSummary, norm: impl IntoIterator<Item = f64>) ->
     stats::margin_score(s.violated || s.failed(), s.pairs.iter().map(|p| p.hmin), norm)
 }
 
-/// The plug-in constants of Theorem 2 over a batch: (h_min, σ², c).
+/// The plug-in constants of Theorem 2 over a batch: (h_min, σ², c), from the rollouts that ran
+/// to their end with finite numbers. With none, h_min = 0 (the bound is then vacuous, 1), so
+/// that every constant is a finite number.
 fn plugin_constants(sc: &Scenario, batch: &[RolloutSummary]) -> (f64, f64, f64) {
-    let ok = batch.iter().filter(|s| !s.init_failed);
-    let h_min = ok.clone().map(|s| s.h0_min).fold(f64::INFINITY, f64::min);
-    let max_r2 = ok.clone().map(|s| s.max_r2).fold(0.0, f64::max);
-    let c = ok.map(|s| s.max_step_change).fold(0.0, f64::max);
+    let ok = batch.iter().filter(|s| !s.init_failed && !s.nonfinite);
+    let finite = |v: f64| v.is_finite().then_some(v);
+    let h_min = ok.clone().filter_map(|s| finite(s.h0_min)).fold(f64::INFINITY, f64::min);
+    let h_min = if h_min.is_finite() { h_min } else { 0.0 };
+    let max_r2 = ok.clone().filter_map(|s| finite(s.max_r2)).fold(0.0, f64::max);
+    let c = ok.filter_map(|s| finite(s.max_step_change)).fold(0.0, f64::max);
     // The noise enters as Δt·w in the velocity form and as w in the displacement form.
     let step = match sc.noise_form {
         NoiseForm::Velocity => sc.dt,

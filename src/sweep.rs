@@ -52,9 +52,9 @@ pub enum GridError {
     /// No axis at all.
     #[error("a sweep needs at least one axis: --grid KEY=V1,V2,… or a [sweep] table in --config")]
     NoAxes,
-    /// More points than `MAX_POINTS`.
+    /// More points than `MAX_POINTS` (the count, in words).
     #[error("the grid has {0} points: at most {MAX_POINTS}")]
-    TooLarge(u128),
+    TooLarge(String),
     /// A value the key does not take (the scenario's own message names the key and the range;
     /// it is the message's text, not a `source`, so that a chain of causes says it once).
     #[error("--grid {key}: {reason}")]
@@ -97,6 +97,11 @@ pub fn check_grid(axes: &[Axis], fixed_keys: &[String], point: &PointFn) -> Resu
     if axes.is_empty() {
         return Err(GridError::NoAxes);
     }
+    // The size first, in checked arithmetic (16 axes of 256 values are 2¹²⁸ points).
+    let n = match point_count(axes) {
+        Some(n) if n <= MAX_POINTS as u128 => n as usize,
+        n => return Err(GridError::TooLarge(n.map_or_else(|| "more than 2^128".into(), |n| n.to_string()))),
+    };
     for (k, axis) in axes.iter().enumerate() {
         if axes[..k].iter().any(|a| a.key == axis.key) {
             return Err(GridError::Twice(axis.key.clone(), "on two axes".into()));
@@ -113,11 +118,12 @@ pub fn check_grid(axes: &[Axis], fixed_keys: &[String], point: &PointFn) -> Resu
                 .map_err(|reason| GridError::Value { key: axis.key.clone(), reason })?;
         }
     }
-    let n = axes.iter().map(|a| a.values.len() as u128).product::<u128>();
-    if n > MAX_POINTS as u128 {
-        return Err(GridError::TooLarge(n));
-    }
-    Ok(n as usize)
+    Ok(n)
+}
+
+/// The number of points of a grid, None beyond u128 (the product of the axes' lengths).
+pub fn point_count(axes: &[Axis]) -> Option<u128> {
+    axes.iter().try_fold(1u128, |n, a| n.checked_mul(a.values.len() as u128))
 }
 
 /// The points of the grid, the first axis slowest: each the (key, value) of every axis.
@@ -231,14 +237,75 @@ impl SweepState {
             message,
         };
         run::state::check_version(file, &self.psicert_version)?;
-        if self.configs.len() != points(&self.axes).len() {
-            return Err(bad(
-                "configs",
-                format!("{} configs for a grid of {} points", self.configs.len(), points(&self.axes).len()),
-            ));
+        if self.axes.is_empty() || self.axes.iter().any(|a| a.values.is_empty()) {
+            return Err(bad("axes", "a grid has at least one axis, each with at least one value".into()));
+        }
+        let n = point_count(&self.axes).filter(|&n| n <= MAX_POINTS as u128);
+        if n != Some(self.configs.len() as u128) {
+            return Err(bad("configs", format!("{} configs for a grid of {n:?} points", self.configs.len())));
         }
         if self.points.len() > self.configs.len() || self.paired.len() != self.points.len() {
             return Err(bad("points", "more points, or paired counts, than the grid holds".into()));
+        }
+        // Every config is the grid's point: its axis values are its own (applying them changes
+        // nothing), and the fixed keys are the base's.
+        let mut base: Option<Scenario> = None;
+        for (k, (values, text)) in points(&self.axes).iter().zip(&self.configs).enumerate() {
+            let field = format!("configs[{k}]");
+            let sc = run::state::parse_config(file, &field, text)?;
+            for (key, value) in values {
+                let mut again = sc.clone();
+                let same = again.apply_assignment(&format!("{key}={value}")).is_ok() && again == sc;
+                if !same {
+                    return Err(bad(&field, format!("point {} is not {key} = {value}, its place in the grid", k + 1)));
+                }
+            }
+            let b = base.get_or_insert_with(|| sc.clone());
+            let fixed = |s: &Scenario| (s.seed, s.groups, s.per_group, s.reference_rollouts);
+            if fixed(b) != fixed(&sc) {
+                return Err(bad(&field, "the seed, groups, per_group and reference_rollouts are every point's".into()));
+            }
+        }
+        let base = base.expect("a grid has a point");
+        let sh = self.shard;
+        if sh.count == 0 || sh.index >= sh.count {
+            return Err(bad("shard", format!("{}/{}: must be I/N with 1 ≤ I ≤ N", sh.index + 1, sh.count)));
+        }
+        sh.check_count(base.groups as u64, base.reference_rollouts as u64).map_err(|m| bad("shard", m))?;
+        // The base's events, one bit a reference rollout of the shard: as many words as the part
+        // needs (none before the base begins), set only for rollouts done, as many as its events.
+        let part = sh.part(base.reference_rollouts as u64);
+        let len = part.end - part.start;
+        let words = len.div_ceil(64) as usize;
+        // The events among the first `upto` rollouts: whole words by popcount, then a mask.
+        let ones = |upto: u64| {
+            let (full, rest) = ((upto / 64) as usize, upto % 64);
+            let w = &self.base_events;
+            let head: u64 = w.iter().take(full).map(|x| u64::from(x.count_ones())).sum();
+            let tail = w.get(full).map_or(0, |x| u64::from((x & ((1u64 << rest) - 1)).count_ones()));
+            head + tail
+        };
+        match self.points.first() {
+            None if !self.base_events.is_empty() => {
+                return Err(bad("base_events", "set before the base point has begun".into()));
+            }
+            None => {}
+            Some(_) if self.base_events.len() != words => {
+                return Err(bad("base_events", "not one bit per reference rollout of the shard".into()));
+            }
+            Some(b) => {
+                let done = b.next_reference.saturating_sub(b.reference.start).min(len);
+                if ones(done) != b.reference_events || ones(len) != b.reference_events {
+                    return Err(bad(
+                        "base_events",
+                        format!(
+                            "{} bits set, the base point's reference events over its {done} rollouts done are {}",
+                            ones(len),
+                            b.reference_events
+                        ),
+                    ));
+                }
+            }
         }
         for (k, p) in self.points.iter().enumerate() {
             p.check(&format!("{file} (point {})", k + 1))?;
@@ -252,16 +319,28 @@ impl SweepState {
                 return Err(bad("points", format!("point {} is unfinished but a later one is begun", k + 1)));
             }
             let done = p.next_reference - p.reference.start;
-            if self.paired[k].rollouts != done {
+            let pr = self.paired[k];
+            if pr.rollouts != done {
+                return Err(bad("paired", format!("point {}: {} rollouts paired, {done} done", k + 1, pr.rollouts)));
+            }
+            // Over the same rollouts, E_point − E_base = point_only − base_only, and each
+            // discordant count is within what its rate and the other's allow.
+            let (e, b) = (p.reference_events, if k == 0 { p.reference_events } else { ones(done) });
+            let consistent = pr.point_only <= e.min(done - b)
+                && pr.base_only <= b.min(done - e)
+                && i128::from(e) - i128::from(b) == i128::from(pr.point_only) - i128::from(pr.base_only)
+                && (k > 0 || (pr.point_only == 0 && pr.base_only == 0));
+            if !consistent {
                 return Err(bad(
                     "paired",
-                    format!("point {}: {} rollouts paired, {done} done", k + 1, self.paired[k].rollouts),
+                    format!(
+                        "point {}: {} only at the point and {} only at the base, over {done} rollouts with {e} and {b} \
+                         events: the counts do not fit",
+                        k + 1,
+                        pr.point_only,
+                        pr.base_only
+                    ),
                 ));
-            }
-        }
-        if let Some(base) = self.points.first() {
-            if self.base_events.len() as u64 != (base.reference.end - base.reference.start).div_ceil(64) {
-                return Err(bad("base_events", "not one bit per reference rollout of the shard".into()));
             }
         }
         Ok(())

@@ -14,6 +14,9 @@ use crate::qp::ClosedForm;
 use crate::scenario::Scenario;
 use std::ops::Range;
 
+/// Every backend's name, as `--backend` takes it and state files record it.
+pub const NAMES: [&str; 3] = ["cpu", "gpu", "reference"];
+
 /// Rollouts per `run` call when a CPU backend streams a large range.
 pub const STREAM_CHUNK: u64 = 1 << 16;
 

@@ -421,17 +421,19 @@ pub(crate) fn merge(parts: &[PathBuf], dir: Option<&Path>, target: Option<f64>) 
 /// Every shard of the sweep once, each from the same sweep.
 fn check_shards(states: &[(String, SweepState)]) -> Result<()> {
     let n = states[0].1.shard.count;
-    let mut seen: Vec<Option<&str>> = vec![None; n as usize];
+    // Held by part, never by shard count.
+    let mut seen: std::collections::BTreeMap<u64, &str> = std::collections::BTreeMap::new();
     for (name, st) in states {
         if st.shard.count != n {
             bail!("{name}: shard {}/{} does not belong with shard count {n}", st.shard.index + 1, st.shard.count);
         }
-        if let Some(other) = seen[st.shard.index as usize].replace(name) {
+        if let Some(other) = seen.insert(st.shard.index, name) {
             bail!("{name}: shard {}/{n} appears twice (also in {other})", st.shard.index + 1);
         }
     }
-    if let Some(missing) = seen.iter().position(Option::is_none) {
-        bail!("shard {}/{n} of the sweep is missing", missing + 1);
+    let present: Vec<u64> = seen.keys().copied().collect();
+    if let Some((missing, k)) = Shard::missing(&present, n) {
+        bail!("{missing} of the sweep {} missing", if k > 1 { "are" } else { "is" });
     }
     Ok(())
 }

@@ -112,6 +112,9 @@ pub fn run(
     if shard.count == 0 || shard.index >= shard.count {
         return Err(Error::Output(format!("shard {}/{}: expected I/N with 1 ≤ I ≤ N", shard.index + 1, shard.count)));
     }
+    shard
+        .check_count(sc.groups as u64, sc.reference_rollouts as u64)
+        .map_err(|m| Error::Output(format!("--shard {m}")))?;
     let mut progress = |n: u64| {
         if let Some(p) = hooks.progress.as_mut() {
             p(n)

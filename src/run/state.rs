@@ -55,21 +55,23 @@ pub struct RunState {
 impl RunState {
     /// The scenario this state was made for.
     pub fn scenario(&self, file: &str) -> Result<Scenario, StateError> {
-        let bad =
-            |m: String| StateError::Field {
-                file: file.into(), field: "config".into(), value: "…".into(), message: m
-            };
-        let table: toml::Table = self.config.parse().map_err(|e: toml::de::Error| bad(e.to_string()))?;
-        let mut sc = Scenario::default();
-        sc.apply_table(&table).map_err(|e| bad(e.to_string()))?;
-        sc.validate().map_err(|e| bad(e.to_string()))?;
-        Ok(sc)
+        parse_config(file, "config", &self.config)
     }
 
     /// Whether every group and reference rollout of the shard is done.
     pub fn complete(&self) -> bool {
         self.next_group == self.groups.end && self.next_reference == self.reference.end
     }
+}
+
+/// The scenario a state's recorded config (`field`) gives, validated.
+pub fn parse_config(file: &str, field: &str, text: &str) -> Result<Scenario, StateError> {
+    let bad = |m: String| StateError::Field { file: file.into(), field: field.into(), value: "…".into(), message: m };
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| bad(e.to_string()))?;
+    let mut sc = Scenario::default();
+    sc.apply_table(&table).map_err(|e| bad(e.to_string()))?;
+    sc.validate().map_err(|e| bad(e.to_string()))?;
+    Ok(sc)
 }
 
 /// A state made by another psicert is refused: its numbers may differ in the last bit.
@@ -115,6 +117,11 @@ impl RunState {
         if sh.count == 0 || sh.index >= sh.count {
             return Err(bad("shard", &format!("{}/{}", sh.index + 1, sh.count), "must be I/N with 1 ≤ I ≤ N".into()));
         }
+        sh.check_count(sc.groups as u64, sc.reference_rollouts as u64)
+            .map_err(|m| bad("shard", &format!("{}/{}", sh.index + 1, sh.count), m))?;
+        if !crate::backend::NAMES.contains(&self.backend.as_str()) {
+            return Err(bad("backend", &self.backend, format!("must be one of {}", crate::backend::NAMES.join(", "))));
+        }
         let range = |r: &Range<u64>| format!("{}..{}", r.start, r.end);
         let (groups, reference) = (sh.part(sc.groups as u64), sh.part(sc.reference_rollouts as u64));
         if self.groups != groups {
@@ -148,17 +155,25 @@ impl RunState {
             Normalizer::Group | Normalizer::Rollout => 0,
         };
         let h = &self.normalizer_values;
-        if h.len() != pairs
-            || h.iter().any(|v| v.is_nan())
-            || matches!(sc.normalizer, Normalizer::Fixed(f) if h.iter().any(|&v| v != f))
-        {
+        let value_ok = |v: f64| match sc.normalizer {
+            Normalizer::Fixed(f) => v == f,
+            // A calibration batch's largest hmax, floored at ε_n (`score::Scorer`).
+            _ => v.is_finite() && v >= stats::EPS_N,
+        };
+        if h.len() != pairs || !h.iter().all(|&v| value_ok(v)) {
             return Err(bad(
                 "normalizer_values",
                 &format!("{h:?}"),
-                format!("must be {pairs} values, the normaliser {} gives", sc.normalizer),
+                format!(
+                    "must be {pairs} values, the normaliser {} gives (finite, at least ε_n = {:e})",
+                    sc.normalizer,
+                    stats::EPS_N
+                ),
             ));
         }
         let steps = sc.steps as u64;
+        // Re-simulations in f64 happen on an f32 backend only.
+        let f32_backend = self.backend == "gpu";
         let counts_ok = |field: &str, c: &Counts, rollouts: u64| {
             let n = c.rollouts;
             let fine = n == rollouts
@@ -167,14 +182,18 @@ impl RunState {
                 && c.nonfinite <= n
                 && c.init_failed <= n
                 && c.rerun_f64 <= n
-                && c.refined_f64 <= n;
+                && c.refined_f64 <= n
+                && (f32_backend || (c.rerun_f64 == 0 && c.refined_f64 == 0));
             if fine {
                 Ok(())
             } else {
                 Err(bad(
                     field,
                     &format!("{c:?}"),
-                    format!("must count {rollouts} rollouts, no part of them more than all"),
+                    format!(
+                        "must count {rollouts} rollouts, no part of them more than all{}",
+                        if f32_backend { "" } else { ", and no f64 re-simulation on an f64 backend" }
+                    ),
                 ))
             }
         };
@@ -221,6 +240,7 @@ impl RunState {
                 ));
             }
             let mut from_rows = Outcomes::default();
+            let mut rows_counts = Counts::default();
             for (k, r) in self.rows.iter().enumerate() {
                 let field = |name: &str| format!("rows[{k}].{name}");
                 if r.group as u64 != groups.start + k as u64 {
@@ -261,6 +281,27 @@ impl RunState {
                     ));
                 }
                 counts_ok(&field("counts"), &r.counts, p)?;
+                let unit = |v: f64| (0.0..=1.0).contains(&v);
+                let constant = |v: f64| v.is_finite() && v >= 0.0;
+                if !unit(r.z_min) {
+                    return Err(bad(&field("z_min"), &r.z_min, "must be in [0, 1] (a score Z_p)".into()));
+                }
+                if !r.plugin_h_min.is_finite() || !constant(r.plugin_sigma2) || !constant(r.plugin_c) {
+                    return Err(bad(
+                        &field("plugin_h_min"),
+                        &format!("({}, {}, {})", r.plugin_h_min, r.plugin_sigma2, r.plugin_c),
+                        "the plug-in constants (h_min, σ², c) must be finite, σ² and c ≥ 0".into(),
+                    ));
+                }
+                let plugin = stats::theorem2_bound(r.plugin_h_min, r.plugin_sigma2, r.plugin_c, sc.steps, sc.pairs());
+                if plugin.to_bits() != r.plugin.to_bits() {
+                    return Err(bad(
+                        &field("plugin"),
+                        &r.plugin,
+                        format!("disagrees with the row's plug-in constants (which give {plugin})"),
+                    ));
+                }
+                rows_counts.merge(&r.counts);
                 from_rows.add(&GroupScore {
                     events: r.events,
                     support: r.support,
@@ -274,6 +315,22 @@ impl RunState {
             }
             if from_rows != self.outcomes {
                 return Err(bad("outcomes", &"…", "disagree with the rows".into()));
+            }
+            // The groups' counts are part of the totals (the rest is the reference batch's).
+            let c = &self.counts;
+            let within = |part: u64, whole: u64| part <= whole;
+            let parts_fit = within(rows_counts.solver_failures, c.solver_failures)
+                && within(rows_counts.rollouts_with_solver_failures, c.rollouts_with_solver_failures)
+                && within(rows_counts.nonfinite, c.nonfinite)
+                && within(rows_counts.init_failed, c.init_failed)
+                && within(rows_counts.rerun_f64, c.rerun_f64)
+                && rows_counts.rollouts + done_reference == c.rollouts;
+            if !parts_fit {
+                return Err(bad(
+                    "counts",
+                    &format!("{c:?}"),
+                    format!("must hold the rows' counts ({rows_counts:?}) and the reference batch's"),
+                ));
             }
         }
         Ok(sc)
@@ -289,7 +346,8 @@ impl RunState {
 pub fn finalize(parts: &[(String, RunState)]) -> Result<Certificate, Error> {
     let (first_name, first) = parts.first().ok_or(StateError::Empty)?;
     let n = first.shard.count;
-    let mut seen: Vec<Option<&str>> = vec![None; n as usize];
+    // Held by part, never by shard count (a part claiming 10⁹ shards costs nothing here).
+    let mut seen: std::collections::BTreeMap<u64, &str> = std::collections::BTreeMap::new();
     let mut scenario = None;
     for (name, part) in parts {
         let sc = part.check(name)?;
@@ -317,7 +375,7 @@ pub fn finalize(parts: &[(String, RunState)]) -> Result<Certificate, Error> {
             }
             .into());
         }
-        if let Some(other) = seen[part.shard.index as usize].replace(name) {
+        if let Some(other) = seen.insert(part.shard.index, name) {
             return Err(StateError::Duplicate {
                 file: name.clone(),
                 index: part.shard.index + 1,
@@ -341,8 +399,9 @@ pub fn finalize(parts: &[(String, RunState)]) -> Result<Certificate, Error> {
         }
         scenario = Some(sc);
     }
-    if let Some(missing) = seen.iter().position(|s| s.is_none()) {
-        return Err(StateError::Missing(missing as u64 + 1, n).into());
+    let present: Vec<u64> = seen.keys().copied().collect();
+    if let Some((missing, k)) = Shard::missing(&present, n) {
+        return Err(StateError::Missing { missing, count: n, several: k > 1 }.into());
     }
     let sc = scenario.expect("at least one part");
     let mut ordered: Vec<&RunState> = parts.iter().map(|(_, p)| p).collect();

@@ -106,9 +106,10 @@ pub fn theorem2_sigma2(w_bar: f64, max_r2: f64, step: f64) -> f64 {
 }
 
 /// The paper's Theorem 2 bound, union over the pairs:
-/// min(1, pairs · exp(−h_min² / (2 K σ² + (2/3) c h_min))); 1 (vacuous) when h_min ≤ 0.
+/// min(1, pairs · exp(−h_min² / (2 K σ² + (2/3) c h_min))); 1 (vacuous) when h_min ≤ 0 or a
+/// constant is not finite.
 pub fn theorem2_bound(h_min: f64, sigma2: f64, c: f64, steps: usize, pairs: usize) -> f64 {
-    if h_min.is_nan() || h_min <= 0.0 {
+    if !h_min.is_finite() || h_min <= 0.0 || !sigma2.is_finite() || !c.is_finite() {
         return 1.0;
     }
     let denom = 2.0 * steps as f64 * sigma2 + (2.0 / 3.0) * c * h_min;

@@ -153,6 +153,70 @@ fn rollouts_with_solver_failures_are_events_of_every_type() {
     }
 }
 
+/// Every number a state holds round-trips: δ = 1e-320 (whose 2/δ was infinite), and a run whose
+/// every rollout failed to draw its start (no finite hmax for the normaliser, no initial h̃ for
+/// the plug-in bound) shard and merge to the unsharded certificate, with no null in any file.
+#[test]
+fn every_number_of_a_state_round_trips() {
+    let dir = tmpdir("finite");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let cases: [&[&str]; 2] = [
+        &[
+            "--set",
+            "delta=1e-320",
+            "--set",
+            "groups=4",
+            "--set",
+            "reference_rollouts=100",
+            "--set",
+            "calibration_rollouts=50",
+        ],
+        &[
+            "--set",
+            "agents=8",
+            "--set",
+            "dim=3",
+            "--set",
+            "box_hi=1",
+            "--set",
+            "groups=2",
+            "--set",
+            "per_group=5",
+            "--set",
+            "reference_rollouts=10",
+            "--set",
+            "calibration_rollouts=5",
+        ],
+    ];
+    for (k, sets) in cases.iter().enumerate() {
+        let mut run = vec!["run", "--backend", "cpu", "-q"];
+        run.extend(*sets);
+        let whole = p(&format!("whole{k}.json"));
+        let mut a = run.clone();
+        a.extend(["--out", &whole]);
+        ok(&psicert(&a));
+        let parts = run_shards(&run, 2, &|f| p(&format!("c{k}-{f}")));
+        let merged = p(&format!("merged{k}.json"));
+        ok(&psicert(&["merge", &parts[0], &parts[1], "--out", &merged]));
+        assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&merged).unwrap(), "case {k}");
+        // A null is an absent optional record (plugin_sat, replay_check), never a number.
+        fn nulls(v: &serde_json::Value, key: &str, out: &mut Vec<String>) {
+            match v {
+                serde_json::Value::Null if key != "plugin_sat" && key != "replay_check" => out.push(key.into()),
+                serde_json::Value::Array(a) => a.iter().for_each(|x| nulls(x, key, out)),
+                serde_json::Value::Object(o) => o.iter().for_each(|(k, x)| nulls(x, k, out)),
+                _ => {}
+            }
+        }
+        for f in parts.iter().chain([&whole]) {
+            let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(f).unwrap()).unwrap();
+            let mut found = Vec::new();
+            nulls(&v, "", &mut found);
+            assert!(found.is_empty(), "case {k}: null at {found:?} in {f}");
+        }
+    }
+}
+
 /// Waits until `path` holds a checkpoint, then kills the child with SIGKILL mid-run.
 fn kill_at_checkpoint(mut child: std::process::Child, path: &std::path::Path, after: Duration) {
     let start = Instant::now();
@@ -342,6 +406,14 @@ fn altered_state_files_are_refused() {
         (Box::new(|s| s["next_group"] = 400.into()), "next_group = 400: must be in 0..=40"),
         (Box::new(|s| s["normalizer_values"][0] = 1.5.into()), "normalizer_values"),
         (Box::new(|s| s["outcomes"]["histogram"][0]["groups"] = 1000.into()), "outcomes"),
+        // Impossible numbers under a right digest: every invariant a true state has.
+        (Box::new(|s| s["normalizer_values"][0] = (-1.0).into()), "normalizer_values"),
+        (Box::new(|s| s["rows"][3]["z_min"] = 1.5.into()), "rows[3].z_min = 1.5"),
+        (Box::new(|s| s["rows"][3]["plugin"] = 0.25.into()), "rows[3].plugin = 0.25"),
+        (Box::new(|s| s["backend"] = "quantum".into()), "backend = quantum"),
+        (Box::new(|s| s["counts"]["refined_f64"] = 3.into()), "no f64 re-simulation on an f64 backend"),
+        (Box::new(|s| s["rows"][0]["counts"]["nonfinite"] = 1.into()), "must hold the rows' counts"),
+        (Box::new(|s| s["shard"]["count"] = 1_000_000_000u64.into()), "at most 2000 shards"),
     ];
     for (edit, needle) in cases {
         std::fs::write(&cp, &pristine).unwrap();
@@ -355,6 +427,37 @@ fn altered_state_files_are_refused() {
     // The same checks on shard parts in merge.
     let parts = run_shards(&run, 2, &p);
     ok(&psicert(&["merge", &parts[0], &parts[1]]));
+    // A part that claims a count of shards beyond the work is refused before anything is held
+    // for it (u64::MAX once panicked, 10⁹ allocated 16 GB); a missing shard is named with all
+    // the others missing.
+    let huge = p("huge.json");
+    std::fs::copy(&parts[0], &huge).unwrap();
+    edit_state(&huge, |s| s["shard"]["count"] = u64::MAX.into());
+    let o = psicert(&["merge", &huge, &parts[1]]);
+    assert!(o.status.code() == Some(2) && String::from_utf8_lossy(&o.stderr).contains("at most 2000 shards"));
+    let four = run_shards(&run, 4, &|f| p(&format!("four-{f}")));
+    let o = psicert(&["merge", &four[2]]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("shards 1/4 … 2/4, 4/4 are missing"), "{err}");
+    let o = psicert(&[
+        "run",
+        "--backend",
+        "cpu",
+        "-q",
+        "--set",
+        "groups=4",
+        "--set",
+        "reference_rollouts=10",
+        "--shard",
+        "1/11",
+        "--out",
+        &p("x.json"),
+    ]);
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("at most 10 shards"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     edit_state(&parts[1], |s| s["rows"][0]["events"] = (s["rows"][0]["events"].as_u64().unwrap() + 1).into());
     let o = psicert(&["merge", &parts[0], &parts[1]]);
     let err = String::from_utf8_lossy(&o.stderr);

@@ -175,3 +175,95 @@ fn sequential_sweep_is_certify_at_each_point() {
     let o = sweep(&[&["--grid", "psi=0.5,3", "--shard", "1/2", "--out", "x.json"], &seq[..]].concat());
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not with the sequential mode"));
 }
+
+/// A sweep state with a right digest but impossible numbers is refused, field by field: the
+/// base point's event bits against its events, discordant counts beyond what the rates allow,
+/// a point relabelled on the grid, a state with no point begun but bits set; and a grid whose
+/// point count overflows is refused before it is enumerated.
+#[test]
+fn altered_sweep_states_are_refused() {
+    let dir = tmpdir("sweep-tamper");
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let grid = ["--grid", "psi=0.5,3"];
+    let parts = [d("p1.json"), d("p2.json")];
+    for (i, part) in parts.iter().enumerate() {
+        ok(&sweep(&[&grid[..], &["--shard", &format!("{}/2", i + 1), "--out", part]].concat()));
+    }
+    let pristine = std::fs::read_to_string(&parts[1]).unwrap();
+    let edit = |edit: &dyn Fn(&mut serde_json::Value)| {
+        let file: serde_json::Value = serde_json::from_str(&pristine).unwrap();
+        let mut state = file["state"].clone();
+        edit(&mut state);
+        let st: psicert::sweep::SweepState = serde_json::from_value(state).unwrap();
+        std::fs::write(&parts[1], st.to_json()).unwrap();
+    };
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(Edit, &str)> = vec![
+        (Box::new(|s| s["base_events"][0] = (s["base_events"][0].as_u64().unwrap() ^ 1).into()), "base_events"),
+        (Box::new(|s| s["paired"][1]["point_only"] = 1_000_000_000_000_000u64.into()), "paired"),
+        (
+            Box::new(|s| s["paired"][1]["base_only"] = (s["paired"][1]["base_only"].as_u64().unwrap() + 1).into()),
+            "paired",
+        ),
+        (
+            Box::new(|s| {
+                let v = s["axes"][0]["values"].as_array_mut().unwrap();
+                v.swap(0, 1);
+            }),
+            "its place in the grid",
+        ),
+        (
+            Box::new(|s| {
+                s["points"] = serde_json::json!([]);
+                s["paired"] = serde_json::json!([]);
+            }),
+            "base_events",
+        ),
+        (
+            Box::new(|s| {
+                s["points"] = serde_json::json!([]);
+                s["paired"] = serde_json::json!([]);
+                s["base_events"] = serde_json::json!([]);
+            }),
+            "unfinished",
+        ),
+        (Box::new(|s| s["shard"]["count"] = u64::MAX.into()), "shard"),
+    ];
+    for (change, needle) in cases {
+        edit(&*change);
+        let o = psicert(&["merge", &parts[0], &parts[1], "--out-dir", &d("never")]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{needle}: {err}");
+        assert!(err.to_lowercase().contains(needle), "expected {needle:?}: {err}");
+    }
+    assert!(!dir.join("never").exists());
+    // 16 axes of 256 values: 2^128 points, which a product in u128 wraps to 0.
+    let values: Vec<String> = (0..256).map(|v| format!("{}", 1 + v)).collect();
+    let axis = format!("={}", values.join(","));
+    let keys = [
+        "agents",
+        "dim",
+        "steps",
+        "dt",
+        "d_safe",
+        "w_bar",
+        "psi",
+        "alpha",
+        "epsilon",
+        "kp",
+        "v_max",
+        "box_lo",
+        "box_hi",
+        "radius",
+        "theta",
+        "min_separation",
+    ];
+    let specs: Vec<String> = keys.iter().map(|k| format!("{k}{axis}")).collect();
+    let mut a = vec!["sweep", "--out-dir", "/nonexistent/never"];
+    for s in &specs {
+        a.extend(["--grid", s]);
+    }
+    let o = psicert(&a);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("the grid has more than 2^128 points: at most"), "{err}");
+}
