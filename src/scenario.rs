@@ -369,7 +369,11 @@ pub const KEYS: &[KeyDoc] = &[
         meaning: "Philox key; the same seed gives the same numbers everywhere",
     },
     KeyDoc { key: "groups", allowed: "integer 1..=10^9", meaning: "G, number of groups" },
-    KeyDoc { key: "per_group", allowed: "integer 2..=10^9", meaning: "P, rollouts per group" },
+    KeyDoc {
+        key: "per_group",
+        allowed: "integer 2..=10^9, a group's records within 2 GiB",
+        meaning: "P, rollouts per group",
+    },
     KeyDoc { key: "theta", allowed: "0 < theta < 1", meaning: "threshold θ of the margin event Z < θ" },
     KeyDoc { key: "delta", allowed: "0 < delta < 1", meaning: "confidence parameter δ of every bound" },
     KeyDoc {
@@ -776,7 +780,47 @@ impl Scenario {
         int_range("calibration_rollouts", self.calibration_rollouts, 1, 1_000_000_000)?;
         int_range("reference_rollouts", self.reference_rollouts, 1, 10_000_000_000)?;
         self.check_sampled_range()?;
-        self.check_starts_fit()
+        self.check_starts_fit()?;
+        self.check_held()
+    }
+
+    /// Bytes one rollout's record takes while its batch is scored: the record and, beyond three
+    /// pairs, its pairs on the heap.
+    pub fn record_bytes(&self) -> u64 {
+        let pairs = self.pairs() as u64;
+        let heap = if pairs > 3 { pairs * std::mem::size_of::<crate::dynamics::PairExtremes>() as u64 } else { 0 };
+        std::mem::size_of::<crate::dynamics::RolloutSummary>() as u64 + heap
+    }
+
+    /// The most rollouts of one batch that is held whole to be scored (a group; the reference
+    /// batch under the group normaliser; Table II's rollouts): `HELD_BYTES` of records.
+    pub fn most_held(&self) -> u64 {
+        HELD_BYTES / self.record_bytes()
+    }
+
+    /// Refuses batches that are held whole beyond `most_held`, naming the key and the limit.
+    fn check_held(&self) -> Result<(), ScenarioError> {
+        let most = self.most_held();
+        let mut held = vec![("per_group", self.per_group as u64)];
+        if self.normalizer == Normalizer::Group {
+            held.push(("reference_rollouts", self.reference_rollouts as u64));
+        }
+        for (key, n) in held {
+            if n > most {
+                return Err(ScenarioError::OutOfRange {
+                    key: key.into(),
+                    value: n.to_string(),
+                    allowed: format!(
+                        "at most {most} at N = {}: a batch scored together is held in memory ({} bytes a rollout, \
+                         {} GiB in all); use more groups of fewer rollouts, psicert certify, or another normalizer",
+                        self.agents,
+                        self.record_bytes(),
+                        HELD_BYTES >> 30
+                    ),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The starts, goals and noise are drawn in f32 on every backend (docs/design.md §4): the keys
@@ -876,6 +920,9 @@ impl Scenario {
         Ok(())
     }
 }
+
+/// The memory a batch held whole to be scored may take (`Scenario::most_held`): 2 GiB.
+pub const HELD_BYTES: u64 = 2 << 30;
 
 /// The magnitudes the f32 sampler is given (docs/design.md §4): their squares stay within f32's
 /// normal range (1.2e-38 … 3.4e38) with a factor of 100 to spare for the sums of a distance.

@@ -140,12 +140,20 @@ impl EngineArgs {
 /// `--threads N`: the worker threads of the CPU backends (every command the same rule).
 fn set_threads(threads: Option<usize>) -> Result<()> {
     if let Some(n) = threads {
-        if n == 0 {
-            bail!("--threads 0: must be ≥ 1");
+        let most = most_threads();
+        if n == 0 || n > most {
+            bail!("--threads {n}: must be in 1..={most} (the larger of 1024 and four a core)");
         }
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads")?;
     }
     Ok(())
+}
+
+/// The most worker threads `--threads` takes: more than four a core only costs memory and
+/// switches, and an unbounded count spawns until the machine gives out.
+fn most_threads() -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    (4 * cores).max(1024)
 }
 
 #[derive(Args, Debug)]
@@ -201,6 +209,12 @@ impl SplitArgs {
         self.shard.unwrap_or(Shard::WHOLE)
     }
 
+    /// Whether `--shard` was given (even 1/1): the output is then a state for `psicert merge`,
+    /// so that a one-task job array merges like any other.
+    pub fn sharded(&self) -> bool {
+        self.shard.is_some()
+    }
+
     /// Whether the job is split or checkpointed at all.
     pub fn split(&self) -> bool {
         self.shard.is_some() || self.checkpoint.is_some() || self.resume.is_some()
@@ -218,12 +232,33 @@ impl SplitArgs {
                 set.add_live("--checkpoint", c)?;
             }
             (None, Some(r)) => set.add_live("--resume", r)?,
-            (Some(c), None) => set.add_live("--checkpoint", c)?,
+            (Some(c), None) => {
+                refuse_unfinished(c)?;
+                set.add_live("--checkpoint", c)?
+            }
             (None, None) => {}
         }
         let path = self.checkpoint.clone().or_else(|| self.resume.clone());
         Ok(Checkpoints { path, fault: fault_point(), written: 0 })
     }
+}
+
+/// A fresh `--checkpoint FILE` would overwrite FILE's progress: refused while FILE holds an
+/// unfinished run's or sweep's checkpoint (a finished one, or any other file, is overwritten).
+fn refuse_unfinished(path: &std::path::Path) -> Result<()> {
+    let unfinished = match crate::run::state::format_of(path).as_deref() {
+        Some(crate::sweep::FORMAT) => crate::sweep::SweepState::read(path).is_ok_and(|st| !st.complete()),
+        Some(_) => state::read(path).is_ok_and(|st| !st.complete()),
+        None => false,
+    };
+    if unfinished {
+        bail!(
+            "--checkpoint {0}: holds the checkpoint of an unfinished run; continue it with --resume {0}, or remove it to start \
+             again",
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 /// Writes each checkpoint atomically to its file (none without one).
@@ -435,7 +470,7 @@ fn check_run_flags(args: &RunArgs, sc: &Scenario, shard: Shard) -> Result<()> {
             bail!("--rollouts-csv, --groups-csv and --trace go with whole runs, not with --shard, --checkpoint or --resume");
         }
     }
-    if shard != Shard::WHOLE && args.out.is_none() {
+    if args.split.sharded() && args.out.is_none() {
         bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
     }
     Ok(())
@@ -483,7 +518,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             );
         }
     }
-    if shard != Shard::WHOLE {
+    if args.split.sharded() {
         outs.set.write(outs.out.expect("checked: a shard has --out"), state::to_json(&st).as_bytes())?;
         let text = format!(
             "shard {}/{}: {} groups, {} reference rollouts → {} (combine all shards with `psicert merge`)\n",
@@ -508,9 +543,22 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         outs.set.write(id, report::certificate_json(&cert).as_bytes())?;
     }
     if let Some((k, id)) = outs.trace {
+        // Streamed in blocks of 64 KiB: a trace of K rollouts × steps × agents rows costs no memory.
         let mut csv = report::Provenance::new(backend.as_ref(), &sc).csv_comment() + &report::trace_header(sc.dim);
+        let mut failed = None;
         for p in 0..k as u64 {
-            backend.trace(&sc, p, &mut |view| report::trace_rows(&mut csv, p, sc.dim, &view));
+            backend.trace(&sc, p, &mut |view| {
+                report::trace_rows(&mut csv, p, sc.dim, &view);
+                if csv.len() >= 1 << 16 {
+                    if failed.is_none() {
+                        failed = outs.set.write(id, csv.as_bytes()).err();
+                    }
+                    csv.clear();
+                }
+            });
+        }
+        if let Some(e) = failed {
+            return Err(e.into());
         }
         outs.set.write(id, csv.as_bytes())?;
     }
@@ -566,7 +614,7 @@ fn execute(
 /// `--FLAG v` must be a probability strictly between 0 and 1 (a target ε, a confidence δ).
 pub(crate) fn check_open_unit(flag: &str, v: f64) -> Result<()> {
     if !(v.is_finite() && v > 0.0 && v < 1.0) {
-        bail!("--{flag} {v}: must be in the open interval (0, 1)");
+        bail!("--{flag} {}: must be in the open interval (0, 1)", crate::scenario::Num(v));
     }
     Ok(())
 }

@@ -180,6 +180,11 @@ pub(crate) fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
     if args.rollouts < 2 {
         bail!("--rollouts {}: must be ≥ 2", args.rollouts);
     }
+    // Table II holds each ψ's rollouts whole, as a group is held.
+    let most = Scenario { agents: *experiment::TABLE2_AGENTS.iter().max().unwrap_or(&3), ..base.clone() }.most_held();
+    if args.rollouts as u64 > most {
+        bail!("--rollouts {}: at most {most}: Table II scores each ψ's rollouts together, in memory", args.rollouts);
+    }
     let quiet = args.engine.quiet;
     // Open (and check) the backend for the largest N of the grids.
     let backend = args.engine.open(&Scenario { agents: 3, ..base.clone() })?;
@@ -247,8 +252,12 @@ pub(crate) fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
 }
 
 pub(crate) fn plot_trace(args: &PlotTraceArgs) -> Result<ExitCode> {
-    if !(args.d_safe.is_finite() && args.d_safe > 0.0) {
-        bail!("--d-safe {}: must be > 0", args.d_safe);
+    let most = crate::scenario::F32_SAMPLED_RANGE.1;
+    if !(args.d_safe.is_finite() && args.d_safe > 0.0 && args.d_safe <= most) {
+        bail!(
+            "--d-safe {}: must be > 0 and at most {most:e} (a window of that size still holds the trace)",
+            crate::scenario::Num(args.d_safe)
+        );
     }
     let text = std::fs::read_to_string(&args.trace).with_context(|| format!("reading {}", args.trace.display()))?;
     let rollouts = plot::parse_trace(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.trace.display()))?;

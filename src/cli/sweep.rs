@@ -136,13 +136,13 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     if args.split.split() {
         scenarios.iter().try_for_each(state::check_splittable)?;
     }
-    if shard != Shard::WHOLE && args.out.is_none() {
+    if args.split.sharded() && args.out.is_none() {
         bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
     }
-    if shard != Shard::WHOLE && args.target.is_some() {
+    if args.split.sharded() && args.target.is_some() {
         bail!("--target marks the points of the merged sweep: give it to `psicert merge PARTS --out-dir DIR --target EPS`");
     }
-    if shard == Shard::WHOLE && args.out.is_some() {
+    if !args.split.sharded() && args.out.is_some() {
         bail!("--out goes with --shard (a whole sweep writes its files into --out-dir)");
     }
     // Every output is checked before any work, and they appear together at the end or not at all.

@@ -223,7 +223,19 @@ pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, ParseError> {
         }
         let rollout: u64 = f[0].parse().map_err(|_| bad())?;
         let agent: usize = f[2].parse().map_err(|_| bad())?;
+        if agent >= crate::scenario::MAX_AGENTS {
+            return Err(fail(format!(
+                "line {}: agent {agent}: a trace holds agents 0..{} (N ≤ {})",
+                n + 2,
+                crate::scenario::MAX_AGENTS - 1,
+                crate::scenario::MAX_AGENTS
+            )));
+        }
         let p: (f64, f64) = (f[3].parse().map_err(|_| bad())?, f[4].parse().map_err(|_| bad())?);
+        let most = crate::scenario::F32_SAMPLED_RANGE.1;
+        if !(p.0.abs() <= most && p.1.abs() <= most) {
+            return Err(fail(format!("line {}: position ({}, {}): must be finite, at most {most:e}", n + 2, p.0, p.1)));
+        }
         if out.last().is_none_or(|r| r.rollout != rollout) {
             out.push(TraceRollout { rollout, paths: Vec::new() });
         }

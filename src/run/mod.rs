@@ -72,6 +72,9 @@ pub fn certify_with(backend: &dyn Backend, sc: &Scenario, progress: &mut dyn FnM
 /// Rollouts between two calls of the checkpoint callback, by default.
 pub const DEFAULT_STEP: u64 = 1 << 16;
 
+/// A checkpoint waits for 1/CHECKPOINT_SHARE of the rollouts its rows stand for (see `run`).
+pub const CHECKPOINT_SHARE: u64 = 8;
+
 /// A finished group as the per-group hook sees it: its row, its rollouts, their scores Z_p.
 pub type GroupHook<'a> = dyn FnMut(&GroupRow, &[RolloutSummary], &[f64]) -> Result<(), Error> + 'a;
 
@@ -190,6 +193,19 @@ pub fn run(
         }
     };
     let io = |e: std::io::Error| Error::Output(format!("writing the checkpoint: {e}"));
+    // A checkpoint rewrites every row the state lists: one is written once `step` rollouts, and
+    // an eighth of the rollouts its rows stand for, have run since the last. In the groups the
+    // checkpoints then come at least 9/8 apart in work done, so all of them together write
+    // O(G) rows (one a group would be O(G²)); a kill loses at most that much work.
+    let mut since = 0u64;
+    let mut due = |st: &RunState, ran: u64| {
+        since += ran;
+        let ready = since >= step && CHECKPOINT_SHARE * since >= st.rows.len() as u64 * p;
+        if ready {
+            since = 0;
+        }
+        ready
+    };
     let listed = sc.groups <= GROUP_LIST_LIMIT;
     // The bounds of a group depend on its outcome alone: computed once per distinct outcome.
     let mut bounds: HashMap<(u64, usize), GroupBounds> = HashMap::new();
@@ -230,8 +246,9 @@ pub fn run(
             return Err(e);
         }
         progress((last - st.next_group) * p);
+        let ran = (last - st.next_group) * p;
         st.next_group = last;
-        if let Some(c) = hooks.checkpoint.as_mut() {
+        if let Some(c) = hooks.checkpoint.as_mut().filter(|_| due(&st, ran)) {
             c(&st).map_err(io)?;
         }
     }
@@ -264,7 +281,7 @@ pub fn run(
         score(&mut batch, &mut st, first)?;
         progress(n);
         st.next_reference += n;
-        if let Some(c) = hooks.checkpoint.as_mut() {
+        if let Some(c) = hooks.checkpoint.as_mut().filter(|_| due(&st, n)) {
             c(&st).map_err(io)?;
         }
     }

@@ -542,6 +542,46 @@ fn impossible_starts_are_refused() {
     }
 }
 
+/// A batch scored whole (a group, the reference batch under the group normaliser, Table II's
+/// rollouts) is held in memory: beyond 2 GiB of records it is refused before any work, with the
+/// limit at that N (P = 10⁹ once tried to allocate 104 GB).
+#[test]
+fn batches_held_whole_are_bounded() {
+    let cases: [(&[&str], &str); 4] = [
+        (&["run", "--set", "groups=1", "--set", "per_group=1000000000"], "per_group = 1000000000: must be at most"),
+        (&["run", "--preset", "swarm", "--set", "agents=32", "--set", "per_group=1000000"], "at N = 32"),
+        (
+            &["run", "--set", "normalizer=group", "--set", "reference_rollouts=10000000000"],
+            "reference_rollouts = 10000000000: must be at most",
+        ),
+        (&["reproduce", "table2", "--rollouts", "18446744073709551615", "--out-dir", "/nonexistent/x"], "--rollouts"),
+    ];
+    for (args, needle) in cases {
+        let o = psicert(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(needle) && err.contains("memory"), "{args:?}: {err}");
+    }
+}
+
+/// Inputs beside the config are bounded too: a trace whose agent index is 2³² (it once asked
+/// for 103 GB), a `--d-safe` whose window overflows (it hung), `--threads` beyond what a machine
+/// runs (5 000 spawned ~2 900 threads and went on).
+#[test]
+fn trace_plots_and_threads_are_bounded() {
+    let dir = tmpdir("bounded");
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "rollout,step,agent,x0,x1,u0,u1,unom0,unom1\n0,0,4294967296,0,0,0,0,0,0\n").unwrap();
+    assert_fails(&["plot-trace", bad.to_str().unwrap()], &["agent 4294967296", "0..31"]);
+    let far = dir.join("far.csv");
+    std::fs::write(&far, "rollout,step,agent,x0,x1,u0,u1,unom0,unom1\n0,0,0,1e308,0,0,0,0,0\n").unwrap();
+    assert_fails(&["plot-trace", far.to_str().unwrap()], &["position"]);
+    let trace = dir.join("t.csv");
+    ok(&run_with(&["-q", "--trace", "1", trace.to_str().unwrap()]));
+    assert_fails(&["plot-trace", trace.to_str().unwrap(), "--d-safe", "1e308"], &["--d-safe 1e308", "at most 1e18"]);
+    assert_fails(&["run", "--threads", "5000"], &["--threads 5000", "1..="]);
+    assert_fails(&["run", "--threads", "18446744073709551615"], &["--threads"]);
+}
+
 /// The library refuses what the command line refuses, with an error instead of a panic.
 #[test]
 fn the_library_validates_its_scenario() {

@@ -217,6 +217,56 @@ fn every_number_of_a_state_round_trips() {
     }
 }
 
+/// Checkpoints cost work in proportion to the run's: 1 500 groups of 2 at `--checkpoint-every 1`
+/// write far fewer than 200 (one a group rewrote every row 1 500 times; the abort after the
+/// 200th would fire). A fresh `--checkpoint` onto an unfinished run's checkpoint is refused,
+/// where it would have thrown its progress away; `--shard 1/1` writes a part that merges.
+#[test]
+fn checkpoints_are_few_and_never_overwrite_progress() {
+    let dir = tmpdir("checkpoints");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let run = [
+        "run",
+        "--backend",
+        "cpu",
+        "-q",
+        "--set",
+        "groups=1500",
+        "--set",
+        "per_group=2",
+        "--set",
+        "reference_rollouts=100",
+        "--set",
+        "calibration_rollouts=100",
+    ];
+    let cp = p("c.json");
+    let mut a = run.to_vec();
+    a.extend(["--checkpoint", &cp, "--checkpoint-every", "1"]);
+    let o = bin().args(&a).env("PSICERT_ABORT_AFTER_CHECKPOINT", "200").output().unwrap();
+    assert!(o.status.success(), "more than 200 checkpoints: {}", String::from_utf8_lossy(&o.stderr));
+    // An unfinished checkpoint (aborted after its 3rd) is not overwritten by a fresh run.
+    let o = bin().args(&a).env("PSICERT_ABORT_AFTER_CHECKPOINT", "3").output().unwrap();
+    assert!(!o.status.success());
+    let kept = std::fs::read(&cp).unwrap();
+    let o = psicert(&a);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.code() == Some(2) && err.contains("unfinished run") && err.contains("--resume"), "{err}");
+    assert_eq!(std::fs::read(&cp).unwrap(), kept, "the checkpoint was touched");
+    let mut r = run.to_vec();
+    r.extend(["--resume", &cp]);
+    ok(&psicert(&r));
+    // A one-task job array: --shard 1/1 writes a state, and merge turns it into the certificate.
+    let (part, whole, merged) = (p("part.json"), p("whole.json"), p("merged.json"));
+    let mut s1 = run.to_vec();
+    s1.extend(["--shard", "1/1", "--out", &part]);
+    ok(&psicert(&s1));
+    ok(&psicert(&["merge", &part, "--out", &merged]));
+    let mut w = run.to_vec();
+    w.extend(["--out", &whole]);
+    ok(&psicert(&w));
+    assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&merged).unwrap());
+}
+
 /// Waits until `path` holds a checkpoint, then kills the child with SIGKILL mid-run.
 fn kill_at_checkpoint(mut child: std::process::Child, path: &std::path::Path, after: Duration) {
     let start = Instant::now();
