@@ -517,7 +517,38 @@ pub fn read_config(path: &Path) -> Result<toml::Table, ScenarioError> {
         }
         file_err(m)
     })?;
+    // A literal that underflows reads as 0.0, which TOML does not flag: found in the text.
+    for (n, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("");
+        let Some((key, value)) = line.split_once('=') else { continue };
+        let items = value.trim().trim_start_matches('[').trim_end_matches(']').split(',');
+        if let Some(bad) = items.map(str::trim).find(|v| underflows(v)) {
+            return Err(file_err(format!("line {}: {}", n + 1, underflow_err(key.trim(), bad))));
+        }
+    }
     Ok(table)
+}
+
+/// Whether a number literal is non-zero as written but 0 as an f64 (`1e-400`): such a value
+/// would read as 0, which the user never wrote.
+fn underflows(literal: &str) -> bool {
+    let t = literal.trim().trim_start_matches(['+', '-']).replace('_', "");
+    let mantissa = t.split(['e', 'E']).next().unwrap_or("");
+    let nonzero = mantissa.bytes().any(|b| (b'1'..=b'9').contains(&b));
+    nonzero && mantissa.bytes().all(|b| b.is_ascii_digit() || b == b'.') && t.parse::<f64>() == Ok(0.0)
+}
+
+/// The error for a value that underflows f64.
+fn underflow_err(key: &str, literal: &str) -> ScenarioError {
+    ScenarioError::OutOfRange {
+        key: key.into(),
+        value: literal.trim().into(),
+        allowed: format!(
+            "{} (the value underflows f64, whose smallest positive number is {:e})",
+            allowed(key),
+            f64::from_bits(1)
+        ),
+    }
 }
 
 /// Parses the right-hand side of `--set key=value`: a TOML value if it is one, else a bare string
@@ -671,6 +702,9 @@ impl Scenario {
     /// Applies `key=value` (the `--set` syntax).
     pub fn apply_assignment(&mut self, assignment: &str) -> Result<(), ScenarioError> {
         let (k, v) = assignment.split_once('=').ok_or_else(|| ScenarioError::Assignment(assignment.into()))?;
+        if underflows(v) {
+            return Err(underflow_err(k.trim(), v));
+        }
         self.set(k.trim(), &parse_cli_value(v.trim()))
     }
 

@@ -56,8 +56,9 @@ pub enum GridError {
     #[error("the grid has {0} points: at most {MAX_POINTS}")]
     TooLarge(String),
     /// A value the key does not take (the scenario's own message names the key and the range;
-    /// it is the message's text, not a `source`, so that a chain of causes says it once).
-    #[error("--grid {key}: {reason}")]
+    /// it is the message's text, not a `source`, so that a chain of causes says it once). The
+    /// command line says where the axis came from (`--grid`, or a `[sweep]` table).
+    #[error("axis {key}: {reason}")]
     Value {
         /// The key.
         key: String,

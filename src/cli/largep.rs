@@ -6,7 +6,7 @@ use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::report;
 use crate::run as state;
 use crate::score::Scorer;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -275,6 +275,10 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
 }
 
 pub(crate) fn merge(args: &MergeArgs) -> Result<ExitCode> {
+    // A part that cannot be read is named as such, before its kind (run or sweep) is guessed.
+    for p in &args.parts {
+        std::fs::File::open(p).with_context(|| format!("merge {}", p.display()))?;
+    }
     if crate::run::state::format_of(&args.parts[0]).as_deref() == Some(crate::sweep::FORMAT) {
         if args.out.is_some() {
             bail!("these are shards of a sweep: its files go into --out-dir DIR, not --out");

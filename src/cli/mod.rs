@@ -682,6 +682,13 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     if args.rollouts == 0 {
         bail!("--rollouts 0: must be ≥ 1");
     }
+    if args.reps == 0 {
+        bail!("--reps 0: must be ≥ 1 (the timed repetitions after the warm-up)");
+    }
+    // N is what a row is labelled with: it comes from --agents, never from --set.
+    if let Some(a) = args.set.iter().find(|a| a.split_once('=').is_some_and(|(k, _)| k.trim() == "agents")) {
+        bail!("--set {a}: bench takes N from --agents N (repeatable), which labels each row");
+    }
     let agents = if args.agents.is_empty() { vec![2, 3] } else { args.agents.clone() };
     let presets = if args.preset.is_empty() { vec![Preset::Paper, Preset::Crossing] } else { args.preset.clone() };
     let wanted = |t: Timed| {

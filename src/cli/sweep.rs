@@ -75,6 +75,8 @@ struct Grid {
     table: Option<toml::Table>,
     set: Vec<String>,
     axes: Vec<Axis>,
+    /// Where the axes of a `[sweep]` table came from (the config file), for messages.
+    table_axes: Option<(PathBuf, Vec<String>)>,
 }
 
 impl Grid {
@@ -85,10 +87,25 @@ impl Grid {
             Some(other) => bail!("[sweep] = {other}: expected a table of arrays, e.g. [sweep] w_bar = [0, 0.05]"),
             None => Vec::new(),
         };
+        let table_axes = args.config.clone().map(|c| (c, axes.iter().map(|a| a.key.clone()).collect()));
         for g in grid {
             axes.push(sweep::parse_axis(g)?);
         }
-        Ok(Self { preset: args.preset.unwrap_or(Preset::Paper), table, set: args.set.clone(), axes })
+        Ok(Self { preset: args.preset.unwrap_or(Preset::Paper), table, set: args.set.clone(), axes, table_axes })
+    }
+
+    /// A grid error, saying where the axis came from: `--grid KEY` or the config's `[sweep]`.
+    fn locate(&self, e: sweep::GridError) -> anyhow::Error {
+        match e {
+            sweep::GridError::Value { key, reason } => {
+                let from_table = self.table_axes.as_ref().filter(|(_, keys)| keys.contains(&key));
+                match from_table {
+                    Some((file, _)) => anyhow::anyhow!("[sweep] {key} of {}: {reason}", file.display()),
+                    None => anyhow::anyhow!("--grid {key}: {reason}"),
+                }
+            }
+            other => other.into(),
+        }
     }
 
     /// The scenario of the point with `values` (key, value) on the axes.
@@ -108,7 +125,7 @@ impl Grid {
     fn scenarios(&self) -> Result<Vec<Scenario>> {
         let fixed: Vec<String> =
             self.set.iter().filter_map(|a| a.split_once('=').map(|(k, _)| k.trim().to_string())).collect();
-        sweep::check_grid(&self.axes, &fixed, &|v| self.point(v))?;
+        sweep::check_grid(&self.axes, &fixed, &|v| self.point(v)).map_err(|e| self.locate(e))?;
         sweep::points(&self.axes)
             .iter()
             .map(|values| {

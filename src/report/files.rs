@@ -278,6 +278,13 @@ fn create_temporary(target: &Target) -> io::Result<(PathBuf, File)> {
     }
 }
 
+/// `PSICERT_COMMIT_PAUSE_MS=ms`: a pause after each rename of a commit, so that the tests can
+/// send a signal while some outputs are new and others not yet.
+fn commit_pause() -> Option<std::time::Duration> {
+    let ms: u64 = std::env::var("PSICERT_COMMIT_PAUSE_MS").ok()?.parse().ok()?;
+    Some(std::time::Duration::from_millis(ms))
+}
+
 /// Checks that a file can be made in `dir`, by making and removing one.
 fn probe(dir: &Path) -> io::Result<()> {
     let p = dir.join(format!(".psicert-probe-{}", std::process::id()));
@@ -601,11 +608,15 @@ impl OutputSet {
             _ => {}
         }
         {
+            let pause = commit_pause();
             let mut left = leftovers();
             for k in 0..self.outputs.len() {
                 let Some(tmp) = self.outputs[k].temp.take() else { continue };
                 let renamed = std::fs::rename(&tmp, &self.outputs[k].target.path);
                 left.files.retain(|p| p != &tmp);
+                if let Some(d) = pause {
+                    std::thread::sleep(d);
+                }
                 if let Err(e) = renamed {
                     let _ = std::fs::remove_file(&tmp);
                     let o = &self.outputs[k];

@@ -7,6 +7,7 @@ mod common;
 mod cli;
 mod determinism;
 mod experiment;
+mod files;
 mod replay;
 mod rng;
 mod run;
