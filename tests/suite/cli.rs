@@ -522,10 +522,18 @@ fn impossible_starts_are_refused() {
             assert!(!o.status.success(), "{a:?} succeeded");
             assert!(needles.iter().all(|n| err.contains(n)), "{a:?}: {err}");
         }
+        // bench takes N from --agents; the rest as given.
         let mut a = vec!["bench", "--rollouts", "100", "--reps", "1", "--backend", "cpu"];
-        a.extend(set);
+        for pair in set.chunks(2) {
+            match pair[1].strip_prefix("agents=") {
+                Some(n) => a.extend(["--agents", n]),
+                None => a.extend(pair),
+            }
+        }
         let o = psicert(&a);
-        assert!(!o.status.success() && !String::from_utf8_lossy(&o.stdout).contains("rollouts/s"), "bench {set:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(needles[0].split(" = ").next().unwrap()), "bench {a:?}: {err}");
+        assert!(!String::from_utf8_lossy(&o.stdout).contains("rollouts/s"), "bench {a:?}");
     }
     // Possible (15 balls of diameter 1 fit the cube grown by ½), but never drawn.
     let rare = ["--set", "agents=8", "--set", "dim=3", "--set", "box_hi=1"];
@@ -533,8 +541,13 @@ fn impossible_starts_are_refused() {
         [&["run", "-q"][..], &["certify", "-q", "--target", "0.1", "--delta", "0.1"], &["bench", "--rollouts", "100"]]
     {
         let mut a = cmd.to_vec();
-        a.extend(quick.iter().filter(|_| cmd[0] != "bench"));
-        a.extend(rare);
+        if cmd[0] == "bench" {
+            // bench takes N from --agents.
+            a.extend(["--agents", "8", "--set", "dim=3", "--set", "box_hi=1"]);
+        } else {
+            a.extend(quick);
+            a.extend(rare);
+        }
         let o = psicert(&a);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && err.contains("init failed in") && err.contains("more than 1%"), "{a:?}: {err}");
