@@ -1,13 +1,16 @@
-# One shard of a psicert run per pod of a Kubernetes Indexed Job; JOB_COMPLETION_INDEX (0-based)
-# selects the shard. Parts and checkpoints go to a shared volume, so a pod that is rescheduled
-# resumes from its checkpoint. When the Job completes, merge the parts:
+# One shard of a psicert run per pod of a Kubernetes Indexed Job (docs/guide.md, "Job arrays").
+# Each pod calls `psicert task`, the logic deploy/slurm-array.sh calls too: its part goes to a
+# volume every pod mounts, a rescheduled pod resumes from its checkpoint, a part or checkpoint
+# of other arguments is refused, and a finished task's checkpoint is removed. When the Job
+# completes, merge the parts with the same arguments, from a pod that mounts the volume:
 #
 #   kubectl apply -f deploy/k8s-indexed-job.yaml
 #   kubectl wait --for=condition=complete job/psicert --timeout=24h
-#   psicert merge /shards/part-*-of-16.json --out certificate.json   # e.g. from a pod mounting the volume
+#   psicert task merge --dir /shards --tasks 16 -- --preset crossing --set agents=3 --set reference_rollouts=100000000
 #
 # Adapt: the image (any image with the psicert binary, and a Vulkan driver for --backend gpu),
-# the shard count (completions = parallelism = SHARDS), the run arguments and the volume.
+# the shard count (completions = parallelism = SHARDS), the arguments and the volume; --cpus
+# follows the pod's CPU request.
 apiVersion: batch/v1
 kind: Job
 metadata:
@@ -30,14 +33,8 @@ spec:
           args:
             - |
               set -eu
-              i=$((JOB_COMPLETION_INDEX + 1))
-              part=/shards/part-$i-of-$SHARDS.json
-              cp=/shards/ckpt-$i-of-$SHARDS.json
-              [ -f "$part" ] && exit 0
-              resume=""
-              [ -f "$cp" ] && resume="--resume $cp"
-              exec psicert run --preset crossing --set agents=3 --set reference_rollouts=100000000 \
-                --shard "$i/$SHARDS" --checkpoint "$cp" $resume --out "$part" --quiet
+              exec psicert task run --dir /shards --task "$((JOB_COMPLETION_INDEX + 1))" --tasks "$SHARDS" --cpus 8 \
+                -- --preset crossing --set agents=3 --set reference_rollouts=100000000
           resources:
             requests:
               cpu: "8"

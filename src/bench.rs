@@ -90,7 +90,7 @@ pub fn time_backend(
     let rate = rollouts as f64 / seconds;
     Ok(BenchRow {
         backend: backend.name().into(),
-        adapter: backend.adapter(),
+        adapter: crate::backend::running_on(backend),
         preset: preset.into(),
         agents: sc.agents,
         rollouts,

@@ -171,6 +171,16 @@ impl ReplayCheck {
     }
 }
 
+/// The adapter of a run made of parts (shards, a sweep's points): the distinct adapters, sorted
+/// and joined by " + ", so that it depends on which adapters ran it, never on the order of the
+/// parts or on how many there were.
+pub fn merged_adapters<'a>(adapters: impl IntoIterator<Item = &'a str>) -> String {
+    let mut set: Vec<&str> = adapters.into_iter().flat_map(|a| a.split(" + ")).collect();
+    set.sort_unstable();
+    set.dedup();
+    set.join(" + ")
+}
+
 /// Runs of more groups than this keep no per-group list (the certificate's `groups`, a state's
 /// rows): their summary comes from the outcome histogram alone, whose size does not grow with G.
 pub const GROUP_LIST_LIMIT: usize = 10_000;

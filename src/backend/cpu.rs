@@ -26,9 +26,13 @@ impl Backend for CpuBackend {
     }
 
     fn adapter(&self) -> String {
-        // The instruction set changes no result (every level gives the same bits) but is what
-        // the speed depends on.
-        format!("{} {} lanes", rayon_adapter(), lanes::Simd::chosen().name())
+        rayon_adapter()
+    }
+
+    /// The instruction set changes no result (every level gives the same bits, which the tests
+    /// check) but is what the speed depends on.
+    fn speed_detail(&self) -> Option<String> {
+        Some(format!("{} lanes", lanes::Simd::chosen().name()))
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {

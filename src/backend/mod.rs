@@ -52,8 +52,15 @@ pub enum BackendError {
 pub trait Backend: Sync {
     /// The name used by `--backend` and recorded in certificates.
     fn name(&self) -> &'static str;
-    /// What runs the rollouts (a device, or the CPU and its thread count).
+    /// What runs the rollouts, as far as the numbers depend on it (a device and its driver; the
+    /// CPU backends' is the same on every CPU, whose SIMD level changes no bit): the provenance
+    /// every output records, and the same for every shard of a run on any mix of CPUs.
     fn adapter(&self) -> String;
+    /// What the speed depends on beyond the adapter (the cpu backend's SIMD level), for the
+    /// messages and `psicert bench`, never recorded in a certificate.
+    fn speed_detail(&self) -> Option<String> {
+        None
+    }
     /// Rejects scenarios this backend cannot run (before any work is done).
     fn check(&self, sc: &Scenario) -> Result<(), BackendError>;
     /// The relative tolerance of this backend's margins against the f64 ones: 0 for the f64
@@ -103,6 +110,14 @@ pub trait Backend: Sync {
     /// (the closed form unless a backend says otherwise).
     fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
         simulate(sc, index, &mut ClosedForm, Some(observer))
+    }
+}
+
+/// The adapter and what the speed depends on, as a message or a benchmark row shows it.
+pub fn running_on(backend: &dyn Backend) -> String {
+    match backend.speed_detail() {
+        Some(d) => format!("{} {d}", backend.adapter()),
+        None => backend.adapter(),
     }
 }
 

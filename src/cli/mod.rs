@@ -27,6 +27,7 @@ mod largep;
 mod progress;
 mod reproduce;
 mod sweep;
+mod task;
 
 use progress::Progress;
 
@@ -59,6 +60,9 @@ pub(crate) enum Command {
     Merge(largep::MergeArgs),
     /// Certify every point of a grid of settings, paired over the same rollouts.
     Sweep(sweep::SweepArgs),
+    /// One task of a job array (Slurm, Kubernetes): a shard of a run or sweep into a shared
+    /// folder, resumed from its checkpoint, trusted only if its own; or the merge of them all.
+    Task(task::TaskArgs),
     /// Time every available backend on the same rollouts and print rollouts/s side by side.
     Bench(BenchArgs),
     /// List every config key with its default, allowed values and meaning.
@@ -195,7 +199,8 @@ pub(crate) struct SplitArgs {
     /// Write the state to FILE atomically every --checkpoint-every rollouts.
     #[arg(long, value_name = "FILE")]
     pub(crate) checkpoint: Option<PathBuf>,
-    /// Continue from the checkpoint FILE (and keep checkpointing to it).
+    /// Continue from the checkpoint FILE (and keep checkpointing to it, or to --checkpoint,
+    /// which may be the same file).
     #[arg(long, value_name = "FILE")]
     pub(crate) resume: Option<PathBuf>,
     /// Rollouts between checkpoints.
@@ -227,6 +232,8 @@ impl SplitArgs {
             bail!("--checkpoint-every 0: must be ≥ 1");
         }
         match (&self.checkpoint, &self.resume) {
+            // One file: resumed from, then rewritten (a requeued task of a job array).
+            (Some(c), Some(r)) if same_file(c, r) => set.add_live("--checkpoint", c)?,
             (Some(c), Some(r)) => {
                 set.input("--resume", r)?;
                 set.add_live("--checkpoint", c)?;
@@ -240,6 +247,15 @@ impl SplitArgs {
         }
         let path = self.checkpoint.clone().or_else(|| self.resume.clone());
         Ok(Checkpoints { path, fault: fault_point(), written: 0 })
+    }
+}
+
+/// Whether two paths name one existing file (resolved, by device and inode).
+fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => (x.dev(), x.ino()) == (y.dev(), y.ino()),
+        _ => a == b,
     }
 }
 
@@ -495,7 +511,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             "psicert: {total} rollouts{} on backend {} ({}, {} CPU threads)",
             if shard == Shard::WHOLE { String::new() } else { format!(" (shard {}/{})", shard.index + 1, shard.count) },
             backend.name(),
-            backend.adapter(),
+            crate::backend::running_on(backend.as_ref()),
             rayon::current_num_threads()
         );
         if backend.name() == "gpu" && sc.agents > crate::qp::closed::CLOSED_FORM_AGENTS {
@@ -858,6 +874,7 @@ fn run_cli() -> Result<ExitCode> {
         Command::Bench(args) => bench(args),
         Command::Merge(args) => largep::merge(args),
         Command::Sweep(args) => sweep::sweep(args),
+        Command::Task(args) => task::task(args),
         Command::Certify(args) => largep::certify(args),
         Command::Plan(args) => largep::plan(args),
         Command::Replay(args) => largep::replay(args),

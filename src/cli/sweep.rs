@@ -138,6 +138,11 @@ impl Grid {
     }
 }
 
+/// Every point's scenario of a sweep's arguments, checked (the grid, the [sweep] table).
+pub(crate) fn scenarios_of(args: &SweepArgs) -> Result<Vec<Scenario>> {
+    Grid::new(&args.scenario, &args.grid)?.scenarios()
+}
+
 fn check_target(target: Option<f64>) -> Result<()> {
     target.map_or(Ok(()), |t| super::check_open_unit("target", t))
 }
@@ -182,7 +187,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
             scenarios.len(),
             if shard == Shard::WHOLE { String::new() } else { format!(" (shard {}/{})", shard.index + 1, shard.count) },
             backend.name(),
-            backend.adapter()
+            crate::backend::running_on(backend.as_ref())
         );
     }
     let started = std::time::Instant::now();

@@ -8,16 +8,10 @@ use crate::sweep::{Axis, SweepPoint, PAIRED_CONFIDENCE};
 /// The provenance of a sweep: the first point's certificate (its config the base's) and the grid.
 pub fn provenance(points: &[SweepPoint]) -> Provenance {
     let c = &points[0].certificate;
-    let mut adapters: Vec<&str> = Vec::new();
-    for p in points {
-        if !adapters.contains(&p.certificate.adapter.as_str()) {
-            adapters.push(&p.certificate.adapter);
-        }
-    }
     Provenance {
         version: c.psicert_version,
         backend: c.backend.clone(),
-        adapter: adapters.join(" + "),
+        adapter: crate::certificate::merged_adapters(points.iter().map(|p| p.certificate.adapter.as_str())),
         seed: c.seed,
         config: c.config.to_toml().lines().collect::<Vec<_>>().join("; "),
     }

@@ -429,16 +429,10 @@ pub fn finalize(parts: &[(String, RunState)]) -> Result<Certificate, Error> {
     for r in rows.iter_mut() {
         r.set_satisfaction(p_ref);
     }
-    let mut adapters: Vec<&str> = Vec::new();
-    for part in &ordered {
-        if !adapters.contains(&part.adapter.as_str()) {
-            adapters.push(&part.adapter);
-        }
-    }
     Ok(Certificate {
         psicert_version: env!("CARGO_PKG_VERSION"),
         backend: first.backend.clone(),
-        adapter: adapters.join(" + "),
+        adapter: crate::certificate::merged_adapters(ordered.iter().map(|p| p.adapter.as_str())),
         seed: sc.seed,
         summary: summarize(&sc, &outcomes, &rows, &reference, 0.0),
         normalizer_values: first.normalizer_values.clone(),

@@ -12,6 +12,7 @@ mod replay;
 mod rng;
 mod run;
 mod sequential;
+mod slurm;
 mod stats;
 mod swarm;
 mod sweep;

@@ -331,32 +331,71 @@ fn slurm_array_script_runs_shards_and_merges() {
         "--set",
         "calibration_rollouts=100",
     ];
+    let script_run = |mode: &str, task: Option<u32>, extra: &[(&str, &str)]| {
+        let mut c = Command::new("bash");
+        c.arg(script).arg(mode).args(args).env("PSICERT", env!("CARGO_BIN_EXE_psicert")).env("OUT_DIR", &*dir);
+        if let Some(i) = task {
+            c.env("SLURM_ARRAY_TASK_ID", i.to_string());
+        }
+        for (k, v) in extra {
+            c.env(k, v);
+        }
+        c.output().unwrap()
+    };
+    // Without SHARDS, and with a 0-based task number, the errors say what to set.
+    let o = script_run("run", Some(1), &[]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("set SHARDS=N"));
+    let o = script_run("run", Some(0), &[("SHARDS", "3")]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--task 0: must be in 1..=3"));
+    let o = script_run("merge", None, &[("SHARDS", "3")]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("shards 1/3 … 3/3"));
     for i in 1..=3 {
-        let o = Command::new("bash")
-            .arg(script)
-            .arg("run")
-            .args(args)
-            .env("PSICERT", env!("CARGO_BIN_EXE_psicert"))
-            .env("OUT_DIR", &*dir)
-            .env("SHARDS", "3")
-            .env("SLURM_ARRAY_TASK_ID", i.to_string())
-            .output()
-            .unwrap();
-        ok(&o);
+        ok(&script_run("run", Some(i), &[("SHARDS", "3")]));
     }
-    let o = Command::new("bash")
-        .args([script, "merge"])
-        .env("PSICERT", env!("CARGO_BIN_EXE_psicert"))
-        .env("OUT_DIR", &*dir)
-        .output()
-        .unwrap();
-    ok(&o);
+    ok(&script_run("merge", None, &[("SHARDS", "3")]));
     let whole = dir.join("whole.json");
     let mut a = vec!["run", "-q"];
     a.extend(args);
     a.extend(["--out", whole.to_str().unwrap()]);
     ok(&psicert(&a));
     assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(dir.join("certificate.json")).unwrap());
+}
+
+/// Shards run at different SIMD levels (a cluster of mixed CPUs) merge to the unsharded run's
+/// certificate byte for byte: the level changes no bit, so the recorded adapter leaves it out.
+#[test]
+fn shards_at_different_simd_levels_merge_to_the_same_bytes() {
+    let dir = tmpdir("simd");
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let run = [
+        "run",
+        "--backend",
+        "cpu",
+        "-q",
+        "--set",
+        "groups=6",
+        "--set",
+        "reference_rollouts=900",
+        "--set",
+        "calibration_rollouts=100",
+    ];
+    let levels = ["portable", "avx2", "avx512"];
+    let parts: Vec<String> = (1..=3).map(|i| p(&format!("part{i}.json"))).collect();
+    for (i, part) in parts.iter().enumerate() {
+        let shard = format!("{}/3", i + 1);
+        let mut a = run.to_vec();
+        a.extend(["--shard", &shard, "--out", part]);
+        // A level the CPU lacks falls back to one it has, with a note: still a mix here.
+        ok(&bin().args(&a).env("PSICERT_SIMD", levels[i]).output().unwrap());
+    }
+    let (merged, whole) = (p("merged.json"), p("whole.json"));
+    ok(&psicert(&["merge", &parts[2], &parts[0], &parts[1], "--out", &merged]));
+    let mut w = run.to_vec();
+    w.extend(["--out", &whole]);
+    ok(&psicert(&w));
+    assert_eq!(std::fs::read(&whole).unwrap(), std::fs::read(&merged).unwrap());
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&merged).unwrap()).unwrap();
+    assert_eq!(cert["adapter"], "CPU (rayon)");
 }
 
 #[test]
