@@ -65,10 +65,16 @@ impl Backend for CpuBackend {
     }
 
     fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
-        if sc.agents > CLOSED_FORM_AGENTS {
-            simulate(sc, index, &mut DualQp::default(), Some(observer))
-        } else {
-            simulate(sc, index, &mut ClosedForm, Some(observer))
-        }
+        trace_f64(sc, index, observer)
+    }
+}
+
+/// Rollout `index` step by step in the f64 scalar loop, with the QP solver N calls for: the
+/// trace of every backend but the reference one.
+pub(crate) fn trace_f64(sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
+    if sc.agents > CLOSED_FORM_AGENTS {
+        simulate(sc, index, &mut DualQp::default(), Some(observer))
+    } else {
+        simulate(sc, index, &mut ClosedForm, Some(observer))
     }
 }

@@ -9,8 +9,7 @@ pub use cpu::CpuBackend;
 pub use gpu::GpuBackend;
 pub use reference::ReferenceBackend;
 
-use crate::dynamics::{simulate, RolloutSummary, StepView};
-use crate::qp::ClosedForm;
+use crate::dynamics::{RolloutSummary, StepView};
 use crate::scenario::Scenario;
 use std::ops::Range;
 
@@ -106,10 +105,12 @@ pub trait Backend: Sync {
         }
         Ok(())
     }
-    /// Rollout `index` step by step, for `--trace`: the f64 loop with this backend's QP solver
-    /// (the closed form unless a backend says otherwise).
+    /// Rollout `index` step by step, for `--trace`: the f64 loop of the cpu backend, whose QP
+    /// solver follows N (the closed form to N = 3, the dual method beyond), unless a backend has
+    /// a solver of its own (the reference backend's Clarabel). An f32 backend's trace is the f64
+    /// trajectory of the rollout, as its re-runs are.
     fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
-        simulate(sc, index, &mut ClosedForm, Some(observer))
+        cpu::trace_f64(sc, index, observer)
     }
 }
 
