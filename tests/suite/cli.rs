@@ -702,7 +702,7 @@ fn every_command_on_every_backend_exits_cleanly() {
                     "--reps",
                     "1",
                 ])
-                .args(&small)
+                .args(small)
                 .output()
                 .unwrap();
             let err = String::from_utf8_lossy(&o.stderr).to_string();
