@@ -8,6 +8,7 @@ use crate::run::{certify_with, for_each_group, rollouts_needed};
 use crate::scenario::{Normalizer, Scenario};
 use crate::score::{Counts, Scorer};
 use crate::stats;
+use crate::sweep::Paired;
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
@@ -171,7 +172,7 @@ pub fn table2(
 ) -> Result<Vec<Table2Row>, Error> {
     let mut rows = Vec::new();
     for &agents in &TABLE2_AGENTS {
-        let mut baseline: Option<(Vec<f64>, Vec<f64>)> = None;
+        let mut baseline: Option<(Vec<bool>, Vec<f64>)> = None;
         for &psi in &TABLE2_PSI {
             let sc = Scenario { agents, psi, w_bar: TABLE2_W_BAR, ..base.clone() };
             sc.validate()?;
@@ -184,18 +185,18 @@ pub fn table2(
             let scored = scorer.score(&mut batch)?;
             counts.merge(&scored.counts);
             counts.refined_f64 += scored.refined;
-            let x: Vec<f64> = scored.x.iter().map(|&e| f64::from(u8::from(e))).collect();
             let d: Vec<f64> = batch.iter().map(|s| s.min_distance).collect();
             let events = scored.events;
             let (lo, hi) = stats::clopper_pearson_interval(events, rollouts as u64, 1.0 - CONFIDENCE);
             let (mean_d, mean_ci) = mean_interval(&d);
-            let (x0, d0) = baseline.get_or_insert_with(|| (x.clone(), d.clone()));
-            let dx: Vec<f64> = x.iter().zip(x0.iter()).map(|(a, b)| a - b).collect();
+            let (x0, d0) = baseline.get_or_insert_with(|| (scored.x.clone(), d.clone()));
             let dd: Vec<f64> = d.iter().zip(d0.iter()).map(|(a, b)| a - b).collect();
-            let discordant = |sign: f64| dx.iter().filter(|&&v| v == sign).count() as u64;
-            let (point_only, base_only) = (discordant(1.0), discordant(-1.0));
-            let rate_diff = (point_only as f64 - base_only as f64) / rollouts as f64;
-            let (d_lo, d_hi) = stats::paired_difference_interval(point_only, base_only, rollouts as u64, CONFIDENCE);
+            // The rates against ψ = 0 paired rollout by rollout, as a sweep pairs its points.
+            let only = |a: &[bool], b: &[bool]| a.iter().zip(b).filter(|&(&x, &y)| x && !y).count() as u64;
+            let paired =
+                Paired { rollouts: rollouts as u64, point_only: only(&scored.x, x0), base_only: only(x0, &scored.x) };
+            let rate_diff = paired.difference();
+            let (d_lo, d_hi) = paired.interval(CONFIDENCE);
             let rate_diff_ci = Interval { lo: d_lo, hi: d_hi };
             let (distance_diff, distance_diff_ci) = mean_interval(&dd);
             rows.push(Table2Row {

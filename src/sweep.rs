@@ -261,11 +261,15 @@ impl SweepState {
                     return Err(bad(&field, format!("point {} is not {key} = {value}, its place in the grid", k + 1)));
                 }
             }
-            let b = base.get_or_insert_with(|| sc.clone());
-            let fixed = |s: &Scenario| (s.seed, s.groups, s.per_group, s.reference_rollouts);
-            if fixed(b) != fixed(&sc) {
-                return Err(bad(&field, "the seed, groups, per_group and reference_rollouts are every point's".into()));
+            // The keys no sweep varies (`FIXED`), as the recorded configs write them.
+            let fixed = |text: &str| -> Vec<String> {
+                let is_fixed = |l: &&str| FIXED.iter().any(|(k, _)| l.split(" = ").next() == Some(k));
+                text.lines().filter(is_fixed).map(String::from).collect()
+            };
+            if fixed(text) != fixed(&self.configs[0]) {
+                return Err(bad(&field, "the keys no sweep varies (seed, groups, …) are every point's".into()));
             }
+            base.get_or_insert(sc);
         }
         let base = base.expect("a grid has a point");
         let sh = self.shard;

@@ -234,8 +234,19 @@ fn progress_of(mode: Mode, ckpt: &Path) -> Result<(u64, u64)> {
 
 fn merge(args: &TaskArgs) -> Result<ExitCode> {
     let n = args.tasks;
-    let parts: Vec<PathBuf> = (1..=n).map(|i| paths(&args.dir, i, n).0).filter(|p| p.exists()).collect();
-    let present: Vec<u64> = (1..=n).filter(|&i| paths(&args.dir, i, n).0.exists()).map(|i| i - 1).collect();
+    // The folder's parts of this job, found by listing it (never by trying all N names).
+    let suffix = format!("-of-{n}.json");
+    let mut found: Vec<u64> = std::fs::read_dir(&args.dir)
+        .with_context(|| format!("--dir {}", args.dir.display()))?
+        .filter_map(|e| {
+            let name = e.ok()?.file_name().into_string().ok()?;
+            name.strip_prefix("part-")?.strip_suffix(suffix.as_str())?.parse().ok()
+        })
+        .filter(|&i| (1..=n).contains(&i))
+        .collect();
+    found.sort_unstable();
+    let present: Vec<u64> = found.iter().map(|i| i - 1).collect();
+    let parts: Vec<PathBuf> = found.iter().map(|&i| paths(&args.dir, i, n).0).collect();
     if let Some((missing, k)) = Shard::missing(&present, n) {
         bail!(
             "{missing} of {} {} missing (no part-I-of-{n}.json for {}): resubmit {} with the same SHARDS and arguments",

@@ -164,6 +164,13 @@ impl Slurm {
         String::from_utf8(o.stdout).unwrap().trim().split(';').next().unwrap().to_string()
     }
 
+    /// The merge of an array's parts, as the guide submits it: after any end of the array, its
+    /// own log `psicert-merge-<job>.log`.
+    fn merge_after(&self, dir: &Path, env: &[(&str, &str)], array: &str, args: &[&str]) -> String {
+        let after = format!("--dependency=afterany:{array}");
+        self.sbatch(dir, env, &[&after, "--output=psicert-merge-%j.log"], "merge", args)
+    }
+
     /// The state of a job (COMPLETED, FAILED, PENDING, …).
     fn state(&self, job: &str) -> String {
         let o = self.client("scontrol").args(["show", "job", job]).output().unwrap();
@@ -231,13 +238,7 @@ fn job_arrays_on_a_real_slurm() {
     // (a) A 4-task array and its merge (afterany): the unsharded certificate, byte for byte.
     let env = [("SHARDS", "4"), ("OUT_DIR", out_s.as_str())];
     let array = slurm.sbatch(&work, &env, &["--array=1-4"], "run", &run);
-    let merge = slurm.sbatch(
-        &work,
-        &env,
-        &[&format!("--dependency=afterany:{array}"), "--output=psicert-merge-%j.log"],
-        "merge",
-        &run,
-    );
+    let merge = slurm.merge_after(&work, &env, &array, &run);
     assert_eq!(slurm.wait(&merge), ["COMPLETED"], "{}", log_of(&work, &format!("psicert-merge-{merge}.log")));
     assert!(slurm.wait(&array).iter().all(|s| s == "COMPLETED"));
     let expected = whole(&run, &work.join("whole-a.json"));
@@ -251,13 +252,7 @@ fn job_arrays_on_a_real_slurm() {
     let mut other = run.to_vec();
     other.extend(["--set", "seed=2"]);
     let array2 = slurm.sbatch(&work, &env, &["--array=1-4"], "run", &other);
-    let merge2 = slurm.sbatch(
-        &work,
-        &env,
-        &[&format!("--dependency=afterany:{array2}"), "--output=psicert-merge-%j.log"],
-        "merge",
-        &other,
-    );
+    let merge2 = slurm.merge_after(&work, &env, &array2, &other);
     assert_eq!(slurm.wait(&merge2), ["FAILED"]);
     assert!(slurm.wait(&array2).iter().all(|s| s == "FAILED"));
     let log = log_of(&work, &format!("psicert-{array2}_3.log"));
@@ -296,13 +291,7 @@ fn job_arrays_on_a_real_slurm() {
     assert!(slurm.client("scontrol").args(["requeue", &task2]).status().unwrap().success());
     // A requeued job waits (BeginTime) before it may start again: let it start now.
     let _ = slurm.client("scontrol").args(["update", &format!("JobId={task2}"), "StartTime=now"]).status();
-    let merge3 = slurm.sbatch(
-        &work,
-        &env_b,
-        &[&format!("--dependency=afterany:{array3}"), "--output=psicert-merge-%j.log"],
-        "merge",
-        &long,
-    );
+    let merge3 = slurm.merge_after(&work, &env_b, &array3, &long);
     assert_eq!(slurm.wait(&merge3), ["COMPLETED"], "{}", log_of(&work, &format!("psicert-merge-{merge3}.log")));
     let log2 = log_of(&work, &format!("psicert-{array3}_2.log"));
     assert!(log2.contains("restart 1") && log2.contains("task 2/2 resumes from"), "{log2}");
@@ -329,13 +318,7 @@ fn job_arrays_on_a_real_slurm() {
         "calibration_rollouts=100",
     ];
     let array4 = slurm.sbatch(&work, &env_d, &["--array=1-3"], "sweep", &sweep);
-    let merge4 = slurm.sbatch(
-        &work,
-        &env_d,
-        &[&format!("--dependency=afterany:{array4}"), "--output=psicert-merge-%j.log"],
-        "merge",
-        &sweep,
-    );
+    let merge4 = slurm.merge_after(&work, &env_d, &array4, &sweep);
     assert_eq!(slurm.wait(&merge4), ["COMPLETED"], "{}", log_of(&work, &format!("psicert-merge-{merge4}.log")));
     let whole_d = work.join("whole-d");
     let mut a = vec!["sweep", "-q"];
