@@ -1,5 +1,5 @@
 // The noise of one step for the N ≤ 3 kernel, in registers (docs/design.md §4). CPU twin:
-// Stream::noise in src/rng.rs (bit for bit); the any-N twin is noise_swarm.wgsl.
+// Stream::noise in src/rng.rs (bit for bit); the any-N twin is noise_general.wgsl.
 // Needs: MAX_AGENTS = 3, MAX_NOISE_ATTEMPTS, Stream and noise_draw (rng.wgsl).
 
 // The noise of agents 0 … agents − 1 at `step` (CPU twin: Stream::noise, per agent; bit for

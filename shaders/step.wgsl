@@ -1,6 +1,15 @@
-// The pieces of one closed-loop step, shared by the rollout kernels (dynamics.wgsl for N ≤ 3,
-// swarm.wgsl beyond), and the records they fill. CPU twins: src/dynamics/ (mod.rs, lanes.rs).
-// Layouts mirrored by `GpuParams` and `GpuSummary` in src/backend/gpu/layout.rs.
+// What the two rollout kernels (closed.wgsl for N ≤ 3, general.wgsl for any N) share: their
+// bindings and records, the pieces of one closed-loop step, and the protocol of a dispatch. CPU
+// twins: src/dynamics/ (mod.rs, lanes.rs). Layouts mirrored by `GpuParams` and `GpuSummary` in
+// src/backend/gpu/layout.rs; INIT_WORDS, STATE_WORDS and the STATE_* offsets come from the
+// generated header.
+//
+// A dispatch runs steps params.step_begin .. step_end of every rollout of the batch, the
+// rollout's state kept in `states` between dispatches, so that no dispatch runs long whatever
+// the horizon (src/backend/gpu/engine.rs). Each exit of the step loop is marked; a loop that
+// ends otherwise was cut by the driver (lavapipe stops an invocation group's loops after 65 535
+// iterations a dispatch) and the record is flagged FLAG_TRUNCATED, to be re-run in f64 on the
+// cpu.
 
 struct Params {
     agents: u32,
@@ -12,9 +21,11 @@ struct Params {
     seed_lo: u32,
     seed_hi: u32,
     nominal: u32,
-    init: u32,
     noise_form: u32,
     row_stride: u32,
+    // This dispatch runs steps step_begin .. step_end.
+    step_begin: u32,
+    step_end: u32,
     dt: f32,
     d_safe2: f32,
     w_bar: f32,
@@ -24,14 +35,8 @@ struct Params {
     rho: f32,
     kp: f32,
     v_max: f32,
-    box_lo: f32,
-    box_hi: f32,
-    radius: f32,
-    min_separation: f32,
-    indexed: u32,
-    // The swarm kernel's dispatch runs steps step_begin .. step_end (swarm.wgsl).
-    step_begin: u32,
-    step_end: u32,
+    _pad0: f32,
+    _pad1: f32,
 }
 
 struct Summary {
@@ -48,16 +53,25 @@ struct Summary {
 
 // Specialisation constants, set per scenario when the engine builds the pipeline (engine.rs;
 // the params fields of the same names carry the same values): loops over agents, pairs and
-// dimensions then have constant bounds that the driver's compiler unrolls, keeping the
-// per-rollout arrays in registers, and the branches on the scenario's choices fold away.
+// dimensions then have constant bounds, and the branches on the scenario's choices fold away.
 override AGENTS: u32 = 2u;
 override DIM: u32 = 2u;
 override NOMINAL: u32 = 0u;
-override INIT: u32 = 0u;
 override NOISE_FORM: u32 = 0u;
-// The zero-nominal fast kernel: u = 0 and h̃ = h while every b_ij ≤ 0, without A_ij or the QP;
-// a rollout that meets a step with some b_ij > 0 stops and is flagged FLAG_NEEDS_QP.
-override SPECULATE: bool = false;
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read_write> summaries: array<Summary>;
+// The starts and goals the host drew (src/rng.rs, `sample_initial_into`: the cpu backend's own
+// draw, so that every backend has the same starts and the same init failures), INIT_WORDS a
+// rollout: status (RUNNING or INIT_FAILED), x₀ (3 MAX_AGENTS), goals (3 MAX_AGENTS).
+@group(0) @binding(2) var<storage, read> inits: array<u32>;
+// Between dispatches, STATE_WORDS a rollout: status, x_k (3 MAX_AGENTS), the previous h̃
+// (MAX_PAIRS), and what the kernel's QP keeps (general.wgsl: its warm start).
+@group(0) @binding(3) var<storage, read_write> states: array<u32>;
+
+const RUNNING: u32 = 0u;
+const INIT_FAILED: u32 = 1u;
+const ENDED: u32 = 2u;
 
 fn is_finite3(v: vec3<f32>) -> bool {
     let e = bitcast<vec3<u32>>(v) & vec3<u32>(0x7f800000u);
@@ -65,8 +79,8 @@ fn is_finite3(v: vec3<f32>) -> bool {
 }
 
 // One step of the closed loop, in pieces named as their twins in src/dynamics/: pair_terms and
-// build_constraint (lanes.rs, which both cpu loops run), nominal_control, the QP (qp.wgsl, or
-// qp_swarm.wgsl beyond N = 3), htilde_extremes, state_update (mod.rs and lanes.rs).
+// build_constraint (lanes.rs, which both cpu loops run), nominal_control, the QP (qp_closed.wgsl
+// or qp_general.wgsl), htilde_extremes, state_update (mod.rs and lanes.rs).
 
 struct PairTerms {
     d: vec3<f32>,
@@ -143,7 +157,7 @@ fn nominal_control(x: vec3<f32>, goal: vec3<f32>, kp: f32, v_max: f32) -> vec3<f
 }
 
 // A rollout's record before its first step: every extreme at its neutral value (written in
-// place rather than returned: see summary_load in swarm.wgsl).
+// place rather than returned: see summary_load).
 fn fresh_summary(out: ptr<function, Summary>) {
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
         (*out).hmin[p] = BIG;
@@ -155,4 +169,158 @@ fn fresh_summary(out: ptr<function, Summary>) {
     (*out).max_step_change = 0.0;
     (*out).solver_failures = 0u;
     (*out).flags = 0u;
+}
+
+fn init_vec(k: u32) -> vec3<f32> {
+    return vec3<f32>(bitcast<f32>(inits[k]), bitcast<f32>(inits[k + 1u]), bitcast<f32>(inits[k + 2u]));
+}
+
+fn state_vec(k: u32) -> vec3<f32> {
+    return vec3<f32>(bitcast<f32>(states[k]), bitcast<f32>(states[k + 1u]), bitcast<f32>(states[k + 2u]));
+}
+
+fn store_vec(k: u32, v: vec3<f32>) {
+    states[k] = bitcast<u32>(v.x);
+    states[k + 1u] = bitcast<u32>(v.y);
+    states[k + 2u] = bitcast<u32>(v.z);
+}
+
+// The summary between the buffer and the invocation field by field: a copy of the whole record
+// is expanded by the driver into one copy per element, which made the build of a large-N module
+// grow steeply with N.
+fn summary_load(out: ptr<function, Summary>, i: u32) {
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        (*out).hmin[p] = summaries[i].hmin[p];
+        (*out).hmax[p] = summaries[i].hmax[p];
+    }
+    (*out).min_r2 = summaries[i].min_r2;
+    (*out).h0_min = summaries[i].h0_min;
+    (*out).max_r2 = summaries[i].max_r2;
+    (*out).max_step_change = summaries[i].max_step_change;
+    (*out).solver_failures = summaries[i].solver_failures;
+    (*out).flags = summaries[i].flags;
+}
+
+fn summary_store(out: ptr<function, Summary>, i: u32) {
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        summaries[i].hmin[p] = (*out).hmin[p];
+        summaries[i].hmax[p] = (*out).hmax[p];
+    }
+    summaries[i].min_r2 = (*out).min_r2;
+    summaries[i].h0_min = (*out).h0_min;
+    summaries[i].max_r2 = (*out).max_r2;
+    summaries[i].max_step_change = (*out).max_step_change;
+    summaries[i].solver_failures = (*out).solver_failures;
+    summaries[i].flags = (*out).flags;
+}
+
+// The Philox stream of rollout params.base + i.
+fn rollout_stream(i: u32) -> Stream {
+    let lo = params.base_lo + i;
+    let hi = params.base_hi + select(0u, 1u, lo < i);
+    return Stream(vec2<u32>(params.seed_lo, params.seed_hi), vec2<u32>(lo, hi));
+}
+
+// Starts rollout i (the first dispatch) or takes it up where the last dispatch left it: its
+// record, x and the previous h̃. False when nothing is left to run (no start was drawn, or the
+// rollout ended in an earlier dispatch).
+fn rollout_begin(
+    out: ptr<function, Summary>,
+    x: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
+    prev_ht: ptr<function, array<f32, MAX_PAIRS>>,
+    i: u32,
+) -> bool {
+    let s0 = i * STATE_WORDS;
+    let b0 = i * INIT_WORDS;
+    if (params.step_begin == 0u) {
+        fresh_summary(out);
+        if (inits[b0] != RUNNING) {
+            (*out).flags = FLAG_INIT_FAILED | FLAG_VIOLATED;
+            states[s0] = ENDED;
+            summary_store(out, i);
+            return false;
+        }
+        for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+            (*x)[a] = init_vec(b0 + 1u + 3u * a);
+        }
+        return true;
+    }
+    if (states[s0] != RUNNING) {
+        return false;
+    }
+    summary_load(out, i);
+    for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+        (*x)[a] = state_vec(s0 + STATE_X + 3u * a);
+    }
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        (*prev_ht)[p] = bitcast<f32>(states[s0 + STATE_PREV + p]);
+    }
+    return true;
+}
+
+// The goals of rollout i.
+fn rollout_goals(goals: ptr<function, array<vec3<f32>, MAX_AGENTS>>, i: u32) {
+    for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+        (*goals)[a] = init_vec(i * INIT_WORDS + 1u + 3u * MAX_AGENTS + 3u * a);
+    }
+}
+
+// How the step loop of a dispatch ended.
+struct Exit {
+    // The horizon's last step was reached.
+    last: bool,
+    nonfinite: bool,
+    // A QP failed its check (the rollout is re-run in f64 on the cpu: nothing more is needed).
+    failed: bool,
+    // Set at each of the loop's exits.
+    finished: bool,
+}
+
+// False once the driver has begun to cut this invocation group's loops (a limit counted over
+// all its loops, which then stop at their next iteration): a loop of n iterations, n known at
+// run time only, that ran fewer. Checked at the exits that are not the step loop's own, whose
+// next iteration the cut stops anyway.
+fn loops_whole(n: u32) -> bool {
+    var ran = 0u;
+    for (var t = 0u; t < n; t = t + 1u) {
+        ran = ran + 1u;
+    }
+    return ran == n;
+}
+
+// Ends rollout i's part of the dispatch: its flags if it ended, its state kept for the next
+// dispatch if not (true then: the caller keeps its QP's part), and its record.
+fn rollout_end(
+    out: ptr<function, Summary>,
+    x: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
+    prev_ht: ptr<function, array<f32, MAX_PAIRS>>,
+    i: u32,
+    exit: Exit,
+) -> bool {
+    let s0 = i * STATE_WORDS;
+    let goes_on = exit.finished && !exit.last && !exit.nonfinite && !exit.failed;
+    if (!exit.finished) {
+        (*out).flags = (*out).flags | FLAG_TRUNCATED;
+    }
+    if (goes_on) {
+        states[s0] = RUNNING;
+        for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+            store_vec(s0 + STATE_X + 3u * a, (*x)[a]);
+        }
+        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+            states[s0 + STATE_PREV + p] = bitcast<u32>((*prev_ht)[p]);
+        }
+    } else {
+        var violated = exit.nonfinite;
+        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+            violated = violated || (*out).hmin[p] < 0.0;
+        }
+        (*out).flags = (*out).flags
+            | select(0u, FLAG_VIOLATED, violated)
+            | select(0u, FLAG_COLLIDED, (*out).min_r2 < params.d_safe2)
+            | select(0u, FLAG_NONFINITE, exit.nonfinite);
+        states[s0] = ENDED;
+    }
+    summary_store(out, i);
+    return goes_on;
 }

@@ -69,6 +69,17 @@ impl Backend for CpuBackend {
     }
 }
 
+/// Rollout `index` in the f64 scalar loop with the QP solver N calls for: bit for bit the cpu
+/// backend's summary of it (the lane loop is held to the scalar one), and what every f32
+/// rollout re-run in f64 is.
+pub(crate) fn rollout_f64(sc: &Scenario, index: u64) -> RolloutSummary {
+    if sc.agents > CLOSED_FORM_AGENTS {
+        simulate(sc, index, &mut DualQp::default(), None)
+    } else {
+        simulate(sc, index, &mut ClosedForm, None)
+    }
+}
+
 /// Rollout `index` step by step in the f64 scalar loop, with the QP solver N calls for: the
 /// trace of every backend but the reference one.
 pub(crate) fn trace_f64(sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {

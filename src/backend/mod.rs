@@ -81,10 +81,13 @@ pub trait Backend: Sync {
         self.tolerance() > 0.0
     }
     /// Rollouts this backend handed to the cpu backend so far, whose records are therefore the
-    /// cpu backend's (the gpu backend's swarm rollouts with a QP that missed its f32 check, or
-    /// cut short by the driver): a
-    /// speed figure of this backend includes their f64 time.
+    /// cpu backend's (the gpu backend's rollouts with a QP that missed its f32 check, or in a
+    /// dispatch the driver cut short): a speed figure of this backend includes their f64 time.
     fn cpu_fallbacks(&self) -> u64 {
+        0
+    }
+    /// Of `cpu_fallbacks`, those in a dispatch the driver cut short.
+    fn cut_short(&self) -> u64 {
         0
     }
     /// The summaries of rollouts `range`, in index order.

@@ -107,7 +107,7 @@ pub(crate) enum BackendChoice {
     /// untimed on a card); never the software adapter.
     Auto,
     /// WGSL kernel on a wgpu adapter, f32: closed-form QP in-shader (N ≤ 3), beyond it the dual
-    /// active-set method (nN ≤ 32) and Hildreth's sweeps (N ≤ 32).
+    /// active-set method (N ≤ 32); what it cannot finish cleanly re-run in f64 on the cpu.
     Gpu,
     /// rayon over rollouts, f64: closed-form QP (N ≤ 3), dual active-set QP beyond (N ≤ 32).
     Cpu,
@@ -313,41 +313,19 @@ pub(crate) struct GpuArgs {
     /// Invocations per workgroup of the rollout kernel.
     #[arg(long, value_name = "N", default_value_t = GpuOptions::default().workgroup)]
     pub(crate) workgroup: u32,
-    /// Most sweeps of the swarm QP (N > 3) before a rollout is handed to the cpu backend.
-    #[arg(long, value_name = "N", default_value_t = GpuOptions::default().sweeps,
-          value_parser = clap::value_parser!(u32).range(1..=i64::from(gpu::QP_MAX_SWEEPS)))]
-    pub(crate) qp_sweeps: u32,
-    /// The swarm QP's method in the kernel (N > 3).
-    #[arg(long, value_enum, value_name = "METHOD", default_value_t = SwarmQpArg::Auto)]
-    pub(crate) swarm_qp: SwarmQpArg,
-}
-
-/// `--swarm-qp`.
-#[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
-pub(crate) enum SwarmQpArg {
-    /// On a GPU the dual method from N = 12, the sweeps behind it; on lavapipe the dual method alone where written out (nN ≤ 32), the sweeps behind it beyond where its loops fit; else sweeps
-    Auto,
-    /// The dual method (written out to nN = 32, its array form beyond), the sweeps behind it
-    Dual,
-    /// The dual method, what it leaves re-run on the cpu (f64)
-    DualAlone,
-    /// Hildreth's sweeps alone
-    Sweeps,
+    /// Steps of the horizon a GPU dispatch runs (the rollouts' state kept between dispatches); a
+    /// rollout in a dispatch the driver cuts short is re-run in f64 on the cpu, counted.
+    #[arg(long, value_name = "K", default_value_t = GpuOptions::default().steps_per_dispatch,
+          value_parser = clap::value_parser!(u32).range(1..=1_000_001))]
+    pub(crate) gpu_steps: u32,
 }
 
 impl GpuArgs {
     fn options(&self) -> GpuOptions {
-        let swarm_qp = match self.swarm_qp {
-            SwarmQpArg::Auto => gpu::SwarmQp::Auto,
-            SwarmQpArg::Dual => gpu::SwarmQp::Dual,
-            SwarmQpArg::DualAlone => gpu::SwarmQp::DualAlone,
-            SwarmQpArg::Sweeps => gpu::SwarmQp::Sweeps,
-        };
         GpuOptions {
             batch: self.gpu_batch,
             workgroup: self.workgroup,
-            sweeps: self.qp_sweeps,
-            swarm_qp,
+            steps_per_dispatch: self.gpu_steps,
             ..GpuOptions::default()
         }
     }
@@ -402,14 +380,13 @@ pub(crate) fn backend_for(
         BackendChoice::Cpu => Box::new(CpuBackend),
         BackendChoice::Reference => Box::new(ReferenceBackend::default()),
         BackendChoice::Gpu => Box::new(GpuBackend::new(gpu.options())?),
-        // The swarm kernel (N > 3) has not yet been timed on a hardware GPU. On lavapipe it leads
-        // the cpu backend up to N = 12 (1.1–2.6×), about ties at N = 16 and is far behind beyond,
-        // and its module takes lavapipe seconds to minutes to build (BENCHMARKS.md), which a run
-        // of ordinary size does not earn back: auto keeps swarms on the cpu backend.
+        // The general kernel (N > 3) has not yet been timed on a hardware GPU, and on a software
+        // adapter it is slower than the cpu backend (BENCHMARKS.md): auto keeps swarms on the
+        // cpu backend until a card's figures say otherwise.
         BackendChoice::Auto if sc.agents > AUTO_GPU_AGENTS => {
             note(format!(
-                "cpu backend (agents = {} > {AUTO_GPU_AGENTS}: the gpu swarm kernel is untimed on hardware \
-                 and slow to build on a software adapter; --backend gpu runs it)",
+                "cpu backend (agents = {} > {AUTO_GPU_AGENTS}: the gpu general kernel is untimed on hardware \
+                 and slow on a software adapter; --backend gpu runs it)",
                 sc.agents
             ));
             Box::new(CpuBackend)
@@ -527,10 +504,17 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     let st = execute(args, &sc, backend.as_ref(), shard, resume, total, &mut outs)?;
     if !quiet {
         note!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
-        let handed = backend.cpu_fallbacks();
+        let (handed, cut) = (backend.cpu_fallbacks(), backend.cut_short());
         if handed > 0 {
+            let why = if cut > 0 {
+                format!(
+                    "; {cut} of them in a dispatch the driver cut short, which a smaller --gpu-steps avoids"
+                )
+            } else {
+                String::new()
+            };
             note!(
-                "psicert: {handed} rollouts had a QP that missed its f32 check (or a dispatch the driver cut) and were run on the cpu backend in f64 (docs/design.md §2.2; counted as rerun_f64 in the outputs)"
+                "psicert: {handed} rollouts had a QP that missed its f32 check or a dispatch the driver cut short, and were run on the cpu backend in f64 (docs/design.md §9; counted as rerun_f64 in the outputs{why})"
             );
         }
     }

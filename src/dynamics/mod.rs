@@ -21,8 +21,9 @@ pub struct PairExtremes {
 
 /// The per-pair extremes of one rollout: inline up to three pairs (N ≤ 3, the cpu and gpu
 /// backends), so that producing a summary allocates nothing on the hot paths; on the heap
-/// beyond (the reference backend's N ≤ 32). Derefs to a slice.
-#[derive(Clone, Debug)]
+/// beyond (the reference backend's N ≤ 32). Derefs to a slice; compares and prints as the
+/// slice, whatever the unused slots hold.
+#[derive(Clone)]
 pub enum Pairs {
     /// Up to three pairs, in place.
     Inline {
@@ -62,6 +63,12 @@ impl std::ops::DerefMut for Pairs {
             Pairs::Inline { len, items } => &mut items[..*len as usize],
             Pairs::Heap(v) => v,
         }
+    }
+}
+
+impl std::fmt::Debug for Pairs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_list().entries(self.iter()).finish()
     }
 }
 

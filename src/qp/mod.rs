@@ -6,15 +6,16 @@
 //! ```
 //!
 //! `closed` solves it exactly for N ≤ 3 by active-set enumeration (the hot path of the cpu
-//! backend and the twin of `shaders/qp.wgsl`); `dual` for any N (a dual method finished by the
-//! exact KKT solve of its active set, checked); `reference` hands it to Clarabel for any N.
+//! backend and the twin of `shaders/qp_closed.wgsl`); `dual` for any N (a dual method finished by the
+//! exact KKT solve of its active set, checked; generic over its float type, its f32 instance the
+//! twin of `shaders/qp_general.wgsl`); `reference` hands it to Clarabel for any N.
 
 pub mod closed;
 pub mod dual;
 pub(crate) mod reference;
 
 pub use closed::ClosedForm;
-pub use dual::DualQp;
+pub use dual::{DualQp, DualSolver};
 pub use reference::ClarabelQp;
 
 /// A vector of one agent; components at or beyond `dim` are zero. glam's `dot` sums from the

@@ -152,10 +152,11 @@ fn swarm_preset_follows_the_agents() {
     assert!((v - v32 / 2.0).abs() < 1e-9, "v_max = 2.5 R / (K Δt)");
 }
 
-/// The gpu backend runs a swarm end to end on any adapter (lavapipe in CI), with each QP
-/// method of its kernel: the certificate records it (and a method other than `auto` with the
-/// adapter), its rollout CSV has the cpu's columns and rows, and the replay check against the
-/// f64 reference finds no label that differs. An unknown method is refused, naming the flag.
+/// The gpu backend runs a swarm end to end on any adapter (lavapipe in CI), in dispatches of the
+/// default length and of one step: the certificate records the backend (and a length other
+/// than the default with the adapter), the two runs give the same certificate, the rollout CSV
+/// has the cpu's columns and rows, and the replay check against the f64 reference finds no
+/// label that differs.
 #[test]
 fn swarm_runs_on_the_gpu_backend() {
     if adapter_listing(&[]).is_none() {
@@ -165,19 +166,17 @@ fn swarm_runs_on_the_gpu_backend() {
     let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let small = ["--set", "reference_rollouts=40", "--set", "calibration_rollouts=20", "--set", "agents=5"];
     let mut runs = Vec::new();
-    let methods =
-        [("gpu", "gpu", "auto"), ("dual", "gpu", "dual"), ("alone", "gpu", "dual-alone"), ("cpu", "cpu", "auto")];
-    for (name, backend, qp) in methods {
+    for (name, backend, steps) in [("gpu", "gpu", "16"), ("one", "gpu", "1"), ("cpu", "cpu", "16")] {
         let (json, csv) = (p(&format!("{name}.json")), p(&format!("{name}.csv")));
-        let mut extra = vec!["--backend", backend, "--swarm-qp", qp, "--out", &json, "--rollouts-csv", &csv];
+        let mut extra = vec!["--backend", backend, "--gpu-steps", steps, "--out", &json, "--rollouts-csv", &csv];
         extra.extend(small);
         ok(&psicert(&args("run", &extra)));
         let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         runs.push((cert, std::fs::read_to_string(&csv).unwrap()));
     }
-    let (cpu, cpu_csv) = &runs[3];
+    let (cpu, cpu_csv) = &runs[2];
     let body = |s: &str| s.lines().filter(|l| !l.starts_with('#')).map(String::from).collect::<Vec<_>>();
-    for (gpu, gpu_csv) in &runs[..3] {
+    for (gpu, gpu_csv) in &runs[..2] {
         assert_eq!(gpu["backend"], "gpu");
         assert_eq!(gpu["normalizer_values"].as_array().unwrap().len(), 10);
         assert_eq!(gpu["replay_check"]["disagreements"], 0, "{}", gpu["replay_check"]);
@@ -186,37 +185,44 @@ fn swarm_runs_on_the_gpu_backend() {
         assert_eq!(g.len(), c.len());
         assert_eq!(gpu["counts"]["init_failed"], cpu["counts"]["init_failed"]);
     }
+    for key in ["summary", "counts", "groups", "normalizer_values"] {
+        assert_eq!(runs[0].0[key], runs[1].0[key], "{key}: one step a dispatch changed it");
+    }
+    assert_eq!(body(&runs[0].1), body(&runs[1].1), "rollouts CSV");
     let adapter = |k: usize| runs[k].0["adapter"].as_str().unwrap().to_string();
-    assert!(!adapter(0).contains("swarm QP"), "{}", adapter(0));
-    assert!(adapter(1).ends_with("; swarm QP: dual method, the sweeps behind it"), "{}", adapter(1));
-    assert!(adapter(2).ends_with("; swarm QP: dual method alone"), "{}", adapter(2));
-    let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--swarm-qp", "fast"]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("--swarm-qp") && err.contains("dual"), "{err}");
+    assert!(!adapter(0).contains("steps a dispatch"), "{}", adapter(0));
+    assert!(adapter(1).ends_with("; steps a dispatch: 1"), "{}", adapter(1));
 }
 
-/// A gpu run says how many of its rollouts it handed to the cpu backend (f32 QPs that missed
-/// their check); with the sweeps alone and `--qp-sweeps 40` at N = 8 (where a third of the
-/// rollouts have a solve of more) some always are. A cap out of range is refused, naming the flag.
+/// A gpu run says how many of its rollouts it handed to the cpu backend in f64 (here: rollouts
+/// in a dispatch the driver cut short, a horizon of 40 000 steps in one dispatch, which a
+/// software adapter cuts): the report, the certificate's counts and the groups CSV agree. A
+/// dispatch length out of range is refused, naming the flag and the range.
 #[test]
 fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
-    let Some(_) = adapter_listing(&[]) else { return };
-    let sets = ["agents=8", "groups=2", "per_group=8", "reference_rollouts=16", "calibration_rollouts=8"];
-    let dir = tmpdir("swarm-sweeps");
+    let Some(listing) = adapter_listing(&[]) else { return };
+    let sets = [
+        "agents=2",
+        "steps=40000",
+        "dt=0.001",
+        "groups=2",
+        "per_group=8",
+        "reference_rollouts=16",
+        "calibration_rollouts=8",
+    ];
+    let dir = tmpdir("swarm-cut");
     let json = dir.join("run.json").to_str().unwrap().to_string();
     let groups = dir.join("groups.csv").to_str().unwrap().to_string();
     let mut a = vec![
         "run",
         "--preset",
-        "swarm",
+        "crossing",
         "--backend",
         "gpu",
         "--replay-check",
         "off",
-        "--qp-sweeps",
-        "40",
-        "--swarm-qp",
-        "sweeps",
+        "--gpu-steps",
+        "40001",
         "--out",
         &json,
         "--groups-csv",
@@ -228,26 +234,31 @@ fn gpu_run_reports_the_rollouts_handed_to_the_cpu() {
     let o = psicert(&a);
     ok(&o);
     let err = String::from_utf8_lossy(&o.stderr);
-    let line = err.lines().find(|l| l.contains("were run on the cpu backend in f64"));
-    let l = line.unwrap_or_else(|| panic!("no report of the handed-back rollouts:\n{err}"));
-    let handed: u64 = l.trim_start_matches("psicert: ").split(' ').next().unwrap().parse().unwrap();
-    assert!((1..=40).contains(&handed), "{l}");
-    // The cap changes which rollouts are the cpu's: the file records it.
     let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    // And the outputs count them (the certificate's totals hold the calibration batch too),
-    // the groups CSV per group.
-    assert_eq!(cert["counts"]["rerun_f64"].as_u64(), Some(handed), "{}", cert["counts"]);
+    let counted = cert["counts"]["rerun_f64"].as_u64().unwrap();
+    let software = listing.lines().next().is_some_and(|l| l.contains("Cpu"));
+    if software {
+        assert!(counted >= 1, "a software adapter ran 40 000 steps in one dispatch uncut: {}", cert["counts"]);
+    }
+    if counted > 0 {
+        let line = err.lines().find(|l| l.contains("were run on the cpu backend in f64"));
+        let l = line.unwrap_or_else(|| panic!("no report of the handed-back rollouts:\n{err}"));
+        let handed: u64 = l.trim_start_matches("psicert: ").split(' ').next().unwrap().parse().unwrap();
+        assert_eq!(counted, handed, "{}", cert["counts"]);
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(text.contains(&format!("f32 rollouts run again in f64 {handed}")), "{text}");
+    }
+    // The groups CSV counts them per group (the certificate's totals hold the calibration
+    // batch too).
     let rows = std::fs::read_to_string(&groups).unwrap();
     let lines: Vec<&str> = rows.lines().filter(|l| !l.starts_with('#')).collect();
     assert!(lines[0].ends_with(",rerun_f64"), "{}", lines[0]);
     let in_groups: u64 = lines[1..].iter().map(|l| l.rsplit(',').next().unwrap().parse::<u64>().unwrap()).sum();
-    assert!(in_groups <= handed, "{rows}");
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert!(text.contains(&format!("f32 rollouts run again in f64 {handed}")), "{text}");
-    assert!(cert["adapter"].as_str().unwrap().contains("; swarm QP capped at 40 sweeps"), "{}", cert["adapter"]);
-    for bad in ["0", "2001"] {
-        let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--qp-sweeps", bad]);
+    assert!(in_groups <= counted, "{rows}");
+    assert!(cert["adapter"].as_str().unwrap().ends_with("; steps a dispatch: 40001"), "{}", cert["adapter"]);
+    for bad in ["0", "1000002"] {
+        let o = psicert(&["run", "--preset", "swarm", "--backend", "gpu", "--gpu-steps", bad]);
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success() && err.contains("--qp-sweeps") && err.contains("2000"), "{err}");
+        assert!(!o.status.success() && err.contains("--gpu-steps") && err.contains("1000001"), "{err}");
     }
 }

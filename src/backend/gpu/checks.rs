@@ -31,10 +31,24 @@ fn run_entry_with<I: Pod, O: Pod>(
     input: &[I],
     int64: bool,
 ) -> Result<Vec<O>, BackendError> {
+    run_entry_in(device, queue, &checks_module_for(int64), entry, bind_in, input, input.len())
+}
+
+/// Runs `entry` of module `source` on `input`, returning `outputs` values of `O` (one invocation
+/// an output).
+fn run_entry_in<I: Pod, O: Pod>(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    source: &str,
+    entry: &str,
+    bind_in: u32,
+    input: &[I],
+    outputs: usize,
+) -> Result<Vec<O>, BackendError> {
     let errors = watch_errors(device);
     let (pipeline, bgl) = compute_pipeline(
         device,
-        &checks_module_for(int64),
+        source,
         entry,
         &[
             (bind_in, wgpu::BufferBindingType::Storage { read_only: true }),
@@ -43,7 +57,7 @@ fn run_entry_with<I: Pod, O: Pod>(
         WORKGROUP,
     )?;
     let in_bytes = std::mem::size_of_val(input) as u64;
-    let out_bytes = (input.len() * std::mem::size_of::<O>()) as u64;
+    let out_bytes = (outputs * std::mem::size_of::<O>()) as u64;
     let buf = |label: &str, size: u64, usage: wgpu::BufferUsages| {
         device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
     };
@@ -65,7 +79,7 @@ fn run_entry_with<I: Pod, O: Pod>(
             enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(entry), timestamp_writes: None });
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &bind, &[]);
-        let (gx, _, _) = grid(input.len() as u32, WORKGROUP, u32::MAX);
+        let (gx, _, _) = grid(outputs as u32, WORKGROUP, u32::MAX);
         pass.dispatch_workgroups(gx, 1, 1);
     }
     enc.copy_buffer_to_buffer(&dst, 0, &read, 0, out_bytes);
@@ -144,4 +158,21 @@ pub fn qp_batch(
     cases: &[GpuQpCase],
 ) -> Result<Vec<GpuQpAnswer>, BackendError> {
     run_entry(device, queue, "qp_batch", 2, cases)
+}
+
+/// The general kernel's QP (shaders/qp_general.wgsl, in the module of `agents` agents in `dim`)
+/// on each case, as words (shaders/qp_general_check.wgsl lays them out): the answers' words.
+#[cfg(test)]
+pub fn qp_general_batch(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    agents: usize,
+    dim: usize,
+    cases: &[u32],
+    answer_words: usize,
+    count: usize,
+) -> Result<Vec<u32>, BackendError> {
+    let int64 = device.features().contains(wgpu::Features::SHADER_INT64);
+    let source = super::layout::general_check_module(agents, dim, int64);
+    run_entry_in(device, queue, &source, "qp_general_batch", 4, cases, answer_words * count)
 }

@@ -1,8 +1,7 @@
-//! The device plumbing both engines (engine.rs, swarm.rs) and the test entry points (checks.rs)
-//! share: errors caught instead of panicked on, shader modules and pipelines, the workgroup grid,
-//! one dispatch, the read-back, and the check that no kernel loop was cut short.
+//! The device plumbing the engine (engine.rs) and the test entry points (checks.rs) share:
+//! errors caught instead of panicked on, shader modules and pipelines, the workgroup grid, one
+//! dispatch, the read-back.
 
-use super::layout::{record_flags, FLAG_TRUNCATED};
 use crate::backend::BackendError;
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -10,91 +9,31 @@ use std::sync::{Arc, Mutex};
 /// How long to wait for a map callback once its submission is done.
 pub(super) const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
 
-/// Tunables of the engine.
+/// Tunables of the engine. None changes a number: the same rollouts give the same summaries
+/// whatever the batch, the workgroup and the steps a dispatch (tested), unless a driver cuts a
+/// dispatch short, and then the rollouts it cut are re-run in f64 on the cpu, counted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct GpuOptions {
-    /// Rollouts per batch (capped by the adapter's buffer limits; for N > 3 also by the swarm
-    /// engine's byte budget, swarm.rs).
+    /// Rollouts per batch (capped by the adapter's buffer limits and by `BATCH_BYTES`).
     pub batch: u32,
     /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
     pub workgroup: u32,
     /// Philox and the ball test in 64-bit integers where the device has SHADER_INT64 (int64.wgsl);
     /// false forces int32.wgsl (the same results; for tests of the fallback on any device).
     pub int64: bool,
-    /// Zero-nominal scenarios first run the fast kernel (no A_ij, no QP while every b_ij ≤ 0)
-    /// and re-run only the rollouts it flags with the full kernel; the same results, bit for
-    /// bit on lavapipe (tested). false runs the full kernel on every rollout.
-    pub speculate: bool,
-    /// The swarm QP's sweep cap (N > 3), 1 … QP_MAX_SWEEPS: a rollout with a solve that has not
-    /// passed its f32 check by then is re-run on the cpu backend. Fewer sweeps bound a step's
-    /// time at the price of more re-runs (docs/design.md §2.2).
-    pub sweeps: u32,
-    /// Which method solves the swarm QP in the kernel.
-    pub swarm_qp: SwarmQp,
+    /// Steps a dispatch runs (the rollouts' state kept in a buffer between dispatches): short
+    /// dispatches keep a display GPU's watchdog and a driver's loop limit (lavapipe: 65 535
+    /// iterations an invocation group) away, and cost one submission each.
+    pub steps_per_dispatch: u32,
 }
+
+/// See [`GpuOptions::steps_per_dispatch`]: the default, 16 steps (4 dispatches a rollout of
+/// the presets' 50 steps).
+pub const STEPS_PER_DISPATCH: u32 = 16;
 
 impl Default for GpuOptions {
     fn default() -> Self {
-        Self {
-            batch: 1 << 18,
-            workgroup: 64,
-            int64: true,
-            speculate: true,
-            sweeps: super::layout::QP_MAX_SWEEPS,
-            swarm_qp: SwarmQp::Auto,
-        }
-    }
-}
-
-/// The swarm kernel's QP method (N > 3; shaders/qp_swarm.wgsl, docs/design.md §2.2). Both end
-/// in the same f32 KKT check; they differ in speed, and in the last bits of what passes it. The
-/// dual method is written out up to nN = 32 and runs in its array form beyond.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum SwarmQp {
-    /// On a driver that limits the loops of a dispatch (lavapipe): the dual method alone where
-    /// it is written out (it runs at the sweeps' speed at N = 4, 1.5× it at N = 8, 3.2× at 12
-    /// and 5.9× at 16, and lavapipe pays for the sweeps' code in every solve, run or not), its
-    /// array form with the sweeps behind it beyond (1.2–1.6× the sweeps alone at N = 17; where its
-    /// loops do not fit a dispatch, from N = 19 in dim 2, the sweeps alone). Elsewhere (no card
-    /// has measured it yet) the dual method from `DUAL_FROM_AGENTS` agents on, the sweeps
-    /// behind it.
-    #[default]
-    Auto,
-    /// The dual method, the sweeps where it stops without an answer.
-    Dual,
-    /// The dual method, nothing behind it: a solve it stops without an answer is a failed solve,
-    /// its rollout re-run on the cpu backend (f64).
-    DualAlone,
-    /// The sweeps alone.
-    Sweeps,
-}
-
-/// From this N on, `SwarmQp::Auto` takes the dual method on a driver without a loop limit (a
-/// hardware GPU); on lavapipe it takes it at every N (BENCHMARKS.md, "The dual method written
-/// out").
-pub const DUAL_FROM_AGENTS: usize = 12;
-
-impl SwarmQp {
-    /// Whether a run of `agents` agents uses the dual method, on a driver that
-    /// limits the loop iterations of a dispatch or not (the plan may still find that it does not
-    /// fit the limit).
-    pub fn dual(self, agents: usize, limited: bool) -> bool {
-        match self {
-            SwarmQp::Auto => limited || agents >= DUAL_FROM_AGENTS,
-            SwarmQp::Dual | SwarmQp::DualAlone => true,
-            SwarmQp::Sweeps => false,
-        }
-    }
-
-    /// Whether the sweeps take over a solve the dual method leaves, where it runs, for `agents`
-    /// agents in `dim` dimensions on a driver that limits the loop iterations of a dispatch or
-    /// not (false: the rollout goes to the cpu).
-    pub fn sweeps_behind(self, agents: usize, dim: usize, limited: bool) -> bool {
-        match self {
-            SwarmQp::Auto => !limited || !super::dual::written_out(agents, dim),
-            SwarmQp::Dual | SwarmQp::Sweeps => true,
-            SwarmQp::DualAlone => false,
-        }
+        Self { batch: 1 << 18, workgroup: 64, int64: true, steps_per_dispatch: STEPS_PER_DISPATCH }
     }
 }
 
@@ -295,20 +234,6 @@ pub(super) fn read_mapped<R>(
     };
     staging.unmap();
     Ok(r)
-}
-
-/// An error if the driver cut a loop of the kernel short in any of `summaries` (records of
-/// `words` words; their numbers are then wrong, and nothing may be built on them).
-pub(super) fn whole(summaries: &[u32], words: usize) -> Result<(), BackendError> {
-    if summaries.chunks_exact(words).any(|s| record_flags(s) & FLAG_TRUNCATED != 0) {
-        return Err(BackendError::Gpu(
-            "the adapter cut the rollout kernel's loops short (a driver limit on loop iterations: \
-             lavapipe stops an invocation group after 65535 in all, about 13 000 steps at N = 2 \
-             and 7 000 at N = 3): run fewer steps on this adapter, or --backend cpu"
-                .into(),
-        ));
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -1,74 +1,63 @@
-//! The rollout engine: shader module and double-buffered batch buffers built once, a pipeline
-//! per scenario shape built on first use, then any number of rollouts streamed through them. While the CPU reads back and reduces batch i, the device
-//! computes batch i + 1, so memory is O(batch) whatever the number of rollouts.
+//! The rollout engine: one batch loop for both kernels (layout::Form). For each batch the host
+//! draws the starts (the cpu backend's own draw), the kernel runs the horizon in dispatches of
+//! `GpuOptions::steps_per_dispatch` steps, the rollouts' state kept in a buffer between them, and
+//! the records come back; two sets of batch buffers, so that while the host draws, reads back and
+//! reduces one batch the device computes the next. Memory is O(batch) whatever the number of
+//! rollouts.
 
 use super::device::{
-    encode_dispatch, grid, map_for_reading, read_mapped, take_error, wait_mapped, watch_errors, whole, ErrorSlot,
+    encode_dispatch, grid, map_for_reading, read_mapped, take_error, wait_mapped, watch_errors, ErrorSlot,
     GpuOptions, Kernel, Mapped, MAP_WAIT,
 };
-use super::layout::{record_flags, rollout_module_for, GpuParams, GpuSummary, FLAG_NEEDS_QP, SHAPE_OVERRIDES};
-use super::swarm::SwarmEngine;
+use super::layout::{Form, GpuParams, SHAPE_OVERRIDES};
 use crate::backend::BackendError;
-use crate::qp::closed::CLOSED_FORM_AGENTS;
-use crate::scenario::{Nominal, Scenario};
+use crate::dynamics::init_shape;
+use crate::rng::{sample_initial_into, Stream};
+use crate::scenario::Scenario;
 use std::collections::{HashMap, VecDeque};
 use std::ops::Range;
 
-/// The buffers of one batch in flight. `indices` (binding 2) is only read by an indexed
-/// re-run; batch slots carry a 4-byte placeholder.
+/// The most bytes of device buffers one batch slot holds (records, starts, states and the
+/// read-back): the batch is cut to fit.
+const BATCH_BYTES: u64 = 256 << 20;
+
+/// The buffers of one batch in flight, made for one kernel form.
 struct Slot {
     params: wgpu::Buffer,
     out: wgpu::Buffer,
     staging: wgpu::Buffer,
-    indices: wgpu::Buffer,
+    inits: wgpu::Buffer,
     bind: wgpu::BindGroup,
-    capacity: u32,
-}
-
-/// A batch slot, or the slot of the re-runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum SlotId {
-    Batch(usize),
-    Rerun,
 }
 
 struct InFlight {
-    slot: SlotId,
+    slot: usize,
     first: u64,
     count: u32,
     submission: wgpu::SubmissionIndex,
     mapped: Mapped,
 }
 
-/// Shader, layouts, pipelines and two sets of batch buffers, on a caller's device.
+/// Modules, pipelines and two sets of batch buffers, on a caller's device.
 pub struct GpuEngine {
     device: wgpu::Device,
     queue: wgpu::Queue,
-    /// The N ≤ 3 kernel.
-    kernel: Kernel,
-    /// The kernels for N > 3 (swarm.rs), built on first use.
-    swarm: SwarmEngine,
-    /// One pipeline per scenario shape (agents, dim, nominal, init, noise form) and kernel
-    /// (fast or full), built on first use: the kernel's specialisation constants.
-    pipelines: HashMap<([u32; 5], bool), wgpu::ComputePipeline>,
-    slots: Vec<Slot>,
-    /// Buffers of the re-runs of flagged rollouts, grown on demand.
-    rerun: Option<Slot>,
-    capacity: u32,
-    workgroup: u32,
-    speculate: bool,
-    /// Rollouts re-run by the full kernel after the fast one flagged them, since creation.
-    reruns: u64,
+    opts: GpuOptions,
+    int64: bool,
     max_groups: u32,
     errors: ErrorSlot,
+    /// One module per kernel form, built on first use.
+    kernels: HashMap<Form, Kernel>,
+    /// One pipeline per form and scenario shape (agents, dim, nominal, noise form: the
+    /// kernels' specialisation constants), built on first use.
+    pipelines: HashMap<(Form, [u32; 4]), wgpu::ComputePipeline>,
+    /// The batch slots, for the form and capacity they were made for.
+    slots: Vec<Slot>,
+    slots_for: Option<(Form, u32)>,
 }
 
-const SUMMARY: u64 = std::mem::size_of::<GpuSummary>() as u64;
-/// 32-bit words of one rollout's summary in the N ≤ 3 kernel.
-const WORDS: usize = std::mem::size_of::<GpuSummary>() / 4;
-
 impl GpuEngine {
-    /// An engine on an existing device and queue (shaders compiled per scenario shape on first use).
+    /// An engine on an existing device and queue (modules compiled per form on first use).
     pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, opts: GpuOptions) -> Result<Self, BackendError> {
         let limits = device.limits();
         if opts.workgroup == 0 || opts.workgroup > limits.max_compute_invocations_per_workgroup {
@@ -77,239 +66,207 @@ impl GpuEngine {
                 opts.workgroup, limits.max_compute_invocations_per_workgroup
             )));
         }
-        let most = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
-        let capacity = u64::from(opts.batch.max(1)).min(most / SUMMARY) as u32;
-        let errors = watch_errors(device);
-        let int64 = opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64);
-        let kernel = Kernel::new(
-            device,
-            &rollout_module_for(CLOSED_FORM_AGENTS, 2, int64),
-            "rollout",
-            &[
-                (0, wgpu::BufferBindingType::Uniform),
-                (1, wgpu::BufferBindingType::Storage { read_only: false }),
-                (2, wgpu::BufferBindingType::Storage { read_only: true }),
-            ],
-        )?;
-        let slots = (0..2).map(|k| make_slot(device, &kernel.bgl, &format!("{k}"), capacity, false)).collect();
-        take_error(&errors)?;
+        if opts.steps_per_dispatch == 0 {
+            return Err(BackendError::Gpu("steps per dispatch 0: must be at least 1".into()));
+        }
         Ok(Self {
             device: device.clone(),
             queue: queue.clone(),
-            kernel,
-            swarm: SwarmEngine::new(device, queue, int64, opts, errors.clone()),
-            pipelines: HashMap::new(),
-            slots,
-            rerun: None,
-            capacity,
-            workgroup: opts.workgroup,
-            speculate: opts.speculate,
-            reruns: 0,
+            opts,
+            int64: opts.int64 && device.features().contains(wgpu::Features::SHADER_INT64),
             max_groups: limits.max_compute_workgroups_per_dimension,
-            errors,
+            errors: watch_errors(device),
+            kernels: HashMap::new(),
+            pipelines: HashMap::new(),
+            slots: Vec::new(),
+            slots_for: None,
         })
     }
 
-    /// Rollouts per batch (N ≤ 3) after the adapter's limits.
-    pub fn capacity(&self) -> u32 {
-        self.capacity
+    /// Rollouts a batch of `form` holds: the batch option, within the adapter's buffer limits
+    /// and `BATCH_BYTES`.
+    pub fn capacity(&self, form: Form) -> u32 {
+        let limits = self.device.limits();
+        let words = (2 * form.record_words() + form.init_words() + form.state_words()) as u64;
+        let largest = 4 * form.state_words().max(form.record_words()).max(form.init_words()) as u64;
+        let most = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size) / largest;
+        let budget = BATCH_BYTES / (4 * words);
+        u64::from(self.opts.batch).min(most).min(budget).clamp(1, u64::from(u32::MAX)) as u32
     }
 
-    /// Rollouts that the fast kernel flagged and the full kernel re-ran, since creation.
-    pub fn reruns(&self) -> u64 {
-        self.reruns
-    }
-
-    /// The pipeline for `shape`, the fast kernel where `fast`.
-    fn pipeline(&mut self, shape: [u32; 5], fast: bool) -> Result<wgpu::ComputePipeline, BackendError> {
-        if !self.pipelines.contains_key(&(shape, fast)) {
-            let mut constants: Vec<(&str, f64)> =
+    /// The pipeline of `form` for the shape of `sc`.
+    fn pipeline(&mut self, form: Form, sc: &Scenario) -> Result<wgpu::ComputePipeline, BackendError> {
+        let shape = GpuParams::new(sc, 0, 0, 0).shape();
+        if !self.pipelines.contains_key(&(form, shape)) {
+            if !self.kernels.contains_key(&form) {
+                use wgpu::BufferBindingType as B;
+                let kernel = Kernel::new(
+                    &self.device,
+                    &form.module(self.int64),
+                    "rollout",
+                    &[
+                        (0, B::Uniform),
+                        (1, B::Storage { read_only: false }),
+                        (2, B::Storage { read_only: true }),
+                        (3, B::Storage { read_only: false }),
+                    ],
+                )?;
+                self.kernels.insert(form, kernel);
+            }
+            let constants: Vec<(&str, f64)> =
                 SHAPE_OVERRIDES.iter().zip(shape).map(|(&n, v)| (n, f64::from(v))).collect();
-            constants.push(("SPECULATE", if fast { 1.0 } else { 0.0 }));
-            let pipeline = self.kernel.pipeline(&self.device, self.workgroup, &constants)?;
-            self.pipelines.insert((shape, fast), pipeline);
+            let pipeline = self.kernels[&form].pipeline(&self.device, self.opts.workgroup, &constants)?;
+            self.pipelines.insert((form, shape), pipeline);
         }
-        Ok(self.pipelines[&(shape, fast)].clone())
+        Ok(self.pipelines[&(form, shape)].clone())
     }
 
-    /// The swarm engine, for a test that fixes its dispatch plan.
-    #[cfg(test)]
-    pub fn swarm_engine(&mut self) -> &mut SwarmEngine {
-        &mut self.swarm
+    /// Two batch slots of `form` (the last ones kept if they fit).
+    fn ensure_slots(&mut self, form: Form) -> u32 {
+        let capacity = self.capacity(form);
+        if self.slots_for != Some((form, capacity)) {
+            let bgl = &self.kernels[&form].bgl;
+            self.slots = (0..2).map(|k| make_slot(&self.device, bgl, form, capacity, k)).collect();
+            self.slots_for = Some((form, capacity));
+        }
+        capacity
     }
 
-    /// Runs rollouts `range`, handing each batch (first index, its summaries' words, one
-    /// `layout::record_words(sc.agents)` record a rollout) to `each` in order.
+    /// Runs rollouts `range`, handing each batch (first index, its records' words,
+    /// `Form::of(sc).record_words()` a rollout) to `each` in order.
     pub fn run(
         &mut self,
         sc: &Scenario,
         range: Range<u64>,
         each: &mut dyn FnMut(u64, &[u32]),
     ) -> Result<(), BackendError> {
-        if sc.agents > CLOSED_FORM_AGENTS {
-            return self.swarm.run(sc, range, each);
-        }
-        let shape = GpuParams::new(sc, 0, 0, 0).shape();
-        let full = self.pipeline(shape, false)?;
-        // The fast kernel applies where u_nom = 0: its test, every b_ij ≤ 0, is the QP's fast path.
-        let speculate = self.speculate && sc.nominal == Nominal::Zero;
-        let first_kernel = if speculate { self.pipeline(shape, true)? } else { full.clone() };
-        let words = WORDS;
+        let form = Form::of(sc);
+        let pipeline = self.pipeline(form, sc)?;
+        let capacity = self.ensure_slots(form);
+        take_error(&self.errors)?;
         let mut next = range.start;
         let mut slot = 0;
         let mut in_flight: VecDeque<InFlight> = VecDeque::new();
-        let mut rerun: Option<InFlight> = None;
         let result = (|| {
             loop {
-                self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
+                while next < range.end && in_flight.len() < self.slots.len() {
+                    let count = (range.end - next).min(u64::from(capacity)) as u32;
+                    in_flight.push_back(self.submit(&pipeline, form, slot, sc, next, count)?);
+                    next += u64::from(count);
+                    slot = (slot + 1) % self.slots.len();
+                }
                 let Some(job) = in_flight.pop_front() else { break };
-                self.wait(&job)?;
-                let flagged = self.read(&job, |summaries| {
-                    whole(summaries, words)?;
-                    // Only the fast kernel flags rollouts: no scan of the batch otherwise.
-                    let flagged: Vec<u32> = if speculate {
-                        (0..job.count)
-                            .filter(|&i| record_flags(&summaries[i as usize * words..][..words]) & FLAG_NEEDS_QP != 0)
-                            .collect()
-                    } else {
-                        Vec::new()
-                    };
-                    if flagged.is_empty() {
-                        each(job.first, summaries);
-                        return Ok(None);
-                    }
-                    Ok::<_, BackendError>(Some((summaries.to_vec(), flagged)))
-                })??;
-                let Some((mut summaries, flagged)) = flagged else { continue };
-                // Re-run the flagged rollouts with the full kernel; the freed slot takes the next
-                // batch meanwhile, so that the device is not left idle while they run.
-                let count = flagged.len() as u32;
-                self.reruns += u64::from(count);
-                self.ensure_rerun(count);
-                self.queue.write_buffer(&self.slot(SlotId::Rerun).indices, 0, bytemuck::cast_slice(&flagged));
-                rerun = Some(self.submit(&full, SlotId::Rerun, sc, job.first, count)?);
-                self.top_up(&first_kernel, sc, range.end, &mut next, &mut slot, &mut in_flight)?;
-                let again = rerun.as_ref().expect("submitted above");
-                self.wait(again)?;
-                self.read(again, |redone| {
-                    whole(redone, words)?;
-                    for (&i, r) in flagged.iter().zip(redone.chunks_exact(words)) {
-                        summaries[i as usize * words..][..words].copy_from_slice(r);
-                    }
-                    Ok::<(), BackendError>(())
-                })??;
-                rerun = None;
-                each(job.first, &summaries);
+                wait_mapped(&self.device, &self.errors, job.submission.clone(), &job.mapped)?;
+                let bytes = 4 * form.record_words() as u64 * u64::from(job.count);
+                read_mapped(&self.slots[job.slot].staging, bytes, |words| each(job.first, words))?;
             }
             Ok(())
         })();
         if result.is_err() {
             // Leave the slots reusable: wait out what is still in flight and unmap it.
-            for job in in_flight.drain(..).chain(rerun) {
+            for job in in_flight.drain(..) {
                 let _ =
                     self.device.poll(wgpu::PollType::Wait { submission_index: Some(job.submission), timeout: None });
                 if let Ok(Ok(())) = job.mapped.recv_timeout(MAP_WAIT) {
-                    self.slot(job.slot).staging.unmap();
+                    self.slots[job.slot].staging.unmap();
                 }
             }
         }
         result
     }
 
-    fn slot(&self, id: SlotId) -> &Slot {
-        match id {
-            SlotId::Batch(k) => &self.slots[k],
-            SlotId::Rerun => self.rerun.as_ref().expect("the re-run slot is allocated before use"),
-        }
-    }
-
-    /// A re-run slot that holds `count` rollouts (none is in flight when this is called).
-    fn ensure_rerun(&mut self, count: u32) {
-        if self.rerun.as_ref().is_none_or(|r| r.capacity < count) {
-            let capacity = count.next_power_of_two().max(1024).min(self.capacity).max(count);
-            self.rerun = Some(make_slot(&self.device, &self.kernel.bgl, "re-run", capacity, true));
-        }
-    }
-
-    /// Submits batches until every batch slot is busy or the range is done.
-    fn top_up(
-        &self,
-        pipeline: &wgpu::ComputePipeline,
-        sc: &Scenario,
-        end: u64,
-        next: &mut u64,
-        slot: &mut usize,
-        in_flight: &mut VecDeque<InFlight>,
-    ) -> Result<(), BackendError> {
-        while *next < end && in_flight.len() < self.slots.len() {
-            let count = (end - *next).min(u64::from(self.capacity)) as u32;
-            in_flight.push_back(self.submit(pipeline, SlotId::Batch(*slot), sc, *next, count)?);
-            *next += u64::from(count);
-            *slot = (*slot + 1) % self.slots.len();
-        }
-        Ok(())
-    }
-
-    /// Rollouts `first .. first + count` on slot `id` (on the re-run slot: `first` plus the
-    /// offsets already written to its index buffer), results copied to its staging buffer.
+    /// Rollouts `first .. first + count` on slot `k`: the starts written, the horizon's
+    /// dispatches submitted, the records copied to the read-back buffer and its map asked for.
     fn submit(
         &self,
         pipeline: &wgpu::ComputePipeline,
-        id: SlotId,
+        form: Form,
+        k: usize,
         sc: &Scenario,
         first: u64,
         count: u32,
     ) -> Result<InFlight, BackendError> {
-        let s = self.slot(id);
-        let (gx, gy, row_stride) = grid(count, self.workgroup, self.max_groups);
-        let params =
-            GpuParams { indexed: u32::from(id == SlotId::Rerun), ..GpuParams::new(sc, first, count, row_stride) };
-        self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
-        let mut enc = encode_dispatch(&self.device, pipeline, &s.bind, (gx, gy), "rollouts");
-        let bytes = u64::from(count) * SUMMARY;
-        enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
-        let submission = self.queue.submit([enc.finish()]);
+        let s = &self.slots[k];
+        self.queue.write_buffer(&s.inits, 0, bytemuck::cast_slice(&starts(sc, form, first, count)));
+        let (gx, gy, row_stride) = grid(count, self.opts.workgroup, self.max_groups);
+        let horizon = sc.steps as u32 + 1;
+        let bytes = 4 * form.record_words() as u64 * u64::from(count);
+        let mut begin = 0;
+        let mut submission = None;
+        while begin < horizon {
+            let end = begin.saturating_add(self.opts.steps_per_dispatch).min(horizon);
+            let params = GpuParams { step_begin: begin, step_end: end, ..GpuParams::new(sc, first, count, row_stride) };
+            // (A write lands before the next submission: each dispatch reads its own steps.)
+            self.queue.write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
+            let mut enc = encode_dispatch(&self.device, pipeline, &s.bind, (gx, gy), "rollouts");
+            if end == horizon {
+                enc.copy_buffer_to_buffer(&s.out, 0, &s.staging, 0, bytes);
+            }
+            submission = Some(self.queue.submit([enc.finish()]));
+            begin = end;
+        }
+        let submission = submission.expect("the horizon has a step");
         let mapped = map_for_reading(&s.staging, bytes);
         take_error(&self.errors)?;
-        Ok(InFlight { slot: id, first, count, submission, mapped })
-    }
-
-    /// Waits until `job` is done and its staging buffer mapped.
-    fn wait(&self, job: &InFlight) -> Result<(), BackendError> {
-        wait_mapped(&self.device, &self.errors, job.submission.clone(), &job.mapped)
-    }
-
-    /// Hands the summary words of a finished `job` to `f`, then unmaps its staging buffer.
-    fn read<R>(&self, job: &InFlight, f: impl FnOnce(&[u32]) -> R) -> Result<R, BackendError> {
-        read_mapped(&self.slot(job.slot).staging, u64::from(job.count) * SUMMARY, f)
+        Ok(InFlight { slot: k, first, count, submission, mapped })
     }
 }
 
-/// The buffers and bind group of a slot of `capacity` rollouts; an index buffer of that size
-/// where `indexed` (the re-run slot), else a placeholder.
-fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, label: &str, capacity: u32, indexed: bool) -> Slot {
-    let bytes = u64::from(capacity) * SUMMARY;
-    let buffer = |what: &str, size: u64, usage: wgpu::BufferUsages| {
+/// The buffers and bind group of batch slot `k` of `capacity` rollouts of `form`.
+fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, form: Form, capacity: u32, k: usize) -> Slot {
+    let buffer = |what: &str, words: usize, usage: wgpu::BufferUsages| {
         device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(&format!("{what} {label}")),
-            size,
+            label: Some(&format!("{what} {k}")),
+            size: 4 * words as u64 * u64::from(capacity),
             usage,
             mapped_at_creation: false,
         })
     };
     use wgpu::BufferUsages as U;
-    let params = buffer("params", std::mem::size_of::<GpuParams>() as u64, U::UNIFORM | U::COPY_DST);
-    let out = buffer("summaries", bytes, U::STORAGE | U::COPY_SRC);
-    let staging = buffer("readback", bytes, U::MAP_READ | U::COPY_DST);
-    let index_buffer = buffer("indices", if indexed { u64::from(capacity) * 4 } else { 4 }, U::STORAGE | U::COPY_DST);
+    let params = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(&format!("params {k}")),
+        size: std::mem::size_of::<GpuParams>() as u64,
+        usage: U::UNIFORM | U::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let out = buffer("records", form.record_words(), U::STORAGE | U::COPY_SRC);
+    let staging = buffer("read-back", form.record_words(), U::MAP_READ | U::COPY_DST);
+    let inits = buffer("starts", form.init_words(), U::STORAGE | U::COPY_DST);
+    let states = buffer("states", form.state_words(), U::STORAGE);
     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some(&format!("bind {label}")),
+        label: Some(&format!("rollouts {k}")),
         layout: bgl,
         entries: &[
             wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
             wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: index_buffer.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 2, resource: inits.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 3, resource: states.as_entire_binding() },
         ],
     });
-    Slot { params, out, staging, indices: index_buffer, bind, capacity }
+    Slot { params, out, staging, inits, bind }
+}
+
+/// The start records of rollouts `first .. first + count` (shaders/step.wgsl, `inits`): status
+/// 0 (drawn) or 1 (no valid start), x₀, goals, in f32 as drawn — the cpu backend's own draw, so
+/// that both have the same starts and the same init failures.
+fn starts(sc: &Scenario, form: Form, first: u64, count: u32) -> Vec<u32> {
+    use rayon::prelude::*;
+    let (n, slots, words) = (sc.agents, form.agent_slots(), form.init_words());
+    let mut out = vec![0u32; words * count as usize];
+    out.par_chunks_exact_mut(words).enumerate().for_each(|(k, rec)| {
+        let stream = Stream::new(sc.seed, first + k as u64);
+        // On the stack, as the cpu backend draws them (no allocation a rollout).
+        let mut x = [[0.0f32; 3]; crate::scenario::MAX_AGENTS];
+        let mut g = [[0.0f32; 3]; crate::scenario::MAX_AGENTS];
+        let (x, g) = (&mut x[..n], &mut g[..n]);
+        let ok = sample_initial_into(&stream, sc.dim, init_shape(sc), sc.min_separation as f32, x, g);
+        rec[0] = u32::from(!ok);
+        for (a, (xa, ga)) in x.iter().zip(g.iter()).enumerate() {
+            for d in 0..3 {
+                rec[1 + 3 * a + d] = xa[d].to_bits();
+                rec[1 + 3 * slots + 3 * a + d] = ga[d].to_bits();
+            }
+        }
+    });
+    out
 }

@@ -4,8 +4,8 @@
 
 use crate::dynamics::RolloutSummary;
 use crate::qp::closed::{CLOSED_FORM_AGENTS as MAX_AGENTS, CLOSED_FORM_PAIRS as MAX_PAIRS};
-use crate::rng::{MAX_INIT_ATTEMPTS, MAX_NOISE_ATTEMPTS};
-use crate::scenario::{Init, NoiseForm, Nominal, Scenario};
+use crate::rng::MAX_NOISE_ATTEMPTS;
+use crate::scenario::{NoiseForm, Nominal, Scenario};
 use bytemuck::{Pod, Zeroable};
 
 /// `Summary.flags` bits.
@@ -13,11 +13,9 @@ pub const FLAG_VIOLATED: u32 = 1;
 pub const FLAG_COLLIDED: u32 = 2;
 pub const FLAG_NONFINITE: u32 = 4;
 pub const FLAG_INIT_FAILED: u32 = 8;
-/// Set by the zero-nominal fast kernel (`SPECULATE`) on a rollout that met a step with some
-/// b_ij > 0: its summary is incomplete and it is run again by the full kernel.
-pub const FLAG_NEEDS_QP: u32 = 16;
 /// A loop of the kernel ended before its exit: the driver cut it (lavapipe stops every loop of
-/// an invocation group after 65535 iterations in all). The summary is wrong and the run fails.
+/// an invocation group after 65535 iterations a dispatch). The summary is wrong, and the
+/// backend re-runs the rollout in f64 on the cpu.
 pub const FLAG_TRUNCATED: u32 = 32;
 
 /// f32 tolerances of the in-shader QP (the f64 twin uses 1e-12): relative Gram determinant
@@ -28,37 +26,10 @@ pub const QP_FEAS_TOL_F32: f32 = 1e-5;
 /// Below this relative determinant an f32 solve gets one step of iterative refinement.
 pub const QP_REFINE_BELOW_F32: f32 = 1e-2;
 
-/// The swarm QP (shaders/qp_swarm.wgsl): over-relaxation of the coordinate steps, and the most
-/// sweeps before a solve counts as failed. ω = 1.5 takes the fewest sweeps on the swarm preset;
-/// a solve still unfinished after `QP_OMEGA_SWITCH` sweeps goes on with ω = 1.95, which crawls
-/// less along the degenerate directions of jammed swarms (docs/design.md §2.2: at N = 16, the
-/// rollouts with a solve over 2 000 sweeps from 41.5% to 5%).
-pub const QP_OMEGA_F32: f32 = 1.5;
-/// See [`QP_OMEGA_F32`].
-pub const QP_OMEGA_LATE_F32: f32 = 1.95;
-/// See [`QP_OMEGA_F32`].
-pub const QP_OMEGA_SWITCH: u32 = 128;
-/// τ of the swarm QP's f32 KKT check.
-pub const QP_SWARM_TOL_F32: f32 = 1e-5;
-/// See [`QP_OMEGA_F32`].
-pub const QP_MAX_SWEEPS: u32 = 2000;
-/// β of the swarm QP's warm start λ + β(λ − λ_prev) from the last two steps' multipliers
-/// (docs/design.md §2.2): β = 1 takes the fewest sweeps on the swarm preset.
-pub const QP_EXTRAPOLATE_F32: f32 = 1.0;
-
-/// The swarm QP's dual active-set method in f32 (shaders/qp_swarm.wgsl): a constraint enters
-/// when violated by more than this share of the check's τ·scale (so that the check passes with
-/// room for round-off), and a new normal counts as dependent on the active ones when its part
-/// outside their span is below `QP_DUAL_DEPENDENT_F32` of its length (f32 Gram–Schmidt holds
-/// ~1e-6 of a length on the spans of the swarm preset; the f64 twin uses 1e-11).
-pub const QP_DUAL_VIOLATED_F32: f32 = 0.1;
-/// See [`QP_DUAL_VIOLATED_F32`].
-pub const QP_DUAL_DEPENDENT_F32: f32 = 1e-3;
-
 /// Stand-in for ±∞ in the shader (WGSL has no infinity literal); mapped back on readback.
 const BIG: f32 = 3.0e38;
 
-/// Mirrors `struct Params` of shaders/dynamics.wgsl (a uniform: 16-byte multiple).
+/// Mirrors `struct Params` of shaders/step.wgsl (a uniform: 16-byte multiple).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
 pub struct GpuParams {
@@ -71,9 +42,11 @@ pub struct GpuParams {
     pub seed_lo: u32,
     pub seed_hi: u32,
     pub nominal: u32,
-    pub init: u32,
     pub noise_form: u32,
     pub row_stride: u32,
+    /// This dispatch runs steps `step_begin .. step_end` (shaders/step.wgsl).
+    pub step_begin: u32,
+    pub step_end: u32,
     pub dt: f32,
     pub d_safe2: f32,
     pub w_bar: f32,
@@ -83,21 +56,14 @@ pub struct GpuParams {
     pub rho: f32,
     pub kp: f32,
     pub v_max: f32,
-    pub box_lo: f32,
-    pub box_hi: f32,
-    pub radius: f32,
-    pub min_separation: f32,
-    /// Nonzero: invocation i runs rollout base + indices[i] (binding 2), not base + i.
-    pub indexed: u32,
-    /// The swarm kernel's dispatch runs steps `step_begin .. step_end` (shaders/swarm.wgsl).
-    pub step_begin: u32,
-    pub step_end: u32,
+    pub _pad0: f32,
+    pub _pad1: f32,
 }
-const _: () = assert!(std::mem::size_of::<GpuParams>() == 112);
+const _: () = assert!(std::mem::size_of::<GpuParams>() == 96);
 
-/// Mirrors `struct Summary` of shaders/dynamics.wgsl in the N ≤ 3 kernel: one per rollout. The
-/// swarm kernel's Summary is the same struct with MAX_PAIRS = M: hmin[M], hmax[M], then the
-/// fields of [`GpuTail`] (see [`record_words`]).
+/// Mirrors `struct Summary` of shaders/step.wgsl in the closed-form kernel: one per rollout. The
+/// general kernel's Summary is the same struct with MAX_PAIRS = M: hmin[M], hmax[M], then the
+/// fields of [`GpuTail`] (see [`Form::record_words`]).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
 pub struct GpuSummary {
@@ -127,29 +93,97 @@ const _: () = assert!(std::mem::size_of::<GpuTail>() == 24);
 const _: () = assert!(std::mem::offset_of!(GpuSummary, min_r2) == 2 * 4 * MAX_PAIRS);
 const TAIL_WORDS: usize = std::mem::size_of::<GpuTail>() / 4;
 
-/// The pair slots of the kernel that runs `agents` agents: 3 in the N ≤ 3 kernel, M beyond.
-pub fn pair_slots(agents: usize) -> usize {
-    if agents <= MAX_AGENTS {
-        MAX_PAIRS
-    } else {
-        agents * (agents - 1) / 2
+/// Which rollout kernel runs a scenario, and the sizes of its records.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Form {
+    /// shaders/closed.wgsl: N ≤ 3, pairs only, the QP in closed form; one module for every such
+    /// scenario (MAX_AGENTS = MAX_PAIRS = 3, AGENTS an override).
+    Closed,
+    /// shaders/general.wgsl: the dual active-set QP, one module per N and n.
+    General { agents: usize, dim: usize },
+}
+
+impl Form {
+    /// The kernel for `sc`: the closed form where it applies (every pair constraint, N ≤ 3),
+    /// the general method otherwise.
+    pub fn of(sc: &Scenario) -> Self {
+        if sc.agents <= MAX_AGENTS {
+            Form::Closed
+        } else {
+            Form::General { agents: sc.agents, dim: sc.dim }
+        }
+    }
+
+    /// Agent slots of the module's arrays (MAX_AGENTS).
+    pub fn agent_slots(self) -> usize {
+        match self {
+            Form::Closed => MAX_AGENTS,
+            Form::General { agents, .. } => agents,
+        }
+    }
+
+    /// Pair slots of the module's arrays (MAX_PAIRS).
+    pub fn pair_slots(self) -> usize {
+        match self {
+            Form::Closed => MAX_PAIRS,
+            Form::General { agents, .. } => agents * (agents - 1) / 2,
+        }
+    }
+
+    /// 32-bit words of one rollout's `Summary`: 12 in the closed form, 2M + 6 in the general
+    /// kernel (1 998 words at N = 32).
+    pub fn record_words(self) -> usize {
+        2 * self.pair_slots() + TAIL_WORDS
+    }
+
+    /// 32-bit words of a rollout's start (status, x₀, goals: shaders/step.wgsl, `inits`).
+    pub fn init_words(self) -> usize {
+        1 + 6 * self.agent_slots()
+    }
+
+    /// 32-bit words of a rollout's state between dispatches (status, x_k, the previous h̃, and
+    /// in the general kernel its QP's warm start: a length and nN constraints).
+    pub fn state_words(self) -> usize {
+        let base = 1 + 3 * self.agent_slots() + self.pair_slots();
+        match self {
+            Form::Closed => base,
+            Form::General { agents, dim } => base + 1 + agents * dim,
+        }
+    }
+
+    /// The module's source, with 64-bit integer arithmetic where `int64` (a device with
+    /// SHADER_INT64).
+    pub fn module(self, int64: bool) -> String {
+        match self {
+            Form::Closed => {
+                [&header_for(self), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_CLOSED_WGSL, STEP_WGSL, CLOSED_WGSL]
+                    .join("\n")
+            }
+            Form::General { agents, .. } => {
+                let source = [
+                    header_for(self).as_str(),
+                    integer_kernels(int64),
+                    RNG_WGSL,
+                    NOISE_GENERAL_WGSL,
+                    QP_GENERAL_WGSL,
+                    STEP_WGSL,
+                    GENERAL_WGSL,
+                ]
+                .join("\n");
+                unroll_loops(&source, agents)
+            }
+        }
     }
 }
 
-/// 32-bit words of one rollout's `Summary` in the kernel for `agents` agents: 12 for N ≤ 3, 2M + 6
-/// beyond (1 998 words, 7 992 bytes, at N = 32).
-pub fn record_words(agents: usize) -> usize {
-    2 * pair_slots(agents) + TAIL_WORDS
-}
-
-/// The rollout kernel's specialisation constants (`override`s of shaders/dynamics.wgsl), in the
+/// The rollout kernels' specialisation constants (`override`s of shaders/step.wgsl), in the
 /// order of `GpuParams::shape`.
-pub const SHAPE_OVERRIDES: [&str; 5] = ["AGENTS", "DIM", "NOMINAL", "INIT", "NOISE_FORM"];
+pub const SHAPE_OVERRIDES: [&str; 4] = ["AGENTS", "DIM", "NOMINAL", "NOISE_FORM"];
 
 impl GpuParams {
     /// The values of `SHAPE_OVERRIDES` for these parameters.
-    pub fn shape(&self) -> [u32; 5] {
-        [self.agents, self.dim, self.nominal, self.init, self.noise_form]
+    pub fn shape(&self) -> [u32; 4] {
+        [self.agents, self.dim, self.nominal, self.noise_form]
     }
 
     /// The parameters of `sc` in f32, for rollouts `base .. base + count`.
@@ -164,9 +198,10 @@ impl GpuParams {
             seed_lo: sc.seed as u32,
             seed_hi: (sc.seed >> 32) as u32,
             nominal: nominal_code(sc.nominal),
-            init: init_code(sc.init),
             noise_form: noise_code(sc.noise_form),
             row_stride,
+            step_begin: 0,
+            step_end: 0,
             dt: sc.dt as f32,
             d_safe2: (sc.d_safe * sc.d_safe) as f32,
             w_bar: sc.w_bar as f32,
@@ -176,13 +211,8 @@ impl GpuParams {
             rho: if sc.robust_margin { 1.0 } else { 0.0 },
             kp: sc.kp as f32,
             v_max: sc.v_max as f32,
-            box_lo: sc.box_lo as f32,
-            box_hi: sc.box_hi as f32,
-            radius: sc.radius as f32,
-            min_separation: sc.min_separation as f32,
-            indexed: 0,
-            step_begin: 0,
-            step_end: 0,
+            _pad0: 0.0,
+            _pad1: 0.0,
         }
     }
 }
@@ -197,8 +227,9 @@ fn widen(v: f32) -> f64 {
     }
 }
 
-/// The backend-independent record of rollout `index` from its `Summary` words (`record_words`
-/// of them) in a kernel with `slots` pair slots, of which the scenario's `pairs` are used.
+/// The backend-independent record of rollout `index` from its `Summary` words
+/// (`Form::record_words` of them) in a kernel with `slots` pair slots, of which the scenario's
+/// `pairs` are used.
 pub fn decode(words: &[u32], slots: usize, pairs: usize, index: u64) -> RolloutSummary {
     let f = |k: usize| widen(f32::from_bits(words[k]));
     let item = |p: usize| crate::dynamics::PairExtremes { hmin: f(p), hmax: f(slots + p) };
@@ -229,20 +260,12 @@ pub fn record_flags(record: &[u32]) -> u32 {
     record[record.len() - 1]
 }
 
-/// The WGSL codes of the scenario's choices (the `NOMINAL`, `INIT`, `NOISE_FORM` overrides and
-/// the params fields of the same names).
+/// The WGSL codes of the scenario's choices (the `NOMINAL` and `NOISE_FORM` overrides and the
+/// params fields of the same names).
 pub fn nominal_code(n: Nominal) -> u32 {
     match n {
         Nominal::Goal => 0,
         Nominal::Zero => 1,
-    }
-}
-
-/// See [`nominal_code`].
-pub fn init_code(i: Init) -> u32 {
-    match i {
-        Init::Box => 0,
-        Init::Circle => 1,
     }
 }
 
@@ -254,15 +277,13 @@ pub fn noise_code(n: NoiseForm) -> u32 {
     }
 }
 
-/// The shaders' pair order, from the one pair table. For the N ≤ 3 kernel `pair_i` and `pair_j`,
+/// The shaders' pair order, from the one pair table. For the closed form `pair_i` and `pair_j`,
 /// the agents of pair p, two bits an agent packed in a constant (a shift is cheap where an
-/// indexed array is not). Beyond, the swarm kernel's loops walk the pairs in order from
-/// `PAIR_FIRST` with `pair_next` (src/dynamics/mod.rs `next_pair`): a constant table indexed by
-/// a loop counter is copied into memory at every lookup by the SPIR-V translation (walking
-/// instead, with the kernel's arrays passed by pointer: 5.4× faster at N = 8 on lavapipe,
-/// BENCHMARKS.md).
-fn pair_functions(agents: usize) -> String {
-    if agents <= MAX_AGENTS {
+/// indexed array is not). The general kernel's loops walk the pairs in order from `PAIR_FIRST`
+/// with `pair_next` (src/dynamics/mod.rs `next_pair`): a constant table indexed by a loop
+/// counter is copied into memory at every lookup by the SPIR-V translation.
+fn pair_functions(form: Form) -> String {
+    let Form::General { agents, .. } = form else {
         let table = crate::dynamics::pair_table::<MAX_PAIRS>(MAX_AGENTS);
         let pack =
             |f: fn(&(usize, usize)) -> usize| table.iter().enumerate().map(|(p, q)| f(q) << (2 * p)).sum::<usize>();
@@ -272,7 +293,7 @@ fn pair_functions(agents: usize) -> String {
             pack(|q| q.0),
             pack(|q| q.1)
         );
-    }
+    };
     let first = crate::dynamics::pair_list(agents)[0];
     format!(
         "const PAIR_FIRST = vec2<u32>({}u, {}u);\n\
@@ -282,27 +303,24 @@ fn pair_functions(agents: usize) -> String {
     )
 }
 
-/// The constants every shader module of the N ≤ 3 kernel starts with, generated from the Rust
+/// The constants every shader module of the closed form starts with, generated from the Rust
 /// ones.
 pub fn header() -> String {
-    header_for(MAX_AGENTS)
+    header_for(Form::Closed)
 }
 
-/// The header of the kernel for `agents` agents: the N ≤ 3 one, or a swarm kernel's with
-/// MAX_AGENTS = N and MAX_PAIRS = M.
-pub fn header_for(agents: usize) -> String {
-    use crate::rng::{BALL_RADIUS2, M0, M1, TAG_GOAL, TAG_NOISE, TAG_POSITION, W0, W1};
+/// The header of the module of `form`, with its MAX_AGENTS, MAX_PAIRS and record offsets.
+pub fn header_for(form: Form) -> String {
+    use crate::qp::dual::Real;
+    use crate::rng::{BALL_RADIUS2, M0, M1, TAG_NOISE, W0, W1};
     let code = |c: u32| format!("{c}u");
-    let max_agents = agents.max(MAX_AGENTS);
-    let max_pairs = pair_slots(agents);
+    let (max_agents, max_pairs) = (form.agent_slots(), form.pair_slots());
     format!(
         "// Generated by psicert (src/backend/gpu/layout.rs): do not edit.\n\
          const PHILOX_M0: u32 = {M0:#x}u;\n\
          const PHILOX_M1: u32 = {M1:#x}u;\n\
          const PHILOX_W0: u32 = {W0:#x}u;\n\
          const PHILOX_W1: u32 = {W1:#x}u;\n\
-         const TAG_POSITION: u32 = {TAG_POSITION:#x}u;\n\
-         const TAG_GOAL: u32 = {TAG_GOAL:#x}u;\n\
          const TAG_NOISE: u32 = {TAG_NOISE:#x}u;\n\
          const BALL_RADIUS2_F32: f32 = {BALL_RADIUS2}.0;\n\
          const BALL_RADIUS2_HI: u32 = {}u;\n\
@@ -310,124 +328,82 @@ pub fn header_for(agents: usize) -> String {
          const BIG: f32 = {BIG:e};\n\
          const NOMINAL_GOAL: u32 = {};\n\
          const NOISE_VELOCITY: u32 = {};\n\
-         const INIT_BOX: u32 = {};\n\
-         const INIT_CIRCLE: u32 = {};\n\
          {}\
          const MAX_AGENTS: u32 = {max_agents}u;\n\
          const MAX_PAIRS: u32 = {max_pairs}u;\n\
-         const MAX_INIT_ATTEMPTS: u32 = {MAX_INIT_ATTEMPTS}u;\n\
          const MAX_NOISE_ATTEMPTS: u32 = {MAX_NOISE_ATTEMPTS}u;\n\
          const FLAG_VIOLATED: u32 = {FLAG_VIOLATED}u;\n\
          const FLAG_COLLIDED: u32 = {FLAG_COLLIDED}u;\n\
          const FLAG_NONFINITE: u32 = {FLAG_NONFINITE}u;\n\
          const FLAG_INIT_FAILED: u32 = {FLAG_INIT_FAILED}u;\n\
-         const FLAG_NEEDS_QP: u32 = {FLAG_NEEDS_QP}u;\n\
          const FLAG_TRUNCATED: u32 = {FLAG_TRUNCATED}u;\n\
          const QP_SINGULAR: f32 = {QP_SINGULAR_F32:e};\n\
          const QP_FEAS_TOL: f32 = {QP_FEAS_TOL_F32:e};\n\
          const QP_REFINE_BELOW: f32 = {QP_REFINE_BELOW_F32:e};\n\
-         const QP_OMEGA: f32 = {QP_OMEGA_F32:?};\n\
-         const QP_OMEGA_LATE: f32 = {QP_OMEGA_LATE_F32:?};\n\
-         const QP_OMEGA_SWITCH: u32 = {QP_OMEGA_SWITCH}u;\n\
-         const QP_SWARM_TOL: f32 = {QP_SWARM_TOL_F32:e};\n\
-         const QP_MAX_SWEEPS: u32 = {QP_MAX_SWEEPS}u;\n\
-         const QP_EXTRAPOLATE: f32 = {QP_EXTRAPOLATE_F32:?};\n\
-         const QP_DUAL_VIOLATED: f32 = {QP_DUAL_VIOLATED_F32:?};\n\
-         const QP_DUAL_DEPENDENT: f32 = {QP_DUAL_DEPENDENT_F32:e};\n\
+         const QP_GENERAL_TOL: f32 = {:e};\n\
+         const QP_DUAL_VIOLATED: f32 = {:e};\n\
+         const QP_DUAL_DEPENDENT: f32 = {:e};\n\
+         const QP_DUAL_WARM_KEPT: f32 = {:e};\n\
          {}\
          override WORKGROUP_SIZE: u32;\n",
         BALL_RADIUS2 >> 32,
         BALL_RADIUS2 & 0xFFFF_FFFF,
         code(nominal_code(Nominal::Goal)),
         code(noise_code(NoiseForm::Velocity)),
-        code(init_code(Init::Box)),
-        code(init_code(Init::Circle)),
-        pair_functions(agents),
-        swarm_offsets(agents),
+        pair_functions(form),
+        <f32 as Real>::KKT_TOLERANCE,
+        <f32 as Real>::VIOLATED,
+        <f32 as Real>::DEPENDENT,
+        <f32 as Real>::WARM_KEPT,
+        record_offsets(form),
     )
 }
 
-/// 32-bit words a rollout of the swarm kernel (shaders/swarm.wgsl) keeps in its buffers: the
-/// host's initial configuration (status, x₀, goals) and the state between dispatches (status,
-/// x_k, the previous h̃ of every pair, the QP's warm start — the multipliers of the last two
-/// steps): 197 and 1 585 words at N = 32.
-pub fn init_words(agents: usize) -> usize {
-    1 + 6 * agents
-}
-
-/// See [`init_words`].
-pub fn state_words(agents: usize) -> usize {
-    1 + 3 * agents + 3 * pair_slots(agents)
-}
-
-/// The offsets of a swarm kernel's state record (none in the N ≤ 3 kernel).
-fn swarm_offsets(agents: usize) -> String {
-    if agents <= MAX_AGENTS {
-        return String::new();
-    }
-    let m = pair_slots(agents);
-    format!(
+/// The sizes and offsets of a module's start and state records.
+fn record_offsets(form: Form) -> String {
+    let (n, m) = (form.agent_slots(), form.pair_slots());
+    let mut out = format!(
         "const INIT_WORDS: u32 = {}u;\n\
          const STATE_WORDS: u32 = {}u;\n\
          const STATE_X: u32 = 1u;\n\
-         const STATE_PREV: u32 = {}u;\n\
-         const STATE_LAMBDA: u32 = {}u;\n\
-         const STATE_LAMBDA_PREV: u32 = {}u;\n",
-        init_words(agents),
-        state_words(agents),
-        1 + 3 * agents,
-        1 + 3 * agents + m,
-        1 + 3 * agents + 2 * m
-    )
+         const STATE_PREV: u32 = {}u;\n",
+        form.init_words(),
+        form.state_words(),
+        1 + 3 * n,
+    );
+    if let Form::General { agents, dim } = form {
+        out.push_str(&format!("const STATE_WARM: u32 = {}u;\nconst QP_NV: u32 = {}u;\n", 1 + 3 * n + m, agents * dim));
+    }
+    out
 }
 
 pub const INT32_WGSL: &str = include_str!("../../../shaders/int32.wgsl");
 pub const INT64_WGSL: &str = include_str!("../../../shaders/int64.wgsl");
 pub const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 pub const NOISE_WGSL: &str = include_str!("../../../shaders/noise.wgsl");
-pub const NOISE_SWARM_WGSL: &str = include_str!("../../../shaders/noise_swarm.wgsl");
-pub const QP_WGSL: &str = include_str!("../../../shaders/qp.wgsl");
-pub const QP_SWARM_WGSL: &str = include_str!("../../../shaders/qp_swarm.wgsl");
+pub const NOISE_GENERAL_WGSL: &str = include_str!("../../../shaders/noise_general.wgsl");
+pub const QP_CLOSED_WGSL: &str = include_str!("../../../shaders/qp_closed.wgsl");
+pub const QP_GENERAL_WGSL: &str = include_str!("../../../shaders/qp_general.wgsl");
+#[cfg(test)]
+pub const QP_GENERAL_CHECK_WGSL: &str = include_str!("../../../shaders/qp_general_check.wgsl");
 pub const STEP_WGSL: &str = include_str!("../../../shaders/step.wgsl");
-pub const DYNAMICS_WGSL: &str = include_str!("../../../shaders/dynamics.wgsl");
-pub const SWARM_WGSL: &str = include_str!("../../../shaders/swarm.wgsl");
+pub const CLOSED_WGSL: &str = include_str!("../../../shaders/closed.wgsl");
+pub const GENERAL_WGSL: &str = include_str!("../../../shaders/general.wgsl");
 pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 
-/// The N ≤ 3 rollout module: header, Philox and samplers, QP, and the kernel (entry point
-/// `rollout`), with Philox and the ball test in 32-bit integers (any device).
 #[cfg(test)]
-pub fn rollout_module() -> String {
-    rollout_module_for(MAX_AGENTS, 2, false)
-}
-
-/// The rollout module for `agents` agents: the N ≤ 3 kernel with the closed form (entry point
-/// `rollout`), or the swarm kernel built for this N and `dim` (entry point `swarm_steps`), with
-/// 64-bit integer arithmetic where `int64` (a device with SHADER_INT64).
-pub fn rollout_module_for(agents: usize, dim: usize, int64: bool) -> String {
-    if agents <= MAX_AGENTS {
-        let header = header_for(agents);
-        return [&header, integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_WGSL, STEP_WGSL, DYNAMICS_WGSL].join("\n");
-    }
-    let source = [
-        header_for(agents).as_str(),
-        integer_kernels(int64),
-        RNG_WGSL,
-        NOISE_SWARM_WGSL,
-        QP_SWARM_WGSL,
-        STEP_WGSL,
-        SWARM_WGSL,
-    ]
-    .join("\n");
-    // The dual method after it: written out (no loop to unroll) or its array form, whose loops
-    // over pairs and agents are written out as the kernel's are.
-    unroll_loops(&(source + "\n" + &super::dual::qp_dual_source(agents, dim)), agents)
+/// The general module of `agents` agents in `dim` with the test entry point over its QP
+/// (shaders/qp_general_check.wgsl).
+pub fn general_check_module(agents: usize, dim: usize, int64: bool) -> String {
+    let form = Form::General { agents, dim };
+    unroll_loops(&(form.module(int64) + "\n" + QP_GENERAL_CHECK_WGSL), agents)
 }
 
 /// Every loop `for (var v = 0u; v < B; v = v + 1u) { … }` of `source` whose bound B is MAX_PAIRS,
 /// MAX_AGENTS or a literal, written out as one block `{ let v = ku; … }` for each k (inner loops
 /// first). lavapipe keeps every array indexed at run time in per-lane scratch memory, each access
 /// a loop over the lanes, and counts every loop iteration against its limit a dispatch; with the
-/// indices constant the arrays become registers (docs/design.md §2.2).
+/// indices constant the arrays become registers (docs/design.md §9).
 pub(super) fn unroll_loops(source: &str, agents: usize) -> String {
     // Without the comments (line comments only in shaders/), whose braces would count.
     let code: Vec<&str> = source.lines().map(|l| l.find("//").map_or(l, |c| &l[..c])).collect();
@@ -460,7 +436,7 @@ fn unroll_in(source: &str, agents: usize) -> String {
         // Written out, a `break` or `continue` would leave the loop around the copies instead.
         assert!(
             !body.contains("break") && !body.contains("continue"),
-            "a loop over {var} that the swarm module writes out has a break or continue"
+            "a loop over {var} that the general module writes out has a break or continue"
         );
         out.push_str(&rest[..at]);
         for k in 0..n {
@@ -479,7 +455,7 @@ fn loop_bound(head: &str, var: &str, agents: usize) -> Option<(usize, usize)> {
     let tail = head.strip_prefix(&start)?;
     let bound: String = tail.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
     let n = match bound.as_str() {
-        "MAX_PAIRS" => pair_slots(agents),
+        "MAX_PAIRS" => agents * (agents - 1) / 2,
         "MAX_AGENTS" => agents,
         literal => literal.strip_suffix('u')?.parse().ok()?,
     };
@@ -504,7 +480,7 @@ pub fn checks_module() -> String {
 
 /// The test entry points with the integer kernels `rollout_module_for(int64)` uses.
 pub fn checks_module_for(int64: bool) -> String {
-    [header().as_str(), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_WGSL, CHECKS_WGSL].join("\n")
+    [header().as_str(), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_CLOSED_WGSL, CHECKS_WGSL].join("\n")
 }
 
 /// Mirrors `struct KatCase` of shaders/checks.wgsl.

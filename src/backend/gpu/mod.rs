@@ -1,25 +1,18 @@
-//! The `gpu` backend: WGSL rollout kernel (f32) with the QP in-shader (the closed form for
-//! N ≤ 3, dual coordinate ascent beyond), streamed through fixed-size batches on any wgpu
-//! adapter — a real GPU, or the software Vulkan adapter (lavapipe) that CI and GPU-less
-//! machines use.
+//! The `gpu` backend: WGSL rollout kernels (f32) with the QP in-shader — the closed form for
+//! N ≤ 3, the dual active-set method for any N — streamed through fixed-size batches on any
+//! wgpu adapter: a real GPU, or the software Vulkan adapter (lavapipe) that CI and GPU-less
+//! machines use to check the kernels. A rollout the kernel could not finish cleanly (a solve
+//! that failed its check, or a dispatch the driver cut short) is re-run in f64 on the cpu.
 
 pub(crate) mod checks;
 mod device;
-mod dual;
 mod engine;
 pub(crate) mod layout;
-mod swarm;
 
 #[cfg(test)]
 pub(crate) use device::compute_pipeline;
-pub use device::{GpuOptions, SwarmQp, DUAL_FROM_AGENTS};
+pub use device::{GpuOptions, STEPS_PER_DISPATCH};
 pub use engine::GpuEngine;
-/// The swarm kernel's QP settings (shaders/qp_swarm.wgsl), for programs that replay it
-/// (examples/hildreth_replay.rs, examples/dual_f32_replay.rs).
-pub use layout::{
-    QP_DUAL_DEPENDENT_F32, QP_DUAL_VIOLATED_F32, QP_EXTRAPOLATE_F32, QP_MAX_SWEEPS, QP_OMEGA_F32, QP_OMEGA_LATE_F32,
-    QP_OMEGA_SWITCH, QP_SWARM_TOL_F32,
-};
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
@@ -34,16 +27,14 @@ pub const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 /// hmax of every pair at N ≤ 3 and for the smallest squared distance r² (what the collision
 /// band tests) at every N (docs/guide.md, "GPU vs CPU tolerance"); also the width of the band
 /// around each threshold inside which a GPU rollout is re-simulated in f64 before it is
-/// labelled (the h̃ thresholds of the swarm kernel take `SWARM_H_TOLERANCE`).
+/// labelled (the h̃ thresholds of the general kernel take `SWARM_H_TOLERANCE`).
 pub const F32_TOLERANCE: f64 = 1e-4;
 
-/// The stated tolerance of the swarm kernel's (N > 3) hmin and hmax, in the same form; its
-/// distances keep `F32_TOLERANCE`. The f32 QP answer (accepted by a KKT check of τ = 10⁻⁵ times
-/// each constraint's scale) and the f32 state feed each other along a jammed swarm's steps, and
-/// h̃ = h + ψA·(u_i − u_j) carries both, so it differs from the f64 one by more than
-/// `F32_TOLERANCE`: the worst seen on lavapipe was 2.1e-3 (N = 8) and 3.6e-3 (N = 16) over 600
-/// rollouts each and 1.7e-3 over 96 at N = 32, with 1–2% of the rollouts beyond 1e-4
-/// (docs/design.md §9).
+/// The stated tolerance of the general kernel's (N > 3) hmin and hmax, in the same form; its
+/// distances keep `F32_TOLERANCE`. The f32 QP answer (accepted by the KKT check with the f32 τ)
+/// and the f32 state feed each other along a jammed swarm's steps, and h̃ = h + ψA·(u_i − u_j)
+/// carries both, so it differs from the f64 one by more than `F32_TOLERANCE` (docs/design.md
+/// §9, BENCHMARKS.md).
 pub const SWARM_H_TOLERANCE: f64 = 2e-2;
 
 /// A wgpu instance over every backend compiled in (Vulkan).
@@ -114,8 +105,11 @@ pub struct GpuBackend {
     engine: Mutex<GpuEngine>,
     adapter: String,
     software: bool,
-    /// Swarm rollouts whose f32 QP missed its KKT check, re-run in f64 on the cpu, so far.
+    /// Rollouts re-run in f64 on the cpu (a solve that failed its f32 check, or a dispatch
+    /// the driver cut short), so far.
     fallbacks: std::sync::atomic::AtomicU64,
+    /// Of those, the rollouts in a dispatch the driver cut short.
+    cut: std::sync::atomic::AtomicU64,
 }
 
 impl GpuBackend {
@@ -133,30 +127,29 @@ impl GpuBackend {
         opts: GpuOptions,
     ) -> Result<Self, BackendError> {
         let engine = GpuEngine::new(device, queue, opts)?;
-        // A lower sweep cap changes which swarm rollouts are the cpu backend's: every output
-        // file records it with the adapter.
+        // Where a driver cuts dispatches, the steps a dispatch decide which rollouts are the
+        // cpu backend's: a setting other than the default is recorded with the adapter.
         let mut adapter = describe(info);
-        if opts.sweeps != QP_MAX_SWEEPS {
-            adapter.push_str(&format!("; swarm QP capped at {} sweeps", opts.sweeps));
+        if opts.steps_per_dispatch != STEPS_PER_DISPATCH {
+            adapter.push_str(&format!("; steps a dispatch: {}", opts.steps_per_dispatch));
         }
-        match opts.swarm_qp {
-            SwarmQp::Auto => {}
-            SwarmQp::Dual => adapter.push_str("; swarm QP: dual method, the sweeps behind it"),
-            SwarmQp::DualAlone => adapter.push_str("; swarm QP: dual method alone"),
-            SwarmQp::Sweeps => adapter.push_str("; swarm QP: sweeps alone"),
-        }
-        Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default() })
+        Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default(), cut: Default::default() })
     }
 
     /// Whether the adapter is a software one (lavapipe).
     pub fn is_software(&self) -> bool {
         self.software
     }
+}
 
-    /// Rollouts that the zero-nominal fast kernel flagged and the full kernel re-ran, so far.
-    pub fn reruns(&self) -> u64 {
-        self.engine.lock().map(|e| e.reruns()).unwrap_or(0)
-    }
+/// Why a rollout of the kernel is re-run in f64.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Redo {
+    No,
+    /// A solve failed its check.
+    Failed,
+    /// The driver cut its dispatch short.
+    Cut,
 }
 
 /// The largest term of a step the f32 kernel is given: a factor of 10² below f32's largest
@@ -239,10 +232,14 @@ impl Backend for GpuBackend {
         }
     }
 
-    /// Swarm rollouts (N > 3) re-run in f64 on the cpu backend because a QP of theirs missed its
-    /// f32 KKT check, so far.
+    /// Rollouts re-run in f64 on the cpu backend (a solve that missed its f32 check, or a
+    /// dispatch the driver cut short), so far.
     fn cpu_fallbacks(&self) -> u64 {
         self.fallbacks.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    fn cut_short(&self) -> u64 {
+        self.cut.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
@@ -268,38 +265,36 @@ impl Backend for GpuBackend {
     ) -> Result<(), BackendError> {
         self.check(sc)?;
         let pairs = sc.pairs();
-        let (slots, words) = (layout::pair_slots(sc.agents), layout::record_words(sc.agents));
-        let swarm = sc.agents > crate::qp::closed::CLOSED_FORM_AGENTS;
+        let form = layout::Form::of(sc);
+        let (slots, words) = (form.pair_slots(), form.record_words());
         let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
-        // A fast device returns more summaries than one host thread converts (BENCHMARKS.md):
-        // convert each batch on every core, then hand the summaries over in order.
-        let mut converted: Vec<RolloutSummary> = Vec::new();
+        // A fast device returns more records than one host thread converts: convert each batch
+        // on every core, then hand the summaries over in order.
+        let mut converted: Vec<(RolloutSummary, Redo)> = Vec::new();
         engine.run(sc, range, &mut |first, batch| {
             use rayon::prelude::*;
+            // One rule for every N: a rollout the f32 kernel could not finish cleanly — a solve
+            // that failed its check (the kernel stops it there) or a dispatch the driver cut
+            // short (its numbers are wrong) — is the cpu backend's, in f64, counted.
             batch
                 .par_chunks_exact(words)
                 .enumerate()
-                .map(|(k, r)| layout::decode(r, slots, pairs, first + k as u64))
+                .map(|(k, r)| {
+                    let s = layout::decode(r, slots, pairs, first + k as u64);
+                    let redo = if layout::record_flags(r) & layout::FLAG_TRUNCATED != 0 {
+                        Redo::Cut
+                    } else if s.solver_failures > 0 {
+                        Redo::Failed
+                    } else {
+                        return (s, Redo::No);
+                    };
+                    (RolloutSummary { rerun_f64: true, ..crate::backend::cpu::rollout_f64(sc, s.index) }, redo)
+                })
                 .collect_into_vec(&mut converted);
-            // The swarm QP in f32 is iterative: a rollout with a solve that missed its check
-            // is the cpu backend's (f64, exact dual QP), never a failure-laden f32 one (the
-            // kernel stops such a rollout at that solve). The closed form (N ≤ 3) keeps its own
-            // counts.
-            if swarm {
-                let redo: Vec<usize> = (0..converted.len()).filter(|&k| converted[k].solver_failures > 0).collect();
-                let redone: Vec<RolloutSummary> = redo
-                    .par_iter()
-                    .map(|&k| RolloutSummary {
-                        rerun_f64: true,
-                        ..crate::dynamics::simulate(sc, converted[k].index, &mut crate::qp::DualQp::default(), None)
-                    })
-                    .collect();
-                self.fallbacks.fetch_add(redo.len() as u64, std::sync::atomic::Ordering::Relaxed);
-                for (k, r) in redo.into_iter().zip(redone) {
-                    converted[k] = r;
-                }
-            }
-            converted.drain(..).for_each(&mut *each);
+            use std::sync::atomic::Ordering::Relaxed;
+            self.fallbacks.fetch_add(converted.iter().filter(|(_, r)| *r != Redo::No).count() as u64, Relaxed);
+            self.cut.fetch_add(converted.iter().filter(|(_, r)| *r == Redo::Cut).count() as u64, Relaxed);
+            converted.drain(..).for_each(|(s, _)| each(s));
         })
     }
 }

@@ -59,44 +59,53 @@ fn struct_size(module: &naga::Module, name: &str) -> u32 {
         .unwrap_or_else(|| panic!("no struct {name}"))
 }
 
-#[test]
-fn rollout_module_validates_and_layouts_match() {
-    let m = validate("rollout module", &rollout_module());
-    assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
-    assert_eq!(struct_size(&m, "Summary") as usize, std::mem::size_of::<GpuSummary>());
-    offsets_match(
-        &m,
-        "Params",
-        &offsets!(GpuParams: agents, dim, steps, count, base_lo, base_hi, seed_lo, seed_hi, nominal, init, noise_form, row_stride, dt, d_safe2, w_bar, psi, alpha, eps2, rho, kp, v_max, box_lo, box_hi, radius, min_separation, indexed, step_begin, step_end),
-    );
-    offsets_match(
-        &m,
-        "Summary",
-        &offsets!(GpuSummary: hmin, hmax, min_r2, h0_min, max_r2, max_step_change, solver_failures, flags),
-    );
-    assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
+fn caps(int64: bool) -> naga::valid::Capabilities {
+    if int64 {
+        naga::valid::Capabilities::SHADER_INT64
+    } else {
+        naga::valid::Capabilities::default()
+    }
 }
 
-/// The swarm module of every N it is built for (in dim 3 where its dual method is written out
-/// for the most agents): valid, `Summary` of `record_words` words (the engine's stride), the same
-/// `Params`.
+/// The closed-form module: valid, its `Params` and `Summary` where the Rust mirrors put them.
 #[test]
-fn swarm_modules_validate_and_layouts_match() {
-    // Written out to nN = 32; beyond, the dual method's array form (N = 11 in dim 3, 31 and 32).
-    for (n, dim) in [(4, 2), (5, 2), (8, 2), (10, 3), (11, 3), (16, 2), (31, 2), (32, 2)] {
+fn closed_module_validates_and_layouts_match() {
+    for int64 in [false, true] {
+        let m = validate_with("closed module", &Form::Closed.module(int64), caps(int64));
+        assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
+        assert_eq!(struct_size(&m, "Summary") as usize, std::mem::size_of::<GpuSummary>());
+        offsets_match(
+            &m,
+            "Params",
+            &offsets!(GpuParams: agents, dim, steps, count, base_lo, base_hi, seed_lo, seed_hi, nominal, noise_form, row_stride, step_begin, step_end, dt, d_safe2, w_bar, psi, alpha, eps2, rho, kp, v_max),
+        );
+        offsets_match(
+            &m,
+            "Summary",
+            &offsets!(GpuSummary: hmin, hmax, min_r2, h0_min, max_r2, max_step_change, solver_failures, flags),
+        );
+        assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
+    }
+}
+
+/// The general module at the smallest and largest N in both dimensions, and with its test entry
+/// point: valid, `Summary` of `record_words` words (the engine's stride), the same `Params`,
+/// every loop over pairs or agents written out.
+#[test]
+fn general_modules_validate_and_layouts_match() {
+    for (n, dim) in [(4, 2), (5, 3), (32, 2)] {
         for int64 in [false, true] {
-            let caps =
-                if int64 { naga::valid::Capabilities::SHADER_INT64 } else { naga::valid::Capabilities::default() };
-            let source = rollout_module_for(n, dim, int64);
-            // Every loop over pairs or agents written out, the array form's too.
+            let form = Form::General { agents: n, dim };
+            let source = form.module(int64);
             assert!(!source.contains("< MAX_PAIRS;") && !source.contains("< MAX_AGENTS;"), "N = {n}");
-            assert_eq!(source.contains("var<private> gi_rr"), n * dim > 32, "N = {n}");
-            let m = validate_with(&format!("swarm module N = {n}"), &source, caps);
-            assert_eq!(struct_size(&m, "Summary") as usize, 4 * record_words(n), "N = {n}");
+            let m = validate_with(&format!("general module N = {n}"), &source, caps(int64));
+            assert_eq!(struct_size(&m, "Summary") as usize, 4 * form.record_words(), "N = {n}");
             assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
-            assert!(m.entry_points.iter().any(|e| e.name == "swarm_steps"));
+            assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
         }
     }
+    let m = validate("general check module", &general_check_module(5, 3, false));
+    assert!(m.entry_points.iter().any(|e| e.name == "qp_general_batch"));
 }
 
 #[test]
@@ -113,13 +122,10 @@ fn checks_module_validates_and_layouts_match() {
     }
 }
 
-/// The variants with 64-bit integers (int64.wgsl, devices with SHADER_INT64) validate too.
+/// The checks module with 64-bit integers (int64.wgsl, devices with SHADER_INT64) validates too.
 #[test]
-fn int64_variants_validate() {
-    let caps = naga::valid::Capabilities::SHADER_INT64;
-    let r = validate_with("rollout module (int64)", &crate::backend::gpu::layout::rollout_module_for(3, 2, true), caps);
-    assert!(r.entry_points.iter().any(|e| e.name == "rollout"));
-    let c = validate_with("checks module (int64)", &crate::backend::gpu::layout::checks_module_for(true), caps);
+fn int64_checks_validate() {
+    let c = validate_with("checks module (int64)", &checks_module_for(true), caps(true));
     assert!(c.entry_points.iter().any(|e| e.name == "philox_kat"));
 }
 
@@ -151,12 +157,13 @@ fn header_carries_the_rust_constants() {
         INT64_WGSL,
         RNG_WGSL,
         NOISE_WGSL,
-        NOISE_SWARM_WGSL,
-        QP_WGSL,
-        QP_SWARM_WGSL,
+        NOISE_GENERAL_WGSL,
+        QP_CLOSED_WGSL,
+        QP_GENERAL_WGSL,
+        QP_GENERAL_CHECK_WGSL,
         STEP_WGSL,
-        DYNAMICS_WGSL,
-        SWARM_WGSL,
+        CLOSED_WGSL,
+        GENERAL_WGSL,
         CHECKS_WGSL,
     ] {
         for name in &generated {
@@ -195,28 +202,38 @@ fn a_break_in_a_written_out_loop_is_refused() {
     unroll_loops("for (var a = 0u; a < MAX_AGENTS; a = a + 1u) { if (x) { break; } }", 4);
 }
 
-/// In the swarm module no loop over the pairs, the agents or the Philox rounds is left (lavapipe
-/// keeps an array indexed at run time in per-lane scratch memory and counts every loop iteration
-/// against its limit): only loops whose bounds are known at run time only — the step loop, the
-/// sweeps, the noise draws, the unused start draw of rng.wgsl and the truncation check's (the
-/// dual method, written out, has one loop, of its passes).
+/// In the general module no loop over the pairs, the agents or the Philox rounds is left (a
+/// driver keeps an array indexed at run time in memory): only loops whose bounds are known at
+/// run time — the step loop, the noise draws, the dual method's passes and its loops over the
+/// active set, the warm start's, and the truncation check's.
 #[test]
-fn swarm_module_keeps_only_its_runtime_loops() {
+fn general_module_keeps_only_its_runtime_loops() {
     for int64 in [false, true] {
-        let m = rollout_module_for(8, 2, int64);
+        let m = Form::General { agents: 8, dim: 2 }.module(int64);
         assert!(!m.contains("< MAX_PAIRS;") && !m.contains("< MAX_AGENTS;"), "int64 {int64}");
         let conditions: Vec<&str> = m
             .lines()
             .filter(|l| l.contains("for (var"))
             .map(|l| l.split(';').nth(1).expect("a for loop has a condition").trim())
             .collect();
-        let runtime =
-            ["attempt < MAX_INIT_ATTEMPTS", "i < agents", "d < dim", "j < agents", "sweep < QP_SWEEPS", "t < n"];
+        let runtime = [
+            "t < n",
+            "t < qp_warm_len",
+            "k < n",
+            "l < k",
+            "kk < n",
+            "m < n",
+            "k < gi_q",
+            "x < col + 2u",
+            "x < col",
+            "x <= col",
+            "col + 1u < n",
+            "k + 1u < n",
+        ];
         for c in &conditions {
-            assert!(runtime.contains(c), "a loop over `{c}` is left in the swarm module (int64 {int64})");
+            assert!(runtime.contains(c), "a loop over `{c}` is left in the general module (int64 {int64})");
         }
-        assert_eq!(conditions.iter().filter(|c| **c == "sweep < QP_SWEEPS").count(), 1);
         let loops = m.matches("loop {").count();
-        assert_eq!(loops, 3, "the step loop, the noise draws and the dual method's passes");
+        assert_eq!(loops, 4, "the step loop, the noise draws, the drops of the warm start and the method's passes");
     }
 }

@@ -3,7 +3,8 @@
 //! where they fail.
 
 use crate::backend::gpu::layout::{GpuKatCase, GpuQpCase};
-use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions, SwarmQp, QP_MAX_SWEEPS};
+use crate::backend::gpu::layout::Form;
+use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend};
 use crate::dynamics::{pair_constraints, step_terms};
 use crate::qp::{ClosedForm, Qp, Vec3};
@@ -172,27 +173,30 @@ fn loop_probe_reports_the_drivers_limit() {
     assert!((65_535..=checks::PROBE_ITERATIONS).contains(&n), "{n}");
 }
 
-/// A horizon long enough to pass lavapipe's limit of 65535 loop iterations an invocation group:
-/// the run either matches the cpu backend (an adapter without the limit) or fails with the
-/// truncation error; it never returns the cut-short rollouts. A horizon well inside the limit
-/// runs and matches on every adapter.
+/// A horizon in one dispatch long enough to pass lavapipe's limit of 65 535 loop iterations an
+/// invocation group: the rollouts it cuts come back re-run in f64 on the cpu, counted, every one
+/// the cpu backend's own bit for bit, and the others within the f32 tolerance; in dispatches of
+/// the default length nothing is cut. Never the cut-short numbers.
 #[test]
-fn loops_cut_short_by_the_driver_are_an_error() {
-    let Some(gpu) = backend(64) else { return };
+fn dispatches_cut_by_the_driver_are_rerun_in_f64() {
+    let Some((device, queue, info)) = gpu() else { return };
     let crossing = Scenario::preset("crossing").unwrap();
-    for steps in [5_000, 40_000] {
-        let sc = Scenario { agents: 2, steps, dt: 0.001, ..crossing.clone() };
-        match gpu.run(&sc, 0..16) {
-            Ok(g) => {
-                let c = CpuBackend.run(&sc, 0..16).unwrap();
-                compare("crossing, long horizon", &sc, &g, &c);
-                eprintln!("K = {steps}: the adapter ran every loop to its end");
-            }
-            Err(e) => {
-                assert!(e.to_string().contains("cut the rollout kernel's loops short"), "K = {steps}: {e}");
-                assert!(steps > 5_000, "K = {steps} is inside every known limit: {e}");
-                eprintln!("K = {steps}: {e}");
-            }
+    let sc = Scenario { agents: 2, steps: 40_000, dt: 0.001, ..crossing };
+    let c = CpuBackend.run(&sc, 0..16).unwrap();
+    for steps_per_dispatch in [40_001, crate::backend::gpu::STEPS_PER_DISPATCH * 64] {
+        let opts = GpuOptions { batch: 64, steps_per_dispatch, ..GpuOptions::default() };
+        let gpu = GpuBackend::with_device(device, queue, info, opts).unwrap();
+        let g = gpu.run(&sc, 0..16).unwrap();
+        let reran = g.iter().filter(|r| r.rerun_f64).count() as u64;
+        assert_eq!(gpu.cpu_fallbacks(), reran);
+        for (a, b) in g.iter().zip(&c).filter(|(a, _)| a.rerun_f64) {
+            assert_eq!(format!("{a:?}"), format!("{:?}", RolloutSummary { rerun_f64: true, ..b.clone() }));
+        }
+        let (clean, cpu): (Vec<_>, Vec<_>) = g.iter().zip(&c).filter(|(a, _)| !a.rerun_f64).map(|(a, b)| (a.clone(), b.clone())).unzip();
+        compare("crossing, long horizon", &sc, &clean, &cpu);
+        eprintln!("K = 40 000, {steps_per_dispatch} steps a dispatch on {}: {reran} of 16 re-run in f64", describe(info));
+        if steps_per_dispatch < 40_001 {
+            assert_eq!(reran, 0, "{steps_per_dispatch} steps a dispatch were cut");
         }
     }
 }
@@ -257,66 +261,31 @@ fn table1_statistics_match_the_cpu_backend() {
     }
 }
 
+/// Neither the batch nor the steps a dispatch change a bit of the results (N ≤ 3 and, at a
+/// short horizon, the general kernel), nor a window far into the index space.
 #[test]
-fn batch_size_does_not_change_results() {
-    let (Some(small), Some(large)) = (backend(777), backend(1 << 16)) else { return };
+fn batch_and_dispatch_size_do_not_change_results() {
+    let Some((device, queue, info)) = gpu() else { return };
+    let make = |batch, steps_per_dispatch| {
+        let opts = GpuOptions { batch, steps_per_dispatch, ..GpuOptions::default() };
+        GpuBackend::with_device(device, queue, info, opts).unwrap()
+    };
+    let (small, large, whole) = (make(777, 1), make(1 << 16, 16), make(1 << 16, 1_000));
     for name in ["paper", "crossing"] {
         let sc = Scenario { agents: 3, ..Scenario::preset(name).unwrap() };
         let a = small.run(&sc, 0..5000).unwrap();
         let b = large.run(&sc, 0..5000).unwrap();
         assert_eq!(format!("{a:?}"), format!("{b:?}"), "{name}");
+        assert_eq!(format!("{:?}", whole.run(&sc, 0..5000).unwrap()), format!("{b:?}"), "{name}");
         // And a window far into the index space (the reference batch starts at 2^63).
         let hi = 1u64 << 63;
         let w = small.run(&sc, hi + 100..hi + 900).unwrap();
         let v = large.run(&sc, hi..hi + 900).unwrap();
         assert_eq!(format!("{w:?}"), format!("{:?}", &v[100..]));
     }
-}
-
-/// The zero-nominal fast kernel (no A_ij, no QP while every b_ij ≤ 0) and its re-runs of the
-/// rollouts it flags give the full kernel's summaries bit for bit: on the paper preset (a few
-/// rollouts start close enough to need the QP), and on a crowded box where most do, with
-/// batches small enough that re-runs overlap the next batch and far into the index space.
-#[test]
-fn zero_nominal_fast_kernel_is_the_full_kernel() {
-    use crate::scenario::NoiseForm;
-    let Some((device, queue, info)) = gpu() else { return };
-    let make = |speculate| {
-        let opts = GpuOptions { batch: 1500, speculate, ..GpuOptions::default() };
-        GpuBackend::with_device(device, queue, info, opts).unwrap()
-    };
-    let (fast, full) = (make(true), make(false));
-    let paper = Scenario::preset("paper").unwrap();
-    // b_ij > 0 where r² − d² < 4 w̄ r: within r < 2.4 of another agent here, at any step.
-    let crowded = Scenario { box_hi: 4.0, w_bar: 0.5, ..paper.clone() };
-    let cases = [
-        ("paper N=2", Scenario { agents: 2, ..paper.clone() }),
-        ("paper N=3", Scenario { agents: 3, ..paper.clone() }),
-        (
-            "paper N=3 n=3 displacement",
-            Scenario { agents: 3, dim: 3, noise_form: NoiseForm::Displacement, ..paper.clone() },
-        ),
-        ("crowded N=2", Scenario { agents: 2, ..crowded.clone() }),
-        ("crowded N=3", Scenario { agents: 3, ..crowded.clone() }),
-    ];
-    let hi = 1u64 << 63;
-    for (name, sc) in &cases {
-        sc.validate().unwrap();
-        for range in [0..6000, hi - 2000..hi + 2000] {
-            let before = fast.reruns();
-            let a = fast.run(sc, range.clone()).unwrap();
-            let reran = fast.reruns() - before;
-            let b = full.run(sc, range.clone()).unwrap();
-            assert_eq!(full.reruns(), 0);
-            assert_eq!(format!("{a:?}"), format!("{b:?}"), "{name} {range:?}: {reran} re-run");
-            assert!(reran > 0, "{name}: no rollout exercised the re-run");
-            if name.starts_with("crowded") {
-                assert!(reran > 1000, "{name}: only {reran} of {} re-run", a.len());
-            } else {
-                assert!(reran < 200, "{name}: {reran} of {} re-run", a.len());
-            }
-        }
-    }
+    let sc = Scenario { steps: 12, ..swarm_of(4, 2) };
+    let (a, b) = (small.run(&sc, 0..100).unwrap(), whole.run(&sc, 0..100).unwrap());
+    assert_eq!(format!("{a:?}"), format!("{b:?}"), "general kernel");
 }
 
 /// Random QP instances from rollout-like states, solved by the WGSL closed form and by the f64
@@ -424,7 +393,7 @@ fn more_than_thirty_two_agents_is_a_clear_error() {
 #[test]
 fn a_shader_that_fails_to_compile_is_an_error() {
     let Some((device, _, _)) = gpu() else { return };
-    let broken = crate::backend::gpu::layout::rollout_module().replace("fn run_rollout(", "fn run_rollout((");
+    let broken = Form::Closed.module(false).replace("fn rollout(", "fn rollout((");
     let err = crate::backend::gpu::compute_pipeline(device, &broken, "rollout", &[], 64).unwrap_err().to_string();
     assert!(err.contains("failed to compile"), "{err}");
 }
@@ -476,282 +445,172 @@ fn band_refinement_and_replay_check() {
     assert!(strict.summary.cp >= cert.summary.cp);
 }
 
-/// The swarm preset at N = 8.
-fn swarm_of_8() -> Scenario {
+/// The swarm preset at N agents in `dim`.
+fn swarm_of(agents: usize, dim: usize) -> Scenario {
     Scenario::preset_edited("swarm", &mut |sc| {
-        sc.agents = 8;
+        sc.agents = agents;
+        sc.dim = dim;
         Ok(())
     })
     .unwrap()
 }
 
-/// The swarm kernel's raw summaries (before the cpu re-runs its failed solves) of rollouts
-/// `0..count`, decoded.
-fn swarm_raw(sc: &Scenario, count: u64, swarm_qp: SwarmQp) -> Vec<RolloutSummary> {
-    swarm_raw_under(sc, count, None, swarm_qp)
-}
-
-/// `swarm_raw` with the driver's loop limit taken as `limit` where given (and so another plan).
-fn swarm_raw_under(sc: &Scenario, count: u64, limit: Option<Option<u32>>, swarm_qp: SwarmQp) -> Vec<RolloutSummary> {
-    swarm_raw_with(sc, count, swarm_qp, |engine| {
-        if let Some(limit) = limit {
-            engine.assume_loop_limit(limit);
-        }
-    })
-}
-
-/// `swarm_raw` on a swarm engine that `setup` has prepared (a limit or a plan to take).
-fn swarm_raw_with(
-    sc: &Scenario,
-    count: u64,
-    swarm_qp: SwarmQp,
-    setup: impl FnOnce(&mut super::swarm::SwarmEngine),
-) -> Vec<RolloutSummary> {
+/// The general kernel's raw summaries (before the cpu re-runs what it could not finish) of
+/// rollouts `0..count`, decoded, and the truncation flags.
+fn general_raw(sc: &Scenario, count: u64) -> Vec<(RolloutSummary, bool)> {
     let (device, queue, _) = gpu().expect("checked by the caller");
-    let opts = GpuOptions { swarm_qp, ..GpuOptions::default() };
-    let mut engine = super::engine::GpuEngine::new(device, queue, opts).unwrap();
-    setup(engine.swarm_engine());
-    let (slots, words) = (super::layout::pair_slots(sc.agents), super::layout::record_words(sc.agents));
+    let mut engine = super::engine::GpuEngine::new(device, queue, GpuOptions::default()).unwrap();
+    let form = Form::of(sc);
+    let (slots, words) = (form.pair_slots(), form.record_words());
     let mut out = Vec::new();
     engine
         .run(sc, 0..count, &mut |first, batch| {
             for (k, r) in batch.chunks_exact(words).enumerate() {
-                out.push(super::layout::decode(r, slots, sc.pairs(), first + k as u64));
+                let cut = super::layout::record_flags(r) & super::layout::FLAG_TRUNCATED != 0;
+                out.push((super::layout::decode(r, slots, sc.pairs(), first + k as u64), cut));
             }
         })
         .unwrap();
     out
 }
 
-/// The largest |h_gpu − h_cpu| / (1 + |h_cpu|) over the hmin and hmax of every pair of the
-/// rollouts both have, the same of the smallest squared distance, and how many of the gpu's
-/// passed every QP check.
-fn swarm_difference(gpu: &[RolloutSummary], cpu: &[RolloutSummary]) -> (f64, f64, usize) {
-    let (mut worst, mut distance, mut clean) = (0.0f64, 0.0f64, 0);
-    for (g, c) in gpu.iter().zip(cpu) {
-        assert_eq!(g.index, c.index);
-        assert_eq!(g.init_failed, c.init_failed, "rollout {}: init", g.index);
-        if g.solver_failures > 0 || g.init_failed {
-            continue;
+/// The general kernel (f32, the dual method with its KKT check, the horizon in dispatches)
+/// against the cpu backend (f64, the same method) rollout by rollout, at N = 4 in dim 2 and N = 5
+/// in dim 3: equal init failures; wherever the kernel finished cleanly (all but 1 in 16), the
+/// smallest squared distance within the f32 tolerance and hmin and hmax of every pair within
+/// the stated h̃ tolerance; and through the backend every rollout it did not finish cleanly is
+/// the cpu backend's own, bit for bit, counted.
+#[test]
+fn general_kernel_matches_the_cpu_backend() {
+    let Some((device, queue, info)) = gpu() else { return };
+    for (agents, dim, count) in [(4usize, 2usize, 128u64), (5, 3, 64)] {
+        let sc = Scenario { steps: 30, ..swarm_of(agents, dim) };
+        let raw = general_raw(&sc, count);
+        let cpu = CpuBackend.run(&sc, 0..count).unwrap();
+        let (mut worst, mut distance, mut clean) = (0.0f64, 0.0f64, 0);
+        for ((g, cut), c) in raw.iter().zip(&cpu) {
+            assert_eq!((g.index, g.init_failed), (c.index, c.init_failed), "rollout {}: init", g.index);
+            if g.solver_failures > 0 || *cut || g.init_failed {
+                continue;
+            }
+            clean += 1;
+            let (g2, c2) = (g.min_distance * g.min_distance, c.min_distance * c.min_distance);
+            distance = distance.max((g2 - c2).abs() / (1.0 + c2));
+            for (x, y) in g.pairs.iter().zip(c.pairs.iter()) {
+                for (a, b) in [(x.hmin, y.hmin), (x.hmax, y.hmax)] {
+                    worst = worst.max((a - b).abs() / (1.0 + b.abs()));
+                }
+            }
         }
-        clean += 1;
-        let (g2, c2) = (g.min_distance * g.min_distance, c.min_distance * c.min_distance);
-        distance = distance.max((g2 - c2).abs() / (1.0 + c2));
-        for (x, y) in g.pairs.iter().zip(c.pairs.iter()) {
-            for (a, b) in [(x.hmin, y.hmin), (x.hmax, y.hmax)] {
-                worst = worst.max((a - b).abs() / (1.0 + b.abs()));
+        eprintln!(
+            "general kernel N = {agents}, dim {dim}: {clean} of {count} finished cleanly; worst h̃ {worst:.2e}, r² {distance:.2e}"
+        );
+        assert!(clean as u64 >= count - count / 16, "N = {agents}: only {clean} of {count} finished cleanly");
+        assert!(worst <= super::SWARM_H_TOLERANCE, "N = {agents}: h̃ off by {worst:.2e}");
+        assert!(distance <= super::F32_TOLERANCE, "N = {agents}: r² off by {distance:.2e}");
+        let gpu = GpuBackend::with_device(device, queue, info, GpuOptions::default()).unwrap();
+        let through = gpu.run(&sc, 0..count).unwrap();
+        let unclean = raw.iter().filter(|(g, cut)| g.solver_failures > 0 || *cut).count() as u64;
+        assert_eq!(gpu.cpu_fallbacks(), unclean);
+        for ((t, (g, _)), c) in through.iter().zip(&raw).zip(&cpu) {
+            if t.rerun_f64 {
+                assert_eq!(format!("{t:?}"), format!("{:?}", RolloutSummary { rerun_f64: true, ..c.clone() }));
+            } else {
+                assert_eq!(format!("{t:?}"), format!("{g:?}"));
             }
         }
     }
-    (worst, distance, clean)
 }
 
-/// The swarm kernel (f32, either QP method with its KKT check, the horizon cut into dispatches)
-/// against the cpu backend (f64, exact dual QP) rollout by rollout: the sweeps at N = 4, 8 and
-/// 16 (K = 25 at N = 16, for the time lavapipe takes), the dual method at N = 4, 8, 12 and 16
-/// (K = 25 from N = 12; lavapipe builds its N = 16 module in about 80 s), at N = 6 in dim 3 and,
-/// in its array form with the driver's plan, at N = 11 in dim 3: equal init failures,
-/// and wherever the kernel's solves all passed (at least half of the rollouts with the sweeps;
-/// all but 1 in 32 with the dual method) the smallest squared distance within the f32 tolerance
-/// and hmin and hmax of every pair within the swarm kernel's stated h̃ tolerance.
+/// The QPs of real swarm rollouts (N = 4 in dim 2, N = 5 in dim 3, each with the warm start the
+/// f64 solver had), solved by the shader (shaders/qp_general.wgsl, through its test entry point)
+/// and by its twin `DualSolver<f32>` from the same warm start: the same verdict, the same active
+/// set, and u within 1e-3·(1 + ‖u‖), on all but a few near-degenerate instances.
 #[test]
-fn swarm_kernel_matches_the_cpu_backend() {
-    let Some(_) = gpu() else { return };
-    let cases = [
-        (4usize, 2usize, 50usize, 64u64, SwarmQp::Sweeps),
-        (8, 2, 50, 256, SwarmQp::Sweeps),
-        (16, 2, 25, 32, SwarmQp::Sweeps),
-    ];
-    let dual = [
-        (4, 2, 50, 64, SwarmQp::Dual),
-        (8, 2, 50, 256, SwarmQp::Dual),
-        (12, 2, 25, 32, SwarmQp::Dual),
-        (16, 2, 25, 32, SwarmQp::Dual),
-        (6, 3, 50, 64, SwarmQp::Dual),
-        // The array form (nN = 33), its iterations capped by lavapipe's plan, the sweeps behind.
-        (11, 3, 25, 32, SwarmQp::Dual),
-    ];
-    for (n, dim, steps, count, qp) in cases.into_iter().chain(dual) {
-        let sc = Scenario::preset_edited("swarm", &mut |sc| {
-            sc.agents = n;
-            sc.dim = dim;
-            sc.steps = steps;
-            Ok(())
-        })
-        .unwrap();
-        let cpu = CpuBackend.run(&sc, 0..count).unwrap();
-        let raw = swarm_raw(&sc, count, qp);
-        let (worst, distance, clean) = swarm_difference(&raw, &cpu);
-        eprintln!(
-            "swarm N = {n}, dim {dim}, K = {steps}, {qp:?}: {clean} of {count} rollouts with every solve passed; largest \
-             difference {worst:.2e} in h̃, {distance:.2e} in the smallest squared distance"
-        );
-        let least = if qp == SwarmQp::Dual { count - count / 32 } else { count / 2 };
-        assert!(clean as u64 >= least, "N = {n}, {qp:?}: only {clean} of {count} rollouts without a failed solve");
-        assert!(worst <= super::SWARM_H_TOLERANCE, "N = {n}, {qp:?}: h̃ difference {worst:e}");
-        assert!(distance <= super::F32_TOLERANCE, "N = {n}, {qp:?}: distance difference {distance:e}");
+fn general_qp_matches_its_f32_twin() {
+    use crate::qp::{DualQp, DualSolver, QpSolver};
+    let Some((device, queue, _)) = gpu() else { return };
+    /// Records each QP with the warm start the solver had, then solves it.
+    struct Recorder {
+        solver: DualQp,
+        log: Vec<(Vec<Vec3>, Vec<crate::qp::PairConstraint>, Vec<usize>)>,
     }
-}
-
-/// The dispatch plan changes no number: the state between dispatches (x, the previous h̃, both
-/// steps' multipliers of the warm start) is stored exactly, and the dual method's caps are the
-/// plan's whatever its steps a dispatch. N = 8, either QP method, one step a dispatch against the
-/// adapter's own plan (several steps on lavapipe, the whole horizon where there is no limit).
-#[test]
-fn swarm_plan_changes_no_number() {
-    let Some(_) = gpu() else { return };
-    let sc = swarm_of_8();
-    for qp in [SwarmQp::Sweeps, SwarmQp::Dual, SwarmQp::DualAlone] {
-        let dual = qp.dual(sc.agents, true);
-        let own = super::swarm::plan(8, sc.dim, sc.steps, Some(65_535), QP_MAX_SWEEPS, qp).unwrap();
-        let d = if dual {
-            let (iterations, drops) = (u64::from(own.dual_iterations), u64::from(own.drop_rounds));
-            super::swarm::dual_loops(8, sc.dim, iterations, drops)
-        } else {
-            0
-        };
-        let per_step = super::swarm::step_iterations(8, u64::from(own.sweeps), d);
-        let one_step = (super::swarm::DISPATCH_ITERATIONS + per_step) as u32;
-        let plan = super::swarm::plan(8, sc.dim, sc.steps, Some(one_step), QP_MAX_SWEEPS, qp).unwrap();
-        assert_eq!((plan.steps_per_dispatch, plan.sweeps), (1, own.sweeps));
-        assert_eq!((plan.dual_iterations, plan.drop_rounds), (own.dual_iterations, own.drop_rounds), "{qp:?}");
-        assert!(own.steps_per_dispatch > 1, "{own:?}");
-        let mine = swarm_raw_under(&sc, 24, Some(Some(65_535)), qp);
-        let stepped = swarm_raw_under(&sc, 24, Some(Some(one_step)), qp);
-        assert!(mine.iter().any(|s| s.solver_failures == 0 && !s.init_failed));
-        assert_eq!(mine, stepped, "{qp:?}");
-    }
-}
-
-/// A dispatch the driver cuts short (a plan made for another limit) costs time, not exactness:
-/// its rollouts come back as failed solves and are re-run on the cpu. Forced here by planning the
-/// whole horizon of N = 8, K = 20 000 with the dual method into one dispatch on a driver that
-/// limits its loops (lavapipe: 65 535; the horizon runs several times that: a step takes one
-/// iteration of the step loop, one a noise draw and one a pass of the dual method).
-/// The gpu records with their `rerun_f64` flags cleared, and how many carried it.
-fn without_rerun_flags(gpu: &[RolloutSummary]) -> (Vec<RolloutSummary>, u64) {
-    let flagged = gpu.iter().filter(|s| s.rerun_f64).count() as u64;
-    (gpu.iter().map(|s| RolloutSummary { rerun_f64: false, ..s.clone() }).collect(), flagged)
-}
-
-#[test]
-fn a_dispatch_cut_by_the_driver_is_rerun_on_the_cpu() {
-    let Some((device, queue, info)) = gpu() else { return };
-    let sc = Scenario::preset_edited("swarm", &mut |sc| {
-        sc.agents = 8;
-        sc.steps = 20_000;
-        Ok(())
-    })
-    .unwrap();
-    let opts = GpuOptions { swarm_qp: SwarmQp::Dual, ..GpuOptions::default() };
-    let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
-    {
-        let mut engine = backend.engine.lock().unwrap();
-        if engine.swarm_engine().loop_limit().unwrap().is_none() {
-            eprintln!("NOTE: this adapter has no loop limit: no dispatch is cut, nothing to test here");
-            return;
+    impl QpSolver for Recorder {
+        fn solve(&mut self, qp: &Qp, u: &mut [Vec3]) -> bool {
+            self.log.push((qp.u_nom.to_vec(), qp.constraints.to_vec(), self.solver.warm().to_vec()));
+            self.solver.solve(qp, u)
         }
-        engine.swarm_engine().assume_loop_limit(None);
+        fn new_rollout(&mut self) {
+            self.solver.new_rollout();
+        }
     }
-    let gpu = backend.run(&sc, 0..16).unwrap();
-    let cpu = CpuBackend.run(&sc, 0..16).unwrap();
-    let drawn = cpu.iter().filter(|s| !s.init_failed).count() as u64;
-    eprintln!("swarm N = 8, K = 20 000 in one dispatch: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
-    let (gpu, flagged) = without_rerun_flags(&gpu);
-    assert_eq!(gpu, cpu, "every rollout cut short is the cpu backend's own");
-    assert_eq!(backend.cpu_fallbacks(), drawn);
-    assert_eq!(flagged, drawn, "each re-run rollout says so (rerun_f64)");
-}
-
-/// Through the backend, a swarm rollout with a failed f32 solve is the cpu backend's own, bit
-/// for bit, and counted; the others are the kernel's (never bit-equal to f64). With a cap of 40
-/// sweeps at N = 8 (where a third of the rollouts have a solve of more) both kinds occur.
-#[test]
-fn swarm_rollouts_with_failed_solves_are_rerun_in_f64() {
-    let Some((device, queue, info)) = gpu() else { return };
-    let sc = swarm_of_8();
-    let opts = GpuOptions { sweeps: 40, swarm_qp: SwarmQp::Sweeps, ..GpuOptions::default() };
-    let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
-    let (gpu, flagged) = without_rerun_flags(&backend.run(&sc, 0..16).unwrap());
-    let cpu = CpuBackend.run(&sc, 0..16).unwrap();
-    let exact = gpu.iter().zip(&cpu).filter(|(g, c)| g == c).count() as u64;
-    // What `psicert bench` and `run` report.
-    eprintln!("swarm N = 8: {} of 16 rollouts re-run in f64", backend.cpu_fallbacks());
-    assert_eq!(exact, backend.cpu_fallbacks());
-    assert_eq!(flagged, exact, "each re-run rollout says so (rerun_f64), and only those");
-    assert!(gpu.iter().all(|s| s.solver_failures == 0 || cpu[s.index as usize].solver_failures > 0));
-    assert!((1..16).contains(&exact), "expected some but not all rollouts re-run at 40 sweeps: {exact}");
-}
-
-/// With the dual method alone, a solve it leaves is a failed solve: its rollout is the cpu
-/// backend's own, bit for bit, and counted (forced at N = 8 by a loop limit that leaves the
-/// method one iteration a solve: every rollout's first solve needs more). Under the adapter's
-/// own plan, where the method leaves no solve, its rollouts are those of the method with the
-/// sweeps behind it.
-#[test]
-fn dual_alone_hands_what_it_leaves_to_the_cpu() {
-    let Some((device, queue, info)) = gpu() else { return };
-    let sc = swarm_of_8();
-    let opts = GpuOptions { swarm_qp: SwarmQp::DualAlone, ..GpuOptions::default() };
-    let backend = GpuBackend::with_device(device, queue, info, opts).unwrap();
-    let (_, drops) = super::dual::dual_caps(8, sc.dim);
-    let one = super::swarm::DISPATCH_ITERATIONS
-        + super::swarm::step_iterations(8, 0, super::swarm::dual_loops(8, sc.dim, 1, drops));
-    let plan = {
-        let mut engine = backend.engine.lock().unwrap();
-        engine.swarm_engine().assume_loop_limit(Some(one as u32));
-        engine.swarm_engine().plan(&sc).unwrap()
-    };
-    assert_eq!((plan.steps_per_dispatch, plan.sweeps, plan.dual_iterations), (1, 0, 1), "{plan:?}");
-    let gpu = backend.run(&sc, 0..16).unwrap();
-    let cpu = CpuBackend.run(&sc, 0..16).unwrap();
-    let drawn = cpu.iter().filter(|s| !s.init_failed).count() as u64;
-    eprintln!(
-        "swarm N = 8, the dual method alone, one iteration a solve: {} of 16 rollouts re-run in f64",
-        backend.cpu_fallbacks()
-    );
-    let (gpu, flagged) = without_rerun_flags(&gpu);
-    assert_eq!(gpu, cpu, "every rollout with a solve the method left is the cpu backend's own");
-    assert_eq!(backend.cpu_fallbacks(), drawn);
-    assert_eq!(flagged, drawn);
-    let alone = swarm_raw(&sc, 64, SwarmQp::DualAlone);
-    let behind = swarm_raw(&sc, 64, SwarmQp::Dual);
-    assert!(alone.iter().all(|s| s.solver_failures == 0), "a solve the method left under its own plan");
-    assert_eq!(alone, behind);
-}
-
-/// The dual method's array form (nN > 32; N = 11 in dim 3, nN = 33) alone, under its own caps,
-/// against the cpu backend rollout by rollout. One step a dispatch, which keeps the method's
-/// loops within lavapipe's limit (a plan made for that limit gives the form too few iterations
-/// for a first step's solve from no warm start, and the sweeps take those solves over): the
-/// first step's solve of many additions and warm-started steps after it. Every solve passes its
-/// check (a dispatch the driver cut would come back as a failed solve) and the summaries agree
-/// within the f32 tolerances.
-#[test]
-fn dual_array_form_matches_the_cpu_backend() {
-    let Some(_) = gpu() else { return };
-    let sc = Scenario::preset_edited("swarm", &mut |sc| {
-        sc.agents = 11;
-        sc.dim = 3;
-        sc.steps = 25;
-        Ok(())
-    })
-    .unwrap();
-    assert!(!super::dual::written_out(sc.agents, sc.dim));
-    let count = 32;
-    let cpu = CpuBackend.run(&sc, 0..count).unwrap();
-    let own = super::swarm::Plan { steps_per_dispatch: 1, sweeps: 0, dual_iterations: u32::MAX, drop_rounds: u32::MAX };
-    let raw = swarm_raw_with(&sc, count, SwarmQp::DualAlone, |engine| engine.force_plan(own));
-    let (worst, distance, clean) = swarm_difference(&raw, &cpu);
-    let drawn = cpu.iter().filter(|s| !s.init_failed).count();
-    eprintln!(
-        "swarm N = {}, dim {}, K = {}, the dual method's array form alone: {clean} of {drawn} rollouts with every \
-         solve passed; largest difference {worst:.2e} in h̃, {distance:.2e} in the smallest squared distance",
-        sc.agents, sc.dim, sc.steps
-    );
-    assert_eq!(clean, drawn, "a solve the array form left without an answer under its own caps");
-    assert!(worst <= super::SWARM_H_TOLERANCE, "h̃ difference {worst:e}");
-    assert!(distance <= super::F32_TOLERANCE, "distance difference {distance:e}");
+    for (agents, dim) in [(4usize, 2usize), (5, 3)] {
+        let sc = swarm_of(agents, dim);
+        let mut rec = Recorder { solver: DualQp::default(), log: Vec::new() };
+        for index in 0..24 {
+            crate::dynamics::simulate(&sc, index, &mut rec, None);
+        }
+        // The solves that leave the fast path, where the method runs.
+        let log: Vec<_> = rec
+            .log
+            .into_iter()
+            .filter(|(un, cons, _)| cons.iter().any(|c| c.b - c.c.dot(un[c.i] - un[c.j]) > 0.0))
+            .take(2000)
+            .collect();
+        let (m, nv) = (agents * (agents - 1) / 2, agents * dim);
+        let (in_words, out_words) = (4 * agents + 5 * m + 1 + nv, 4 * agents + 2 + nv);
+        let mut words = Vec::with_capacity(log.len() * in_words);
+        for (un, cons, warm) in &log {
+            let f = |x: f64| (x as f32).to_bits();
+            for u in un {
+                words.extend([f(u.x), f(u.y), f(u.z), 0]);
+            }
+            for c in cons {
+                words.extend([f(c.c.x), f(c.c.y), f(c.c.z), 0]);
+            }
+            words.extend(cons.iter().map(|c| f(c.b)));
+            words.push(warm.len() as u32);
+            words.extend((0..nv).map(|t| warm.get(t).map_or(0, |&w| w as u32)));
+        }
+        let answers = checks::qp_general_batch(device, queue, agents, dim, &words, out_words, log.len()).unwrap();
+        let (mut verdicts, mut sets, mut far) = (0, 0, 0);
+        for ((un, cons, warm), ans) in log.iter().zip(answers.chunks_exact(out_words)) {
+            // The twin takes the instance rounded to f32, as the shader does.
+            let r = |v: Vec3| Vec3::new(f64::from(v.x as f32), f64::from(v.y as f32), f64::from(v.z as f32));
+            let un32: Vec<Vec3> = un.iter().map(|&v| r(v)).collect();
+            let cons32: Vec<_> = cons
+                .iter()
+                .map(|c| crate::qp::PairConstraint { c: r(c.c), b: f64::from(c.b as f32), ..*c })
+                .collect();
+            let qp = Qp { dim, u_nom: &un32, constraints: &cons32 };
+            let mut twin = DualSolver::<f32>::default();
+            twin.set_warm(warm);
+            let mut u = vec![Vec3::ZERO; agents];
+            let ok = twin.solve(&qp, &mut u);
+            let shader_ok = ans[4 * agents] == 1;
+            verdicts += usize::from(ok != shader_ok);
+            let q = ans[4 * agents + 1] as usize;
+            let active: Vec<usize> = ans[4 * agents + 2..4 * agents + 2 + q].iter().map(|&a| a as usize).collect();
+            if ok && shader_ok {
+                sets += usize::from(active != twin.active());
+                for (a, ua) in u.iter().enumerate() {
+                    let g = Vec3::new(
+                        f64::from(f32::from_bits(ans[4 * a])),
+                        f64::from(f32::from_bits(ans[4 * a + 1])),
+                        f64::from(f32::from_bits(ans[4 * a + 2])),
+                    );
+                    far += usize::from((g - *ua).length() > 1e-3 * (1.0 + ua.length()));
+                }
+            }
+        }
+        eprintln!(
+            "general QP N = {agents}, dim {dim}: {} instances; verdicts differ {verdicts}, active sets {sets}, u beyond 1e-3 {far}",
+            log.len()
+        );
+        assert!(log.len() >= 200, "N = {agents}: only {} active solves recorded", log.len());
+        let few = log.len() / 100;
+        assert!(verdicts <= few && sets <= few && far <= few, "N = {agents}: {verdicts}, {sets}, {far} of {}", log.len());
+    }
 }
 
 /// The f32 kernel refuses, before any work and with no adapter needed, a scenario it cannot

@@ -1,26 +1,66 @@
-// The dual active-set method of shaders/qp_swarm.wgsl (1 of its header comment) in its array
-// form, for the N and n where the host does not write it out (nN > 32, src/backend/gpu/dual.rs):
-// the same method, its state in arrays indexed by the active set at run time. A driver keeps
-// such arrays in memory (lavapipe in per-lane scratch memory, an access a loop over the lanes),
-// and every loop over the active set counts against a driver's limit on the loop iterations of
-// a dispatch (src/backend/gpu/swarm.rs counts them), but its code grows like nN, not (nN)³, so
-// it builds at every N ≤ 32. The host prepends QP_NV = nN and writes out its loops over the
-// pairs and agents as it does the kernel's.
+// The QP for any N in f32: the dual active-set method of Goldfarb and Idnani, the twin of
+// src/qp/dual.rs (its f32 instance, `DualQp<f32>`, is the named twin the tests hold this one
+// to; the cpu backend runs its f64 instance). The same steps and drop rule: from the active set
+// of the rollout's last step (the warm start, its multipliers dropped while one is negative),
+// the most violated constraint is added, the multipliers kept ≥ 0, a constraint whose
+// multiplier would turn negative leaves; R of N_A = QR is held by columns, Q never formed. Its
+// state is in arrays indexed by the active set at run time (its loops over the pairs and agents
+// are written out by the host as the kernel's are). The answer stands only if it passes the
+// KKT check of src/qp/dual.rs (`kkt_holds`) with the f32 τ; a solve that does not is a failed
+// solve, and its rollout is re-run in f64 on the cpu.
 //
-// Sizes: at most nN constraints are active (their normals stay independent), and R holds
-// column k's rows 0 … k from k(k + 1)/2 on: QP_RR + 15·QP_NV + 11·MAX_PAIRS + 8·MAX_AGENTS words
-// an invocation with qp_solve's per-pair terms for it (vec3 arrays at a stride of 4): 35.0 KB
-// at N = 32 in dim 2, 10.9 KB at N = 17, 7.0 KB at N = 11 in dim 3.
+// With v = u − û stacked (nN components) the problem is min ½‖v‖² s.t. g_mᵀv ≥ r_m, g_m = +c_m
+// at agent i and −c_m at agent j, r_m = b_m − c_m·(û_i − û_j). At most nN constraints are
+// active (their normals stay independent), and R holds column k's rows 0 … k from k(k + 1)/2
+// on: QP_RR + 15·QP_NV + 11·MAX_PAIRS + 8·MAX_AGENTS words an invocation (35 KB at N = 32 in
+// dim 2).
+
+// The instance, built in place by the kernel and read through a pointer (an array passed or
+// returned by value is copied into memory at each indexed access by the SPIR-V translation).
+struct Qp {
+    unom: array<vec3<f32>, MAX_AGENTS>,
+    c: array<vec3<f32>, MAX_PAIRS>,
+    b: array<f32, MAX_PAIRS>,
+}
+
+// The active set of this invocation's last solve, in its order (the next solve's warm start),
+// and its length; kept in the rollout's state between dispatches (STATE_WARM).
+var<private> qp_warm: array<u32, QP_NV>;
+var<private> qp_warm_len: u32;
+
+// Forgets the warm start: a rollout's numbers must not depend on what ran before it.
+fn qp_new_rollout() {
+    qp_warm_len = 0u;
+}
+
+fn qp_load_warm(k: u32) {
+    qp_warm_len = states[k];
+    for (var t = 0u; t < qp_warm_len; t = t + 1u) {
+        qp_warm[t] = states[k + 1u + t];
+    }
+}
+
+fn qp_store_warm(k: u32) {
+    states[k] = qp_warm_len;
+    for (var t = 0u; t < qp_warm_len; t = t + 1u) {
+        states[k + 1u + t] = qp_warm[t];
+    }
+}
+
+// Per pair, set at the start of a solve: c_p, r_p, ‖g_p‖² = 2‖c_p‖², the scale
+// 1 + |b_p| + ‖c_p‖(‖û_i‖ + ‖û_j‖) of its violation test, and the answer's multiplier μ_p.
+var<private> gi_c: array<vec3<f32>, MAX_PAIRS>;
+var<private> gi_r: array<f32, MAX_PAIRS>;
+var<private> gi_g2: array<f32, MAX_PAIRS>;
+var<private> gi_scale: array<f32, MAX_PAIRS>;
+var<private> gi_lam: array<f32, MAX_PAIRS>;
 
 const QP_RR: u32 = QP_NV * (QP_NV + 1u) / 2u;
 
-// Per pair, set at the start of a solve: its agents and whether it is active (its c_p, r_p and
-// ‖g_p‖² are qp_solve's gi_c, gi_r, gi_g2).
+// Per pair, set at the start of a solve: its agents and whether it is active.
 var<private> gi_pi: array<u32, MAX_PAIRS>;
 var<private> gi_pj: array<u32, MAX_PAIRS>;
 var<private> gi_is_act: array<bool, MAX_PAIRS>;
-// The warm start's candidates, in pair order.
-var<private> gi_list: array<u32, MAX_PAIRS>;
 // v = u − û and z (the new normal's part outside the active span), per agent.
 var<private> gi_v: array<vec3<f32>, MAX_AGENTS>;
 var<private> gi_z: array<vec3<f32>, MAX_AGENTS>;
@@ -197,36 +237,31 @@ fn gi_drop(l: u32) {
     gi_q = n - 1u;
 }
 
-// The method from the last step's active set (the pairs with λ > 0 in `qp_lambda`): false when
-// it stops without an answer (a cap, or a constraint no step can meet); else true with the
-// answer's multipliers in gi_lam.
-fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {
+// The method from the last step's active set (`qp_warm`): false when it stops without an answer
+// (the cap, a constraint no step can meet, or round-off that finds a normal outside the span of
+// a full set); else true with the answer's multipliers in gi_lam.
+fn qp_dual() -> bool {
     let nv = QP_NV;
     gi_q = 0u;
-    var candidates = 0u;
     var ij = PAIR_FIRST;
     for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
         gi_pi[p] = ij.x;
         gi_pj[p] = ij.y;
         ij = pair_next(ij);
         gi_is_act[p] = false;
-        gi_list[candidates] = p;
-        candidates = candidates + select(0u, 1u, qp_lambda[p] > 0.0 && gi_g2[p] > 0.0);
     }
-    // The warm start: R by Cholesky of the candidates' Gram matrix, in pair order; a column
-    // whose part outside the span is below QP_DUAL_DEPENDENT of its length is left out (the
-    // method adds it if it is violated).
-    // (At most n·N candidates are looked at: any subset of constraints is a valid start.)
-    let looked = min(candidates, nv);
-    for (var t = 0u; t < looked; t = t + 1u) {
-        if (gi_q == nv) {
-            break;
+    // The warm start: R by Cholesky of the warm set's Gram matrix, in its order; a column whose
+    // part outside the span of those kept before it is at most QP_DUAL_WARM_KEPT of ‖g‖² (squared)
+    // is left out (the method adds it if it is violated).
+    for (var t = 0u; t < qp_warm_len; t = t + 1u) {
+        let p = qp_warm[t];
+        let n = gi_q;
+        if (gi_g2[p] == 0.0 || n == nv) {
+            continue;
         }
-        let p = gi_list[t];
         let pi = gi_pi[p];
         let pj = gi_pj[p];
         let cp = gi_c[p];
-        let n = gi_q;
         var yy = 0.0;
         for (var k = 0u; k < n; k = k + 1u) {
             let base = gi_col(k);
@@ -239,17 +274,12 @@ fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {
             yy = yy + y * y;
         }
         let d = gi_g2[p] - yy;
-        if (d > QP_DUAL_DEPENDENT * QP_DUAL_DEPENDENT * gi_g2[p]) {
+        if (d > QP_DUAL_WARM_KEPT * gi_g2[p]) {
             gi_add(p, 0.0, sqrt(d));
         }
     }
     // Its multipliers (N_WᵀN_W)⁻¹r_W, dropping the most negative while one is.
-    var rounds = 0u;
     loop {
-        rounds = rounds + 1u;
-        if (rounds > QP_DUAL_DROP_ROUNDS) {
-            return false;
-        }
         let n = gi_q;
         for (var k = 0u; k < n; k = k + 1u) {
             gi_w[k] = gi_ar[k];
@@ -277,7 +307,7 @@ fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {
         gi_v[gi_ai[k]] = gi_v[gi_ai[k]] + s;
         gi_v[gi_aj[k]] = gi_v[gi_aj[k]] - s;
     }
-    let cap = min(4u * (MAX_PAIRS + nv) + 16u, QP_DUAL_ITERATIONS);
+    let cap = 4u * (MAX_PAIRS + nv) + 16u;
     var iterations = 0u;
     // One loop, one iteration of the method a pass (a new violated constraint looked for when the
     // last one was added), so that lanes in lockstep take its passes together.
@@ -290,7 +320,7 @@ fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {
             for (var m = 0u; m < MAX_PAIRS; m = m + 1u) {
                 let s = dot(gi_c[m], gi_v[gi_pi[m]] - gi_v[gi_pj[m]]) - gi_r[m];
                 let dist = s * inverseSqrt(max(gi_g2[m], 1e-30));
-                let violated = !gi_is_act[m] && gi_g2[m] > 0.0 && s < -QP_DUAL_VIOLATED * (*tol)[m];
+                let violated = !gi_is_act[m] && gi_g2[m] > 0.0 && s < -QP_DUAL_VIOLATED * gi_scale[m];
                 let better = violated && (p == MAX_PAIRS || dist < best);
                 p = select(p, m, better);
                 best = select(best, dist, better);
@@ -355,4 +385,86 @@ fn qp_dual(tol: ptr<function, array<f32, MAX_PAIRS>>) -> bool {
         gi_lam[gi_act[k]] = gi_mu[k];
     }
     return true;
+}
+
+// The KKT check of src/qp/dual.rs (`kkt_holds`) at u = û + v with the answer's multipliers μ
+// (gi_lam), τ = QP_GENERAL_TOL: every constraint violated by at most τ(1 + |b|), an active one
+// slack by at most τ(1 + |b| + ‖c‖(‖u_i‖ + ‖u_j‖)), and the stationarity residual ‖v − Σ μ g‖
+// at most τ(1 + ‖v‖ + Σ μ‖g‖).
+fn qp_kkt(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) -> bool {
+    let tau = QP_GENERAL_TOL;
+    var ok = true;
+    var sum: array<vec3<f32>, MAX_AGENTS>;
+    var len: array<f32, MAX_AGENTS>;
+    for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+        sum[a] = vec3<f32>(0.0);
+        len[a] = length((*u)[a]);
+    }
+    var size = 0.0;
+    var ij = PAIR_FIRST;
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        let i = ij.x;
+        let j = ij.y;
+        ij = pair_next(ij);
+        let c = (*q).c[p];
+        let b = (*q).b[p];
+        let s = dot(c, (*u)[i] - (*u)[j]) - b;
+        let mu = gi_lam[p];
+        let cn = length(c);
+        let terms = 1.0 + abs(b) + cn * (len[i] + len[j]);
+        // (A NaN slack fails the first test.)
+        ok = ok && s >= -tau * (1.0 + abs(b)) && mu >= 0.0 && (mu == 0.0 || s <= tau * terms);
+        sum[i] = sum[i] + mu * c;
+        sum[j] = sum[j] - mu * c;
+        size = size + mu * 1.41421356 * cn;
+    }
+    var residual = 0.0;
+    var v2 = 0.0;
+    for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+        let v = (*u)[a] - (*q).unom[a];
+        let e = v - sum[a];
+        residual = residual + dot(e, e);
+        v2 = v2 + dot(v, v);
+    }
+    return ok && sqrt(residual) <= tau * (1.0 + sqrt(v2) + size);
+}
+
+// Solves the QP `q` into `u`; false when the method stops without an answer or its answer fails
+// the check (u then holds that answer, or û).
+fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) -> bool {
+    // Per pair, once a solve: the method's terms; the fast path where û meets every constraint
+    // (r ≤ 0), and is then the optimum with μ = 0.
+    var len: array<f32, MAX_AGENTS>;
+    for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+        len[a] = length((*q).unom[a]);
+    }
+    var met = true;
+    var ij = PAIR_FIRST;
+    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        let c = (*q).c[p];
+        gi_c[p] = c;
+        gi_g2[p] = 2.0 * dot(c, c);
+        gi_r[p] = (*q).b[p] - dot(c, (*q).unom[ij.x] - (*q).unom[ij.y]);
+        gi_scale[p] = 1.0 + abs((*q).b[p]) + length(c) * (len[ij.x] + len[ij.y]);
+        met = met && gi_r[p] <= 0.0;
+        ij = pair_next(ij);
+    }
+    if (met) {
+        qp_warm_len = 0u;
+        *u = (*q).unom;
+        return true;
+    }
+    let finished = qp_dual();
+    for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
+        (*u)[a] = (*q).unom[a] + gi_v[a];
+    }
+    if (finished && qp_kkt(q, u)) {
+        for (var k = 0u; k < gi_q; k = k + 1u) {
+            qp_warm[k] = gi_act[k];
+        }
+        qp_warm_len = gi_q;
+        return true;
+    }
+    qp_warm_len = 0u;
+    return false;
 }

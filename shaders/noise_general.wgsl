@@ -1,4 +1,4 @@
-// The noise of one step for the swarm kernel (N > 3), into an array (docs/design.md §4). CPU
+// The noise of one step for the general kernel (any N), into an array (docs/design.md §4). CPU
 // twin: Stream::noise in src/rng.rs (bit for bit); the same walk through the draws as
 // noise.wgsl, which keeps three agents in registers instead.
 // Needs: MAX_AGENTS, MAX_NOISE_ATTEMPTS, Stream and noise_draw (rng.wgsl).

@@ -15,7 +15,7 @@ struct QpResult {
     ok: bool,
 }
 
-// The closed form keeps nothing between steps (the swarm QP's warm start is forgotten here).
+// The closed form keeps nothing between steps.
 fn qp_new_rollout() {}
 
 fn same(a: u32, b: u32) -> f32 {
