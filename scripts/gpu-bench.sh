@@ -49,26 +49,20 @@ run)
     # The gpu alone at a size where a fast card runs long enough to time (2^26 rollouts,
     # batches of 2^22: 192 MiB a buffer).
     .devbin/psicert bench --backend gpu --rollouts 67108864 --reps 3 --gpu-batch 4194304 | tee -a "$out/table.txt"
-    # Swarms (the swarm kernel, N > 3): gpu beside cpu at N = 8 and 16, K = 50; the share of the
-    # rollouts handed to the cpu backend in f64 is the note under each table (cpu_fallback_share
-    # in the JSON), and the parity log has the tests' count.
-    # Each QP method of the kernel (--swarm-qp) in turn, so the card decides `auto`'s rule.
+    # The general kernel (N > 3) beside the cpu backend, K = 50: the share of the rollouts
+    # re-run on the cpu in f64 is the note under each table (cpu_fallback_share in the JSON).
+    # ($OUT returns at most 8 files: JSON for N = 8 and 16, the table for every N.)
+    .devbin/psicert bench --preset swarm --agents 4 --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
     for n in 8 16; do
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --json > "$out/bench-swarm-$n.json"
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
-        for qp in dual dual-alone sweeps; do
-            .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --backend gpu \
-                --swarm-qp "$qp" | tee -a "$out/table.txt"
-        done
     done
-    # Beyond nN = 32 the dual method's array form (private arrays, 35 KB an invocation at N = 32)
-    # against the sweeps alone, in the table only ($OUT returns at most 8 files); last and small,
-    # since no card has timed it yet.
-    # (`auto` takes the array form there, the sweeps behind it.)
-    for n in 24 32; do
-        .devbin/psicert bench --preset swarm --agents "$n" --rollouts 4096 --reps 1 | tee -a "$out/table.txt"
-        .devbin/psicert bench --preset swarm --agents "$n" --rollouts 4096 --reps 1 --backend gpu \
-            --swarm-qp sweeps | tee -a "$out/table.txt"
+    # N = 32, smaller and last (35 KB of private arrays an invocation), and the steps a dispatch
+    # at N = 16 (the default 16 against 4 and 50, the whole horizon), in the table only.
+    .devbin/psicert bench --preset swarm --agents 32 --rollouts 8192 --reps 1 | tee -a "$out/table.txt"
+    for k in 4 50; do
+        .devbin/psicert bench --preset swarm --agents 16 --rollouts 65536 --reps 3 --backend gpu --gpu-steps "$k" |
+            tee -a "$out/table.txt"
     done
     ;;
 *)

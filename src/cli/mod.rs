@@ -507,9 +507,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         let (handed, cut) = (backend.cpu_fallbacks(), backend.cut_short());
         if handed > 0 {
             let why = if cut > 0 {
-                format!(
-                    "; {cut} of them in a dispatch the driver cut short, which a smaller --gpu-steps avoids"
-                )
+                format!("; {cut} of them in a dispatch the driver cut short, which a smaller --gpu-steps avoids")
             } else {
                 String::new()
             };

@@ -166,7 +166,7 @@ fn swarm_runs_on_the_gpu_backend() {
     let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let small = ["--set", "reference_rollouts=40", "--set", "calibration_rollouts=20", "--set", "agents=5"];
     let mut runs = Vec::new();
-    for (name, backend, steps) in [("gpu", "gpu", "16"), ("one", "gpu", "1"), ("cpu", "cpu", "16")] {
+    for (name, backend, steps) in [("gpu", "gpu", "64"), ("one", "gpu", "1"), ("cpu", "cpu", "64")] {
         let (json, csv) = (p(&format!("{name}.json")), p(&format!("{name}.csv")));
         let mut extra = vec!["--backend", backend, "--gpu-steps", steps, "--out", &json, "--rollouts-csv", &csv];
         extra.extend(small);

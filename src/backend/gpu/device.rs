@@ -27,9 +27,10 @@ pub struct GpuOptions {
     pub steps_per_dispatch: u32,
 }
 
-/// See [`GpuOptions::steps_per_dispatch`]: the default, 16 steps (4 dispatches a rollout of
-/// the presets' 50 steps).
-pub const STEPS_PER_DISPATCH: u32 = 16;
+/// See [`GpuOptions::steps_per_dispatch`]: the default, 64 steps, so that the presets' horizon
+/// (50 steps) is one dispatch and a long one is cut into dispatches of a fraction of a second on
+/// a card (each dispatch stores and reloads the rollouts' state, BENCHMARKS.md).
+pub const STEPS_PER_DISPATCH: u32 = 64;
 
 impl Default for GpuOptions {
     fn default() -> Self {

@@ -6,8 +6,8 @@
 //! rollouts.
 
 use super::device::{
-    encode_dispatch, grid, map_for_reading, read_mapped, take_error, wait_mapped, watch_errors, ErrorSlot,
-    GpuOptions, Kernel, Mapped, MAP_WAIT,
+    encode_dispatch, grid, map_for_reading, read_mapped, take_error, wait_mapped, watch_errors, ErrorSlot, GpuOptions,
+    Kernel, Mapped, MAP_WAIT,
 };
 use super::layout::{Form, GpuParams, SHAPE_OVERRIDES};
 use crate::backend::BackendError;

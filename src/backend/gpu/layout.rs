@@ -155,10 +155,16 @@ impl Form {
     /// SHADER_INT64).
     pub fn module(self, int64: bool) -> String {
         match self {
-            Form::Closed => {
-                [&header_for(self), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_CLOSED_WGSL, STEP_WGSL, CLOSED_WGSL]
-                    .join("\n")
-            }
+            Form::Closed => [
+                &header_for(self),
+                integer_kernels(int64),
+                RNG_WGSL,
+                NOISE_WGSL,
+                QP_CLOSED_WGSL,
+                STEP_WGSL,
+                CLOSED_WGSL,
+            ]
+            .join("\n"),
             Form::General { agents, .. } => {
                 let source = [
                     header_for(self).as_str(),

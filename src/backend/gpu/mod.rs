@@ -133,7 +133,13 @@ impl GpuBackend {
         if opts.steps_per_dispatch != STEPS_PER_DISPATCH {
             adapter.push_str(&format!("; steps a dispatch: {}", opts.steps_per_dispatch));
         }
-        Ok(Self { engine: Mutex::new(engine), adapter, software: is_software(info), fallbacks: Default::default(), cut: Default::default() })
+        Ok(Self {
+            engine: Mutex::new(engine),
+            adapter,
+            software: is_software(info),
+            fallbacks: Default::default(),
+            cut: Default::default(),
+        })
     }
 
     /// Whether the adapter is a software one (lavapipe).

@@ -2,8 +2,8 @@
 //! Without an adapter these tests say so and pass, unless PSICERT_REQUIRE_GPU=1 (CI sets it),
 //! where they fail.
 
-use crate::backend::gpu::layout::{GpuKatCase, GpuQpCase};
 use crate::backend::gpu::layout::Form;
+use crate::backend::gpu::layout::{GpuKatCase, GpuQpCase};
 use crate::backend::gpu::{checks, describe, open_device, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend};
 use crate::dynamics::{pair_constraints, step_terms};
@@ -176,14 +176,14 @@ fn loop_probe_reports_the_drivers_limit() {
 /// A horizon in one dispatch long enough to pass lavapipe's limit of 65 535 loop iterations an
 /// invocation group: the rollouts it cuts come back re-run in f64 on the cpu, counted, every one
 /// the cpu backend's own bit for bit, and the others within the f32 tolerance; in dispatches of
-/// the default length nothing is cut. Never the cut-short numbers.
+/// 1 024 steps nothing is cut. Never the cut-short numbers.
 #[test]
 fn dispatches_cut_by_the_driver_are_rerun_in_f64() {
     let Some((device, queue, info)) = gpu() else { return };
     let crossing = Scenario::preset("crossing").unwrap();
     let sc = Scenario { agents: 2, steps: 40_000, dt: 0.001, ..crossing };
     let c = CpuBackend.run(&sc, 0..16).unwrap();
-    for steps_per_dispatch in [40_001, crate::backend::gpu::STEPS_PER_DISPATCH * 64] {
+    for steps_per_dispatch in [40_001, 1_024] {
         let opts = GpuOptions { batch: 64, steps_per_dispatch, ..GpuOptions::default() };
         let gpu = GpuBackend::with_device(device, queue, info, opts).unwrap();
         let g = gpu.run(&sc, 0..16).unwrap();
@@ -192,9 +192,13 @@ fn dispatches_cut_by_the_driver_are_rerun_in_f64() {
         for (a, b) in g.iter().zip(&c).filter(|(a, _)| a.rerun_f64) {
             assert_eq!(format!("{a:?}"), format!("{:?}", RolloutSummary { rerun_f64: true, ..b.clone() }));
         }
-        let (clean, cpu): (Vec<_>, Vec<_>) = g.iter().zip(&c).filter(|(a, _)| !a.rerun_f64).map(|(a, b)| (a.clone(), b.clone())).unzip();
+        let (clean, cpu): (Vec<_>, Vec<_>) =
+            g.iter().zip(&c).filter(|(a, _)| !a.rerun_f64).map(|(a, b)| (a.clone(), b.clone())).unzip();
         compare("crossing, long horizon", &sc, &clean, &cpu);
-        eprintln!("K = 40 000, {steps_per_dispatch} steps a dispatch on {}: {reran} of 16 re-run in f64", describe(info));
+        eprintln!(
+            "K = 40 000, {steps_per_dispatch} steps a dispatch on {}: {reran} of 16 re-run in f64",
+            describe(info)
+        );
         if steps_per_dispatch < 40_001 {
             assert_eq!(reran, 0, "{steps_per_dispatch} steps a dispatch were cut");
         }
@@ -578,10 +582,8 @@ fn general_qp_matches_its_f32_twin() {
             // The twin takes the instance rounded to f32, as the shader does.
             let r = |v: Vec3| Vec3::new(f64::from(v.x as f32), f64::from(v.y as f32), f64::from(v.z as f32));
             let un32: Vec<Vec3> = un.iter().map(|&v| r(v)).collect();
-            let cons32: Vec<_> = cons
-                .iter()
-                .map(|c| crate::qp::PairConstraint { c: r(c.c), b: f64::from(c.b as f32), ..*c })
-                .collect();
+            let cons32: Vec<_> =
+                cons.iter().map(|c| crate::qp::PairConstraint { c: r(c.c), b: f64::from(c.b as f32), ..*c }).collect();
             let qp = Qp { dim, u_nom: &un32, constraints: &cons32 };
             let mut twin = DualSolver::<f32>::default();
             twin.set_warm(warm);
@@ -609,7 +611,11 @@ fn general_qp_matches_its_f32_twin() {
         );
         assert!(log.len() >= 200, "N = {agents}: only {} active solves recorded", log.len());
         let few = log.len() / 100;
-        assert!(verdicts <= few && sets <= few && far <= few, "N = {agents}: {verdicts}, {sets}, {far} of {}", log.len());
+        assert!(
+            verdicts <= few && sets <= few && far <= few,
+            "N = {agents}: {verdicts}, {sets}, {far} of {}",
+            log.len()
+        );
     }
 }
 
