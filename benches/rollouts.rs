@@ -2,14 +2,15 @@
 //! both presets. Each iteration streams every summary through the backend, so a GPU timing
 //! includes submit, wait-until-done and readback. Run: `cargo bench --bench rollouts`.
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+#[path = "harness.rs"]
+mod harness;
+
 use psicert::backend::gpu::{describe, open_device, GpuBackend, GpuOptions};
 use psicert::backend::{Backend, CpuBackend};
 use psicert::bench::time_once;
 use psicert::scenario::Scenario;
-use std::time::Duration;
 
-fn rollouts(c: &mut Criterion) {
+fn main() {
     let gpu = match open_device() {
         Ok((device, queue, info)) => {
             eprintln!("gpu adapter: {}", describe(&info));
@@ -27,20 +28,12 @@ fn rollouts(c: &mut Criterion) {
     for preset in ["paper", "crossing"] {
         for agents in [2, 3] {
             let sc = Scenario { agents, ..Scenario::preset(preset).unwrap() };
-            let mut group = c.benchmark_group(format!("{preset}/N{agents}"));
-            group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3));
             for &p in &[1u64 << 10, 1 << 14, 1 << 17] {
-                group.throughput(Throughput::Elements(p));
                 for b in &backends {
-                    group.bench_with_input(BenchmarkId::new(b.name(), p), &p, |bench, &p| {
-                        bench.iter(|| time_once(*b, &sc, p).expect("backend run"))
-                    });
+                    let name = format!("{preset}/N{agents}/{}/{p}", b.name());
+                    harness::bench(&name, p, || time_once(*b, &sc, p).expect("backend run"));
                 }
             }
-            group.finish();
         }
     }
 }
-
-criterion_group!(benches, rollouts);
-criterion_main!(benches);

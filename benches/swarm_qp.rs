@@ -3,11 +3,12 @@
 //! and all) without the rest of the step, so the QP's share of a step is the ratio of the two
 //! figures. Run: `cargo bench --bench swarm_qp`.
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+#[path = "harness.rs"]
+mod harness;
+
 use psicert::qp::{DualQp, PairConstraint, Qp, QpSolver, Vec3};
 use psicert::scenario::Scenario;
 use psicert::simulate;
-use std::time::Duration;
 
 /// One recorded solve: whether it opens a rollout, u_nom and the constraints.
 type Solve = (bool, Vec<Vec3>, Vec<PairConstraint>);
@@ -31,7 +32,7 @@ impl QpSolver for Recorder {
     }
 }
 
-fn swarm_qp(c: &mut Criterion) {
+fn main() {
     for (agents, rollouts) in [(4, 200u64), (8, 100), (16, 25)] {
         let sc = Scenario { agents, ..Scenario::preset("swarm").unwrap() }.swarm();
         let mut rec = Recorder { solver: DualQp::default(), log: Vec::new(), opens: false };
@@ -39,29 +40,20 @@ fn swarm_qp(c: &mut Criterion) {
             simulate(&sc, r, &mut rec, None);
         }
         let steps = rec.log.len() as u64;
-        let mut group = c.benchmark_group(format!("swarm_qp/N{agents}"));
-        group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3));
-        group.throughput(Throughput::Elements(steps));
-        group.bench_function(BenchmarkId::new("step", steps), |b| {
-            let mut solver = DualQp::default();
-            b.iter(|| (0..rollouts).map(|r| simulate(&sc, r, &mut solver, None).hmin()).sum::<f64>())
+        let mut solver = DualQp::default();
+        harness::bench(&format!("swarm_qp/N{agents}/step ({steps} steps)"), steps, || {
+            (0..rollouts).map(|r| simulate(&sc, r, &mut solver, None).hmin()).sum::<f64>()
         });
-        group.bench_function(BenchmarkId::new("qp", steps), |b| {
-            let (mut solver, mut u) = (DualQp::default(), vec![Vec3::ZERO; agents]);
-            b.iter(|| {
-                let mut solved = 0;
-                for (opens, u_nom, constraints) in &rec.log {
-                    if *opens {
-                        solver.new_rollout();
-                    }
-                    solved += usize::from(solver.solve(&Qp { dim: sc.dim, u_nom, constraints }, &mut u));
+        let (mut solver, mut u) = (DualQp::default(), vec![Vec3::ZERO; agents]);
+        harness::bench(&format!("swarm_qp/N{agents}/qp ({steps} steps)"), steps, || {
+            let mut solved = 0;
+            for (opens, u_nom, constraints) in &rec.log {
+                if *opens {
+                    solver.new_rollout();
                 }
-                solved
-            })
+                solved += usize::from(solver.solve(&Qp { dim: sc.dim, u_nom, constraints }, &mut u));
+            }
+            solved
         });
-        group.finish();
     }
 }
-
-criterion_group!(benches, swarm_qp);
-criterion_main!(benches);

@@ -612,10 +612,27 @@ fn the_library_validates_its_scenario() {
 
 /// Every command on every backend at N = 2, 3, 4 and 8, at small sizes: exit 0 with its output,
 /// or a clear error (status 2, "psicert: error: …") — never a panic. (The gpu backend's trace at
-/// N = 4 once panicked: it took the closed form's trace, written for N ≤ 3.)
+/// N = 4 once panicked: it took the closed form's trace, written for N ≤ 3.) One test a backend,
+/// so that they run side by side.
 #[test]
-fn every_command_on_every_backend_exits_cleanly() {
-    let dir = tmpdir("matrix");
+fn every_command_on_the_cpu_backend_exits_cleanly() {
+    every_command_exits_cleanly_on("cpu");
+}
+
+/// See [`every_command_on_the_cpu_backend_exits_cleanly`].
+#[test]
+fn every_command_on_the_reference_backend_exits_cleanly() {
+    every_command_exits_cleanly_on("reference");
+}
+
+/// See [`every_command_on_the_cpu_backend_exits_cleanly`].
+#[test]
+fn every_command_on_the_gpu_backend_exits_cleanly() {
+    every_command_exits_cleanly_on("gpu");
+}
+
+fn every_command_exits_cleanly_on(backend: &str) {
+    let dir = tmpdir(&format!("matrix-{backend}"));
     let gpu = adapter_listing(&[]).is_some();
     if !gpu {
         eprintln!("NOTE: no wgpu adapter: the gpu column is the error it gives");
@@ -633,84 +650,75 @@ fn every_command_on_every_backend_exits_cleanly() {
         "calibration_rollouts=4",
     ];
     let mut failures = Vec::new();
-    for backend in ["cpu", "reference", "gpu"] {
-        for n in [2, 3, 4, 8] {
-            let agents = format!("agents={n}");
-            let at = |f: &str| dir.join(format!("{backend}-{n}-{f}")).to_str().unwrap().to_string();
-            let (trace, csv) = (at("trace.csv"), at("rollouts.csv"));
-            let mut common: Vec<String> =
-                ["--preset", "swarm", "--backend", backend, "--set", &agents].map(String::from).to_vec();
-            common.extend(small.iter().map(|s| s.to_string()));
-            let commands: Vec<(&str, Vec<String>)> = vec![
-                (
-                    "run",
-                    [&["run", "-q", "--trace", "2", &trace, "--rollouts-csv", &csv][..]]
-                        .concat()
-                        .iter()
-                        .map(|s| s.to_string())
-                        .collect(),
-                ),
-                ("replay", vec!["replay".into(), "--rollout".into(), "3".into()]),
-                (
-                    "certify",
-                    ["certify", "-q", "--target", "0.5", "--delta", "0.1", "--max-rollouts", "64"]
-                        .map(String::from)
-                        .to_vec(),
-                ),
-                (
-                    "sweep",
-                    vec![
-                        "sweep".into(),
-                        "-q".into(),
-                        "--grid".into(),
-                        "psi=0,1".into(),
-                        "--out-dir".into(),
-                        at("sweep"),
-                    ],
-                ),
-            ];
-            for (name, head) in commands {
-                let mut a = head.clone();
-                a.extend(common.iter().cloned());
-                let o = bin().args(&a).output().unwrap();
-                let err = String::from_utf8_lossy(&o.stderr).to_string();
-                let clean = match o.status.code() {
-                    Some(0) => true,
-                    Some(2) => err.contains("psicert: error: "),
-                    _ => false,
-                };
-                // A run, certify and sweep must work on every backend there is; replay runs in
-                // f64 (cpu or reference) and refuses the gpu by name.
-                let must_work = backend != "gpu" || (gpu && name != "replay");
-                if err.contains("panicked") || !clean || (must_work && o.status.code() != Some(0)) {
-                    failures.push(format!("{name} --backend {backend} N = {n}: {:?}\n{err}", o.status));
-                }
-            }
-            // bench times the backends asked for, N from --agents.
-            let n_text = n.to_string();
-            let o = bin()
-                .args([
-                    "bench",
-                    "--preset",
-                    "swarm",
-                    "--agents",
-                    &n_text,
-                    "--backend",
-                    backend,
-                    "--rollouts",
-                    "8",
-                    "--reps",
-                    "1",
-                ])
-                .args(small)
-                .output()
-                .unwrap();
+    for n in [2, 3, 4, 8] {
+        let agents = format!("agents={n}");
+        let at = |f: &str| dir.join(format!("{backend}-{n}-{f}")).to_str().unwrap().to_string();
+        let (trace, csv) = (at("trace.csv"), at("rollouts.csv"));
+        let mut common: Vec<String> =
+            ["--preset", "swarm", "--backend", backend, "--set", &agents].map(String::from).to_vec();
+        common.extend(small.iter().map(|s| s.to_string()));
+        let commands: Vec<(&str, Vec<String>)> = vec![
+            (
+                "run",
+                [&["run", "-q", "--trace", "2", &trace, "--rollouts-csv", &csv][..]]
+                    .concat()
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect(),
+            ),
+            ("replay", vec!["replay".into(), "--rollout".into(), "3".into()]),
+            (
+                "certify",
+                ["certify", "-q", "--target", "0.5", "--delta", "0.1", "--max-rollouts", "64"]
+                    .map(String::from)
+                    .to_vec(),
+            ),
+            (
+                "sweep",
+                vec!["sweep".into(), "-q".into(), "--grid".into(), "psi=0,1".into(), "--out-dir".into(), at("sweep")],
+            ),
+        ];
+        for (name, head) in commands {
+            let mut a = head.clone();
+            a.extend(common.iter().cloned());
+            let o = bin().args(&a).output().unwrap();
             let err = String::from_utf8_lossy(&o.stderr).to_string();
-            if err.contains("panicked")
-                || !(o.status.success() || (backend == "gpu" && !gpu && err.contains("psicert: error: ")))
-            {
-                failures.push(format!("bench --backend {backend} N = {n}: {:?}\n{err}", o.status));
+            let clean = match o.status.code() {
+                Some(0) => true,
+                Some(2) => err.contains("psicert: error: "),
+                _ => false,
+            };
+            // A run, certify and sweep must work on every backend there is; replay runs in
+            // f64 (cpu or reference) and refuses the gpu by name.
+            let must_work = backend != "gpu" || (gpu && name != "replay");
+            if err.contains("panicked") || !clean || (must_work && o.status.code() != Some(0)) {
+                failures.push(format!("{name} --backend {backend} N = {n}: {:?}\n{err}", o.status));
             }
+        }
+        // bench times the backends asked for, N from --agents.
+        let n_text = n.to_string();
+        let o = bin()
+            .args([
+                "bench",
+                "--preset",
+                "swarm",
+                "--agents",
+                &n_text,
+                "--backend",
+                backend,
+                "--rollouts",
+                "8",
+                "--reps",
+                "1",
+            ])
+            .args(small)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        if err.contains("panicked")
+            || !(o.status.success() || (backend == "gpu" && !gpu && err.contains("psicert: error: ")))
+        {
+            failures.push(format!("bench --backend {backend} N = {n}: {:?}\n{err}", o.status));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));

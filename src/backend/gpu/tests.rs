@@ -38,9 +38,13 @@ fn gpu() -> Option<&'static Gpu> {
     d.as_ref()
 }
 
-fn backend(batch: u32) -> Option<GpuBackend> {
+/// One backend of the default options on the shared device, for every test that needs no other
+/// options and reads no counter: its pipelines are built once (a module takes lavapipe seconds,
+/// and CI runs with a cold driver cache).
+fn backend() -> Option<&'static GpuBackend> {
+    static BACKEND: OnceLock<Option<GpuBackend>> = OnceLock::new();
     let (device, queue, info) = gpu()?;
-    Some(GpuBackend::with_device(device, queue, info, GpuOptions { batch, ..GpuOptions::default() }).unwrap())
+    BACKEND.get_or_init(|| Some(GpuBackend::with_device(device, queue, info, GpuOptions::default()).unwrap())).as_ref()
 }
 
 #[test]
@@ -150,7 +154,7 @@ fn compare(name: &str, sc: &Scenario, g: &[RolloutSummary], c: &[RolloutSummary]
 
 #[test]
 fn rollouts_match_the_cpu_backend() {
-    let Some(gpu) = backend(4096) else { return };
+    let Some(gpu) = backend() else { return };
     for name in ["paper", "crossing"] {
         for agents in [2, 3] {
             let sc = Scenario { agents, ..Scenario::preset(name).unwrap() };
@@ -209,7 +213,7 @@ fn dispatches_cut_by_the_driver_are_rerun_in_f64() {
 /// shapes the presets do not use get their own pipelines and must match too.
 #[test]
 fn every_kernel_specialisation_matches_the_cpu_backend() {
-    let Some(backend_gpu) = backend(4096) else { return };
+    let Some(backend_gpu) = backend() else { return };
     use crate::scenario::{Init, NoiseForm, Nominal};
     for (agents, dim, nominal, init, noise_form) in [
         (3, 3, Nominal::Goal, Init::Circle, NoiseForm::Displacement),
@@ -233,7 +237,7 @@ fn every_kernel_specialisation_matches_the_cpu_backend() {
 
 #[test]
 fn table1_statistics_match_the_cpu_backend() {
-    let Some(gpu) = backend(1 << 14) else { return };
+    let Some(gpu) = backend() else { return };
     for (name, agents) in [("paper", 2), ("crossing", 3)] {
         let sc = Scenario {
             agents,
@@ -242,7 +246,7 @@ fn table1_statistics_match_the_cpu_backend() {
             reference_rollouts: 10_000,
             ..Scenario::preset(name).unwrap()
         };
-        let g = crate::certify(&gpu, &sc).unwrap();
+        let g = crate::certify(gpu, &sc).unwrap();
         let c = crate::certify(&CpuBackend, &sc).unwrap();
         let (a, b) = (&g.summary, &c.summary);
         let ctx = format!("{name} N={agents}");
@@ -274,7 +278,8 @@ fn batch_and_dispatch_size_do_not_change_results() {
         let opts = GpuOptions { batch, steps_per_dispatch, ..GpuOptions::default() };
         GpuBackend::with_device(device, queue, info, opts).unwrap()
     };
-    let (small, large, whole) = (make(777, 1), make(1 << 16, 16), make(1 << 16, 1_000));
+    let (small, whole) = (make(777, 1), make(1 << 16, 1_000));
+    let Some(large) = backend() else { return };
     for name in ["paper", "crossing"] {
         let sc = Scenario { agents: 3, ..Scenario::preset(name).unwrap() };
         let a = small.run(&sc, 0..5000).unwrap();
@@ -388,7 +393,7 @@ fn degenerate_qps_fail_as_the_closed_form_does() {
 
 #[test]
 fn more_than_thirty_two_agents_is_a_clear_error() {
-    let Some(gpu) = backend(1024) else { return };
+    let Some(gpu) = backend() else { return };
     let sc = Scenario { agents: 33, ..Scenario::default() };
     let err = gpu.run(&sc, 0..10).unwrap_err().to_string();
     assert!(err.contains("agents") && err.contains("33") && err.contains("32"), "{err}");
@@ -419,7 +424,7 @@ fn a_lost_device_is_an_error_not_a_panic() {
 /// finds the f32 labels agreeing with f64 (Clarabel) on a seeded sample.
 #[test]
 fn band_refinement_and_replay_check() {
-    let Some(gpu) = backend(1 << 14) else { return };
+    let Some(gpu) = backend() else { return };
     let sc = Scenario {
         agents: 3,
         groups: 20,
@@ -427,8 +432,8 @@ fn band_refinement_and_replay_check() {
         reference_rollouts: 5000,
         ..Scenario::preset("crossing").unwrap()
     };
-    let cert = crate::certify(&gpu, &sc).unwrap();
-    let scorer = crate::score::Scorer::with_values(&sc, &cert.normalizer_values, &gpu);
+    let cert = crate::certify(gpu, &sc).unwrap();
+    let scorer = crate::score::Scorer::with_values(&sc, &cert.normalizer_values, gpu);
     let mut batch = gpu.run(&sc, 0..1000).unwrap();
     let cpu = CpuBackend.run(&sc, 0..1000).unwrap();
     let flagged: Vec<usize> = (0..batch.len()).filter(|&k| scorer.in_band(&batch[k])).collect();
@@ -437,7 +442,7 @@ fn band_refinement_and_replay_check() {
         assert_eq!(format!("{:?}", batch[k]), format!("{:?}", cpu[k]), "rollout {k} not re-simulated in f64");
     }
     let plan = crate::replay::ReplayPlan { sample: 64, strict: true };
-    let check = crate::replay::replay_check(&gpu, &cert, plan).unwrap();
+    let check = crate::replay::replay_check(gpu, &cert, plan).unwrap();
     assert_eq!(check.sample, 64);
     assert_eq!(check.disagreements, 0);
     assert!(check.max_margin_difference <= crate::backend::gpu::F32_TOLERANCE, "{}", check.max_margin_difference);
@@ -461,9 +466,8 @@ fn swarm_of(agents: usize, dim: usize) -> Scenario {
 
 /// The general kernel's raw summaries (before the cpu re-runs what it could not finish) of
 /// rollouts `0..count`, decoded, and the truncation flags.
-fn general_raw(sc: &Scenario, count: u64) -> Vec<(RolloutSummary, bool)> {
-    let (device, queue, _) = gpu().expect("checked by the caller");
-    let mut engine = super::engine::GpuEngine::new(device, queue, GpuOptions::default()).unwrap();
+fn general_raw(gpu: &GpuBackend, sc: &Scenario, count: u64) -> Vec<(RolloutSummary, bool)> {
+    let mut engine = gpu.engine.lock().unwrap();
     let form = Form::of(sc);
     let (slots, words) = (form.pair_slots(), form.record_words());
     let mut out = Vec::new();
@@ -486,10 +490,10 @@ fn general_raw(sc: &Scenario, count: u64) -> Vec<(RolloutSummary, bool)> {
 /// the cpu backend's own, bit for bit, counted.
 #[test]
 fn general_kernel_matches_the_cpu_backend() {
-    let Some((device, queue, info)) = gpu() else { return };
+    let Some(gpu) = backend() else { return };
     for (agents, dim, count) in [(4usize, 2usize, 128u64), (5, 3, 64)] {
         let sc = Scenario { steps: 30, ..swarm_of(agents, dim) };
-        let raw = general_raw(&sc, count);
+        let raw = general_raw(gpu, &sc, count);
         let cpu = CpuBackend.run(&sc, 0..count).unwrap();
         let (mut worst, mut distance, mut clean) = (0.0f64, 0.0f64, 0);
         for ((g, cut), c) in raw.iter().zip(&cpu) {
@@ -512,10 +516,10 @@ fn general_kernel_matches_the_cpu_backend() {
         assert!(clean as u64 >= count - count / 16, "N = {agents}: only {clean} of {count} finished cleanly");
         assert!(worst <= super::SWARM_H_TOLERANCE, "N = {agents}: h̃ off by {worst:.2e}");
         assert!(distance <= super::F32_TOLERANCE, "N = {agents}: r² off by {distance:.2e}");
-        let gpu = GpuBackend::with_device(device, queue, info, GpuOptions::default()).unwrap();
+        let before = gpu.cpu_fallbacks();
         let through = gpu.run(&sc, 0..count).unwrap();
         let unclean = raw.iter().filter(|(g, cut)| g.solver_failures > 0 || *cut).count() as u64;
-        assert_eq!(gpu.cpu_fallbacks(), unclean);
+        assert_eq!(gpu.cpu_fallbacks() - before, unclean);
         for ((t, (g, _)), c) in through.iter().zip(&raw).zip(&cpu) {
             if t.rerun_f64 {
                 assert_eq!(format!("{t:?}"), format!("{:?}", RolloutSummary { rerun_f64: true, ..c.clone() }));
