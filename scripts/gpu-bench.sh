@@ -57,6 +57,13 @@ run)
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 --json > "$out/bench-swarm-$n.json"
         .devbin/psicert bench --preset swarm --agents "$n" --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
     done
+    # Parity beyond the tests' N = 4 and 5: a run at N = 8, 16 and 32 whose replay check holds
+    # 256 of its rollouts to the f64 reference backend (disagreements, largest difference).
+    for n in 8 16 32; do
+        .devbin/psicert run --preset swarm --set agents="$n" --set groups=8 --set per_group=64 \
+            --set calibration_rollouts=512 --set reference_rollouts=1024 --backend gpu 2>&1 |
+            grep -E "^psicert [0-9]|replay check|rollouts [0-9]|rollouts had" | tee -a "$out/table.txt"
+    done
     # N = 32, smaller and last (35 KB of private arrays an invocation), and the steps a dispatch
     # at N = 16 (the default 16 against 4 and 50, the whole horizon), in the table only.
     .devbin/psicert bench --preset swarm --agents 32 --rollouts 8192 --reps 1 | tee -a "$out/table.txt"
