@@ -67,7 +67,7 @@ impl GpuEngine {
             )));
         }
         if opts.steps_per_dispatch == 0 {
-            return Err(BackendError::Gpu("steps per dispatch 0: must be at least 1".into()));
+            return Err(BackendError::Gpu("steps_per_dispatch 0: must be at least 1".into()));
         }
         Ok(Self {
             device: device.clone(),

@@ -155,16 +155,13 @@ impl Form {
     /// SHADER_INT64).
     pub fn module(self, int64: bool) -> String {
         match self {
-            Form::Closed => [
-                &header_for(self),
-                integer_kernels(int64),
-                RNG_WGSL,
-                NOISE_WGSL,
-                QP_CLOSED_WGSL,
-                STEP_WGSL,
-                CLOSED_WGSL,
-            ]
-            .join("\n"),
+            Form::Closed => {
+                // The loops that load and store a rollout's state written out here too: a driver
+                // that cut one after the step loop's marked exit would leave a state torn.
+                let step = unroll_loops(STEP_WGSL, MAX_AGENTS);
+                [&header_for(self), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_CLOSED_WGSL, &step, CLOSED_WGSL]
+                    .join("\n")
+            }
             Form::General { agents, .. } => {
                 let source = [
                     header_for(self).as_str(),

@@ -85,6 +85,16 @@ fn closed_module_validates_and_layouts_match() {
             &offsets!(GpuSummary: hmin, hmax, min_r2, h0_min, max_r2, max_step_change, solver_failures, flags),
         );
         assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
+        // The loads and stores of a rollout's state and record are written out: no loop of
+        // them for a driver to cut after the step loop's marked exit.
+        let source = Form::Closed.module(int64);
+        let at = |f: &str| source.find(f).unwrap_or_else(|| panic!("{f}"));
+        let begin = &source[at("fn summary_load")..at("fn loops_whole")];
+        let end = &source[at("fn rollout_end")..at("@compute")];
+        assert!(
+            !begin.contains("for (var") && !end.contains("for (var"),
+            "a loop is left in the state's loads and stores"
+        );
     }
 }
 
