@@ -123,7 +123,7 @@ pub fn replay_check(backend: &dyn Backend, cert: &Certificate, plan: ReplayPlan)
         sample: replayed,
         disagreements,
         max_margin_difference: worst,
-        band: backend.h_tolerance(sc.agents),
+        band: backend.h_tolerance(sc),
         disagreement_upper: stats::clopper_pearson_upper(disagreements, replayed, sc.delta),
         delta: sc.delta,
         strict: plan.strict,

@@ -189,6 +189,11 @@ impl fmt::Display for Num {
 /// The most agents a scenario may have (every pair a constraint: 496 pairs at 32).
 pub const MAX_AGENTS: usize = 32;
 
+/// The pairs of `agents` agents, N(N−1)/2: the one formula every count of pairs reads.
+pub const fn pair_count(agents: usize) -> usize {
+    agents * agents.saturating_sub(1) / 2
+}
+
 /// N of the `swarm` preset.
 pub const SWARM_AGENTS: usize = 8;
 
@@ -725,7 +730,13 @@ impl Scenario {
 
     /// Number of agent pairs, N(N−1)/2.
     pub fn pairs(&self) -> usize {
-        self.agents * (self.agents - 1) / 2
+        pair_count(self.agents)
+    }
+
+    /// Whether every step's QP has the closed form (every constraint a pair, N ≤ 3): the one
+    /// rule by which each backend picks the closed form, and the dual method otherwise.
+    pub fn closed_form(&self) -> bool {
+        self.agents <= crate::qp::closed::CLOSED_FORM_AGENTS
     }
 
     /// Checks every key against its allowed range (the table in `KEYS` and the README).

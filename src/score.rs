@@ -2,7 +2,7 @@
 //! or rollout), the score Z_p, the event X_p and the counts — one scoring loop, [`Scorer::score`],
 //! for every caller.
 
-use crate::backend::{Backend, BackendError, CpuBackend};
+use crate::backend::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
 use crate::scenario::{Event, Init, NoiseForm, Normalizer, Num, Scenario, ScenarioError};
 use crate::stats;
@@ -175,7 +175,7 @@ impl<'a> Scorer<'a> {
             sc,
             fixed,
             tolerance: backend.tolerance(),
-            h_tolerance: backend.h_tolerance(sc.agents),
+            h_tolerance: backend.h_tolerance(sc),
             margin_band: calibrate,
         })
     }
@@ -184,13 +184,7 @@ impl<'a> Scorer<'a> {
     /// for the rollouts of `backend`.
     pub fn with_values(sc: &'a Scenario, values: &[f64], backend: &dyn Backend) -> Self {
         let fixed = matches!(sc.normalizer, Normalizer::Calibrated | Normalizer::Fixed(_)).then(|| values.to_vec());
-        Self {
-            sc,
-            fixed,
-            tolerance: backend.tolerance(),
-            h_tolerance: backend.h_tolerance(sc.agents),
-            margin_band: true,
-        }
+        Self { sc, fixed, tolerance: backend.tolerance(), h_tolerance: backend.h_tolerance(sc), margin_band: true }
     }
 
     /// Whether an f32 summary lies inside the tolerance band of a threshold its label depends on:
@@ -292,10 +286,8 @@ impl<'a> Scorer<'a> {
             .then(|| batch_hmax(self.sc.pairs(), batch));
         let flagged: Vec<usize> =
             (0..batch.len()).filter(|&k| self.in_band_of(&batch[k], group_h.as_deref())).collect();
-        let redone: Vec<RolloutSummary> = flagged
-            .par_iter()
-            .map(|&k| CpuBackend.run(self.sc, batch[k].index..batch[k].index + 1).map(|mut v| v.remove(0)))
-            .collect::<Result<_, _>>()?;
+        let redone: Vec<RolloutSummary> =
+            flagged.par_iter().map(|&k| crate::backend::cpu::rollout_f64(self.sc, batch[k].index, None)).collect();
         for (&k, s) in flagged.iter().zip(redone) {
             batch[k] = s;
         }

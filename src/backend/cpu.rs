@@ -4,7 +4,6 @@
 
 use super::{rayon_adapter, Backend, BackendError};
 use crate::dynamics::{lanes, simulate, RolloutSummary, StepView};
-use crate::qp::closed::CLOSED_FORM_AGENTS;
 use crate::qp::{ClosedForm, DualQp};
 use crate::scenario::Scenario;
 use rayon::prelude::*;
@@ -41,7 +40,7 @@ impl Backend for CpuBackend {
 
     fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         self.check(sc)?;
-        if sc.agents > CLOSED_FORM_AGENTS {
+        if !sc.closed_form() {
             let n = (range.end - range.start) as usize;
             return Ok((0..n)
                 .into_par_iter()
@@ -65,27 +64,18 @@ impl Backend for CpuBackend {
     }
 
     fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
-        trace_f64(sc, index, observer)
+        rollout_f64(sc, index, Some(observer))
     }
 }
 
-/// Rollout `index` in the f64 scalar loop with the QP solver N calls for: bit for bit the cpu
-/// backend's summary of it (the lane loop is held to the scalar one), and what every f32
-/// rollout re-run in f64 is.
-pub(crate) fn rollout_f64(sc: &Scenario, index: u64) -> RolloutSummary {
-    if sc.agents > CLOSED_FORM_AGENTS {
-        simulate(sc, index, &mut DualQp::default(), None)
+/// Rollout `index` in the f64 scalar loop with the QP solver the scenario calls for, step by
+/// step into `observer` where given: bit for bit the cpu backend's summary of it (the lane loop
+/// is held to the scalar one), and the one f64 engine of every re-run of an f32 rollout (the
+/// gpu backend's, the band's refinement) and of every trace.
+pub(crate) fn rollout_f64(sc: &Scenario, index: u64, observer: Option<&mut dyn FnMut(StepView)>) -> RolloutSummary {
+    if sc.closed_form() {
+        simulate(sc, index, &mut ClosedForm, observer)
     } else {
-        simulate(sc, index, &mut ClosedForm, None)
-    }
-}
-
-/// Rollout `index` step by step in the f64 scalar loop, with the QP solver N calls for: the
-/// trace of every backend but the reference one.
-pub(crate) fn trace_f64(sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
-    if sc.agents > CLOSED_FORM_AGENTS {
-        simulate(sc, index, &mut DualQp::default(), Some(observer))
-    } else {
-        simulate(sc, index, &mut ClosedForm, Some(observer))
+        simulate(sc, index, &mut DualQp::default(), observer)
     }
 }

@@ -68,12 +68,12 @@ pub trait Backend: Sync {
     fn tolerance(&self) -> f64 {
         0.0
     }
-    /// The relative tolerance of this backend's h̃ extremes (hmin, hmax) against the f64 ones at
-    /// `agents` agents: the band of the violation and margin thresholds. `tolerance()` unless a
-    /// kernel states a wider one (the gpu backend's swarm kernel, whose f32 QP answer is only as
-    /// close to the optimum as its KKT check demands; docs/design.md §9).
-    fn h_tolerance(&self, agents: usize) -> f64 {
-        let _ = agents;
+    /// The relative tolerance of this backend's h̃ extremes (hmin, hmax) against the f64 ones
+    /// for `sc`: the band of the violation and margin thresholds. `tolerance()` unless a kernel
+    /// states a wider one (the gpu backend's general kernel, whose f32 QP answer is only as close
+    /// to the optimum as its KKT check demands; docs/design.md §9).
+    fn h_tolerance(&self, sc: &Scenario) -> f64 {
+        let _ = sc;
         self.tolerance()
     }
     /// True when the dynamics run in f32.
@@ -113,7 +113,7 @@ pub trait Backend: Sync {
     /// a solver of its own (the reference backend's Clarabel). An f32 backend's trace is the f64
     /// trajectory of the rollout, as its re-runs are.
     fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
-        cpu::trace_f64(sc, index, observer)
+        cpu::rollout_f64(sc, index, Some(observer))
     }
 }
 

@@ -9,8 +9,6 @@ macro_rules! note {
     }};
 }
 
-/// The most agents `--backend auto` sends to a hardware GPU: the closed-form kernel's.
-const AUTO_GPU_AGENTS: usize = crate::qp::closed::CLOSED_FORM_AGENTS;
 use crate::backend::gpu::{self, GpuBackend, GpuOptions};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
@@ -383,10 +381,10 @@ pub(crate) fn backend_for(
         // The general kernel (N > 3) has not yet been timed on a hardware GPU, and on a software
         // adapter it is slower than the cpu backend (BENCHMARKS.md): auto keeps swarms on the
         // cpu backend until a card's figures say otherwise.
-        BackendChoice::Auto if sc.agents > AUTO_GPU_AGENTS => {
+        BackendChoice::Auto if !sc.closed_form() => {
             note(format!(
-                "cpu backend (agents = {} > {AUTO_GPU_AGENTS}: the gpu general kernel is untimed on hardware \
-                 and slow on a software adapter; --backend gpu runs it)",
+                "cpu backend (agents = {}: beyond the closed form, the gpu general kernel is untimed on \
+                 hardware and slow on a software adapter; --backend gpu runs it)",
                 sc.agents
             ));
             Box::new(CpuBackend)
@@ -491,11 +489,11 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
             crate::backend::running_on(backend.as_ref()),
             rayon::current_num_threads()
         );
-        if backend.name() == "gpu" && sc.agents > crate::qp::closed::CLOSED_FORM_AGENTS {
-            // Written out for N, the swarm module takes a software adapter a while to build.
+        if backend.name() == "gpu" && !sc.closed_form() {
+            // Built for N, the general module takes a software adapter a while to build.
             note!(
-                "psicert: the swarm kernel for N = {} is built first, once a process (a software adapter may \
-                 take seconds at N = 8, over a minute at N = 16)",
+                "psicert: the general kernel for N = {} is built first, once a process (a software adapter \
+                 may take seconds at N = 8, minutes at N = 16)",
                 sc.agents
             );
         }
@@ -799,7 +797,7 @@ fn adapters(check: bool) -> Result<String> {
                 format!("   loop iterations: all {n} of a probe loop run\n")
             } else {
                 format!(
-                    "   loop iterations: the driver stops a kernel's loops after {n} (long horizons fail with an error on this adapter; design.md §9)\n"
+                    "   loop iterations: the driver stops a kernel's loops after {n} (a dispatch it cuts is re-run in f64 on the cpu; a smaller --gpu-steps keeps dispatches below it; design.md §9)\n"
                 )
             });
         }

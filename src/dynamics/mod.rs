@@ -332,7 +332,7 @@ pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
     pair_list(agents).into_iter().map(|(i, j)| PairConstraint { i, j, c: Vec3::ZERO, b: 0.0 }).collect()
 }
 
-const MAX_PAIRS: usize = MAX_AGENTS * (MAX_AGENTS - 1) / 2;
+const MAX_PAIRS: usize = crate::scenario::pair_count(MAX_AGENTS);
 
 /// Runs rollout `index` of `sc` with `solver`; `observer` sees every step (used by `--trace`).
 pub fn simulate<S: QpSolver + ?Sized>(

@@ -107,7 +107,7 @@ impl Form {
     /// The kernel for `sc`: the closed form where it applies (every pair constraint, N ≤ 3),
     /// the general method otherwise.
     pub fn of(sc: &Scenario) -> Self {
-        if sc.agents <= MAX_AGENTS {
+        if sc.closed_form() {
             Form::Closed
         } else {
             Form::General { agents: sc.agents, dim: sc.dim }
@@ -126,7 +126,7 @@ impl Form {
     pub fn pair_slots(self) -> usize {
         match self {
             Form::Closed => MAX_PAIRS,
-            Form::General { agents, .. } => agents * (agents - 1) / 2,
+            Form::General { agents, .. } => crate::scenario::pair_count(agents),
         }
     }
 
@@ -458,7 +458,7 @@ fn loop_bound(head: &str, var: &str, agents: usize) -> Option<(usize, usize)> {
     let tail = head.strip_prefix(&start)?;
     let bound: String = tail.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
     let n = match bound.as_str() {
-        "MAX_PAIRS" => agents * (agents - 1) / 2,
+        "MAX_PAIRS" => crate::scenario::pair_count(agents),
         "MAX_AGENTS" => agents,
         literal => literal.strip_suffix('u')?.parse().ok()?,
     };

@@ -230,11 +230,11 @@ impl Backend for GpuBackend {
         F32_TOLERANCE
     }
 
-    fn h_tolerance(&self, agents: usize) -> f64 {
-        if agents > crate::qp::closed::CLOSED_FORM_AGENTS {
-            SWARM_H_TOLERANCE
-        } else {
+    fn h_tolerance(&self, sc: &Scenario) -> f64 {
+        if sc.closed_form() {
             F32_TOLERANCE
+        } else {
+            SWARM_H_TOLERANCE
         }
     }
 
@@ -294,7 +294,7 @@ impl Backend for GpuBackend {
                     } else {
                         return (s, Redo::No);
                     };
-                    (RolloutSummary { rerun_f64: true, ..crate::backend::cpu::rollout_f64(sc, s.index) }, redo)
+                    (RolloutSummary { rerun_f64: true, ..crate::backend::cpu::rollout_f64(sc, s.index, None) }, redo)
                 })
                 .collect_into_vec(&mut converted);
             use std::sync::atomic::Ordering::Relaxed;
