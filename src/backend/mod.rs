@@ -2,10 +2,12 @@
 //! a pure function of (scenario, index), so any split of the range gives the same records.
 
 pub mod cpu;
+#[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod reference;
 
 pub use cpu::CpuBackend;
+#[cfg(feature = "gpu")]
 pub use gpu::GpuBackend;
 pub use reference::ReferenceBackend;
 
@@ -18,6 +20,36 @@ pub const NAMES: [&str; 3] = ["cpu", "gpu", "reference"];
 
 /// Rollouts per `run` call when a CPU backend streams a large range.
 pub const STREAM_CHUNK: u64 = 1 << 16;
+
+/// Tunables of the gpu backend's engine (a plain struct: the CLI takes them whether or not the
+/// `gpu` feature is built). None changes a number: the same rollouts give the same summaries
+/// whatever the batch, the workgroup and the steps a dispatch (tested), unless a driver cuts a
+/// dispatch short, and then the rollouts it cut are re-run in f64 on the cpu, counted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Rollouts per batch (capped by the adapter's buffer limits and by `BATCH_BYTES`).
+    pub batch: u32,
+    /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
+    pub workgroup: u32,
+    /// Philox and the ball test in 64-bit integers where the device has SHADER_INT64 (int64.wgsl);
+    /// false forces int32.wgsl (the same results; for tests of the fallback on any device).
+    pub int64: bool,
+    /// Steps a dispatch runs (the rollouts' state kept in a buffer between dispatches): short
+    /// dispatches keep a display GPU's watchdog and a driver's loop limit (lavapipe: 65 535
+    /// iterations an invocation group) away, and cost one submission each.
+    pub steps_per_dispatch: u32,
+}
+
+/// See [`GpuOptions::steps_per_dispatch`]: the default, 64 steps, so that the presets' horizon
+/// (50 steps) is one dispatch and a long one is cut into dispatches of a fraction of a second on
+/// a card (each dispatch stores and reloads the rollouts' state, BENCHMARKS.md).
+pub const STEPS_PER_DISPATCH: u32 = 64;
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        Self { batch: 1 << 18, workgroup: 64, int64: true, steps_per_dispatch: STEPS_PER_DISPATCH }
+    }
+}
 
 /// Why a backend cannot run a scenario.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -42,6 +74,9 @@ pub enum BackendError {
     /// The device, a shader or a buffer failed.
     #[error("gpu: {0}")]
     Gpu(String),
+    /// The gpu backend was asked of a build without the `gpu` feature.
+    #[error("the gpu backend is not in this build (built without the `gpu` feature); the cpu backend runs any scenario in f64")]
+    GpuNotBuilt,
     /// The scenario is not a valid one: every backend checks, so a library call errs, never panics.
     #[error(transparent)]
     Scenario(#[from] crate::scenario::ScenarioError),

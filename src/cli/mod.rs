@@ -9,7 +9,9 @@ macro_rules! note {
     }};
 }
 
-use crate::backend::gpu::{self, GpuBackend, GpuOptions};
+#[cfg(feature = "gpu")]
+use crate::backend::gpu::{self, GpuBackend};
+use crate::backend::GpuOptions;
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
 use crate::report::files::OutputId;
@@ -319,6 +321,7 @@ pub(crate) struct GpuArgs {
 }
 
 impl GpuArgs {
+    #[cfg_attr(not(feature = "gpu"), allow(dead_code))]
     fn options(&self) -> GpuOptions {
         GpuOptions {
             batch: self.gpu_batch,
@@ -362,6 +365,46 @@ impl ScenarioArgs {
     }
 }
 
+/// `--backend gpu`.
+#[cfg(feature = "gpu")]
+fn gpu_backend(gpu: &GpuArgs) -> Result<Box<dyn Backend>, crate::BackendError> {
+    Ok(Box::new(GpuBackend::new(gpu.options())?))
+}
+
+/// `--backend gpu` in a build without the gpu backend.
+#[cfg(not(feature = "gpu"))]
+fn gpu_backend(_: &GpuArgs) -> Result<Box<dyn Backend>, crate::BackendError> {
+    Err(crate::BackendError::GpuNotBuilt)
+}
+
+/// `auto` where the closed form applies: a hardware GPU if there is one, else the cpu backend.
+#[cfg(feature = "gpu")]
+fn auto_closed_form(gpu: &GpuArgs, note: &dyn Fn(String)) -> Box<dyn Backend> {
+    match GpuBackend::new(gpu.options()) {
+        Ok(g) if !g.is_software() => {
+            note(format!("gpu on the hardware adapter {}", g.adapter()));
+            Box::new(g)
+        }
+        // A software adapter (lavapipe) is a CPU running the shader in f32, mostly slower than
+        // the cpu backend's own f64 SIMD loop (BENCHMARKS.md): left to --backend gpu.
+        Ok(g) => {
+            note(format!("cpu backend (the only adapter, {}, is a software one; --backend gpu uses it)", g.adapter()));
+            Box::new(CpuBackend)
+        }
+        Err(e) => {
+            note(format!("cpu backend ({e})"));
+            Box::new(CpuBackend)
+        }
+    }
+}
+
+/// `auto` in a build without the gpu backend.
+#[cfg(not(feature = "gpu"))]
+fn auto_closed_form(_: &GpuArgs, note: &dyn Fn(String)) -> Box<dyn Backend> {
+    note("cpu backend (this build has no gpu backend)".into());
+    Box::new(CpuBackend)
+}
+
 /// The backend a choice names; `auto` explains on stderr what it took and why.
 pub(crate) fn backend_for(
     choice: BackendChoice,
@@ -377,7 +420,7 @@ pub(crate) fn backend_for(
     Ok(match choice {
         BackendChoice::Cpu => Box::new(CpuBackend),
         BackendChoice::Reference => Box::new(ReferenceBackend::default()),
-        BackendChoice::Gpu => Box::new(GpuBackend::new(gpu.options())?),
+        BackendChoice::Gpu => gpu_backend(gpu)?,
         // The general kernel (N > 3) has not yet been timed on a hardware GPU, and on a software
         // adapter it is slower than the cpu backend (BENCHMARKS.md): auto keeps swarms on the
         // cpu backend until a card's figures say otherwise.
@@ -389,25 +432,7 @@ pub(crate) fn backend_for(
             ));
             Box::new(CpuBackend)
         }
-        BackendChoice::Auto => match GpuBackend::new(gpu.options()) {
-            Ok(g) if !g.is_software() => {
-                note(format!("gpu on the hardware adapter {}", g.adapter()));
-                Box::new(g)
-            }
-            // A software adapter (lavapipe) is a CPU running the shader in f32, mostly slower
-            // than the cpu backend's own f64 SIMD loop (BENCHMARKS.md): left to --backend gpu.
-            Ok(g) => {
-                note(format!(
-                    "cpu backend (the only adapter, {}, is a software one; --backend gpu uses it)",
-                    g.adapter()
-                ));
-                Box::new(CpuBackend)
-            }
-            Err(e) => {
-                note(format!("cpu backend ({e})"));
-                Box::new(CpuBackend)
-            }
-        },
+        BackendChoice::Auto => auto_closed_form(gpu, &note),
     })
 }
 
@@ -697,7 +722,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     let gpu_backend = if !wanted(Timed::Gpu) {
         None
     } else {
-        match GpuBackend::new(args.gpu.options()) {
+        match gpu_backend(&args.gpu) {
             Ok(g) => Some(g),
             Err(e) if args.backends.is_empty() => {
                 note!("psicert bench: no gpu backend ({e})");
@@ -722,7 +747,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
             }
             if let Some(g) = &gpu_backend {
                 match g.check(&sc) {
-                    Ok(()) => backends.push((g, args.rollouts, args.reps)),
+                    Ok(()) => backends.push((g.as_ref(), args.rollouts, args.reps)),
                     Err(e) => note!("psicert bench: gpu skipped for {name} N = {n}: {e}"),
                 }
             }
@@ -760,6 +785,13 @@ fn keys() -> String {
     out
 }
 
+/// `psicert adapters` in a build without the gpu backend.
+#[cfg(not(feature = "gpu"))]
+fn adapters(_check: bool) -> Result<String> {
+    Ok("no wgpu adapter looked for: this psicert was built without the `gpu` feature\n".into())
+}
+
+#[cfg(feature = "gpu")]
 fn adapters(check: bool) -> Result<String> {
     let instance = gpu::instance();
     let list = gpu::adapters(&instance);

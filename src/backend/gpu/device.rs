@@ -3,40 +3,12 @@
 //! dispatch, the read-back.
 
 use crate::backend::BackendError;
+pub use crate::backend::{GpuOptions, STEPS_PER_DISPATCH};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 
 /// How long to wait for a map callback once its submission is done.
 pub(super) const MAP_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
-
-/// Tunables of the engine. None changes a number: the same rollouts give the same summaries
-/// whatever the batch, the workgroup and the steps a dispatch (tested), unless a driver cuts a
-/// dispatch short, and then the rollouts it cut are re-run in f64 on the cpu, counted.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct GpuOptions {
-    /// Rollouts per batch (capped by the adapter's buffer limits and by `BATCH_BYTES`).
-    pub batch: u32,
-    /// Invocations per workgroup (the `WORKGROUP_SIZE` override of the kernel).
-    pub workgroup: u32,
-    /// Philox and the ball test in 64-bit integers where the device has SHADER_INT64 (int64.wgsl);
-    /// false forces int32.wgsl (the same results; for tests of the fallback on any device).
-    pub int64: bool,
-    /// Steps a dispatch runs (the rollouts' state kept in a buffer between dispatches): short
-    /// dispatches keep a display GPU's watchdog and a driver's loop limit (lavapipe: 65 535
-    /// iterations an invocation group) away, and cost one submission each.
-    pub steps_per_dispatch: u32,
-}
-
-/// See [`GpuOptions::steps_per_dispatch`]: the default, 64 steps, so that the presets' horizon
-/// (50 steps) is one dispatch and a long one is cut into dispatches of a fraction of a second on
-/// a card (each dispatch stores and reloads the rollouts' state, BENCHMARKS.md).
-pub const STEPS_PER_DISPATCH: u32 = 64;
-
-impl Default for GpuOptions {
-    fn default() -> Self {
-        Self { batch: 1 << 18, workgroup: 64, int64: true, steps_per_dispatch: STEPS_PER_DISPATCH }
-    }
-}
 
 /// Errors raised by the device outside any error scope (validation, out of memory, device
 /// lost) are recorded here instead of panicking, and turned into a `BackendError`.
