@@ -4,7 +4,7 @@
 use super::{BackendChoice, EngineArgs, Progress, ScenarioArgs};
 use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::report;
-use crate::run as state;
+use crate::run;
 use crate::score::Scorer;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -218,7 +218,7 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         bail!("--max-rollouts 0: must be ≥ 1");
     }
     let sc = args.scenario.resolve()?;
-    state::check_splittable(&sc)?;
+    run::check_splittable(&sc)?;
     let mut files = report::OutputSet::new();
     args.scenario.inputs(&mut files)?;
     let out = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
@@ -234,8 +234,7 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         );
     }
     let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
-    let run =
-        state::sequential(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
+    let run = run::sequential(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
     drop(bar);
     let prov = report::Provenance::new(backend.as_ref(), &sc);
     let json = serde_json::json!({
@@ -295,9 +294,9 @@ pub(crate) fn merge(args: &MergeArgs) -> Result<ExitCode> {
     let out = args.out.as_deref().map(|p| files.add("--out", p)).transpose()?;
     let mut parts = Vec::new();
     for p in &args.parts {
-        parts.push((p.display().to_string(), state::read(p)?));
+        parts.push((p.display().to_string(), run::read(p)?));
     }
-    let cert = state::finalize(&parts)?;
+    let cert = run::finalize(&parts)?;
     if let Some(id) = out {
         files.write(id, report::certificate_json(&cert).as_bytes())?;
     }

@@ -16,7 +16,7 @@ use crate::backend::{Backend, CpuBackend, ReferenceBackend};
 use crate::dynamics::RolloutSummary;
 use crate::report::files::OutputId;
 use crate::report::{self, OutputSet};
-use crate::run::{self as state, Shard};
+use crate::run::{self, Shard};
 use crate::scenario::{Scenario, KEYS};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -204,7 +204,7 @@ pub(crate) struct SplitArgs {
     #[arg(long, value_name = "FILE")]
     pub(crate) resume: Option<PathBuf>,
     /// Rollouts between checkpoints.
-    #[arg(long, value_name = "N", default_value_t = state::DEFAULT_STEP)]
+    #[arg(long, value_name = "N", default_value_t = run::DEFAULT_STEP)]
     pub(crate) checkpoint_every: u64,
 }
 
@@ -264,7 +264,7 @@ fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
 fn refuse_unfinished(path: &std::path::Path) -> Result<()> {
     let unfinished = match crate::run::state::format_of(path).as_deref() {
         Some(crate::sweep::FORMAT) => crate::sweep::SweepState::read(path).is_ok_and(|st| !st.complete()),
-        Some(_) => state::read(path).is_ok_and(|st| !st.complete()),
+        Some(_) => run::read(path).is_ok_and(|st| !st.complete()),
         None => false,
     };
     if unfinished {
@@ -481,7 +481,7 @@ impl RunOutputs {
 /// Checks the flags of `run` against each other and the scenario.
 fn check_run_flags(args: &RunArgs, sc: &Scenario, shard: Shard) -> Result<()> {
     if args.split.split() {
-        state::check_splittable(sc)?;
+        run::check_splittable(sc)?;
         if args.rollouts_csv.is_some() || args.groups_csv.is_some() || args.trace.is_some() {
             bail!("--rollouts-csv, --groups-csv and --trace go with whole runs, not with --shard, --checkpoint or --resume");
         }
@@ -500,12 +500,12 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     // before any work, and they appear together at the end or not at all.
     let mut outs = RunOutputs::register(args, &sc)?;
     let resume = match &args.split.resume {
-        Some(path) => Some((path.display().to_string(), state::read(path)?)),
+        Some(path) => Some((path.display().to_string(), run::read(path)?)),
         None => None,
     };
     let quiet = args.engine.quiet;
     let backend = args.engine.open(&sc)?;
-    let total = state::rollouts_left(&sc, shard, resume.as_ref().map(|(_, st)| st));
+    let total = run::rollouts_left(&sc, shard, resume.as_ref().map(|(_, st)| st));
     if !quiet {
         note!(
             "psicert: {total} rollouts{} on backend {} ({}, {} CPU threads)",
@@ -540,7 +540,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         }
     }
     if args.split.sharded() {
-        outs.set.write(outs.out.expect("checked: a shard has --out"), state::to_json(&st).as_bytes())?;
+        outs.set.write(outs.out.expect("checked: a shard has --out"), run::to_json(&st).as_bytes())?;
         let text = format!(
             "shard {}/{}: {} groups, {} reference rollouts → {} (combine all shards with `psicert merge`)\n",
             shard.index + 1,
@@ -552,7 +552,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         outs.set.commit(text.as_bytes())?;
         return Ok(ExitCode::SUCCESS);
     }
-    let mut cert = state::finalize(&[("the run".into(), st)])?;
+    let mut cert = run::finalize(&[("the run".into(), st)])?;
     if let (true, Some(plan)) = (backend.is_f32(), args.replay_check.0) {
         let check = crate::replay::replay_check(backend.as_ref(), &cert, plan)?;
         if plan.strict {
@@ -594,10 +594,10 @@ fn execute(
     sc: &Scenario,
     backend: &dyn Backend,
     shard: Shard,
-    resume: Option<(String, state::RunState)>,
+    resume: Option<(String, run::RunState)>,
     total: u64,
     outs: &mut RunOutputs,
-) -> Result<state::RunState> {
+) -> Result<run::RunState> {
     let prov = report::Provenance::new(backend, sc);
     if let Some(id) = outs.rollouts_csv {
         outs.set.write(id, (prov.csv_comment() + &report::rollouts_csv_header(sc.agents)).as_bytes())?;
@@ -607,7 +607,7 @@ fn execute(
     }
     let mut bar = Progress::new(total, "certify", args.engine.quiet);
     let checkpoints = &mut outs.checkpoints;
-    let mut checkpoint = |st: &state::RunState| checkpoints.write(&state::to_json(st));
+    let mut checkpoint = |st: &run::RunState| checkpoints.write(&run::to_json(st));
     let mut progress = |n| bar.inc(n);
     let (rollouts_csv, groups_csv, set) = (outs.rollouts_csv, outs.groups_csv, &mut outs.set);
     let mut stream = |row: &crate::certificate::GroupRow, batch: &[RolloutSummary], z: &[f64]| {
@@ -623,13 +623,13 @@ fn execute(
         Ok(())
     };
     let streams = rollouts_csv.is_some() || groups_csv.is_some();
-    let hooks = state::Hooks {
+    let hooks = run::Hooks {
         checkpoint: Some(&mut checkpoint),
         group: if streams { Some(&mut stream) } else { None },
         progress: Some(&mut progress),
         reference: None,
     };
-    Ok(state::run(backend, sc, shard, resume, args.split.checkpoint_every, hooks)?)
+    Ok(run::run(backend, sc, shard, resume, args.split.checkpoint_every, hooks)?)
 }
 
 /// `--FLAG v` must be a probability strictly between 0 and 1 (a target ε, a confidence δ).

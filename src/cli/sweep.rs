@@ -4,8 +4,8 @@
 use super::{EngineArgs, Preset, Progress, ScenarioArgs, SplitArgs};
 use crate::report::files::OutputId;
 use crate::report::plot::{self, Heatmap, Panel, Series, PALETTE};
-use crate::report::{self, sweep as out, OutputSet};
-use crate::run::{self as state, Shard};
+use crate::report::{self, OutputSet};
+use crate::run::{self, Shard};
 use crate::scenario::{parse_cli_value, read_config, Scenario, ScenarioError};
 use crate::sweep::{self, Axis, SweepPoint, SweepState};
 use anyhow::{bail, Context, Result};
@@ -156,7 +156,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     }
     let shard = args.split.shard();
     if args.split.split() {
-        scenarios.iter().try_for_each(state::check_splittable)?;
+        scenarios.iter().try_for_each(run::check_splittable)?;
     }
     if args.split.sharded() && args.out.is_none() {
         bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
@@ -242,10 +242,10 @@ fn write_outputs(
     axes: &[Axis],
     target: Option<f64>,
 ) -> Result<ExitCode> {
-    files.write(ids[0], out::sweep_csv(points, axes, target).as_bytes())?;
-    files.write(ids[1], out::sweep_markdown(points, axes, target).as_bytes())?;
-    files.write(ids[2], out::sweep_json(points, axes, target).as_bytes())?;
-    let mut text = out::sweep_text(points, axes, target);
+    files.write(ids[0], report::sweep::sweep_csv(points, axes, target).as_bytes())?;
+    files.write(ids[1], report::sweep::sweep_markdown(points, axes, target).as_bytes())?;
+    files.write(ids[2], report::sweep::sweep_json(points, axes, target).as_bytes())?;
+    let mut text = report::sweep::sweep_text(points, axes, target);
     match (figure(points, axes, target)?, ids.get(3)) {
         (Some(png), Some(&id)) => files.write(id, &png)?,
         _ => text.push_str("(no figure: figures are drawn for one or two axes)\n"),
@@ -268,7 +268,7 @@ fn positions(axis: &Axis) -> (Vec<f64>, String) {
 
 /// One axis: the rate and the bounds against it; two: a heatmap of the pooled CP bound.
 fn figure(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> Result<Option<Vec<u8>>> {
-    let prov = out::provenance(points).line();
+    let prov = report::sweep::provenance(points).line();
     match axes {
         [axis] => {
             let (x, _) = positions(axis);
@@ -303,7 +303,7 @@ fn figure(points: &[SweepPoint], axes: &[Axis], target: Option<f64>) -> Result<O
                     "pooled Clopper-Pearson upper bound per point (give --target to mark the certified ones)".into()
                 }
             };
-            let marked = |k: usize| target.is_some_and(|t| out::certified(&points[k], t));
+            let marked = |k: usize| target.is_some_and(|t| report::sweep::certified(&points[k], t));
             Ok(Some(heatmap_figure(ax, ay, &|k| points[k].cp_pooled, &marked, &legend, &prov)?))
         }
         _ => Ok(None),
@@ -363,7 +363,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     if args.split.split() || args.out.is_some() {
         bail!("--shard, --out, --checkpoint and --resume go with full certificates, not with the sequential mode (--delta)");
     }
-    scenarios.iter().try_for_each(state::check_splittable)?;
+    scenarios.iter().try_for_each(run::check_splittable)?;
     let mut files = OutputSet::new();
     args.scenario.inputs(&mut files)?;
     let ids = register(&mut files, &args.out_dir, axes.len())?;
@@ -375,23 +375,23 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     let mut points = Vec::with_capacity(scenarios.len());
     for (values, sc) in sweep::points(axes).into_iter().zip(scenarios) {
         let mut ran = 0;
-        let run = state::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
+        let run = run::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
             ran += n;
             bar.inc(n)
         })?;
         // A point that decided early leaves the rest of its budget: the bar moves past it.
         bar.inc(args.max_rollouts.saturating_sub(ran));
-        points.push(out::SequentialPoint { values, config: sc.clone(), run });
+        points.push(report::sweep::SequentialPoint { values, config: sc.clone(), run });
     }
     drop(bar);
     if !quiet {
         note!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
     }
     let prov = report::Provenance::new(backend.as_ref(), &scenarios[0]);
-    files.write(ids[0], out::sequential_csv(&prov, &points, axes).as_bytes())?;
-    files.write(ids[1], out::sequential_markdown(&prov, &points, axes).as_bytes())?;
-    files.write(ids[2], out::sequential_json(&prov, &points, axes).as_bytes())?;
-    let last = |k: usize| out::final_bounds(&points[k]);
+    files.write(ids[0], report::sweep::sequential_csv(&prov, &points, axes).as_bytes())?;
+    files.write(ids[1], report::sweep::sequential_markdown(&prov, &points, axes).as_bytes())?;
+    files.write(ids[2], report::sweep::sequential_json(&prov, &points, axes).as_bytes())?;
+    let last = |k: usize| report::sweep::final_bounds(&points[k]);
     let certified = |k: usize| points[k].run.sequential.decision == crate::sequential::Decision::Certified;
     let png = match axes {
         [axis] => {
@@ -412,7 +412,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
         }
         _ => None,
     };
-    let mut text = out::sequential_text(&prov, &points, axes);
+    let mut text = report::sweep::sequential_text(&prov, &points, axes);
     match (png, ids.get(3)) {
         (Some(png), Some(&id)) => files.write(id, &png)?,
         _ => text.push_str("(no figure: figures are drawn for one or two axes)\n"),

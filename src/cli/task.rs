@@ -9,7 +9,7 @@
 //! shard. Each step says on stderr what it did, when and where, whatever `--quiet` says.
 
 use super::{Cli, Command};
-use crate::run::{self as state, Shard};
+use crate::run::{self, Shard};
 use crate::scenario::Scenario;
 use crate::sweep::SweepState;
 use anyhow::{bail, Context, Result};
@@ -119,7 +119,7 @@ pub(crate) fn task(args: &TaskArgs) -> Result<ExitCode> {
 fn check_part(mode: Mode, part: &Path, want: &[String], shard: Shard, backend: Option<&str>) -> Result<bool> {
     let (configs, got_shard, got_backend, complete) = match mode {
         Mode::Run => {
-            let st = state::read(part)?;
+            let st = run::read(part)?;
             (vec![st.config.clone()], st.shard, st.backend.clone(), st.complete())
         }
         _ => {
@@ -220,11 +220,11 @@ fn shard(args: &TaskArgs, mode: Mode, i: u64) -> Result<ExitCode> {
 /// Rollouts a checkpoint has done, of its shard's.
 fn progress_of(mode: Mode, ckpt: &Path) -> Result<(u64, u64)> {
     let runs = match mode {
-        Mode::Run => vec![state::read(ckpt)?],
+        Mode::Run => vec![run::read(ckpt)?],
         _ => SweepState::read(ckpt)?.points,
     };
     let done = runs.iter().map(|r| r.counts.rollouts).sum();
-    let per_group = |r: &state::RunState| r.scenario("").map(|s| s.per_group as u64).unwrap_or(0);
+    let per_group = |r: &run::RunState| r.scenario("").map(|s| s.per_group as u64).unwrap_or(0);
     let total = runs
         .iter()
         .map(|r| (r.groups.end - r.groups.start) * per_group(r) + (r.reference.end - r.reference.start))

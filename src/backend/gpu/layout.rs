@@ -3,7 +3,7 @@
 //! the constants, which reach WGSL through a generated header or as `override` constants.
 
 use crate::dynamics::RolloutSummary;
-use crate::qp::closed::{CLOSED_FORM_AGENTS as MAX_AGENTS, CLOSED_FORM_PAIRS as MAX_PAIRS};
+use crate::qp::closed::{CLOSED_FORM_AGENTS, CLOSED_FORM_PAIRS};
 use crate::rng::MAX_NOISE_ATTEMPTS;
 use crate::scenario::{NoiseForm, Nominal, Scenario};
 use bytemuck::{Pod, Zeroable};
@@ -67,8 +67,8 @@ const _: () = assert!(std::mem::size_of::<GpuParams>() == 96);
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
 pub struct GpuSummary {
-    pub hmin: [f32; MAX_PAIRS],
-    pub hmax: [f32; MAX_PAIRS],
+    pub hmin: [f32; CLOSED_FORM_PAIRS],
+    pub hmax: [f32; CLOSED_FORM_PAIRS],
     pub min_r2: f32,
     pub h0_min: f32,
     pub max_r2: f32,
@@ -90,7 +90,7 @@ pub struct GpuTail {
     pub flags: u32,
 }
 const _: () = assert!(std::mem::size_of::<GpuTail>() == 24);
-const _: () = assert!(std::mem::offset_of!(GpuSummary, min_r2) == 2 * 4 * MAX_PAIRS);
+const _: () = assert!(std::mem::offset_of!(GpuSummary, min_r2) == 2 * 4 * CLOSED_FORM_PAIRS);
 const TAIL_WORDS: usize = std::mem::size_of::<GpuTail>() / 4;
 
 /// Which rollout kernel runs a scenario, and the sizes of its records.
@@ -117,7 +117,7 @@ impl Form {
     /// Agent slots of the module's arrays (MAX_AGENTS).
     pub fn agent_slots(self) -> usize {
         match self {
-            Form::Closed => MAX_AGENTS,
+            Form::Closed => CLOSED_FORM_AGENTS,
             Form::General { agents, .. } => agents,
         }
     }
@@ -125,7 +125,7 @@ impl Form {
     /// Pair slots of the module's arrays (MAX_PAIRS).
     pub fn pair_slots(self) -> usize {
         match self {
-            Form::Closed => MAX_PAIRS,
+            Form::Closed => CLOSED_FORM_PAIRS,
             Form::General { agents, .. } => crate::scenario::pair_count(agents),
         }
     }
@@ -158,7 +158,7 @@ impl Form {
             Form::Closed => {
                 // The loops that load and store a rollout's state written out here too: a driver
                 // that cut one after the step loop's marked exit would leave a state torn.
-                let step = unroll_loops(STEP_WGSL, MAX_AGENTS);
+                let step = unroll_loops(STEP_WGSL, CLOSED_FORM_AGENTS);
                 [&header_for(self), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_CLOSED_WGSL, &step, CLOSED_WGSL]
                     .join("\n")
             }
@@ -287,7 +287,7 @@ pub fn noise_code(n: NoiseForm) -> u32 {
 /// counter is copied into memory at every lookup by the SPIR-V translation.
 fn pair_functions(form: Form) -> String {
     let Form::General { agents, .. } = form else {
-        let table = crate::dynamics::pair_table::<MAX_PAIRS>(MAX_AGENTS);
+        let table = crate::dynamics::pair_table::<CLOSED_FORM_PAIRS>(CLOSED_FORM_AGENTS);
         let pack =
             |f: fn(&(usize, usize)) -> usize| table.iter().enumerate().map(|(p, q)| f(q) << (2 * p)).sum::<usize>();
         return format!(
@@ -503,8 +503,8 @@ pub struct GpuQpCase {
     pub n: u32,
     pub m: u32,
     pub _pad: [u32; 2],
-    pub unom: [[f32; 4]; MAX_AGENTS],
-    pub c: [[f32; 4]; MAX_PAIRS],
+    pub unom: [[f32; 4]; CLOSED_FORM_AGENTS],
+    pub c: [[f32; 4]; CLOSED_FORM_PAIRS],
     pub b: [f32; 4],
 }
 const _: () = assert!(std::mem::size_of::<GpuQpCase>() == 128);
@@ -513,7 +513,7 @@ const _: () = assert!(std::mem::size_of::<GpuQpCase>() == 128);
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
 pub struct GpuQpAnswer {
-    pub u: [[f32; 4]; MAX_AGENTS],
+    pub u: [[f32; 4]; CLOSED_FORM_AGENTS],
     pub ok: u32,
     pub _pad: [u32; 3],
 }
