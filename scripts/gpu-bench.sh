@@ -65,9 +65,9 @@ run)
             grep -E "^psicert [0-9]|replay check|rollouts [0-9]|rollouts had" | tee -a "$out/table.txt"
     done
     # N = 32, smaller and last (35 KB of private arrays an invocation), and the steps a dispatch
-    # at N = 16 (the default 16 against 4 and 50, the whole horizon), in the table only.
+    # at N = 16 (the default 64, the whole horizon, against 4 and 16), in the table only.
     .devbin/psicert bench --preset swarm --agents 32 --rollouts 8192 --reps 1 | tee -a "$out/table.txt"
-    for k in 4 50; do
+    for k in 4 16; do
         .devbin/psicert bench --preset swarm --agents 16 --rollouts 65536 --reps 3 --backend gpu --gpu-steps "$k" |
             tee -a "$out/table.txt"
     done
