@@ -693,7 +693,7 @@ pub(crate) enum Timed {
 }
 
 /// The rollouts the reference backend is timed on: 2 000 for N ≤ 3, fewer as Clarabel's cost
-/// grows with the pairs (about 10 s on two cores at every N).
+/// grows with the pairs, so that its one repetition takes about as long at every N.
 fn reference_rollouts(pairs: usize) -> u64 {
     (6000 / pairs as u64).clamp(32, 2000)
 }

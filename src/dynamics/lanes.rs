@@ -17,10 +17,10 @@ use crate::simd::{dot, lanes, mask, per_dim};
 use std::ops::Range;
 
 /// Rollouts per lane batch at N = 2: two AVX-512 registers of f64 per quantity, whose
-/// independent chains hide each other's latency (1.3x over 8 lanes, measured).
+/// independent chains hide each other's latency (faster than 8 lanes: BENCHMARKS.md).
 pub const LANES_N2: usize = 16;
 /// At N = 3, where the QP is larger and evaluates more active sets the more lanes disagree, 8
-/// lanes (one AVX-512 register) measured faster.
+/// lanes (one AVX-512 register) are the faster (BENCHMARKS.md).
 pub const LANES_N3: usize = 8;
 // Lane masks are u32 bit sets, and the noise retry queue holds 96 entries (3 agents × 32).
 const _: () = assert!(LANES_N2 <= 32 && LANES_N3 <= 32 && 2 * LANES_N2 <= 96 && 3 * LANES_N3 <= 96);
@@ -385,8 +385,8 @@ fn batch<const A: usize, const P: usize, const D: usize, const L: usize>(
         // h̃ = h + ψ A_ij·0 = h bit for bit (A_ij is finite where r² > 0): A_ij, c_ij and the QP
         // are not needed. On the paper preset that is nearly every step. (The distances are
         // computed again in the loop below rather than kept for it: keeping them, one pass of
-        // distances, h and b and a second of gradients, made crossing N = 3 30% slower,
-        // measured twice.)
+        // distances, h and b and a second of gradients, made crossing N = 3 slower:
+        // BENCHMARKS.md.)
         let idle = !goal_nominal && k < sc.steps && {
             let mut busy = 0u32;
             for &(i, j) in &PAIRS[..P] {

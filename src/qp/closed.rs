@@ -321,7 +321,7 @@ fn solve_lanes_with<const A: usize, const P: usize, const D: usize, const L: usi
     if P == 1 && shortcut {
         // One constraint (N = 2): {0} is the only set, violated on every lane in `todo`, so the
         // search below would take it wherever it is regular (solved where feasible) — decided
-        // here with lane masks, without the per-lane bookkeeping (1.2× at crossing N = 2).
+        // here with lane masks, without the per-lane bookkeeping (BENCHMARKS.md).
         let c = candidate(1, &gram, &slack, &scale, &inv_scale);
         let applied = todo & c.usable;
         let lam = c.lam[0];

@@ -129,8 +129,8 @@ macro_rules! real {
 }
 
 // f64: the cpu backend's exact method. f32: the gpu kernel's (f32 Gram–Schmidt holds ~1e-6 of a
-// length on the spans of the swarm preset, so dependence and the warm start's test sit at 1e-3;
-// with τ = 1e-5 a third of the solves at N = 16 missed the check on round-off alone).
+// length, so dependence and the warm start's test sit at 1e-3, and τ at 1e-4 so that round-off
+// alone fails no check: BENCHMARKS.md).
 real!(f64, 1e-9, 1e-12, 1e-11, 1e-8);
 real!(f32, 1e-4, 1e-6, 1e-3, 1e-6);
 
