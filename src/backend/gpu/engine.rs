@@ -39,7 +39,7 @@ struct InFlight {
 }
 
 /// Modules, pipelines and two sets of batch buffers, on a caller's device.
-pub struct GpuEngine {
+pub(crate) struct GpuEngine {
     device: wgpu::Device,
     queue: wgpu::Queue,
     opts: GpuOptions,

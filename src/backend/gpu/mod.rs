@@ -12,7 +12,7 @@ pub(crate) mod layout;
 #[cfg(test)]
 pub(crate) use device::compute_pipeline;
 pub use device::{GpuOptions, STEPS_PER_DISPATCH};
-pub use engine::GpuEngine;
+pub(crate) use engine::GpuEngine;
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
