@@ -278,9 +278,9 @@ impl<'a> Scorer<'a> {
     /// the f64 cpu backend's (the same rollout index); returns how many were replaced. The
     /// re-simulations run in parallel (with the group normaliser and the swarm's band they are
     /// most of a batch).
-    pub fn prepare(&self, batch: &mut [RolloutSummary]) -> Result<u64, BackendError> {
+    pub fn prepare(&self, batch: &mut [RolloutSummary]) -> u64 {
         if self.tolerance == 0.0 {
-            return Ok(0);
+            return 0;
         }
         let group_h = (self.fixed.is_none() && matches!(self.sc.normalizer, Normalizer::Group))
             .then(|| batch_hmax(self.sc.pairs(), batch));
@@ -291,13 +291,13 @@ impl<'a> Scorer<'a> {
         for (&k, s) in flagged.iter().zip(redone) {
             batch[k] = s;
         }
-        Ok(flagged.len() as u64)
+        flagged.len() as u64
     }
 
     /// The one scoring loop: near-threshold f32 rollouts re-simulated in f64, then Z_p (the batch
     /// scored together: a group, or the reference batch), X_p, the events and the counts.
     pub fn score(&self, batch: &mut [RolloutSummary]) -> Result<Scored, BackendError> {
-        let refined = self.prepare(batch)?;
+        let refined = self.prepare(batch);
         let z = self.scores(batch);
         let x: Vec<bool> = batch.iter().zip(&z).map(|(s, &z)| self.event(s, z)).collect();
         let mut counts = Counts::default();

@@ -15,6 +15,15 @@ pub fn psicert(args: &[&str]) -> Output {
 
 /// A fresh, empty temporary folder for one test, removed when the test passes (kept, for a
 /// look at what was written, when it fails).
+/// `psicert run --backend cpu -q` with each of `sets` as a `--set`.
+pub fn cpu_run(sets: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = ["run", "--backend", "cpu", "-q"].map(String::from).to_vec();
+    for s in sets {
+        a.extend(["--set".to_string(), s.to_string()]);
+    }
+    a
+}
+
 pub fn tmpdir(name: &str) -> TempDir {
     let d = std::env::temp_dir().join(format!("psicert-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);

@@ -225,20 +225,8 @@ fn every_number_of_a_state_round_trips() {
 fn checkpoints_are_few_and_never_overwrite_progress() {
     let dir = tmpdir("checkpoints");
     let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
-    let run = [
-        "run",
-        "--backend",
-        "cpu",
-        "-q",
-        "--set",
-        "groups=1500",
-        "--set",
-        "per_group=2",
-        "--set",
-        "reference_rollouts=100",
-        "--set",
-        "calibration_rollouts=100",
-    ];
+    let run = cpu_run(&["groups=1500", "per_group=2", "reference_rollouts=100", "calibration_rollouts=100"]);
+    let run: Vec<&str> = run.iter().map(String::as_str).collect();
     let cp = p("c.json");
     let mut a = run.to_vec();
     a.extend(["--checkpoint", &cp, "--checkpoint-every", "1"]);
@@ -367,18 +355,8 @@ fn slurm_array_script_runs_shards_and_merges() {
 fn shards_at_different_simd_levels_merge_to_the_same_bytes() {
     let dir = tmpdir("simd");
     let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
-    let run = [
-        "run",
-        "--backend",
-        "cpu",
-        "-q",
-        "--set",
-        "groups=6",
-        "--set",
-        "reference_rollouts=900",
-        "--set",
-        "calibration_rollouts=100",
-    ];
+    let run = cpu_run(&["groups=6", "reference_rollouts=900", "calibration_rollouts=100"]);
+    let run: Vec<&str> = run.iter().map(String::as_str).collect();
     let levels = ["portable", "avx2", "avx512"];
     let parts: Vec<String> = (1..=3).map(|i| p(&format!("part{i}.json"))).collect();
     for (i, part) in parts.iter().enumerate() {

@@ -3,7 +3,6 @@
 //! dispatch, the read-back.
 
 use crate::backend::BackendError;
-pub use crate::backend::{GpuOptions, STEPS_PER_DISPATCH};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 

@@ -6,11 +6,11 @@
 //! rollouts.
 
 use super::device::{
-    encode_dispatch, grid, map_for_reading, read_mapped, take_error, wait_mapped, watch_errors, ErrorSlot, GpuOptions,
-    Kernel, Mapped, MAP_WAIT,
+    encode_dispatch, grid, map_for_reading, read_mapped, take_error, wait_mapped, watch_errors, ErrorSlot, Kernel,
+    Mapped, MAP_WAIT,
 };
 use super::layout::{Form, GpuParams, SHAPE_OVERRIDES};
-use crate::backend::BackendError;
+use crate::backend::{BackendError, GpuOptions};
 use crate::dynamics::init_shape;
 use crate::rng::{sample_initial_into, Stream};
 use crate::scenario::Scenario;

@@ -399,7 +399,7 @@ pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 /// (shaders/qp_general_check.wgsl).
 pub fn general_check_module(agents: usize, dim: usize, int64: bool) -> String {
     let form = Form::General { agents, dim };
-    unroll_loops(&(form.module(int64) + "\n" + QP_GENERAL_CHECK_WGSL), agents)
+    form.module(int64) + "\n" + &unroll_loops(QP_GENERAL_CHECK_WGSL, agents)
 }
 
 /// Every loop `for (var v = 0u; v < B; v = v + 1u) { … }` of `source` whose bound B is MAX_PAIRS,

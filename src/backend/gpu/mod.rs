@@ -9,9 +9,9 @@ mod device;
 mod engine;
 pub(crate) mod layout;
 
+pub use crate::backend::{GpuOptions, STEPS_PER_DISPATCH};
 #[cfg(test)]
 pub(crate) use device::compute_pipeline;
-pub use device::{GpuOptions, STEPS_PER_DISPATCH};
 pub(crate) use engine::GpuEngine;
 
 use super::{Backend, BackendError};

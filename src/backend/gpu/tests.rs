@@ -437,7 +437,7 @@ fn band_refinement_and_replay_check() {
     let mut batch = gpu.run(&sc, 0..1000).unwrap();
     let cpu = CpuBackend.run(&sc, 0..1000).unwrap();
     let flagged: Vec<usize> = (0..batch.len()).filter(|&k| scorer.in_band(&batch[k])).collect();
-    assert_eq!(scorer.prepare(&mut batch).unwrap(), flagged.len() as u64);
+    assert_eq!(scorer.prepare(&mut batch), flagged.len() as u64);
     for k in flagged {
         assert_eq!(format!("{:?}", batch[k]), format!("{:?}", cpu[k]), "rollout {k} not re-simulated in f64");
     }
