@@ -1,14 +1,13 @@
 //! The cpu backend's swarm step and its QP alone (`qp::dual`), per step, at N ∈ {4, 8, 16}: the
 //! QPs of whole swarm-preset rollouts are recorded once, then solved again in order (warm starts
 //! and all) without the rest of the step, so the QP's share of a step is the ratio of the two
-//! figures. Run: `cargo bench --bench swarm_qp`.
+//! figures. Run: `cargo bench --bench swarm_qp --features internals`.
 
 #[path = "harness.rs"]
 mod harness;
 
-use psicert::qp::{DualQp, PairConstraint, Qp, QpSolver, Vec3};
-use psicert::scenario::Scenario;
-use psicert::simulate;
+use psicert::internals::{simulate, DualQp, PairConstraint, Qp, QpSolver, Vec3};
+use psicert::Scenario;
 
 /// One recorded solve: whether it opens a rollout, u_nom and the constraints.
 type Solve = (bool, Vec<Vec3>, Vec<PairConstraint>);

@@ -29,18 +29,16 @@
 pub mod backend;
 pub mod bench;
 pub mod certificate;
-#[cfg(feature = "cli")]
-pub mod cli;
-pub mod dynamics;
+pub(crate) mod dynamics;
 pub mod error;
 pub mod experiment;
-pub mod qp;
+pub(crate) mod qp;
 pub mod replay;
 pub mod report;
-pub mod rng;
+pub(crate) mod rng;
 pub mod run;
 pub mod scenario;
-pub mod score;
+pub(crate) mod score;
 pub mod sequential;
 pub(crate) mod simd;
 pub mod stats;
@@ -48,7 +46,16 @@ pub mod sweep;
 
 pub use backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
 pub use certificate::Certificate;
-pub use dynamics::{simulate, RolloutSummary};
+pub use dynamics::RolloutSummary;
 pub use error::Error;
 pub use run::{certify, certify_with};
 pub use scenario::{Scenario, ScenarioError};
+
+/// The QP solvers and the rollout loop, for the QP benchmark (`benches/swarm_qp.rs`): not part of
+/// the stable face, built only with the `internals` feature.
+#[cfg(feature = "internals")]
+#[doc(hidden)]
+pub mod internals {
+    pub use crate::dynamics::simulate;
+    pub use crate::qp::{DualQp, PairConstraint, Qp, QpSolver, Vec3};
+}

@@ -5,6 +5,7 @@ use crate::backend::Backend;
 use crate::certificate::{Certificate, ReplayCheck};
 use crate::dynamics::RolloutSummary;
 use crate::error::{Error, ParseError};
+use crate::scenario::Scenario;
 use crate::score::{Scorer, REFERENCE_BASE};
 use crate::stats;
 
@@ -128,4 +129,113 @@ pub fn replay_check(backend: &dyn Backend, cert: &Certificate, plan: ReplayPlan)
         delta: sc.delta,
         strict: plan.strict,
     })
+}
+
+/// One step of a replayed rollout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayStep {
+    /// k.
+    pub step: usize,
+    /// The least distance between two agents at k.
+    pub min_distance: f64,
+    /// The pair (an index into [`RolloutReplay::pairs`]) at that distance.
+    pub closest: usize,
+    /// h̃ of every pair at k (empty at k = K, where no control is applied).
+    pub h_tilde: Vec<f64>,
+}
+
+/// A step and a pair: where an event first happens.
+pub type FirstAt = Option<(usize, usize)>;
+
+/// One rollout replayed step by step in f64, scored as a run scores it (`psicert replay`).
+#[derive(Clone, Debug)]
+pub struct RolloutReplay {
+    /// The global rollout index.
+    pub index: u64,
+    /// Where the index lies: a group, the calibration batch or the reference batch.
+    pub place: String,
+    /// The pairs (i, j), in the order of every per-pair column.
+    pub pairs: Vec<(usize, usize)>,
+    /// Every step, k = 0 … K.
+    pub steps: Vec<ReplayStep>,
+    /// The first step and pair with h̃ < 0.
+    pub violation: FirstAt,
+    /// The first step and pair closer than d_s.
+    pub collision: FirstAt,
+    /// The first step and pair with h̃/H < θ, H the normaliser the run scores the rollout with.
+    pub margin: FirstAt,
+    /// Z_p under that normaliser.
+    pub z: f64,
+    /// The rollout's record.
+    pub summary: RolloutSummary,
+    /// The trajectory as the `--trace` CSV, its provenance on top.
+    pub trace_csv: String,
+}
+
+/// Replays rollout `index` of `sc` on an f64 `backend` (cpu or reference), with the normaliser a
+/// run would score it with (its group's, the calibration batch's, its own or the fixed one).
+pub fn replay_rollout(backend: &dyn Backend, sc: &Scenario, index: u64) -> Result<RolloutReplay, Error> {
+    use crate::dynamics::{pair_constraints, pair_list, step_terms};
+    use crate::scenario::Normalizer;
+    backend.check(sc)?;
+    let mut counts = crate::score::Counts::default();
+    let norm: Option<Vec<f64>> = match sc.normalizer {
+        Normalizer::Group => {
+            let p = sc.per_group as u64;
+            let g = index / p;
+            Some(crate::score::batch_hmax(sc.pairs(), &backend.run(sc, g * p..(g + 1) * p)?))
+        }
+        Normalizer::Rollout => None,
+        _ => Some(Scorer::new(backend, sc, &mut counts)?.normalizer_values()),
+    };
+    let mut cons = pair_constraints(sc.agents);
+    let (mut a, mut h) = (vec![crate::qp::Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
+    let mut csv = crate::report::Provenance::new(backend, sc).csv_comment() + &crate::report::trace_header(sc.dim);
+    let mut steps = Vec::new();
+    let summary = backend.trace(sc, index, &mut |v| {
+        crate::report::trace_rows(&mut csv, index, sc.dim, &v);
+        step_terms(sc, v.x, &mut cons, &mut a, &mut h);
+        // h = r² − d_s², so the distance of each pair is sqrt(h + d_s²).
+        let (closest, min_distance) = h
+            .iter()
+            .map(|&hp| (hp + sc.d_safe * sc.d_safe).sqrt())
+            .enumerate()
+            .fold((0, f64::INFINITY), |m, (p, d)| if d < m.1 { (p, d) } else { m });
+        let h_tilde = match v.u {
+            Some(u) => cons.iter().enumerate().map(|(p, c)| h[p] + sc.psi * a[p].dot(u[c.i] - u[c.j])).collect(),
+            None => Vec::new(),
+        };
+        steps.push(ReplayStep { step: v.step, min_distance, closest, h_tilde });
+    });
+    let norm = norm.unwrap_or_else(|| summary.pairs.iter().map(|p| p.hmax).collect());
+    let first = |f: &dyn Fn(&ReplayStep) -> Option<usize>| steps.iter().find_map(|s| f(s).map(|p| (s.step, p)));
+    let violation = first(&|s| s.h_tilde.iter().position(|&v| v < 0.0));
+    let collision = first(&|s| (s.min_distance < sc.d_safe).then_some(s.closest));
+    let margin = first(&|s| s.h_tilde.iter().zip(&norm).position(|(&v, &n)| v / n.max(stats::EPS_N) < sc.theta));
+    let z = crate::score::rollout_score(&summary, norm.iter().copied());
+    Ok(RolloutReplay {
+        index,
+        place: rollout_place(sc, index),
+        pairs: pair_list(sc.agents),
+        steps,
+        violation,
+        collision,
+        margin,
+        z,
+        summary,
+        trace_csv: csv,
+    })
+}
+
+/// Where a global rollout index lies in a run: a group, the calibration batch or the reference
+/// batch (docs/design.md §5's index ranges).
+fn rollout_place(sc: &Scenario, p: u64) -> String {
+    use crate::score::CALIBRATION_BASE;
+    if p >= REFERENCE_BASE {
+        format!("reference rollout {} of the reference batch", p - REFERENCE_BASE)
+    } else if p >= CALIBRATION_BASE {
+        format!("calibration rollout {} of the calibration batch", p - CALIBRATION_BASE)
+    } else {
+        format!("group {} of P = {}", p / sc.per_group as u64, sc.per_group)
+    }
 }

@@ -18,6 +18,7 @@ pub const MAX_NOISE_ATTEMPTS: u32 = 64;
 
 /// Random123's known-answer vectors for Philox4x32-10 (counter, key, expected output), also in
 /// tests/fixtures/philox4x32_10_kat.txt; `psicert adapters --check` runs them on each adapter.
+#[cfg_attr(not(any(test, feature = "gpu")), allow(dead_code))]
 pub const KAT_VECTORS: [([u32; 4], [u32; 2], [u32; 4]); 3] = [
     ([0, 0, 0, 0], [0, 0], [0x6627e8d5, 0xe169c58d, 0xbc57ac4c, 0x9b00dbd8]),
     ([u32::MAX; 4], [u32::MAX; 2], [0x408f276d, 0x41c83b0e, 0xa20bc7c6, 0x6d5451fd]),
@@ -301,6 +302,7 @@ pub enum InitShape {
 }
 
 /// A sampled initial configuration, in f32 exactly as drawn.
+#[cfg(test)]
 #[derive(Clone, Debug, PartialEq)]
 pub struct InitialConfig {
     /// Starts per agent.
@@ -334,6 +336,7 @@ pub fn sphere_point(lanes: [f32; 4], dim: usize, r: f32) -> [f32; 3] {
 /// at each attempt. Box init requires both the starts and the goals to be `min_separation` apart
 /// (agents parked on one goal would fight over it); circle goals are the antipodes of the starts,
 /// so they are separated whenever the starts are.
+#[cfg(test)]
 pub fn sample_initial(
     stream: &Stream,
     agents: usize,
@@ -387,6 +390,9 @@ pub fn sample_initial_into(
     }
     false
 }
+
+#[cfg(test)]
+mod known_answers;
 
 #[cfg(test)]
 mod tests {

@@ -114,9 +114,6 @@ pub struct Scorer<'a> {
     margin_band: bool,
 }
 
-/// What scoring can fail with: re-simulating a rollout in f64.
-pub type ScoreResult<T> = Result<T, BackendError>;
-
 /// A scored batch: each rollout's Z_p and X_p, the events among them, the batch's counts, and
 /// how many of its f32 rollouts were re-simulated in f64 first.
 #[derive(Clone, Debug, PartialEq)]
@@ -191,6 +188,7 @@ impl<'a> Scorer<'a> {
     /// distance = d_s (collision), h̃ = 0 (violation), h̃ = θ·H_ij where its score can cross θ
     /// (margin, `margin_can_flip`). With the group normaliser, which needs the whole batch, any
     /// summary counts as inside (`prepare` passes the batch's H).
+    #[cfg(test)]
     pub fn in_band(&self, s: &RolloutSummary) -> bool {
         self.in_band_of(s, None)
     }

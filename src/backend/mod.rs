@@ -152,6 +152,68 @@ pub trait Backend: Sync {
     }
 }
 
+/// The gpu backend on the best adapter, or why there is none (no adapter, or a build without
+/// the `gpu` feature).
+pub fn open_gpu(options: GpuOptions) -> Result<Box<dyn Backend>, BackendError> {
+    #[cfg(feature = "gpu")]
+    return Ok(Box::new(GpuBackend::new(options)?));
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = options;
+        Err(BackendError::GpuNotBuilt)
+    }
+}
+
+/// What `auto` took, and why.
+pub struct AutoChoice {
+    /// The backend.
+    pub backend: Box<dyn Backend>,
+    /// Why it, in a few words ("gpu on the hardware adapter …", "cpu backend (…)").
+    pub reason: String,
+}
+
+/// The backend `auto` picks for `sc`: the gpu backend on a hardware adapter where the closed
+/// form applies, else the cpu backend. The general kernel (beyond the closed form) has not been
+/// timed on a hardware GPU and a software adapter is slower than the cpu backend's own loop
+/// (BENCHMARKS.md), so those stay on the cpu until a card's figures say otherwise.
+pub fn auto(sc: &Scenario, options: GpuOptions) -> AutoChoice {
+    let cpu = |reason: String| AutoChoice { backend: Box::new(CpuBackend), reason };
+    if !sc.closed_form() {
+        return cpu(format!(
+            "cpu backend (agents = {}: beyond the closed form, the gpu general kernel is untimed on hardware and slow \
+             on a software adapter; --backend gpu runs it)",
+            sc.agents
+        ));
+    }
+    #[cfg(feature = "gpu")]
+    match GpuBackend::new(options) {
+        Ok(g) if !g.is_software() => {
+            AutoChoice { reason: format!("gpu on the hardware adapter {}", g.adapter()), backend: Box::new(g) }
+        }
+        Ok(g) => {
+            cpu(format!("cpu backend (the only adapter, {}, is a software one; --backend gpu uses it)", g.adapter()))
+        }
+        Err(e) => cpu(format!("cpu backend ({e})")),
+    }
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = options;
+        cpu("cpu backend (this build has no gpu backend)".into())
+    }
+}
+
+/// `psicert adapters`: the wgpu adapters this machine has, best first (`check`: with the
+/// Philox known answers and the driver's loop limit measured on each).
+pub fn adapter_report(check: bool) -> Result<String, BackendError> {
+    #[cfg(feature = "gpu")]
+    return gpu::adapter_report(check);
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = check;
+        Ok("no wgpu adapter looked for: this psicert was built without the `gpu` feature\n".into())
+    }
+}
+
 /// The adapter and what the speed depends on, as a message or a benchmark row shows it.
 pub fn running_on(backend: &dyn Backend) -> String {
     match backend.speed_detail() {

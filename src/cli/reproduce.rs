@@ -1,14 +1,15 @@
 //! `psicert reproduce` (the paper's tables, figures and files) and `psicert plot-trace`.
 
 use super::{EngineArgs, Progress, ScenarioArgs};
-use crate::backend::Backend;
-use crate::experiment::{self, Table1, Table2Row, TABLE2_ROLLOUTS};
-use crate::report::files::OutputId;
-use crate::report::plot::{self, Panel, Series, PALETTE};
-use crate::report::{tables, OutputSet, Provenance};
-use crate::scenario::Scenario;
+use crate::files::OutputId;
+use crate::files::OutputSet;
+use crate::plot::{self, Panel, Series, PALETTE};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use psicert::backend::Backend;
+use psicert::experiment::{self, Table1, Table2Row, TABLE2_ROLLOUTS};
+use psicert::report::{tables, Provenance};
+use psicert::scenario::Scenario;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -93,7 +94,7 @@ fn table1_figures(t: &Table1, backend: &dyn Backend, prov: &Provenance, files: &
     let mut theta = 0.0;
     for (k, &agents) in experiment::TABLE1_AGENTS.iter().enumerate() {
         let rows: Vec<_> = t.rows.iter().filter(|r| r.agents == agents).collect();
-        let series = |label: &str, f: &dyn Fn(&crate::certificate::Summary) -> f64, c: usize| {
+        let series = |label: &str, f: &dyn Fn(&psicert::certificate::Summary) -> f64, c: usize| {
             Series::new(label, rows.iter().map(|r| (r.w_bar, f(&r.summary))).collect(), PALETTE[c])
         };
         let mut p_ref = series("p_ref (95% CI)", &|s| s.p_ref, 5);
@@ -252,11 +253,11 @@ pub(crate) fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
 }
 
 pub(crate) fn plot_trace(args: &PlotTraceArgs) -> Result<ExitCode> {
-    let most = crate::scenario::F32_SAMPLED_RANGE.1;
+    let most = psicert::scenario::F32_SAMPLED_RANGE.1;
     if !(args.d_safe.is_finite() && args.d_safe > 0.0 && args.d_safe <= most) {
         bail!(
             "--d-safe {}: must be > 0 and at most {most:e} (a window of that size still holds the trace)",
-            crate::scenario::Num(args.d_safe)
+            psicert::scenario::Num(args.d_safe)
         );
     }
     let text = std::fs::read_to_string(&args.trace).with_context(|| format!("reading {}", args.trace.display()))?;

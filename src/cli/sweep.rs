@@ -1,15 +1,17 @@
 //! `psicert sweep`: a certificate at every point of a grid of settings, with paired differences
 //! against the first point, its files and its figure; sharded, checkpointed and merged like a run.
 
-use super::{EngineArgs, Preset, Progress, ScenarioArgs, SplitArgs};
-use crate::report::files::OutputId;
-use crate::report::plot::{self, Heatmap, Panel, Series, PALETTE};
-use crate::report::{self, OutputSet};
-use crate::run::{self, Shard};
-use crate::scenario::{parse_cli_value, read_config, Scenario, ScenarioError};
-use crate::sweep::{self, Axis, SweepPoint, SweepState};
+use super::{EngineArgs, Preset, Progress, ScenarioArgs};
+use crate::files::OutputId;
+use crate::files::OutputSet;
+use crate::plot::{self, Heatmap, Panel, Series, PALETTE};
+use crate::split::SplitArgs;
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use psicert::report;
+use psicert::run::{self, Shard};
+use psicert::scenario::{parse_cli_value, read_config, Scenario, ScenarioError};
+use psicert::sweep::{self, Axis, SweepPoint, SweepState};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -187,7 +189,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
             scenarios.len(),
             if shard == Shard::WHOLE { String::new() } else { format!(" (shard {}/{})", shard.index + 1, shard.count) },
             backend.name(),
-            crate::backend::running_on(backend.as_ref())
+            psicert::backend::running_on(backend.as_ref())
         );
     }
     let started = std::time::Instant::now();
@@ -392,7 +394,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     files.write(ids[1], report::sweep::sequential_markdown(&prov, &points, axes).as_bytes())?;
     files.write(ids[2], report::sweep::sequential_json(&prov, &points, axes).as_bytes())?;
     let last = |k: usize| report::sweep::final_bounds(&points[k]);
-    let certified = |k: usize| points[k].run.sequential.decision == crate::sequential::Decision::Certified;
+    let certified = |k: usize| points[k].run.sequential.decision == psicert::sequential::Decision::Certified;
     let png = match axes {
         [axis] => {
             let (x, _) = positions(axis);

@@ -9,11 +9,11 @@
 //! shard. Each step says on stderr what it did, when and where, whatever `--quiet` says.
 
 use super::{Cli, Command};
-use crate::run::{self, Shard};
-use crate::scenario::Scenario;
-use crate::sweep::SweepState;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, ValueEnum};
+use psicert::run::{self, Shard};
+use psicert::scenario::Scenario;
+use psicert::sweep::SweepState;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -206,7 +206,7 @@ fn shard(args: &TaskArgs, mode: Mode, i: u64) -> Result<ExitCode> {
     }
     let started = std::time::Instant::now();
     let code = match parse(command, &args.args, &extra)? {
-        Command::Run(a) => super::run(&a)?,
+        Command::Run(a) => super::run::run(&a)?,
         Command::Sweep(a) => super::sweep::sweep(&a)?,
         _ => unreachable!("parsed as its mode's command"),
     };
@@ -256,7 +256,7 @@ fn merge(args: &TaskArgs) -> Result<ExitCode> {
             if k > 1 { "those tasks" } else { "that task" }
         );
     }
-    let sweep = crate::run::state::format_of(&parts[0]).as_deref() == Some(crate::sweep::FORMAT);
+    let sweep = psicert::run::state::format_of(&parts[0]).as_deref() == Some(psicert::sweep::FORMAT);
     let mode = if sweep { Mode::Sweep } else { Mode::Run };
     let plain = parse(if sweep { "sweep" } else { "run" }, &args.args, &[])?;
     let want = tomls(&scenarios_of(&plain)?.0);
@@ -278,7 +278,7 @@ fn merge(args: &TaskArgs) -> Result<ExitCode> {
         args.dir.join("certificate.json")
     };
     let code = match parse("merge", &argv, &[])? {
-        Command::Merge(a) => super::largep::merge(&a)?,
+        Command::Merge(a) => super::merge::merge(&a)?,
         _ => unreachable!("parsed as merge"),
     };
     log(&format!("merged {n} parts into {}", out.display()));

@@ -134,9 +134,6 @@ macro_rules! real {
 real!(f64, 1e-9, 1e-12, 1e-11, 1e-8);
 real!(f32, 1e-4, 1e-6, 1e-3, 1e-6);
 
-/// τ of the f64 KKT check (`Real::KKT_TOLERANCE` of f64).
-pub const KKT_TOLERANCE: f64 = <f64 as Real>::KKT_TOLERANCE;
-
 /// A vector of one agent in the solver's float type; components at or beyond `dim` are zero.
 /// Its sums run in glam's order (x, then y, then z), so that the f64 instance rounds as the
 /// `Vec3` the rest of the crate uses.
@@ -765,7 +762,11 @@ impl<F: Real> DualSolver<F> {
         self.sum = sum;
         residual.sqrt() <= tau * (F::ONE + v2.sqrt() + size)
     }
+}
 
+/// What the tests read of a solve.
+#[cfg(test)]
+impl<F: Real> DualSolver<F> {
     /// The KKT conditions at `u` for `qp` with the multipliers of the last solve.
     pub fn kkt_holds(&mut self, qp: &Qp, u: &[Vec3]) -> bool {
         self.cons.clear();

@@ -15,7 +15,7 @@ pub mod dual;
 pub(crate) mod reference;
 
 pub use closed::ClosedForm;
-pub use dual::{DualQp, DualSolver};
+pub use dual::DualQp;
 pub use reference::ClarabelQp;
 
 /// A vector of one agent; components at or beyond `dim` are zero. glam's `dot` sums from the
@@ -35,6 +35,7 @@ pub struct PairConstraint {
     pub b: f64,
 }
 
+#[cfg(test)]
 impl PairConstraint {
     /// c_pᵀ(u_i − u_j) − b_p: non-negative when the constraint holds.
     #[inline]
@@ -54,6 +55,7 @@ pub struct Qp<'a> {
     pub constraints: &'a [PairConstraint],
 }
 
+#[cfg(test)]
 impl Qp<'_> {
     /// Σ_i ‖u_i − u_nom,i‖².
     pub fn objective(&self, u: &[Vec3]) -> f64 {

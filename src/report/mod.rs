@@ -3,15 +3,8 @@
 //! Every file is written atomically (temp file in the same folder, fsync, rename), so an
 //! interrupted run leaves either the old file or the new one, never half of one.
 
-#[cfg(feature = "cli")]
-pub(crate) mod files;
-#[cfg(feature = "cli")]
-pub mod plot;
 pub mod sweep;
 pub mod tables;
-
-#[cfg(feature = "cli")]
-pub(crate) use files::{write_atomic, OutputSet};
 
 use crate::certificate::Certificate;
 use crate::dynamics::{pair_list, RolloutSummary, StepView};

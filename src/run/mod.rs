@@ -5,6 +5,8 @@
 mod shard;
 pub mod state;
 
+/// The global indices of the calibration and reference batches (groups start at 0).
+pub use crate::score::{CALIBRATION_BASE, REFERENCE_BASE};
 pub use shard::Shard;
 pub use state::{check_splittable, finalize, read, to_json, RunState};
 
@@ -13,7 +15,7 @@ use crate::certificate::{Certificate, GroupBounds, GroupRow, Outcomes, GROUP_LIS
 use crate::dynamics::RolloutSummary;
 use crate::error::{Error, StateError};
 use crate::scenario::{Normalizer, Scenario};
-use crate::score::{score_group, Counts, Scorer, REFERENCE_BASE};
+use crate::score::{score_group, Counts, Scorer};
 use std::collections::HashMap;
 
 /// Streams rollouts `start .. start + count` through the backend, handing each to `each`.

@@ -100,7 +100,7 @@ fn reproduce_writes_every_file() {
     assert!(md.contains("| ψ | p̂_v") && md.contains("_Made by psicert"));
 
     for f in ["fig_table1_bounds.png", "fig_z_distribution.png", "fig_psi_sensitivity.png"] {
-        assert_eq!(png_size(&dir.join(f)), psicert::report::plot::FIG_SIZE, "{f}");
+        assert_eq!(png_size(&dir.join(f)), FIG_SIZE, "{f}");
     }
 }
 
@@ -131,10 +131,14 @@ fn plot_trace_draws_a_png() {
     let png = dir.join("t.png");
     let o = psicert(&["plot-trace", trace.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(png_size(&png), psicert::report::plot::TRACE_SIZE);
+    assert_eq!(png_size(&png), TRACE_SIZE);
 
     std::fs::write(dir.join("bad.csv"), "a,b,c\n1,2,3\n").unwrap();
     let o = psicert(&["plot-trace", dir.join("bad.csv").to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("not a psicert trace"));
 }
+
+/// The pixel sizes of the figures (the command line's `plot` module draws them at these).
+const FIG_SIZE: (u32, u32) = (1200, 560);
+const TRACE_SIZE: (u32, u32) = (1200, 800);

@@ -9,7 +9,6 @@ mod determinism;
 mod experiment;
 mod files;
 mod replay;
-mod rng;
 mod run;
 mod sequential;
 mod slurm;

@@ -6,7 +6,7 @@ use crate::common::*;
 /// groups and the reference batch, and its bound counts what it replayed.
 #[test]
 fn replay_check_samples_distinct_rollouts() {
-    use psicert::{replay::replay_blocks, score::REFERENCE_BASE};
+    use psicert::{replay::replay_blocks, run::REFERENCE_BASE};
     for (groups, refs, wanted) in
         [(5000u64, 100_000u64, 256u64), (2200, 500, 10_000), (100, 37, 99_999_999_999), (31, 0, 5), (64, 64, 128)]
     {

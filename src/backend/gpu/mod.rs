@@ -100,6 +100,53 @@ pub fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), B
     Ok((device, queue, info))
 }
 
+/// `psicert adapters`: every adapter, best first, with its limits; with `check`, the Philox
+/// known answers and the driver's loop limit measured on each.
+pub fn adapter_report(check: bool) -> Result<String, BackendError> {
+    let list = adapters(&instance());
+    if list.is_empty() {
+        return Ok(
+            "no wgpu adapter found (install a Vulkan driver; Debian's mesa-vulkan-drivers gives lavapipe)\n".into()
+        );
+    }
+    let mut out = String::new();
+    for (k, a) in list.iter().enumerate() {
+        let (info, lim) = (a.get_info(), a.limits());
+        out.push_str(&format!(
+            "{k}: {}{}\n   max workgroups/dim {}, max invocations/workgroup {}, max storage binding {} MiB, integer kernels {}\n",
+            describe(&info),
+            if k == 0 { "  <- used by --backend gpu" } else { "" },
+            lim.max_compute_workgroups_per_dimension,
+            lim.max_compute_invocations_per_workgroup,
+            lim.max_storage_buffer_binding_size >> 20,
+            if a.features().contains(wgpu::Features::SHADER_INT64) { "64-bit (int64.wgsl)" } else { "32-bit (int32.wgsl)" }
+        ));
+        if check {
+            // The same features as `open_device`, so the check runs the Philox variant in use.
+            let desc = wgpu::DeviceDescriptor { required_features: wanted_features(a), ..Default::default() };
+            let (device, queue) = pollster::block_on(a.request_device(&desc))
+                .map_err(|e| BackendError::Gpu(format!("request_device on {}: {e}", describe(&info))))?;
+            let cases = crate::rng::KAT_VECTORS.map(|(ctr, key, _)| layout::GpuKatCase { ctr, key, _pad: [0; 2] });
+            let got = checks::philox_kat(&device, &queue, &cases)?;
+            let ok = got.iter().zip(crate::rng::KAT_VECTORS).all(|(g, (_, _, e))| *g == e);
+            out.push_str(if ok {
+                "   Philox4x32-10 known answers: ok\n"
+            } else {
+                "   Philox4x32-10 known answers: WRONG\n"
+            });
+            let n = checks::loop_iterations(&device, &queue)?;
+            out.push_str(&if n == checks::PROBE_ITERATIONS {
+                format!("   loop iterations: all {n} of a probe loop run\n")
+            } else {
+                format!(
+                    "   loop iterations: the driver stops a kernel's loops after {n} (a dispatch it cuts is re-run in f64 on the cpu; a smaller --gpu-steps keeps dispatches below it; design.md §9)\n"
+                )
+            });
+        }
+    }
+    Ok(out)
+}
+
 /// The gpu backend: one engine (shader and buffers built once), shared behind a lock.
 pub struct GpuBackend {
     engine: Mutex<GpuEngine>,

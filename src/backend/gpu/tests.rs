@@ -536,7 +536,7 @@ fn general_kernel_matches_the_cpu_backend() {
 /// set, and u within 1e-3·(1 + ‖u‖), on all but a few near-degenerate instances.
 #[test]
 fn general_qp_matches_its_f32_twin() {
-    use crate::qp::{DualQp, DualSolver, QpSolver};
+    use crate::qp::{dual::DualSolver, DualQp, QpSolver};
     let Some((device, queue, _)) = gpu() else { return };
     /// Records each QP with the warm start the solver had, then solves it.
     struct Recorder {

@@ -1,7 +1,7 @@
 //! Philox4x32-10 against Random123's known-answer vectors, and value stability of the samplers
 //! (docs/design.md §4): a change of stream changes every certificate, so it must be caught here.
 
-use psicert::rng::*;
+use super::*;
 
 fn hex(s: &str) -> u32 {
     u32::from_str_radix(s, 16).unwrap()
@@ -9,7 +9,7 @@ fn hex(s: &str) -> u32 {
 
 #[test]
 fn philox_known_answers() {
-    let text = include_str!("../fixtures/philox4x32_10_kat.txt");
+    let text = include_str!("../../tests/fixtures/philox4x32_10_kat.txt");
     let mut checked = 0;
     for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
         let f: Vec<&str> = line.split_whitespace().collect();
@@ -108,7 +108,7 @@ fn noise_is_uniform_in_the_ball() {
 
 #[test]
 fn built_in_known_answers_match_the_fixture() {
-    let text = include_str!("../fixtures/philox4x32_10_kat.txt");
+    let text = include_str!("../../tests/fixtures/philox4x32_10_kat.txt");
     let rows: Vec<Vec<u32>> =
         text.lines().filter(|l| !l.starts_with('#')).map(|l| l.split_whitespace().skip(2).map(hex).collect()).collect();
     assert_eq!(rows.len(), KAT_VECTORS.len());

@@ -2,8 +2,8 @@
 //! (no system fonts needed), and `png` encodes it. Labels avoid combining accents (p̂, w̄),
 //! which the rasteriser places badly: figures say p_hat and w_bar.
 
-use crate::error::ParseError;
 use plotters::prelude::*;
+use psicert::error::ParseError;
 use std::sync::Once;
 
 /// Size of every figure, in pixels.
@@ -223,16 +223,16 @@ pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, ParseError> {
         }
         let rollout: u64 = f[0].parse().map_err(|_| bad())?;
         let agent: usize = f[2].parse().map_err(|_| bad())?;
-        if agent >= crate::scenario::MAX_AGENTS {
+        if agent >= psicert::scenario::MAX_AGENTS {
             return Err(fail(format!(
                 "line {}: agent {agent}: a trace holds agents 0..{} (N ≤ {})",
                 n + 2,
-                crate::scenario::MAX_AGENTS - 1,
-                crate::scenario::MAX_AGENTS
+                psicert::scenario::MAX_AGENTS - 1,
+                psicert::scenario::MAX_AGENTS
             )));
         }
         let p: (f64, f64) = (f[3].parse().map_err(|_| bad())?, f[4].parse().map_err(|_| bad())?);
-        let most = crate::scenario::F32_SAMPLED_RANGE.1;
+        let most = psicert::scenario::F32_SAMPLED_RANGE.1;
         if !(p.0.abs() <= most && p.1.abs() <= most) {
             return Err(fail(format!("line {}: position ({}, {}): must be finite, at most {most:e}", n + 2, p.0, p.1)));
         }
@@ -421,7 +421,7 @@ pub fn heatmap_png(map: &Heatmap, provenance: &str) -> std::io::Result<Vec<u8>> 
                 }
                 let ink = if t > 0.55 { WHITE } else { BLACK };
                 // Rounded up, as a bound must be: never printed tighter than computed.
-                let shown = crate::report::bound_text(v, if v < 1e-3 { 3 } else { 4 }, v < 1e-3, true);
+                let shown = psicert::report::bound_text(v, if v < 1e-3 { 3 } else { 4 }, v < 1e-3, true);
                 let text = format!("{}{shown}", if marked { "✓ " } else { "" });
                 let style = ("sans-serif", 17).into_font().color(&ink).pos(plotters::style::text_anchor::Pos::new(
                     plotters::style::text_anchor::HPos::Center,
