@@ -5,7 +5,7 @@
 //! Run with `cargo run --release --example custom_scenario`.
 
 use psicert::scenario::Scenario;
-use psicert::{certify, CpuBackend};
+use psicert::{run_fixed, CpuBackend};
 
 const CONFIG: &str = r#"
 agents = 3
@@ -26,7 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     sc.apply_table(&CONFIG.parse::<toml::Table>()?)?;
     // Every key is checked against its range before any work (a bad value names the key).
     sc.validate()?;
-    let cert = certify(&CpuBackend, &sc)?;
+    let cert = run_fixed(&CpuBackend, &sc)?;
     let s = &cert.summary;
     println!(
         "{}",

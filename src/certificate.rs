@@ -8,7 +8,7 @@ use crate::stats;
 use serde::{Deserialize, Serialize};
 
 /// Confidence of the two-sided interval reported for p_ref.
-pub const P_REF_CONFIDENCE: f64 = 0.95;
+pub(crate) const P_REF_CONFIDENCE: f64 = 0.95;
 
 /// One group's statistics: the rows behind Table I.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -74,7 +74,7 @@ pub struct Reference {
 
 /// Averages over groups and satisfaction fractions: one row of Table I.
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Summary {
+pub struct Averages {
     /// The run's w̄.
     pub w_bar: f64,
     /// Mean of p̂_k.
@@ -107,6 +107,56 @@ pub struct Summary {
     pub target_sat: f64,
 }
 
+/// What a run's certificate is built from: its shards' states merged (`run::merge`), every
+/// part checked against the others.
+#[derive(Clone, Debug)]
+pub struct Merged {
+    pub(crate) config: Scenario,
+    pub(crate) backend: String,
+    pub(crate) adapter: String,
+    pub(crate) normalizer_values: Vec<f64>,
+    pub(crate) counts: Counts,
+    pub(crate) rows: Vec<GroupRow>,
+    pub(crate) outcomes: Outcomes,
+    pub(crate) reference_events: u64,
+}
+
+impl Merged {
+    /// The certificate: the reference rate and its interval, each group's satisfaction against
+    /// it, and the averages of Table I.
+    pub fn certificate(self) -> Certificate {
+        let Merged { config: sc, backend, adapter, normalizer_values, counts, mut rows, outcomes, reference_events } =
+            self;
+        let n_ref = sc.reference_rollouts as u64;
+        let p_ref = reference_events as f64 / n_ref as f64;
+        let reference = Reference {
+            rollouts: n_ref,
+            events: reference_events,
+            p_ref,
+            interval: stats::clopper_pearson_interval(reference_events, n_ref, 1.0 - P_REF_CONFIDENCE),
+            confidence: P_REF_CONFIDENCE,
+        };
+        for r in rows.iter_mut() {
+            r.set_satisfaction(p_ref);
+        }
+        Certificate {
+            psicert_version: env!("CARGO_PKG_VERSION"),
+            backend,
+            adapter,
+            seed: sc.seed,
+            summary: summarize(&sc, &outcomes, &rows, &reference, 0.0),
+            normalizer_values,
+            reference,
+            outcomes: outcomes.histogram,
+            groups_listed: sc.groups <= GROUP_LIST_LIMIT,
+            groups: rows,
+            config: sc,
+            counts,
+            replay_check: None,
+        }
+    }
+}
+
 /// Everything one run established, recorded with what made it.
 #[derive(Clone, Debug, Serialize)]
 pub struct Certificate {
@@ -123,7 +173,7 @@ pub struct Certificate {
     /// Per-pair normaliser H_ij for the calibrated or fixed normaliser (empty otherwise).
     pub normalizer_values: Vec<f64>,
     /// Table I's row: means and satisfaction.
-    pub summary: Summary,
+    pub summary: Averages,
     /// The reference batch.
     pub reference: Reference,
     /// How many groups had each (events, support constraints): the summary's source.
@@ -174,7 +224,7 @@ impl ReplayCheck {
 /// The adapter of a run made of parts (shards, a sweep's points): the distinct adapters, sorted
 /// and joined by " + ", so that it depends on which adapters ran it, never on the order of the
 /// parts or on how many there were.
-pub fn merged_adapters<'a>(adapters: impl IntoIterator<Item = &'a str>) -> String {
+pub(crate) fn merged_adapters<'a>(adapters: impl IntoIterator<Item = &'a str>) -> String {
     let mut set: Vec<&str> = adapters.into_iter().flat_map(|a| a.split(" + ")).collect();
     set.sort_unstable();
     set.dedup();
@@ -221,7 +271,7 @@ impl GroupBounds {
     }
 
     /// B, H, CP and ε_S raised by `q` (a union bound with another event of probability ≤ q).
-    pub fn widened(self, q: f64) -> Self {
+    pub(crate) fn widened(self, q: f64) -> Self {
         Self {
             eps_b: self.eps_b + q,
             eps_h: self.eps_h + q,
@@ -233,12 +283,12 @@ impl GroupBounds {
     }
 
     /// B = p̂ + ε_B.
-    pub fn bound_b(&self) -> f64 {
+    pub(crate) fn bound_b(&self) -> f64 {
         self.p_hat + self.eps_b
     }
 
     /// H = p̂ + ε_H.
-    pub fn bound_h(&self) -> f64 {
+    pub(crate) fn bound_h(&self) -> f64 {
         self.p_hat + self.eps_h
     }
 }
@@ -273,7 +323,7 @@ impl GroupRow {
     }
 
     /// A bound is satisfied when it is ≥ p_ref (docs/design.md §5).
-    pub fn set_satisfaction(&mut self, p_ref: f64) {
+    pub(crate) fn set_satisfaction(&mut self, p_ref: f64) {
         self.b_sat = self.bound_b >= p_ref;
         self.h_sat = self.bound_h >= p_ref;
         self.s_sat = self.eps_s >= p_ref;
@@ -311,11 +361,11 @@ pub struct Outcomes {
 mod decimal_u128 {
     use serde::{Deserialize, Deserializer, Serializer};
 
-    pub fn serialize<S: Serializer>(v: &u128, s: S) -> Result<S::Ok, S::Error> {
+    pub(crate) fn serialize<S: Serializer>(v: &u128, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_str(&v.to_string())
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u128, D::Error> {
+    pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u128, D::Error> {
         let text = String::deserialize(d)?;
         text.parse().map_err(|_| serde::de::Error::custom(format!("plugin_sum {text:?}: expected a decimal integer")))
     }
@@ -326,7 +376,7 @@ const PLUGIN_UNIT: f64 = 18_446_744_073_709_551_616.0;
 
 impl Outcomes {
     /// Groups counted.
-    pub fn groups(&self) -> u64 {
+    pub(crate) fn groups(&self) -> u64 {
         self.histogram.iter().map(|o| o.groups).sum()
     }
 
@@ -339,13 +389,13 @@ impl Outcomes {
     }
 
     /// Counts one group.
-    pub fn add(&mut self, s: &GroupScore) {
+    pub(crate) fn add(&mut self, s: &GroupScore) {
         self.count(s.events, s.support, 1);
         self.plugin_sum += (s.plugin.clamp(0.0, 1.0) * PLUGIN_UNIT).round() as u128;
     }
 
     /// Adds another shard's outcomes.
-    pub fn merge(&mut self, other: &Outcomes) {
+    pub(crate) fn merge(&mut self, other: &Outcomes) {
         for o in &other.histogram {
             self.count(o.events, o.support, o.groups);
         }
@@ -356,7 +406,13 @@ impl Outcomes {
 /// Averages and satisfaction fractions over the groups, from their outcome histogram (with every
 /// bound raised by `extra`); the plug-in satisfaction needs each group's plug-in bound, so it
 /// comes from `rows` (the listed groups) and is None when they are not listed.
-pub fn summarize(sc: &Scenario, outcomes: &Outcomes, rows: &[GroupRow], reference: &Reference, extra: f64) -> Summary {
+pub(crate) fn summarize(
+    sc: &Scenario,
+    outcomes: &Outcomes,
+    rows: &[GroupRow],
+    reference: &Reference,
+    extra: f64,
+) -> Averages {
     let g = outcomes.groups();
     let p_ref = reference.p_ref;
     let (mut p_hat, mut eps_b, mut eps_h, mut eps_s, mut cp) = (0.0, 0.0, 0.0, 0.0, 0.0);
@@ -377,7 +433,7 @@ pub fn summarize(sc: &Scenario, outcomes: &Outcomes, rows: &[GroupRow], referenc
     }
     let frac = |n: u64| n as f64 / g as f64;
     let listed = rows.len() as u64 == g;
-    Summary {
+    Averages {
         w_bar: sc.w_bar,
         p_hat,
         eps_b,
@@ -412,5 +468,5 @@ pub fn apply_strict(cert: &mut Certificate, q: f64) {
     // The plug-in bound is not widened (it bounds another event), so its mean carries over.
     let outcomes = Outcomes { histogram: cert.outcomes.clone(), plugin_sum: 0 };
     let plugin = cert.summary.plugin;
-    cert.summary = Summary { plugin, ..summarize(&cert.config, &outcomes, &cert.groups, &cert.reference, q) };
+    cert.summary = Averages { plugin, ..summarize(&cert.config, &outcomes, &cert.groups, &cert.reference, q) };
 }

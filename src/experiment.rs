@@ -2,9 +2,9 @@
 //! (ψ-sensitivity with common random numbers), on any backend and either preset.
 
 use crate::backend::{Backend, BackendError};
-use crate::certificate::{Certificate, Summary};
+use crate::certificate::{Averages, Certificate};
 use crate::error::Error;
-use crate::run::{certify_with, for_each_group, rollouts_needed};
+use crate::run::{for_each_group, rollouts_needed, run_fixed_with};
 use crate::scenario::{Normalizer, Scenario};
 use crate::score::{Counts, Scorer};
 use crate::stats;
@@ -15,13 +15,13 @@ use statrs::distribution::{ContinuousCDF, StudentsT};
 /// Table I's grid (docs/design.md §7).
 pub const TABLE1_AGENTS: [usize; 2] = [2, 3];
 /// w̄ of Table I's rows.
-pub const TABLE1_W_BAR: [f64; 3] = [0.01, 0.03, 0.05];
+pub(crate) const TABLE1_W_BAR: [f64; 3] = [0.01, 0.03, 0.05];
 /// Table II's grid (docs/design.md §7).
 pub const TABLE2_AGENTS: [usize; 2] = [2, 3];
 /// w̄ of Table II.
 pub const TABLE2_W_BAR: f64 = 0.03;
 /// ψ of Table II's rows.
-pub const TABLE2_PSI: [f64; 6] = [0.0, 2.0, 4.0, 6.0, 8.0, 10.0];
+pub(crate) const TABLE2_PSI: [f64; 6] = [0.0, 2.0, 4.0, 6.0, 8.0, 10.0];
 /// The paper's rollouts per ψ.
 pub const TABLE2_ROLLOUTS: usize = 100;
 /// Confidence of every interval of Table II.
@@ -35,7 +35,7 @@ pub struct Table1Row {
     /// w̄.
     pub w_bar: f64,
     /// The run's Table I row.
-    pub summary: Summary,
+    pub summary: Averages,
     /// The run's counts.
     pub counts: Counts,
 }
@@ -50,7 +50,7 @@ pub struct Table1 {
 }
 
 /// The scenarios of Table I, in row order.
-pub fn table1_scenarios(base: &Scenario) -> Vec<Scenario> {
+pub(crate) fn table1_scenarios(base: &Scenario) -> Vec<Scenario> {
     TABLE1_AGENTS
         .iter()
         .flat_map(|&agents| TABLE1_W_BAR.iter().map(move |&w_bar| Scenario { agents, w_bar, ..base.clone() }))
@@ -62,7 +62,7 @@ pub fn table1(backend: &dyn Backend, base: &Scenario, progress: &mut dyn FnMut(u
     let mut rows = Vec::new();
     let mut certificates = Vec::new();
     for sc in table1_scenarios(base) {
-        let cert = certify_with(backend, &sc, progress)?;
+        let cert = run_fixed_with(backend, &sc, progress)?;
         rows.push(Table1Row { agents: sc.agents, w_bar: sc.w_bar, summary: cert.summary.clone(), counts: cert.counts });
         certificates.push(cert);
     }
@@ -97,13 +97,13 @@ pub struct Interval {
 
 impl Interval {
     /// Whether 0 lies outside the interval (a supported difference).
-    pub fn excludes_zero(&self) -> bool {
+    pub(crate) fn excludes_zero(&self) -> bool {
         self.lo > 0.0 || self.hi < 0.0
     }
 }
 
 /// Mean and t-interval of `xs` at `CONFIDENCE` (Student's t with n − 1 degrees of freedom).
-pub fn mean_interval(xs: &[f64]) -> (f64, Interval) {
+pub(crate) fn mean_interval(xs: &[f64]) -> (f64, Interval) {
     let n = xs.len() as f64;
     let mean = xs.iter().sum::<f64>() / n;
     if xs.len() < 2 {

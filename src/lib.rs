@@ -10,11 +10,11 @@
 //! writes files.
 //!
 //! ```
-//! use psicert::{certify, CpuBackend, Scenario};
+//! use psicert::{run_fixed, CpuBackend, Scenario};
 //!
 //! // The paper's setting, smaller: 10 groups of 50 rollouts, 2 000 reference rollouts.
 //! let sc = Scenario { groups: 10, reference_rollouts: 2_000, calibration_rollouts: 500, ..Scenario::default() };
-//! let cert = certify(&CpuBackend, &sc)?;
+//! let cert = run_fixed(&CpuBackend, &sc)?;
 //! // Clopper–Pearson is exact, so every group's bound is at least its event rate.
 //! assert!(cert.groups.iter().all(|g| g.cp >= g.p_hat));
 //! assert!(cert.summary.p_ref > 0.0 && cert.summary.p_ref < 1.0);
@@ -48,7 +48,7 @@ pub use backend::{Backend, BackendError, CpuBackend, ReferenceBackend};
 pub use certificate::Certificate;
 pub use dynamics::RolloutSummary;
 pub use error::Error;
-pub use run::{certify, certify_with};
+pub use run::{certify, certify_with, run_fixed, run_fixed_with};
 pub use scenario::{Scenario, ScenarioError};
 
 /// The QP solvers and the rollout loop, for the QP benchmark (`benches/swarm_qp.rs`): not part of

@@ -23,7 +23,7 @@ pub struct ReplayPlan {
 
 impl ReplayPlan {
     /// The sample of `--replay-check` when none is given.
-    pub const DEFAULT_SAMPLE: u64 = 256;
+    pub(crate) const DEFAULT_SAMPLE: u64 = 256;
 }
 
 /// `--replay-check`: a plan, or none (`off`).

@@ -61,7 +61,8 @@ pub struct Sequential {
 }
 
 /// The procedure as recorded in the JSON.
-pub const PROCEDURE: &str = "Clopper-Pearson at geometric checkpoints n_j = n_0 2^j, delta_j = delta / 2^(j+1), \
+pub(crate) const PROCEDURE: &str =
+    "Clopper-Pearson at geometric checkpoints n_j = n_0 2^j, delta_j = delta / 2^(j+1), \
                              split evenly between the upper and the lower one-sided bound (union bound)";
 
 /// Rollout counts `plan` and the first look search up to; beyond it they say "more than".
@@ -82,7 +83,7 @@ fn side_ln_delta(delta: f64, j: u32) -> f64 {
 
 /// Runs the procedure. `events(from, to)` must return the number of events among rollouts
 /// `from .. to` (each rollout seen once, in order).
-pub fn certify<E>(
+pub fn decide<E>(
     target: f64,
     delta: f64,
     max_rollouts: u64,

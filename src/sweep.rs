@@ -18,10 +18,10 @@ use serde::{Deserialize, Serialize};
 use std::cell::{Cell, RefCell};
 
 /// Confidence of the interval on each paired difference.
-pub const PAIRED_CONFIDENCE: f64 = 0.95;
+pub(crate) const PAIRED_CONFIDENCE: f64 = 0.95;
 
 /// The most points a grid may have.
-pub const MAX_POINTS: usize = 10_000;
+pub(crate) const MAX_POINTS: usize = 10_000;
 
 /// One axis of the grid: a config key and its values, in order, as given (`--grid`, `[sweep]`).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -76,10 +76,10 @@ const FIXED: [(&str, &str); 4] = [
 ];
 
 /// Builds the scenario of a point from its (key, value) pairs.
-pub type PointFn<'a> = dyn Fn(&[(String, String)]) -> Result<Scenario, ScenarioError> + 'a;
+pub(crate) type PointFn<'a> = dyn Fn(&[(String, String)]) -> Result<Scenario, ScenarioError> + 'a;
 
 /// Receives the sweep's state at each checkpoint.
-pub type SweepCheckpoint<'a> = dyn FnMut(&SweepState) -> std::io::Result<()> + 'a;
+pub(crate) type SweepCheckpoint<'a> = dyn FnMut(&SweepState) -> std::io::Result<()> + 'a;
 
 /// Parses `KEY=V1,V2,…`.
 pub fn parse_axis(spec: &str) -> Result<Axis, GridError> {
@@ -123,7 +123,7 @@ pub fn check_grid(axes: &[Axis], fixed_keys: &[String], point: &PointFn) -> Resu
 }
 
 /// The number of points of a grid, None beyond u128 (the product of the axes' lengths).
-pub fn point_count(axes: &[Axis]) -> Option<u128> {
+pub(crate) fn point_count(axes: &[Axis]) -> Option<u128> {
     axes.iter().try_fold(1u128, |n, a| n.checked_mul(a.values.len() as u128))
 }
 
@@ -158,7 +158,7 @@ pub struct Paired {
 
 impl Paired {
     /// The paired difference of the rates, p_point − p_base.
-    pub fn difference(&self) -> f64 {
+    pub(crate) fn difference(&self) -> f64 {
         if self.rollouts == 0 {
             return 0.0;
         }
@@ -167,7 +167,7 @@ impl Paired {
 
     /// A conservative two-sided interval on p_point − p_base at `confidence`
     /// (`stats::paired_difference_interval`).
-    pub fn interval(&self, confidence: f64) -> (f64, f64) {
+    pub(crate) fn interval(&self, confidence: f64) -> (f64, f64) {
         stats::paired_difference_interval(self.point_only, self.base_only, self.rollouts, confidence)
     }
 
@@ -376,7 +376,7 @@ pub fn rollouts_left(scenarios: &[Scenario], shard: Shard, resume: Option<&Sweep
 
 /// Runs shard `shard` of the sweep whose points are `scenarios` (grid order; the first is the
 /// base) on `backend`, from `resume` if given (a state of this sweep), one point after another.
-pub fn run(
+pub fn run_sweep(
     backend: &dyn Backend,
     axes: &[Axis],
     scenarios: &[Scenario],
@@ -473,7 +473,7 @@ pub fn run(
             progress: Some(&mut on_progress),
             reference: Some(&mut on_reference),
         };
-        let rs = run::run(backend, sc, shard, resume, step, run_hooks)?;
+        let rs = run::run_shard(backend, sc, shard, resume, step, run_hooks)?;
         st.base_events = base.into_inner();
         st.points.truncate(k);
         st.points.push(rs);
@@ -503,7 +503,7 @@ pub struct SweepPoint {
 
 /// Merges a complete set of sweep shard states (any order), each named for errors, into the
 /// points of the sweep; an unsharded sweep (shard 1/1) and its merged shards give the same.
-pub fn finalize(parts: &[(String, SweepState)]) -> Result<Vec<SweepPoint>, Error> {
+pub fn merge(parts: &[(String, SweepState)]) -> Result<Vec<SweepPoint>, Error> {
     let (first_name, first) = parts.first().ok_or(StateError::Empty)?;
     for (name, part) in parts {
         if part.axes != first.axes || part.configs != first.configs {
@@ -527,7 +527,7 @@ pub fn finalize(parts: &[(String, SweepState)]) -> Result<Vec<SweepPoint>, Error
     let mut out = Vec::with_capacity(grid.len());
     for (k, values) in grid.into_iter().enumerate() {
         let runs: Vec<(String, RunState)> = parts.iter().map(|(n, p)| (n.clone(), p.points[k].clone())).collect();
-        let certificate = run::finalize(&runs)?;
+        let certificate = run::merge(&runs)?.certificate();
         let mut paired = Paired::default();
         parts.iter().for_each(|(_, p)| paired.merge(&p.paired[k]));
         let sc = &certificate.config;

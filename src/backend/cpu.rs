@@ -67,7 +67,7 @@ impl Backend for CpuBackend {
                 let lo = range.start + b * BLOCK;
                 let hi = range.end.min(lo + BLOCK);
                 let mut out = Vec::with_capacity((hi - lo) as usize);
-                lanes::run(sc, lo..hi, &mut out);
+                lanes::simulate_range(sc, lo..hi, &mut out);
                 out
             })
             .collect())

@@ -1,10 +1,10 @@
 //! Backends compute `RolloutSummary` records for a range of global rollout indices. A rollout is
 //! a pure function of (scenario, index), so any split of the range gives the same records.
 
-pub mod cpu;
+pub(crate) mod cpu;
 #[cfg(feature = "gpu")]
 pub mod gpu;
-pub mod reference;
+pub(crate) mod reference;
 
 pub use cpu::CpuBackend;
 #[cfg(feature = "gpu")]
@@ -16,10 +16,10 @@ use crate::scenario::Scenario;
 use std::ops::Range;
 
 /// Every backend's name, as `--backend` takes it and state files record it.
-pub const NAMES: [&str; 3] = ["cpu", "gpu", "reference"];
+pub(crate) const NAMES: [&str; 3] = ["cpu", "gpu", "reference"];
 
 /// Rollouts per `run` call when a CPU backend streams a large range.
-pub const STREAM_CHUNK: u64 = 1 << 16;
+pub(crate) const STREAM_CHUNK: u64 = 1 << 16;
 
 /// Tunables of the gpu backend's engine (a plain struct: the CLI takes them whether or not the
 /// `gpu` feature is built). None changes a number: the same rollouts give the same summaries

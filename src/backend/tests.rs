@@ -273,11 +273,11 @@ fn lane_batched_loop_is_the_scalar_loop() {
         }
     }
     let mut out = Vec::new();
-    crate::dynamics::lanes::run(&unstable, 0..64, &mut out);
+    crate::dynamics::lanes::simulate_range(&unstable, 0..64, &mut out);
     let nonfinite = out.iter().filter(|s| s.nonfinite).count();
     assert!(nonfinite > 0 && nonfinite < 64, "the unstable case must overflow in some rollouts: {nonfinite}");
     out.clear();
-    crate::dynamics::lanes::run(&cramped, 0..64, &mut out);
+    crate::dynamics::lanes::simulate_range(&cramped, 0..64, &mut out);
     let failed = out.iter().filter(|s| s.init_failed).count();
     assert!(failed > 0 && failed < 64, "the cramped case must fail some draws, not all: {failed}");
 }

@@ -51,7 +51,8 @@ pub(crate) fn certify(args: &CertifyArgs) -> Result<ExitCode> {
         );
     }
     let mut bar = Progress::new(args.max_rollouts, "certify", quiet);
-    let run = run::sequential(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
+    let run =
+        run::certify_with(backend.as_ref(), &sc, args.target, args.delta, args.max_rollouts, &mut |n| bar.inc(n))?;
     drop(bar);
     let prov = report::Provenance::new(backend.as_ref(), &sc);
     let json = serde_json::json!({

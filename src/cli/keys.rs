@@ -1,18 +1,33 @@
-//! `psicert keys`: every config key with its default, allowed values and meaning.
+//! `psicert keys`: every config key with its default, allowed values and meaning, as a text
+//! table or as the Markdown table of docs/guide.md (which a test holds equal to it).
 
+use clap::Args;
 use psicert::scenario::KEYS;
 use psicert::Scenario;
 
+#[derive(Args, Debug)]
+pub(crate) struct KeysArgs {
+    /// Print the Markdown table docs/guide.md holds.
+    #[arg(long)]
+    pub(crate) markdown: bool,
+}
+
 /// The table `psicert keys` prints.
-pub(crate) fn keys() -> String {
-    let defaults = serde_json::to_value(Scenario::default()).expect("a scenario serialises");
-    let mut out = format!("{:<22} {:<12} {:<50} {}\n", "key", "default", "allowed", "meaning");
+pub(crate) fn keys(args: &KeysArgs) -> String {
+    let defaults = Scenario::default();
+    let mut out = if args.markdown {
+        "| key | default | allowed | meaning |\n|---|---|---|---|\n".to_string()
+    } else {
+        format!("{:<22} {:<12} {:<50} {}\n", "key", "default", "allowed", "meaning")
+    };
     for k in KEYS {
-        let d = match &defaults[k.key] {
-            serde_json::Value::String(s) => format!("\"{s}\""),
-            v => v.to_string(),
-        };
-        out.push_str(&format!("{:<22} {:<12} {:<50} {}\n", k.key, d, k.allowed, k.meaning));
+        let d = k.value(&defaults);
+        out.push_str(&if args.markdown {
+            let cell = |s: &str| s.replace('|', "\\|");
+            format!("| {} | {} | {} | {} |\n", k.key, cell(&d), cell(k.allowed), cell(k.meaning))
+        } else {
+            format!("{:<22} {:<12} {:<50} {}\n", k.key, d, k.allowed, k.meaning)
+        });
     }
     out
 }

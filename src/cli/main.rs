@@ -70,7 +70,7 @@ pub(crate) enum Command {
     /// Time every available backend on the same rollouts and print rollouts/s side by side.
     Bench(bench::BenchArgs),
     /// List every config key with its default, allowed values and meaning.
-    Keys,
+    Keys(keys::KeysArgs),
     /// Print the resolved config (preset, file and --set applied) as TOML.
     Config(ScenarioArgs),
     /// List the wgpu adapters this machine has, best first (the one `--backend gpu` takes).
@@ -309,7 +309,7 @@ fn run_cli() -> Result<ExitCode> {
         Command::Replay(args) => replay::replay(args),
         Command::Reproduce(args) => reproduce::reproduce(args),
         Command::PlotTrace(args) => reproduce::plot_trace(args),
-        Command::Keys => print(&keys::keys()).map(|_| ExitCode::SUCCESS),
+        Command::Keys(args) => print(&keys::keys(args)).map(|_| ExitCode::SUCCESS),
         Command::Adapters { check } => print(&backend::adapter_report(*check)?).map(|_| ExitCode::SUCCESS),
         Command::Config(args) => print(&args.resolve()?.to_toml()).map(|_| ExitCode::SUCCESS),
     }

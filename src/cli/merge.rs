@@ -48,7 +48,7 @@ pub(crate) fn merge(args: &MergeArgs) -> Result<ExitCode> {
     for p in &args.parts {
         parts.push((p.display().to_string(), run::read(p)?));
     }
-    let cert = run::finalize(&parts)?;
+    let cert = run::merge(&parts)?.certificate();
     if let Some(id) = out {
         files.write(id, report::certificate_json(&cert).as_bytes())?;
     }

@@ -94,7 +94,7 @@ fn table1_figures(t: &Table1, backend: &dyn Backend, prov: &Provenance, files: &
     let mut theta = 0.0;
     for (k, &agents) in experiment::TABLE1_AGENTS.iter().enumerate() {
         let rows: Vec<_> = t.rows.iter().filter(|r| r.agents == agents).collect();
-        let series = |label: &str, f: &dyn Fn(&psicert::certificate::Summary) -> f64, c: usize| {
+        let series = |label: &str, f: &dyn Fn(&psicert::certificate::Averages) -> f64, c: usize| {
             Series::new(label, rows.iter().map(|r| (r.w_bar, f(&r.summary))).collect(), PALETTE[c])
         };
         let mut p_ref = series("p_ref (95% CI)", &|s| s.p_ref, 5);

@@ -157,7 +157,7 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         outs.set.commit(text.as_bytes())?;
         return Ok(ExitCode::SUCCESS);
     }
-    let mut cert = run::finalize(&[("the run".into(), st)])?;
+    let mut cert = run::merge(&[("the run".into(), st)])?.certificate();
     if let (true, Some(plan)) = (backend.is_f32(), args.replay_check.0) {
         let check = psicert::replay::replay_check(backend.as_ref(), &cert, plan)?;
         if plan.strict {
@@ -234,5 +234,5 @@ fn execute(
         progress: Some(&mut progress),
         reference: None,
     };
-    Ok(run::run(backend, sc, shard, resume, args.split.checkpoint_every, hooks)?)
+    Ok(run::run_shard(backend, sc, shard, resume, args.split.checkpoint_every, hooks)?)
 }

@@ -202,7 +202,8 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         checkpoint: if checkpointing { Some(&mut checkpoint) } else { None },
         progress: Some(&mut progress),
     };
-    let st = sweep::run(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.split.checkpoint_every, hooks)?;
+    let st =
+        sweep::run_sweep(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.split.checkpoint_every, hooks)?;
     drop(bar);
     if !quiet {
         note!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());
@@ -219,7 +220,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         files.commit(text.as_bytes())?;
         return Ok(ExitCode::SUCCESS);
     }
-    let points = sweep::finalize(&[("the sweep".into(), st)])?;
+    let points = sweep::merge(&[("the sweep".into(), st)])?;
     write_outputs(files, ids.expect("a whole sweep registers its files"), &points, &grid.axes, args.target)
 }
 
@@ -377,7 +378,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     let mut points = Vec::with_capacity(scenarios.len());
     for (values, sc) in sweep::points(axes).into_iter().zip(scenarios) {
         let mut ran = 0;
-        let run = run::sequential(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
+        let run = run::certify_with(backend.as_ref(), sc, target, delta, args.max_rollouts, &mut |n| {
             ran += n;
             bar.inc(n)
         })?;
@@ -438,7 +439,7 @@ pub(crate) fn merge(parts: &[PathBuf], dir: Option<&Path>, target: Option<f64>) 
     check_shards(&states)?;
     let axes = states[0].1.axes.clone();
     let ids = register(&mut files, dir, axes.len())?;
-    let points = sweep::finalize(&states)?;
+    let points = sweep::merge(&states)?;
     write_outputs(files, ids, &points, &axes, target)
 }
 

@@ -88,7 +88,7 @@ impl Simd {
 }
 
 /// Appends the summaries of rollouts `range` (in order) to `out`; `sc.agents` must be 2 or 3.
-pub fn run(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
+pub fn simulate_range(sc: &Scenario, range: Range<u64>, out: &mut Vec<RolloutSummary>) {
     run_with(Simd::chosen(), sc, range, out)
 }
 

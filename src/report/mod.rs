@@ -73,7 +73,7 @@ pub fn sig(x: f64) -> String {
 
 /// `x` with `decimals` digits after the point, or in scientific form where that would print
 /// too many digits or none that are not zero (a column stays narrow for w̄ = 1e300 or 1e-9).
-pub fn short(x: f64, decimals: usize) -> String {
+pub(crate) fn short(x: f64, decimals: usize) -> String {
     let tiny = 0.5 * 10f64.powi(-(decimals as i32));
     if x == 0.0 || !x.is_finite() || (tiny..1e6).contains(&x.abs()) {
         format!("{x:.decimals$}")

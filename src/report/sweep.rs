@@ -18,7 +18,7 @@ pub fn provenance(points: &[SweepPoint]) -> Provenance {
 }
 
 /// `key = v1, v2; …`: the grid in one line.
-pub fn grid_line(axes: &[Axis]) -> String {
+pub(crate) fn grid_line(axes: &[Axis]) -> String {
     axes.iter().map(|a| format!("{} = {}", a.key, a.values.join(", "))).collect::<Vec<_>>().join("; ")
 }
 

@@ -1,6 +1,6 @@
 //! Tables I and II as the paper lays them out (text), and as Markdown and CSV.
 
-use crate::certificate::Summary;
+use crate::certificate::Averages;
 use crate::experiment::{Table1, Table2Row};
 use std::fmt::Write as _;
 
@@ -13,13 +13,13 @@ fn agents_title(n: usize) -> String {
 }
 
 /// Table I's columns: the paper's (w̄ … S_sat), then psicert's.
-pub const TABLE1_COLUMNS: [&str; 12] =
+pub(crate) const TABLE1_COLUMNS: [&str; 12] =
     ["w̄", "p̂", "ε_B", "ε_H", "ε_S", "B_sat", "H_sat", "S_sat", "CP", "CP_sat", "p_ref (95% CI)", "fails"];
 /// Text widths of those columns.
 const WIDTHS: [usize; 12] = [5, 6, 6, 6, 6, 6, 6, 6, 7, 6, 28, 6];
 
 /// The formatted cells of one Table I row (`fails`: solver-failure steps).
-pub fn table1_cells(s: &Summary, fails: u64) -> [String; 12] {
+pub(crate) fn table1_cells(s: &Averages, fails: u64) -> [String; 12] {
     [
         super::short(s.w_bar, 2),
         format!("{:.3}", s.p_hat),
@@ -42,7 +42,7 @@ pub fn table1_cells(s: &Summary, fails: u64) -> [String; 12] {
 }
 
 /// One line of right-aligned cells in the text layout.
-pub fn text_line(cells: &[impl AsRef<str>]) -> String {
+pub(crate) fn text_line(cells: &[impl AsRef<str>]) -> String {
     let mut line = String::new();
     for (k, (c, w)) in cells.iter().zip(WIDTHS).enumerate() {
         line.push_str(if k == 8 {

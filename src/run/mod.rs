@@ -8,7 +8,7 @@ pub mod state;
 /// The global indices of the calibration and reference batches (groups start at 0).
 pub use crate::score::{CALIBRATION_BASE, REFERENCE_BASE};
 pub use shard::Shard;
-pub use state::{check_splittable, finalize, read, to_json, RunState};
+pub use state::{check_splittable, merge, read, to_json, RunState};
 
 use crate::backend::{Backend, BackendError};
 use crate::certificate::{Certificate, GroupBounds, GroupRow, Outcomes, GROUP_LIST_LIMIT};
@@ -19,7 +19,7 @@ use crate::score::{score_group, Counts, Scorer};
 use std::collections::HashMap;
 
 /// Streams rollouts `start .. start + count` through the backend, handing each to `each`.
-pub fn for_each_rollout(
+pub(crate) fn for_each_rollout(
     backend: &dyn Backend,
     sc: &Scenario,
     start: u64,
@@ -32,7 +32,7 @@ pub fn for_each_rollout(
 /// Runs groups `groups` of `sc` (group g holds rollouts gP … (g+1)P − 1) in large chunks,
 /// handing each complete group to `each` in order (mutable, so near-threshold f32 rollouts can
 /// be re-simulated in place).
-pub fn for_each_group(
+pub(crate) fn for_each_group(
     backend: &dyn Backend,
     sc: &Scenario,
     groups: std::ops::Range<u64>,
@@ -53,35 +53,39 @@ pub fn for_each_group(
 
 /// Rollouts a certificate of `sc` simulates (calibration, reference and groups): the total of
 /// what `certify_with` reports to its progress callback.
-pub fn rollouts_needed(sc: &Scenario) -> u64 {
+pub(crate) fn rollouts_needed(sc: &Scenario) -> u64 {
     let cal = if sc.normalizer == Normalizer::Calibrated { sc.calibration_rollouts } else { 0 };
     (cal + sc.reference_rollouts + sc.groups * sc.per_group) as u64
 }
 
 /// Runs the whole certificate of `sc` on `backend`. An invalid scenario is an error (the same
 /// ranges the command line enforces), never a panic.
-pub fn certify(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Error> {
-    certify_with(backend, sc, &mut |_| {})
+pub fn run_fixed(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Error> {
+    run_fixed_with(backend, sc, &mut |_| {})
 }
 
 /// `certify`, calling `progress(n)` as each n further rollouts are done.
-pub fn certify_with(backend: &dyn Backend, sc: &Scenario, progress: &mut dyn FnMut(u64)) -> Result<Certificate, Error> {
+pub fn run_fixed_with(
+    backend: &dyn Backend,
+    sc: &Scenario,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Certificate, Error> {
     let hooks = Hooks { progress: Some(progress), ..Default::default() };
-    let state = run(backend, sc, Shard::WHOLE, None, DEFAULT_STEP, hooks)?;
-    finalize(&[("the run".into(), state)])
+    let state = run_shard(backend, sc, Shard::WHOLE, None, DEFAULT_STEP, hooks)?;
+    Ok(merge(&[("the run".into(), state)])?.certificate())
 }
 
 /// Rollouts between two calls of the checkpoint callback, by default.
 pub const DEFAULT_STEP: u64 = 1 << 16;
 
 /// A checkpoint waits for 1/CHECKPOINT_SHARE of the rollouts its rows stand for (see `run`).
-pub const CHECKPOINT_SHARE: u64 = 8;
+pub(crate) const CHECKPOINT_SHARE: u64 = 8;
 
 /// A finished group as the per-group hook sees it: its row, its rollouts, their scores Z_p.
-pub type GroupHook<'a> = dyn FnMut(&GroupRow, &[RolloutSummary], &[f64]) -> Result<(), Error> + 'a;
+pub(crate) type GroupHook<'a> = dyn FnMut(&GroupRow, &[RolloutSummary], &[f64]) -> Result<(), Error> + 'a;
 
 /// The state after every `step` rollouts or so: a checkpoint to write.
-pub type CheckpointHook<'a> = dyn FnMut(&RunState) -> std::io::Result<()> + 'a;
+pub(crate) type CheckpointHook<'a> = dyn FnMut(&RunState) -> std::io::Result<()> + 'a;
 
 /// What a run reports as it goes; any hook may be left out.
 #[derive(Default)]
@@ -98,13 +102,13 @@ pub struct Hooks<'a> {
 }
 
 /// See [`Hooks::reference`].
-pub type ReferenceHook<'a> = dyn FnMut(u64, &[bool]) + 'a;
+pub(crate) type ReferenceHook<'a> = dyn FnMut(u64, &[bool]) + 'a;
 
 /// Runs shard `shard` of `sc` on `backend`, starting from `resume` if given (which must be a
 /// state of this run, with the normaliser this run's calibration batch gives), and reports
 /// through `hooks`. The calibration batch is recomputed (it is deterministic and small) rather
 /// than stored.
-pub fn run(
+pub fn run_shard(
     backend: &dyn Backend,
     sc: &Scenario,
     shard: Shard,
@@ -314,10 +318,22 @@ pub struct SequentialRun {
     pub normalizer_values: Vec<f64>,
 }
 
-/// The sequential procedure of `crate::sequential` on `sc` (its calibration batch first, for the
-/// margin event only), as `psicert certify` and a sequential sweep run it; `progress(n)` as each
-/// n further rollouts are done.
-pub fn sequential(
+/// Certifies P[event] < `target` with confidence 1 − `delta` sequentially (`psicert certify`):
+/// rollouts are drawn until the anytime-valid bounds of `crate::sequential` decide or
+/// `max_rollouts` is spent (the calibration batch first, for the margin event only).
+pub fn certify(
+    backend: &dyn Backend,
+    sc: &Scenario,
+    target: f64,
+    delta: f64,
+    max_rollouts: u64,
+) -> Result<SequentialRun, Error> {
+    certify_with(backend, sc, target, delta, max_rollouts, &mut |_| {})
+}
+
+/// `certify`, calling `progress(n)` as each n further rollouts are done (a sequential sweep's
+/// points run it too).
+pub fn certify_with(
     backend: &dyn Backend,
     sc: &Scenario,
     target: f64,
@@ -331,7 +347,7 @@ pub fn sequential(
     let scorer = Scorer::for_events(backend, sc, &mut calibration_counts)?;
     progress(calibration_counts.rollouts);
     let mut counts = Counts::default();
-    let seq = crate::sequential::certify(target, delta, max_rollouts, |from, to| {
+    let seq = crate::sequential::decide(target, delta, max_rollouts, |from, to| {
         let mut batch = Vec::new();
         let (mut events, mut failed) = (0, None);
         for_each_rollout(backend, sc, from, to - from, |s| {

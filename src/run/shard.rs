@@ -20,13 +20,13 @@ impl Shard {
 
     /// The most shards a run of `groups` groups and `reference` reference rollouts splits into:
     /// every shard then holds work (at least one group or one reference rollout).
-    pub fn max_count(groups: u64, reference: u64) -> u64 {
+    pub(crate) fn max_count(groups: u64, reference: u64) -> u64 {
         groups.max(reference)
     }
 
     /// Refuses a shard count beyond [`Shard::max_count`] (an empty shard, or a merge that would
     /// wait on billions of them), naming the limit.
-    pub fn check_count(&self, groups: u64, reference: u64) -> Result<(), String> {
+    pub(crate) fn check_count(&self, groups: u64, reference: u64) -> Result<(), String> {
         let most = Self::max_count(groups, reference);
         if self.count > most {
             return Err(format!(

@@ -1,14 +1,12 @@
 //! The mergeable reducer state of a run: what a shard, a checkpoint or a whole run holds, in
 //! memory bounded by the batch and the distinct group outcomes (one row per group only up to
-//! `GROUP_LIST_LIMIT` groups); `finalize` merges a complete set of shards into the
-//! `Certificate`, so an unsharded run (the single shard 1/1) and its merged shards are
+//! `GROUP_LIST_LIMIT` groups); `merge` merges a complete set of shards into what the
+//! `Certificate` is built from, so an unsharded run (the single shard 1/1) and its merged shards are
 //! byte-identical. State files carry a SHA-256 digest of their content and are checked field by
 //! field when read (docs/design.md §8).
 
 use super::Shard;
-use crate::certificate::{
-    summarize, Certificate, GroupBounds, GroupRow, Outcomes, Reference, GROUP_LIST_LIMIT, P_REF_CONFIDENCE,
-};
+use crate::certificate::{GroupBounds, GroupRow, Merged, Outcomes, GROUP_LIST_LIMIT};
 use crate::error::{Error, StateError};
 use crate::scenario::{Normalizer, Scenario};
 use crate::score::{Counts, GroupScore};
@@ -65,7 +63,7 @@ impl RunState {
 }
 
 /// The scenario a state's recorded config (`field`) gives, validated.
-pub fn parse_config(file: &str, field: &str, text: &str) -> Result<Scenario, StateError> {
+pub(crate) fn parse_config(file: &str, field: &str, text: &str) -> Result<Scenario, StateError> {
     let bad = |m: String| StateError::Field { file: file.into(), field: field.into(), value: "…".into(), message: m };
     let table: toml::Table = text.parse().map_err(|e: toml::de::Error| bad(e.to_string()))?;
     let mut sc = Scenario::default();
@@ -75,7 +73,7 @@ pub fn parse_config(file: &str, field: &str, text: &str) -> Result<Scenario, Sta
 }
 
 /// A state made by another psicert is refused: its numbers may differ in the last bit.
-pub fn check_version(file: &str, found: &str) -> Result<(), StateError> {
+pub(crate) fn check_version(file: &str, found: &str) -> Result<(), StateError> {
     if found != env!("CARGO_PKG_VERSION") {
         return Err(StateError::Version {
             file: file.into(),
@@ -104,7 +102,7 @@ impl RunState {
     /// Checks that the state is one psicert could have written for its own config: every range
     /// and count consistent, every group exactly once, every row's bounds what its events give.
     /// Returns the scenario. `file` names the state in errors.
-    pub fn check(&self, file: &str) -> Result<Scenario, StateError> {
+    pub(crate) fn check(&self, file: &str) -> Result<Scenario, StateError> {
         let bad = |field: &str, value: &dyn std::fmt::Display, message: String| StateError::Field {
             file: file.into(),
             field: field.into(),
@@ -341,9 +339,10 @@ impl RunState {
     }
 }
 
-/// Merges a complete set of shard states (any order), each named for errors, into the
-/// certificate.
-pub fn finalize(parts: &[(String, RunState)]) -> Result<Certificate, Error> {
+/// Merges a complete set of shard states (any order), each named for errors, into what the
+/// certificate is built from (`Merged::certificate`): every part checked, then their counts
+/// added in shard order.
+pub fn merge(parts: &[(String, RunState)]) -> Result<Merged, Error> {
     let (first_name, first) = parts.first().ok_or(StateError::Empty)?;
     let n = first.shard.count;
     // Held by part, never by shard count (a part claiming 10⁹ shards costs nothing here).
@@ -417,32 +416,15 @@ pub fn finalize(parts: &[(String, RunState)]) -> Result<Certificate, Error> {
         outcomes.merge(&part.outcomes);
         events += part.reference_events;
     }
-    let n_ref = sc.reference_rollouts as u64;
-    let p_ref = events as f64 / n_ref as f64;
-    let reference = Reference {
-        rollouts: n_ref,
-        events,
-        p_ref,
-        interval: stats::clopper_pearson_interval(events, n_ref, 1.0 - P_REF_CONFIDENCE),
-        confidence: P_REF_CONFIDENCE,
-    };
-    for r in rows.iter_mut() {
-        r.set_satisfaction(p_ref);
-    }
-    Ok(Certificate {
-        psicert_version: env!("CARGO_PKG_VERSION"),
+    Ok(Merged {
         backend: first.backend.clone(),
         adapter: crate::certificate::merged_adapters(ordered.iter().map(|p| p.adapter.as_str())),
-        seed: sc.seed,
-        summary: summarize(&sc, &outcomes, &rows, &reference, 0.0),
         normalizer_values: first.normalizer_values.clone(),
-        reference,
-        outcomes: outcomes.histogram,
-        groups_listed: sc.groups <= GROUP_LIST_LIMIT,
-        groups: rows,
         config: sc,
         counts,
-        replay_check: None,
+        rows,
+        outcomes,
+        reference_events: events,
     })
 }
 
@@ -463,7 +445,7 @@ fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 /// Reads a state file (a shard's output or a checkpoint): verifies its digest, then checks its
-/// fields ([`RunState::check`]).
+/// fields (checked as it is read).
 pub fn read(path: &std::path::Path) -> Result<RunState, StateError> {
     let file = path.display().to_string();
     let body = unseal(path, FORMAT)?;
@@ -489,12 +471,12 @@ pub fn format_of(path: &std::path::Path) -> Option<String> {
 }
 
 /// `body` (JSON) in a state file of `format`, with the SHA-256 digest of its exact text.
-pub fn seal(format: &str, body: &str) -> String {
+pub(crate) fn seal(format: &str, body: &str) -> String {
     format!("{{\"format\":\"{format}\",\"sha256\":\"{}\",\"state\":{body}}}\n", sha256_hex(body.as_bytes()))
 }
 
 /// The body of the state file at `path` of `format`, its digest verified.
-pub fn unseal(path: &std::path::Path, format: &str) -> Result<String, StateError> {
+pub(crate) fn unseal(path: &std::path::Path, format: &str) -> Result<String, StateError> {
     let file = path.display().to_string();
     let err = |message: String| StateError::File { file: file.clone(), message };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;

@@ -5,7 +5,7 @@ mod binomial;
 pub use binomial::{certifies_ln, clopper_pearson_lower_ln, clopper_pearson_upper_ln, ln_tails, refutes_ln, Tails};
 
 /// ε_n, the floor of the normaliser in Z_p (docs/design.md §5).
-pub const EPS_N: f64 = 1e-9;
+pub(crate) const EPS_N: f64 = 1e-9;
 
 /// The margin-aware score Z_p (paper eq. 9): 0 for a violating rollout, else
 /// clamp(min_ij hmin_ij / max(H_ij, ε_n), 0, 1).

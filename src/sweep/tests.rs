@@ -142,8 +142,8 @@ fn points_are_paired_rollout_by_rollout() {
     let base = small();
     let ax = axes(&["psi=1,1,0.2", "w_bar=0.03,0.3"]);
     let scs = scenarios(&base, &ax);
-    let st = run(&CpuBackend, &ax, &scs, Shard::WHOLE, None, 1 << 16, SweepHooks::default()).unwrap();
-    let pts = finalize(&[("the sweep".into(), st)]).unwrap();
+    let st = run_sweep(&CpuBackend, &ax, &scs, Shard::WHOLE, None, 1 << 16, SweepHooks::default()).unwrap();
+    let pts = merge(&[("the sweep".into(), st)]).unwrap();
     assert_eq!(pts.len(), 6);
     let p0 = pts[0].certificate.reference.events as i64;
     for (k, p) in pts.iter().enumerate() {
@@ -157,7 +157,7 @@ fn points_are_paired_rollout_by_rollout() {
     // The larger disturbance changes the outcome of some rollouts.
     assert!(pts[1].paired.point_only + pts[1].paired.base_only > 0, "{:?}", pts[1].paired);
     // Each point is the certificate `certify` gives alone.
-    let alone = crate::run::certify(&CpuBackend, &scs[5]).unwrap();
+    let alone = crate::run::run_fixed(&CpuBackend, &scs[5]).unwrap();
     assert_eq!(crate::report::certificate_json(&alone), crate::report::certificate_json(&pts[5].certificate));
 }
 
@@ -172,21 +172,21 @@ fn shards_merge_and_checkpoints_resume_to_the_same_sweep() {
     let base = small();
     let ax = axes(&["w_bar=0.03,0.3", "alpha=1,2"]);
     let scs = scenarios(&base, &ax);
-    let whole = finalize(&[(
+    let whole = merge(&[(
         "whole".into(),
-        run(&CpuBackend, &ax, &scs, Shard::WHOLE, None, 100, SweepHooks::default()).unwrap(),
+        run_sweep(&CpuBackend, &ax, &scs, Shard::WHOLE, None, 100, SweepHooks::default()).unwrap(),
     )])
     .unwrap();
     let mut parts: Vec<(String, SweepState)> = (0..3)
         .map(|i| {
             let sh = Shard { index: i, count: 3 };
-            (format!("part {i}"), run(&CpuBackend, &ax, &scs, sh, None, 1 << 16, SweepHooks::default()).unwrap())
+            (format!("part {i}"), run_sweep(&CpuBackend, &ax, &scs, sh, None, 1 << 16, SweepHooks::default()).unwrap())
         })
         .collect();
     parts.reverse();
-    assert_eq!(json(&finalize(&parts).unwrap()), json(&whole));
+    assert_eq!(json(&merge(&parts).unwrap()), json(&whole));
     // A missing shard is an error, not a smaller sweep.
-    assert!(finalize(&parts[..2]).is_err());
+    assert!(merge(&parts[..2]).is_err());
 
     let mut snapshots: Vec<SweepState> = Vec::new();
     let mut keep = |s: &SweepState| {
@@ -194,7 +194,7 @@ fn shards_merge_and_checkpoints_resume_to_the_same_sweep() {
         Ok(())
     };
     let hooks = SweepHooks { checkpoint: Some(&mut keep), progress: None };
-    run(&CpuBackend, &ax, &scs, Shard::WHOLE, None, 100, hooks).unwrap();
+    run_sweep(&CpuBackend, &ax, &scs, Shard::WHOLE, None, 100, hooks).unwrap();
     assert!(snapshots.len() > 8, "{} checkpoints", snapshots.len());
     // Mid-base (its reference events half recorded), and mid-way through a later point.
     for at in [snapshots.len() / 6, snapshots.len() / 2, snapshots.len() - 2] {
@@ -206,12 +206,13 @@ fn shards_merge_and_checkpoints_resume_to_the_same_sweep() {
         std::fs::remove_file(&file).unwrap();
         assert_eq!(back, mid);
         let done =
-            run(&CpuBackend, &ax, &scs, Shard::WHOLE, Some(("ckpt".into(), back)), 100, SweepHooks::default()).unwrap();
-        assert_eq!(json(&finalize(&[("resumed".into(), done)]).unwrap()), json(&whole), "resumed from checkpoint {at}");
+            run_sweep(&CpuBackend, &ax, &scs, Shard::WHOLE, Some(("ckpt".into(), back)), 100, SweepHooks::default())
+                .unwrap();
+        assert_eq!(json(&merge(&[("resumed".into(), done)]).unwrap()), json(&whole), "resumed from checkpoint {at}");
     }
     // A changed grid does not resume.
     let other = axes(&["w_bar=0.03,0.2", "alpha=1,2"]);
-    let e = run(
+    let e = run_sweep(
         &CpuBackend,
         &other,
         &scenarios(&base, &other),

@@ -126,6 +126,11 @@ fn config_round_trips_and_keys_are_listed() {
     for k in psicert::scenario::KEYS {
         assert!(keys.contains(k.key), "keys lacks {}", k.key);
     }
+    // The guide's key table is the one `psicert keys --markdown` prints from the declarations.
+    let table = String::from_utf8(psicert(&["keys", "--markdown"]).stdout).unwrap();
+    assert_eq!(table.lines().count(), psicert::scenario::KEYS.len() + 2);
+    let guide = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/guide.md")).unwrap();
+    assert!(guide.contains(&table), "docs/guide.md's key table differs from `psicert keys --markdown`:\n{table}");
 }
 
 #[test]
@@ -599,9 +604,9 @@ fn trace_plots_and_threads_are_bounded() {
 #[test]
 fn the_library_validates_its_scenario() {
     use psicert::backend::{Backend, BackendError};
-    use psicert::{certify, CpuBackend, Scenario};
+    use psicert::{run_fixed, CpuBackend, Scenario};
     for sc in [Scenario { agents: 1, ..Scenario::default() }, Scenario { per_group: 1, ..Scenario::default() }] {
-        let err = certify(&CpuBackend, &sc).unwrap_err();
+        let err = run_fixed(&CpuBackend, &sc).unwrap_err();
         assert!(matches!(err, psicert::Error::Scenario(_)), "{err}");
     }
     // A backend called directly refuses too.

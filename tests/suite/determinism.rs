@@ -2,8 +2,8 @@
 //! and different seeds give different rollouts.
 
 use psicert::backend::{Backend, CpuBackend, ReferenceBackend};
-use psicert::certify;
 use psicert::report::certificate_json;
+use psicert::run_fixed;
 use psicert::scenario::Scenario;
 
 fn bits(v: &[psicert::RolloutSummary]) -> String {
@@ -54,8 +54,8 @@ fn certificates_are_reproducible() {
         reference_rollouts: 3000,
         ..Scenario::preset("crossing").unwrap()
     };
-    let a = certificate_json(&in_pool(1, || certify(&CpuBackend, &sc).unwrap()));
-    let b = certificate_json(&in_pool(2, || certify(&CpuBackend, &sc).unwrap()));
+    let a = certificate_json(&in_pool(1, || run_fixed(&CpuBackend, &sc).unwrap()));
+    let b = certificate_json(&in_pool(2, || run_fixed(&CpuBackend, &sc).unwrap()));
     assert_eq!(a, b);
 }
 

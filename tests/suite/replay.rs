@@ -25,7 +25,7 @@ fn replay_check_samples_distinct_rollouts() {
 
     // A request beyond the run's size replays each of its rollouts once.
     let sc = psicert::Scenario { groups: 4, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() };
-    let cert = psicert::certify(&psicert::CpuBackend, &sc).unwrap();
+    let cert = psicert::run_fixed(&psicert::CpuBackend, &sc).unwrap();
     let plan = psicert::replay::ReplayPlan { sample: 10_000, strict: false };
     let check = psicert::replay::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();
     assert_eq!((check.requested, check.sample), (10_000, 70));
@@ -37,7 +37,7 @@ fn replay_check_samples_distinct_rollouts() {
 #[test]
 fn a_sample_beyond_the_band_is_reported() {
     let sc = psicert::Scenario { groups: 2, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() };
-    let mut cert = psicert::certify(&psicert::CpuBackend, &sc).unwrap();
+    let mut cert = psicert::run_fixed(&psicert::CpuBackend, &sc).unwrap();
     let plan = psicert::replay::ReplayPlan { sample: 8, strict: false };
     let mut check = psicert::replay::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();
     // The cpu backend's band is 0 (nothing is re-simulated): no claim to exceed.

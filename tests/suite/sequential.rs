@@ -20,7 +20,7 @@ fn sequential_errors_stay_below_delta() {
     // "refuted" is. Allow three standard errors of the observed rate.
     for (p, wrong) in [(0.02, Decision::Certified), (0.025, Decision::Certified), (0.015, Decision::Refuted)] {
         let errors = (0..trials)
-            .filter(|&t| sequential::certify(target, delta, 200_000, bernoulli(p, t)).unwrap().decision == wrong)
+            .filter(|&t| sequential::decide(target, delta, 200_000, bernoulli(p, t)).unwrap().decision == wrong)
             .count();
         let rate = errors as f64 / trials as f64;
         let slack = 3.0 * (delta * (1.0 - delta) / trials as f64).sqrt();
@@ -39,7 +39,7 @@ fn sequential_errors_stay_below_delta_at_high_rates() {
         for p in [target, 1.03 * target] {
             let wrong = (0..trials)
                 .filter(|&t| {
-                    let d = sequential::certify(target, delta, 20_000, bernoulli(p, 1000 + t)).unwrap().decision;
+                    let d = sequential::decide(target, delta, 20_000, bernoulli(p, 1000 + t)).unwrap().decision;
                     d == Decision::Certified || (p == target && d == Decision::Refuted)
                 })
                 .count();
@@ -144,7 +144,7 @@ fn plan_at_the_extremes() {
     assert_eq!(text.matches("more than 10^15").count(), 4, "{text}");
     assert!(!text.contains("confidence 1 and") && !text.contains("00000000000"), "{text}");
     // A target no budget reaches: one look, at the budget.
-    let r = sequential::certify(1e-15, 0.1, 1000, bernoulli(0.5, 7)).unwrap();
+    let r = sequential::decide(1e-15, 0.1, 1000, bernoulli(0.5, 7)).unwrap();
     assert_eq!(r.looks.len(), 1);
     assert_eq!((r.looks[0].rollouts, r.decision), (1000, Decision::Refuted));
 }
@@ -184,14 +184,14 @@ fn plan_against_exact_sample_sizes() {
 
 #[test]
 fn sequential_stops_early_when_p_is_far_from_the_target() {
-    let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.0001, 1)).unwrap();
+    let r = sequential::decide(0.01, 0.001, 10_000_000, bernoulli(0.0001, 1)).unwrap();
     assert_eq!(r.decision, Decision::Certified);
     assert!(r.rollouts_used <= 4 * sequential::first_look(0.01, 0.001).unwrap(), "{}", r.rollouts_used);
-    let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.2, 2)).unwrap();
+    let r = sequential::decide(0.01, 0.001, 10_000_000, bernoulli(0.2, 2)).unwrap();
     assert_eq!(r.decision, Decision::Refuted);
     assert!(r.rollouts_used <= sequential::first_look(0.01, 0.001).unwrap());
     // The δ spent over all looks stays below δ.
-    let r = sequential::certify(0.01, 0.001, 10_000_000, bernoulli(0.0099, 3)).unwrap();
+    let r = sequential::decide(0.01, 0.001, 10_000_000, bernoulli(0.0099, 3)).unwrap();
     assert!(r.looks.iter().map(|l| l.delta).sum::<f64>() < 0.001);
     assert!(r.looks.windows(2).all(|w| w[1].rollouts == 2 * w[0].rollouts || w[1].rollouts == 10_000_000));
 }

@@ -134,7 +134,7 @@ impl GpuEngine {
 
     /// Runs rollouts `range`, handing each batch (first index, its records' words,
     /// `Form::of(sc).record_words()` a rollout) to `each` in order.
-    pub fn run(
+    pub fn rollouts(
         &mut self,
         sc: &Scenario,
         range: Range<u64>,

@@ -21,24 +21,24 @@ use std::ops::Range;
 use std::sync::Mutex;
 
 /// The most agents the kernels run: every N a scenario may have.
-pub const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
+pub(crate) const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 
 /// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
 /// hmax of every pair at N ≤ 3 and for the smallest squared distance r² (what the collision
 /// band tests) at every N (docs/guide.md, "GPU vs CPU tolerance"); also the width of the band
 /// around each threshold inside which a GPU rollout is re-simulated in f64 before it is
 /// labelled (the h̃ thresholds of the general kernel take `SWARM_H_TOLERANCE`).
-pub const F32_TOLERANCE: f64 = 1e-4;
+pub(crate) const F32_TOLERANCE: f64 = 1e-4;
 
 /// The stated tolerance of the general kernel's (N > 3) hmin and hmax, in the same form; its
 /// distances keep `F32_TOLERANCE`. The f32 QP answer (accepted by the KKT check with the f32 τ)
 /// and the f32 state feed each other along a jammed swarm's steps, and h̃ = h + ψA·(u_i − u_j)
 /// carries both, so it differs from the f64 one by more than `F32_TOLERANCE` (docs/design.md
 /// §9, BENCHMARKS.md).
-pub const SWARM_H_TOLERANCE: f64 = 2e-2;
+pub(crate) const SWARM_H_TOLERANCE: f64 = 2e-2;
 
 /// A wgpu instance over every backend compiled in (Vulkan).
-pub fn instance() -> wgpu::Instance {
+pub(crate) fn instance() -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     // Validation layers are a development aid; certificates need none of their noise.
     desc.flags = wgpu::InstanceFlags::empty();
@@ -46,7 +46,7 @@ pub fn instance() -> wgpu::Instance {
 }
 
 /// Every adapter wgpu sees, best first: hardware GPUs, then software adapters.
-pub fn adapters(instance: &wgpu::Instance) -> Vec<wgpu::Adapter> {
+pub(crate) fn adapters(instance: &wgpu::Instance) -> Vec<wgpu::Adapter> {
     let mut list = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
     list.sort_by_key(|a| rank(&a.get_info()));
     list
@@ -63,7 +63,7 @@ fn rank(info: &wgpu::AdapterInfo) -> u8 {
 }
 
 /// True for a software adapter (lavapipe, SwiftShader, WARP).
-pub fn is_software(info: &wgpu::AdapterInfo) -> bool {
+pub(crate) fn is_software(info: &wgpu::AdapterInfo) -> bool {
     info.device_type == wgpu::DeviceType::Cpu
 }
 
@@ -79,7 +79,7 @@ pub fn describe(info: &wgpu::AdapterInfo) -> String {
 
 /// The optional features psicert asks of an adapter: 64-bit integers for Philox and the ball
 /// test where the driver has them (int64.wgsl).
-pub fn wanted_features(adapter: &wgpu::Adapter) -> wgpu::Features {
+pub(crate) fn wanted_features(adapter: &wgpu::Adapter) -> wgpu::Features {
     adapter.features() & wgpu::Features::SHADER_INT64
 }
 
@@ -190,7 +190,7 @@ impl GpuBackend {
     }
 
     /// Whether the adapter is a software one (lavapipe).
-    pub fn is_software(&self) -> bool {
+    pub(crate) fn is_software(&self) -> bool {
         self.software
     }
 }
@@ -324,7 +324,7 @@ impl Backend for GpuBackend {
         // A fast device returns more records than one host thread converts: convert each batch
         // on every core, then hand the summaries over in order.
         let mut converted: Vec<(RolloutSummary, Redo)> = Vec::new();
-        engine.run(sc, range, &mut |first, batch| {
+        engine.rollouts(sc, range, &mut |first, batch| {
             use rayon::prelude::*;
             // One rule for every N: a rollout the f32 kernel could not finish cleanly — a solve
             // that failed its check (the kernel stops it there) or a dispatch the driver cut

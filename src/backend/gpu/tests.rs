@@ -246,8 +246,8 @@ fn table1_statistics_match_the_cpu_backend() {
             reference_rollouts: 10_000,
             ..Scenario::preset(name).unwrap()
         };
-        let g = crate::certify(gpu, &sc).unwrap();
-        let c = crate::certify(&CpuBackend, &sc).unwrap();
+        let g = crate::run_fixed(gpu, &sc).unwrap();
+        let c = crate::run_fixed(&CpuBackend, &sc).unwrap();
         let (a, b) = (&g.summary, &c.summary);
         let ctx = format!("{name} N={agents}");
         // A group's p̂ moves by 1/P per flipped rollout; allow one flip per group and a few in p_ref.
@@ -432,7 +432,7 @@ fn band_refinement_and_replay_check() {
         reference_rollouts: 5000,
         ..Scenario::preset("crossing").unwrap()
     };
-    let cert = crate::certify(gpu, &sc).unwrap();
+    let cert = crate::run_fixed(gpu, &sc).unwrap();
     let scorer = crate::score::Scorer::with_values(&sc, &cert.normalizer_values, gpu);
     let mut batch = gpu.run(&sc, 0..1000).unwrap();
     let cpu = CpuBackend.run(&sc, 0..1000).unwrap();
@@ -472,7 +472,7 @@ fn general_raw(gpu: &GpuBackend, sc: &Scenario, count: u64) -> Vec<(RolloutSumma
     let (slots, words) = (form.pair_slots(), form.record_words());
     let mut out = Vec::new();
     engine
-        .run(sc, 0..count, &mut |first, batch| {
+        .rollouts(sc, 0..count, &mut |first, batch| {
             for (k, r) in batch.chunks_exact(words).enumerate() {
                 let cut = super::layout::record_flags(r) & super::layout::FLAG_TRUNCATED != 0;
                 out.push((super::layout::decode(r, slots, sc.pairs(), first + k as u64), cut));

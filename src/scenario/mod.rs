@@ -3,6 +3,11 @@
 //! One flat set of keys serves the TOML file, `--set key=value`, and the config recorded in every
 //! output, so a certificate can be re-run from the config it carries.
 
+mod keys;
+
+pub use keys::{Key, KEYS};
+
+use keys::allowed;
 use serde::{Serialize, Serializer};
 use std::fmt;
 use std::path::Path;
@@ -166,7 +171,7 @@ pub struct Num(pub f64);
 
 impl Num {
     /// `x` rounded up to four significant digits: a least value as a message states it.
-    pub fn up(x: f64) -> Num {
+    pub(crate) fn up(x: f64) -> Num {
         if !x.is_finite() || x <= 0.0 {
             return Num(x);
         }
@@ -190,12 +195,12 @@ impl fmt::Display for Num {
 pub const MAX_AGENTS: usize = 32;
 
 /// The pairs of `agents` agents, N(N−1)/2: the one formula every count of pairs reads.
-pub const fn pair_count(agents: usize) -> usize {
+pub(crate) const fn pair_count(agents: usize) -> usize {
     agents * agents.saturating_sub(1) / 2
 }
 
 /// N of the `swarm` preset.
-pub const SWARM_AGENTS: usize = 8;
+pub(crate) const SWARM_AGENTS: usize = 8;
 
 /// The chance q that one draw of the swarm's starts is valid: a start costs 1/q = 50 draws on
 /// average, and all of the sampler's `MAX_INIT_ATTEMPTS` = 1000 fail with probability
@@ -242,7 +247,7 @@ pub fn swarm_radius(agents: usize, dim: usize, sep: f64) -> f64 {
 /// L is ≈ 0.5214 L, so L = 13.4 puts the 2-agent mean minimum distance near the paper's ≈ 7
 /// (Table II); with `nominal = "zero"` the agents barely move, so the minimum distance is close to
 /// the initial one.
-pub const PAPER_BOX_SIDE: f64 = 13.4;
+pub(crate) const PAPER_BOX_SIDE: f64 = 13.4;
 
 /// A complete, validated-on-demand parameter set. Field names are the config keys.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -305,104 +310,6 @@ pub struct Scenario {
     pub reference_rollouts: usize,
 }
 
-/// One documented key: its name, default (as written in TOML), allowed values and meaning.
-pub struct KeyDoc {
-    /// The key as written in TOML and `--set`.
-    pub key: &'static str,
-    /// The allowed values.
-    pub allowed: &'static str,
-    /// What it sets.
-    pub meaning: &'static str,
-}
-
-/// The documentation of every key, in docs/design.md §8 order; `psicert keys` prints it with the defaults.
-pub const KEYS: &[KeyDoc] = &[
-    KeyDoc { key: "agents", allowed: "integer 2..=32", meaning: "number of agents N" },
-    KeyDoc { key: "dim", allowed: "2 or 3", meaning: "state dimension n of each agent" },
-    KeyDoc { key: "steps", allowed: "integer 1..=1000000", meaning: "horizon K (steps of dt)" },
-    KeyDoc { key: "dt", allowed: "0 < dt ≤ 10", meaning: "step Δt" },
-    KeyDoc { key: "d_safe", allowed: "> 0", meaning: "safety distance d_s in h = ‖x_i − x_j‖² − d_s²" },
-    KeyDoc { key: "w_bar", allowed: "0 or 1e-18 ≤ w_bar ≤ 1e18", meaning: "disturbance bound ‖w_i‖ ≤ w̄" },
-    KeyDoc {
-        key: "noise_form",
-        allowed: "\"velocity\" | \"displacement\"",
-        meaning: "x += Δt(u + w), or x += Δt u + w",
-    },
-    KeyDoc { key: "psi", allowed: "≥ 0", meaning: "ψ, weight of the propagation term in h̃ (eq. 2)" },
-    KeyDoc { key: "alpha", allowed: "0 < alpha ≤ 1/dt", meaning: "slope a of the linear class-K α(s) = a s" },
-    KeyDoc { key: "epsilon", allowed: "> 0", meaning: "ε in A_ij = d / sqrt(r² + ε²) · exp(−r²) (eq. 3)" },
-    KeyDoc {
-        key: "robust_margin",
-        allowed: "true | false",
-        meaning: "add the disturbance margin γ_ij = 4 w̄ r (eq. 8)",
-    },
-    KeyDoc {
-        key: "nominal",
-        allowed: "\"goal\" | \"zero\"",
-        meaning: "nominal control: saturated P-control to the goal, or zero",
-    },
-    KeyDoc { key: "kp", allowed: "≥ 0", meaning: "gain k_p of the goal controller" },
-    KeyDoc { key: "v_max", allowed: "> 0", meaning: "saturation norm of the goal controller" },
-    KeyDoc {
-        key: "init",
-        allowed: "\"box\" | \"circle\"",
-        meaning: "initial configuration: uniform box, or circle/sphere with antipodal goals",
-    },
-    KeyDoc {
-        key: "box_lo",
-        allowed: "|box_lo| ≤ 1e18, < box_hi",
-        meaning: "lower corner of the box (every coordinate)",
-    },
-    KeyDoc {
-        key: "box_hi",
-        allowed: "|box_hi| ≤ 1e18, > box_lo",
-        meaning: "upper corner of the box (every coordinate)",
-    },
-    KeyDoc {
-        key: "radius",
-        allowed: "1e-18 ≤ radius ≤ 1e18, room for the starts",
-        meaning: "radius R of the circle (sphere for dim = 3)",
-    },
-    KeyDoc {
-        key: "min_separation",
-        allowed: "≥ d_safe, ≤ 1e18, room for the starts",
-        meaning: "every pair of starts (and of box goals) at least this far apart",
-    },
-    KeyDoc {
-        key: "seed",
-        allowed: "integer 0..=2^63−1",
-        meaning: "Philox key; the same seed gives the same numbers everywhere",
-    },
-    KeyDoc { key: "groups", allowed: "integer 1..=10^9", meaning: "G, number of groups" },
-    KeyDoc {
-        key: "per_group",
-        allowed: "integer 2..=10^9, a group's records within 2 GiB",
-        meaning: "P, rollouts per group",
-    },
-    KeyDoc { key: "theta", allowed: "0 < theta < 1", meaning: "threshold θ of the margin event Z < θ" },
-    KeyDoc { key: "delta", allowed: "0 < delta < 1", meaning: "confidence parameter δ of every bound" },
-    KeyDoc {
-        key: "event",
-        allowed: "\"margin\" | \"violation\" | \"collision\"",
-        meaning: "which outcome is the event X_p",
-    },
-    KeyDoc {
-        key: "normalizer",
-        allowed: "\"calibrated\" | \"group\" | \"rollout\" | number > 0",
-        meaning: "per-pair normaliser H_ij of Z_p",
-    },
-    KeyDoc {
-        key: "calibration_rollouts",
-        allowed: "integer 1..=10^9",
-        meaning: "size of the calibration batch (normalizer = \"calibrated\")",
-    },
-    KeyDoc {
-        key: "reference_rollouts",
-        allowed: "integer 1..=10^10",
-        meaning: "P_ref, size of the reference batch that estimates p_ref",
-    },
-];
-
 impl Default for Scenario {
     /// The defaults are the `paper` preset.
     fn default() -> Self {
@@ -437,76 +344,6 @@ impl Default for Scenario {
             reference_rollouts: 100_000,
         }
     }
-}
-
-/// Renders a TOML value for an error message, strings quoted as the user wrote them.
-fn show(v: &toml::Value) -> String {
-    v.to_string()
-}
-
-fn type_err(key: &str, v: &toml::Value, expected: &str) -> ScenarioError {
-    ScenarioError::Type { key: key.into(), value: show(v), expected: expected.into() }
-}
-
-/// The documented range of a key, for messages.
-fn allowed(key: &str) -> String {
-    let a = KEYS.iter().find(|k| k.key == key).map_or("in range", |k| k.allowed);
-    if let Some(range) = a.strip_prefix("integer ") {
-        format!("an integer in {range}")
-    } else {
-        a.into()
-    }
-}
-
-fn as_f64(key: &str, v: &toml::Value) -> Result<f64, ScenarioError> {
-    match v {
-        toml::Value::Float(x) => Ok(*x),
-        toml::Value::Integer(i) => Ok(*i as f64),
-        // TOML refuses a literal beyond f64 (`--set w_bar=1e309` arrives as a string).
-        toml::Value::String(t) if t.parse::<f64>().is_ok_and(f64::is_infinite) => Err(ScenarioError::OutOfRange {
-            key: key.into(),
-            value: t.clone(),
-            allowed: format!(
-                "{} (the value overflows f64, whose largest finite number is {:e})",
-                allowed(key),
-                f64::MAX
-            ),
-        }),
-        _ => Err(type_err(key, v, "a number")),
-    }
-}
-
-fn as_count(key: &str, v: &toml::Value) -> Result<u64, ScenarioError> {
-    let range = || ScenarioError::OutOfRange { key: key.into(), value: show(v), allowed: allowed(key) };
-    match v {
-        toml::Value::Integer(i) if *i >= 0 => Ok(*i as u64),
-        toml::Value::Integer(_) => Err(range()),
-        // Digits beyond TOML's 64-bit integers (`--set seed=9223372036854775808`).
-        toml::Value::String(t)
-            if !t.is_empty() && t.trim_start_matches(['+', '-']).bytes().all(|b| b.is_ascii_digit()) =>
-        {
-            Err(ScenarioError::OutOfRange { key: key.into(), value: t.clone(), allowed: allowed(key) })
-        }
-        _ => Err(type_err(key, v, "an integer")),
-    }
-}
-
-fn as_usize(key: &str, v: &toml::Value) -> Result<usize, ScenarioError> {
-    as_count(key, v).map(|x| x as usize)
-}
-
-fn as_bool(key: &str, v: &toml::Value) -> Result<bool, ScenarioError> {
-    v.as_bool().ok_or_else(|| type_err(key, v, "true or false"))
-}
-
-fn as_choice<T: Copy>(key: &str, v: &toml::Value, choices: &[(&str, T)]) -> Result<T, ScenarioError> {
-    let names: Vec<String> = choices.iter().map(|(n, _)| format!("\"{n}\"")).collect();
-    let s = v.as_str().ok_or_else(|| type_err(key, v, &format!("one of {}", names.join(", "))))?;
-    choices
-        .iter()
-        .find(|(n, _)| *n == s)
-        .map(|(_, t)| *t)
-        .ok_or_else(|| type_err(key, v, &format!("one of {}", names.join(", "))))
 }
 
 /// The TOML table of a config file, with the file's own errors (line, column, a key set twice).
@@ -625,69 +462,6 @@ impl Scenario {
         }
     }
 
-    /// Sets one key from a TOML value; unknown keys and wrong types are errors. Ranges are
-    /// checked by `validate()`, once every key is set, since some depend on others.
-    pub fn set(&mut self, key: &str, v: &toml::Value) -> Result<(), ScenarioError> {
-        match key {
-            "agents" => self.agents = as_usize(key, v)?,
-            "dim" => self.dim = as_usize(key, v)?,
-            "steps" => self.steps = as_usize(key, v)?,
-            "dt" => self.dt = as_f64(key, v)?,
-            "d_safe" => self.d_safe = as_f64(key, v)?,
-            "w_bar" => self.w_bar = as_f64(key, v)?,
-            "noise_form" => {
-                self.noise_form =
-                    as_choice(key, v, &[("velocity", NoiseForm::Velocity), ("displacement", NoiseForm::Displacement)])?
-            }
-            "psi" => self.psi = as_f64(key, v)?,
-            "alpha" => self.alpha = as_f64(key, v)?,
-            "epsilon" => self.epsilon = as_f64(key, v)?,
-            "robust_margin" => self.robust_margin = as_bool(key, v)?,
-            "nominal" => self.nominal = as_choice(key, v, &[("goal", Nominal::Goal), ("zero", Nominal::Zero)])?,
-            "kp" => self.kp = as_f64(key, v)?,
-            "v_max" => self.v_max = as_f64(key, v)?,
-            "init" => self.init = as_choice(key, v, &[("box", Init::Box), ("circle", Init::Circle)])?,
-            "box_lo" => self.box_lo = as_f64(key, v)?,
-            "box_hi" => self.box_hi = as_f64(key, v)?,
-            "radius" => self.radius = as_f64(key, v)?,
-            "min_separation" => self.min_separation = as_f64(key, v)?,
-            "seed" => self.seed = as_count(key, v)?,
-            "groups" => self.groups = as_usize(key, v)?,
-            "per_group" => self.per_group = as_usize(key, v)?,
-            "theta" => self.theta = as_f64(key, v)?,
-            "delta" => self.delta = as_f64(key, v)?,
-            "event" => {
-                self.event = as_choice(
-                    key,
-                    v,
-                    &[("margin", Event::Margin), ("violation", Event::Violation), ("collision", Event::Collision)],
-                )?
-            }
-            "normalizer" => {
-                self.normalizer = match v {
-                    toml::Value::Float(_) | toml::Value::Integer(_) => Normalizer::Fixed(as_f64(key, v)?),
-                    _ => as_choice(
-                        key,
-                        v,
-                        &[
-                            ("calibrated", Normalizer::Calibrated),
-                            ("group", Normalizer::Group),
-                            ("rollout", Normalizer::Rollout),
-                        ],
-                    )
-                    .map_err(|_| type_err(key, v, "\"calibrated\", \"group\", \"rollout\" or a number > 0"))?,
-                }
-            }
-            "calibration_rollouts" => self.calibration_rollouts = as_usize(key, v)?,
-            "reference_rollouts" => self.reference_rollouts = as_usize(key, v)?,
-            _ => {
-                let known: Vec<&str> = KEYS.iter().map(|k| k.key).collect();
-                return Err(ScenarioError::UnknownKey { key: key.into(), known: known.join(", ") });
-            }
-        }
-        Ok(())
-    }
-
     /// Applies every key of a TOML table (a config file).
     pub fn apply_table(&mut self, table: &toml::Table) -> Result<(), ScenarioError> {
         if table.contains_key("sweep") {
@@ -713,21 +487,6 @@ impl Scenario {
         self.set(k.trim(), &parse_cli_value(v.trim()))
     }
 
-    /// The config as a TOML table with every key, in docs/design.md §8 order.
-    pub fn to_toml(&self) -> String {
-        let value = serde_json::to_value(self).expect("a scenario serialises");
-        let mut out = String::new();
-        for doc in KEYS {
-            let v = &value[doc.key];
-            let rendered = match v {
-                serde_json::Value::String(s) => format!("\"{s}\""),
-                other => other.to_string(),
-            };
-            out.push_str(&format!("{} = {}\n", doc.key, rendered));
-        }
-        out
-    }
-
     /// Number of agent pairs, N(N−1)/2.
     pub fn pairs(&self) -> usize {
         pair_count(self.agents)
@@ -739,91 +498,10 @@ impl Scenario {
         self.agents <= crate::qp::closed::CLOSED_FORM_AGENTS
     }
 
-    /// Checks every key against its allowed range (the table in `KEYS` and the README).
+    /// Checks every key against its allowed range (`KEYS`), then the scenario as a whole: the
+    /// f32 sampler's range, room for the starts, a held batch's memory.
     pub fn validate(&self) -> Result<(), ScenarioError> {
-        fn err(key: &str, value: impl fmt::Display, allowed: impl Into<String>) -> ScenarioError {
-            ScenarioError::OutOfRange { key: key.into(), value: value.to_string(), allowed: allowed.into() }
-        }
-        let finite = |key: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(err(key, Num(v), "a finite number")) };
-        let positive = |key: &str, v: f64| {
-            finite(key, v)?;
-            if v > 0.0 {
-                Ok(())
-            } else {
-                Err(err(key, Num(v), "> 0"))
-            }
-        };
-        let nonneg = |key: &str, v: f64| {
-            finite(key, v)?;
-            if v >= 0.0 {
-                Ok(())
-            } else {
-                Err(err(key, Num(v), "≥ 0"))
-            }
-        };
-        // The range as `KEYS` writes it, the text a negative count gets too (`as_count`).
-        let int_range = |key: &str, v: usize, lo: usize, hi: usize| {
-            if (lo..=hi).contains(&v) {
-                Ok(())
-            } else {
-                Err(err(key, v, allowed(key)))
-            }
-        };
-        let open_unit = |key: &str, v: f64| {
-            if v.is_finite() && v > 0.0 && v < 1.0 {
-                Ok(())
-            } else {
-                Err(err(key, Num(v), "in the open interval (0, 1)"))
-            }
-        };
-
-        int_range("agents", self.agents, 2, MAX_AGENTS)?;
-        int_range("dim", self.dim, 2, 3)?;
-        int_range("steps", self.steps, 1, 1_000_000)?;
-        positive("dt", self.dt)?;
-        if self.dt > 10.0 {
-            return Err(err("dt", Num(self.dt), "0 < dt ≤ 10"));
-        }
-        positive("d_safe", self.d_safe)?;
-        // Before the keys a preset derives from it (the swarm's radius and v_max follow
-        // min_separation), so that its own error is the one shown.
-        finite("min_separation", self.min_separation)?;
-        if self.min_separation < self.d_safe {
-            return Err(err(
-                "min_separation",
-                Num(self.min_separation),
-                format!("≥ d_safe = {} so that every rollout starts safe", Num(self.d_safe)),
-            ));
-        }
-        nonneg("w_bar", self.w_bar)?;
-        nonneg("psi", self.psi)?;
-        positive("alpha", self.alpha)?;
-        // With a·Δt ≤ 1 the discrete closed loop keeps h ≥ 0 (README, "Choices"), so Theorem 1
-        // holds step by step and not only in continuous time.
-        if self.alpha * self.dt > 1.0 + 1e-12 {
-            return Err(err("alpha", Num(self.alpha), format!("0 < alpha ≤ 1/dt = {}", Num(1.0 / self.dt))));
-        }
-        positive("epsilon", self.epsilon)?;
-        nonneg("kp", self.kp)?;
-        positive("v_max", self.v_max)?;
-        finite("box_lo", self.box_lo)?;
-        finite("box_hi", self.box_hi)?;
-        if self.box_hi <= self.box_lo {
-            return Err(err("box_hi", Num(self.box_hi), format!("> box_lo = {}", Num(self.box_lo))));
-        }
-        positive("radius", self.radius)?;
-        if self.seed > i64::MAX as u64 {
-            return Err(err("seed", self.seed, allowed("seed")));
-        }
-        int_range("groups", self.groups, 1, 1_000_000_000)?;
-        int_range("per_group", self.per_group, 2, 1_000_000_000)?;
-        open_unit("theta", self.theta)?;
-        open_unit("delta", self.delta)?;
-        if let Normalizer::Fixed(v) = self.normalizer {
-            positive("normalizer", v)?;
-        }
-        int_range("calibration_rollouts", self.calibration_rollouts, 1, 1_000_000_000)?;
-        int_range("reference_rollouts", self.reference_rollouts, 1, 10_000_000_000)?;
+        self.check_keys()?;
         self.check_sampled_range()?;
         self.check_starts_fit()?;
         self.check_held()
@@ -831,7 +509,7 @@ impl Scenario {
 
     /// Bytes one rollout's record takes while its batch is scored: the record and, beyond three
     /// pairs, its pairs on the heap.
-    pub fn record_bytes(&self) -> u64 {
+    pub(crate) fn record_bytes(&self) -> u64 {
         let pairs = self.pairs() as u64;
         let heap = if pairs > 3 { pairs * std::mem::size_of::<crate::dynamics::PairExtremes>() as u64 } else { 0 };
         std::mem::size_of::<crate::dynamics::RolloutSummary>() as u64 + heap
@@ -967,7 +645,7 @@ impl Scenario {
 }
 
 /// The memory a batch held whole to be scored may take (`Scenario::most_held`): 2 GiB.
-pub const HELD_BYTES: u64 = 2 << 30;
+pub(crate) const HELD_BYTES: u64 = 2 << 30;
 
 /// The magnitudes the f32 sampler is given (docs/design.md §4): their squares stay within f32's
 /// normal range (1.2e-38 … 3.4e38) with a factor of 100 to spare for the sums of a distance.
@@ -984,6 +662,38 @@ mod tests {
         assert_eq!(fields.len(), KEYS.len());
         for doc in KEYS {
             assert!(fields.contains_key(doc.key), "{} is documented but not a field", doc.key);
+        }
+    }
+
+    /// Every key, whatever its kind, refuses a value of the wrong type and (numbers) a non-finite
+    /// or negative one, with a message that names it; every key set to its own value changes
+    /// nothing.
+    #[test]
+    fn every_key_refuses_by_name() {
+        for k in KEYS {
+            let mut sc = Scenario::default();
+            let e = sc.set(k.key, &toml::Value::Array(vec![])).unwrap_err().to_string();
+            assert!(e.starts_with(&format!("{} = []: expected", k.key)), "{e}");
+            let own: toml::Table = format!("{} = {}", k.key, k.value(&sc)).parse().unwrap();
+            sc.apply_table(&own).unwrap();
+            assert_eq!(sc, Scenario::default(), "{}", k.key);
+            for bad in ["nan", "-1e300", "-1"] {
+                let mut sc = Scenario::default();
+                let v: toml::Value = format!("v = {bad}").parse::<toml::Table>().unwrap().remove("v").unwrap();
+                let e = match sc.set(k.key, &v) {
+                    Err(e) => e.to_string(),
+                    // A coordinate may be −1; NaN is refused by every key.
+                    Ok(()) => match sc.validate() {
+                        Ok(()) => {
+                            assert!(bad != "nan" && k.key == "box_lo", "{}={bad} accepted", k.key);
+                            continue;
+                        }
+                        Err(e) => e.to_string(),
+                    },
+                };
+                // A derived check may name the key it compares against (box_hi > box_lo).
+                assert!(e.starts_with(&format!("{} = ", k.key)) || k.key == "box_lo", "{}={bad}: {e}", k.key);
+            }
         }
     }
 
