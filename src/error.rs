@@ -19,9 +19,15 @@ pub enum Error {
     /// Writing what a run streams out as it goes (a checkpoint, per-group or per-rollout rows).
     #[error("{0}")]
     Output(String),
-    /// A value given as text (`--shard`, `--replay-check`) that does not parse.
+    /// A value given as text (a shard `I/N`, a replay plan) that does not parse.
     #[error(transparent)]
     Parse(#[from] ParseError),
+    /// A shard that does not split this run (`I/N` out of range, more shards than groups).
+    #[error("shard {0}")]
+    Shard(String),
+    /// A sweep's grid that cannot be run.
+    #[error(transparent)]
+    Grid(#[from] crate::sweep::GridError),
 }
 
 /// Why a state file cannot be read, resumed or merged; each names the file (or part) and, for
@@ -127,7 +133,7 @@ pub enum StateError {
         other: String,
     },
     /// A shard whose run has not finished.
-    #[error("{file}: shard {index}/{count} is incomplete ({groups} of {total_groups} groups, {reference} of {total_reference} reference rollouts); resume it with --resume")]
+    #[error("{file}: shard {index}/{count} is incomplete ({groups} of {total_groups} groups, {reference} of {total_reference} reference rollouts); resume it from its checkpoint first")]
     Incomplete {
         /// The state file (or part) at fault.
         file: String,

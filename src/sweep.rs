@@ -35,12 +35,15 @@ pub struct Axis {
 /// A grid that cannot be run, found before any work.
 #[derive(Debug, thiserror::Error)]
 pub enum GridError {
-    /// `--grid` without `KEY=` or with an empty value.
-    #[error("--grid {0}: expected KEY=V1,V2,… with at least one value and no empty one")]
+    /// An axis without `KEY=` or with an empty value.
+    #[error("{0}: expected KEY=V1,V2,… with at least one value and no empty one")]
     Spec(String),
-    /// A key on two axes, or on an axis and in `--set`.
-    #[error("{0} is given twice ({1}); each key is either fixed or one axis of the grid")]
-    Twice(String, String),
+    /// A key on two axes.
+    #[error("{0} is given twice (on two axes); each key is either fixed or one axis of the grid")]
+    TwoAxes(String),
+    /// A key on an axis and fixed too.
+    #[error("{0} is given twice (as an axis and as a fixed key); each key is either fixed or one axis of the grid")]
+    AxisAndFixed(String),
     /// A key whose variation would break the pairing.
     #[error("{key} cannot be an axis of a sweep: {why}")]
     Fixed {
@@ -50,7 +53,7 @@ pub enum GridError {
         why: &'static str,
     },
     /// No axis at all.
-    #[error("a sweep needs at least one axis: --grid KEY=V1,V2,… or a [sweep] table in --config")]
+    #[error("a sweep needs at least one axis")]
     NoAxes,
     /// More points than `MAX_POINTS` (the count, in words).
     #[error("the grid has {0} points: at most {MAX_POINTS}")]
@@ -105,10 +108,10 @@ pub fn check_grid(axes: &[Axis], fixed_keys: &[String], point: &PointFn) -> Resu
     };
     for (k, axis) in axes.iter().enumerate() {
         if axes[..k].iter().any(|a| a.key == axis.key) {
-            return Err(GridError::Twice(axis.key.clone(), "on two axes".into()));
+            return Err(GridError::TwoAxes(axis.key.clone()));
         }
         if fixed_keys.contains(&axis.key) {
-            return Err(GridError::Twice(axis.key.clone(), "as an axis and in --set".into()));
+            return Err(GridError::AxisAndFixed(axis.key.clone()));
         }
         if let Some((_, why)) = FIXED.iter().find(|(key, _)| *key == axis.key) {
             return Err(GridError::Fixed { key: axis.key.clone(), why });
@@ -397,7 +400,7 @@ pub fn run_sweep(
             if st.axes != axes || st.configs != configs {
                 return Err(field(
                     "configs",
-                    "the grid or a fixed key differs: give the same --grid, --preset, --config and --set".into(),
+                    "the grid or a fixed key differs: the same axes, preset, config file and keys resume it".into(),
                 )
                 .into());
             }
@@ -513,7 +516,7 @@ pub fn merge(parts: &[(String, SweepState)]) -> Result<Vec<SweepPoint>, Error> {
             return Err(StateError::File {
                 file: name.clone(),
                 message: format!(
-                    "shard {}/{} of the sweep is unfinished ({} of {} points begun); resume it with --resume",
+                    "shard {}/{} of the sweep is unfinished ({} of {} points begun); resume it from its checkpoint first",
                     part.shard.index + 1,
                     part.shard.count,
                     part.points.len(),

@@ -68,8 +68,10 @@ pub enum BackendError {
         /// What to use instead.
         hint: &'static str,
     },
-    /// `--backend gpu` with no wgpu adapter.
-    #[error("--backend gpu: no wgpu adapter found (install a Vulkan driver; `mesa-vulkan-drivers` gives the software adapter lavapipe); `psicert adapters` lists what wgpu sees")]
+    /// The gpu backend with no wgpu adapter.
+    #[error(
+        "no wgpu adapter found (install a Vulkan driver; `mesa-vulkan-drivers` gives the software adapter lavapipe)"
+    )]
     NoAdapter,
     /// The device, a shader or a buffer failed.
     #[error("gpu: {0}")]

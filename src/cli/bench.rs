@@ -71,6 +71,7 @@ pub(crate) fn bench(args: &BenchArgs) -> Result<ExitCode> {
     if let Some(a) = args.set.iter().find(|a| a.split_once('=').is_some_and(|(k, _)| k.trim() == "agents")) {
         bail!("--set {a}: bench takes N from --agents N (repeatable), which labels each row");
     }
+    super::check_assignments(&args.set)?;
     let agents = if args.agents.is_empty() { vec![2, 3] } else { args.agents.clone() };
     let presets = if args.preset.is_empty() { vec![Preset::Paper, Preset::Crossing] } else { args.preset.clone() };
     let wanted = |t: Timed| {

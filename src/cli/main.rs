@@ -213,6 +213,7 @@ impl ScenarioArgs {
 
     /// The scenario these arguments describe, validated.
     pub fn resolve(&self) -> Result<Scenario> {
+        check_assignments(&self.set)?;
         let sc = Scenario::preset_edited(self.preset.unwrap_or(Preset::Paper).name(), &mut |sc| {
             if let Some(path) = &self.config {
                 sc.apply_file(path)?;
@@ -221,6 +222,22 @@ impl ScenarioArgs {
         })?;
         sc.validate()?;
         Ok(sc)
+    }
+}
+
+/// Every `--set` is `key=value` (named by the flag, before any key is read).
+pub(crate) fn check_assignments(set: &[String]) -> Result<()> {
+    match set.iter().find(|a| !a.contains('=')) {
+        Some(a) => bail!("--set {a}: expected key=value"),
+        None => Ok(()),
+    }
+}
+
+/// A library error with the flag it came from named: a shard is `--shard`'s.
+pub(crate) fn flagged(e: psicert::Error) -> anyhow::Error {
+    match e {
+        psicert::Error::Shard(m) => anyhow::anyhow!("--shard {m}"),
+        e => e.into(),
     }
 }
 
@@ -234,7 +251,12 @@ pub(crate) fn backend_for(
     Ok(match choice {
         BackendChoice::Cpu => Box::new(CpuBackend),
         BackendChoice::Reference => Box::new(ReferenceBackend::default()),
-        BackendChoice::Gpu => backend::open_gpu(gpu.options())?,
+        BackendChoice::Gpu => backend::open_gpu(gpu.options()).map_err(|e| match e {
+            backend::BackendError::NoAdapter => {
+                anyhow::anyhow!("--backend gpu: {e}; `psicert adapters` lists what wgpu sees")
+            }
+            e => anyhow::anyhow!("--backend gpu: {e}"),
+        })?,
         BackendChoice::Auto => {
             let auto = backend::auto(sc, gpu.options());
             if !quiet {

@@ -234,5 +234,5 @@ fn execute(
         progress: Some(&mut progress),
         reference: None,
     };
-    Ok(run::run_shard(backend, sc, shard, resume, args.split.checkpoint_every, hooks)?)
+    run::run_shard(backend, sc, shard, resume, args.split.checkpoint_every, hooks).map_err(super::flagged)
 }

@@ -83,6 +83,7 @@ struct Grid {
 
 impl Grid {
     fn new(args: &ScenarioArgs, grid: &[String]) -> Result<Self> {
+        super::check_assignments(&args.set)?;
         let mut table = args.config.as_deref().map(read_config).transpose()?;
         let mut axes = match table.as_mut().and_then(|t| t.remove("sweep")) {
             Some(toml::Value::Table(t)) => table_axes(&t)?,
@@ -91,7 +92,7 @@ impl Grid {
         };
         let table_axes = args.config.clone().map(|c| (c, axes.iter().map(|a| a.key.clone()).collect()));
         for g in grid {
-            axes.push(sweep::parse_axis(g)?);
+            axes.push(sweep::parse_axis(g).map_err(|e| anyhow::anyhow!("--grid {e}"))?);
         }
         Ok(Self { preset: args.preset.unwrap_or(Preset::Paper), table, set: args.set.clone(), axes, table_axes })
     }
@@ -105,6 +106,12 @@ impl Grid {
                     Some((file, _)) => anyhow::anyhow!("[sweep] {key} of {}: {reason}", file.display()),
                     None => anyhow::anyhow!("--grid {key}: {reason}"),
                 }
+            }
+            sweep::GridError::AxisAndFixed(key) => anyhow::anyhow!(
+                "{key} is given twice (as an axis and in --set); each key is either fixed or one axis of the grid"
+            ),
+            sweep::GridError::NoAxes => {
+                anyhow::anyhow!("a sweep needs at least one axis: --grid KEY=V1,V2,… or a [sweep] table in --config")
             }
             other => other.into(),
         }
@@ -203,7 +210,8 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         progress: Some(&mut progress),
     };
     let st =
-        sweep::run_sweep(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.split.checkpoint_every, hooks)?;
+        sweep::run_sweep(backend.as_ref(), &grid.axes, &scenarios, shard, resume, args.split.checkpoint_every, hooks)
+            .map_err(super::flagged)?;
     drop(bar);
     if !quiet {
         note!("psicert: done in {:.2} s", started.elapsed().as_secs_f64());

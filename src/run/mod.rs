@@ -119,11 +119,9 @@ pub fn run_shard(
     sc.validate()?;
     backend.check(sc)?;
     if shard.count == 0 || shard.index >= shard.count {
-        return Err(Error::Output(format!("shard {}/{}: expected I/N with 1 ≤ I ≤ N", shard.index + 1, shard.count)));
+        return Err(Error::Shard(format!("{}/{}: expected I/N with 1 ≤ I ≤ N", shard.index + 1, shard.count)));
     }
-    shard
-        .check_count(sc.groups as u64, sc.reference_rollouts as u64)
-        .map_err(|m| Error::Output(format!("--shard {m}")))?;
+    shard.check_count(sc.groups as u64, sc.reference_rollouts as u64).map_err(Error::Shard)?;
     let mut progress = |n: u64| {
         if let Some(p) = hooks.progress.as_mut() {
             p(n)
@@ -146,8 +144,9 @@ pub fn run_shard(
             let config = sc.to_toml();
             if st.config != config {
                 let (theirs, ours) = st.config.lines().zip(config.lines()).find(|(a, b)| a != b).unwrap_or(("…", "…"));
-                let message =
-                    format!("this run has {ours}: the config differs (give the same --preset, --config and --set)");
+                let message = format!(
+                    "this run has {ours}: the config differs (the same preset, config file and keys resume it)"
+                );
                 return Err(field("config", theirs.into(), &message).into());
             }
             if st.shard != shard {

@@ -57,8 +57,8 @@ pub enum ScenarioError {
         /// What is wrong.
         message: String,
     },
-    /// `--set` text without `=`.
-    #[error("--set {0}: expected key=value")]
+    /// An assignment (`key=value`) without `=`.
+    #[error("{0}: expected key=value")]
     Assignment(String),
     /// Starts the sampler fails to draw for more than `score::MAX_INIT_FAILED_SHARE` of a batch
     /// (found while running: the configuration is possible, but rarely drawn).

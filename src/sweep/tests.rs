@@ -61,7 +61,7 @@ fn bad_grids_are_refused_before_any_work() {
         }
     };
     err(&["w_bar=0,0.05", "w_bar=0.1"], &[], &["w_bar is given twice", "two axes"]);
-    err(&["psi=1,2"], &["psi"], &["psi is given twice", "--set"]);
+    err(&["psi=1,2"], &["psi"], &["psi is given twice", "as a fixed key"]);
     err(&["seed=1,2"], &[], &["seed cannot be an axis", "common random numbers"]);
     err(&["per_group=10,20"], &[], &["per_group cannot be an axis", "same rollouts"]);
     err(&["groups=1,2"], &[], &["groups cannot be an axis"]);

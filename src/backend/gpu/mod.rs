@@ -234,7 +234,7 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
             return out(
                 key,
                 v,
-                format!("{range} on the gpu backend, which computes in f32; --backend cpu runs it in f64"),
+                format!("{range} on the gpu backend, which computes in f32; the cpu backend runs it in f64"),
             );
         }
     }
@@ -255,7 +255,7 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
             e,
             format!(
                 "smaller on the gpu backend, which computes in f32: with this {key}, alpha and psi a step's \
-                 barrier terms reach {} (allowed {}); a smaller {key}, alpha or psi, or --backend cpu (f64)",
+                 barrier terms reach {} (allowed {}); a smaller {key}, alpha or psi, or the cpu backend (f64)",
                 Num(term),
                 Num(F32_STEP_LIMIT)
             ),

@@ -641,6 +641,6 @@ fn scenarios_beyond_f32_are_refused() {
     ];
     for (sc, needle) in cases {
         let e = super::check_f32_range(&sc).unwrap_err().to_string();
-        assert!(e.contains(needle) && e.contains("f32") && e.contains("--backend cpu"), "{e}");
+        assert!(e.contains(needle) && e.contains("f32") && e.contains("cpu backend"), "{e}");
     }
 }
