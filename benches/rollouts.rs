@@ -27,7 +27,7 @@ fn main() {
     }
     for preset in ["paper", "crossing"] {
         for agents in [2, 3] {
-            let sc = Scenario { agents, ..Scenario::preset(preset).unwrap() };
+            let sc = Scenario { agents, ..Scenario::preset(preset).unwrap() }.valid().unwrap();
             for &p in &[1u64 << 10, 1 << 14, 1 << 17] {
                 for b in &backends {
                     let name = format!("{preset}/N{agents}/{}/{p}", b.name());

@@ -9,7 +9,7 @@ use psicert::{run_fixed, CpuBackend};
 fn main() -> Result<(), psicert::Error> {
     // The crossing preset: agents on a circle, driven to the antipode through the centre.
     // The event: a rollout's margin score Z falls below θ = 0.01 (a close call).
-    let sc = Scenario { psi: 4.0, groups: 20, reference_rollouts: 20_000, ..Scenario::preset("crossing")? };
+    let sc = Scenario { psi: 4.0, groups: 20, reference_rollouts: 20_000, ..Scenario::preset("crossing")? }.valid()?;
     // The f64 cpu backend; `psicert::backend::GpuBackend` runs the same rollouts in f32.
     let cert = run_fixed(&CpuBackend, &sc)?;
     let s = &cert.summary;

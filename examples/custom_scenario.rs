@@ -25,7 +25,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut sc = Scenario::default();
     sc.apply_table(&CONFIG.parse::<toml::Table>()?)?;
     // Every key is checked against its range before any work (a bad value names the key).
-    sc.validate()?;
+    let sc = sc.valid()?;
     let cert = run_fixed(&CpuBackend, &sc)?;
     let s = &cert.summary;
     println!(

@@ -3,7 +3,7 @@
 //! include submit, wait-until-done and readback), with the peak resident memory of each.
 
 use crate::backend::{Backend, BackendError};
-use crate::scenario::Scenario;
+use crate::scenario::ValidScenario;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -55,7 +55,7 @@ fn peak_mib() -> Option<f64> {
 
 /// Streams `rollouts` rollouts through `backend` once; returns the seconds taken and a checksum
 /// of the summaries (so the work cannot be skipped, and runs can be compared).
-pub fn time_once(backend: &dyn Backend, sc: &Scenario, rollouts: u64) -> Result<(f64, u64), BackendError> {
+pub fn time_once(backend: &dyn Backend, sc: &ValidScenario, rollouts: u64) -> Result<(f64, u64), BackendError> {
     let start = Instant::now();
     let (mut events, mut counts) = (0u64, crate::score::Counts::default());
     backend.stream(sc, 0..rollouts, &mut |s| {
@@ -72,7 +72,7 @@ pub fn time_once(backend: &dyn Backend, sc: &Scenario, rollouts: u64) -> Result<
 /// pipelines), then the median of `reps` repetitions.
 pub fn time_backend(
     backend: &dyn Backend,
-    sc: &Scenario,
+    sc: &ValidScenario,
     preset: &str,
     rollouts: u64,
     reps: usize,
@@ -152,7 +152,7 @@ mod tests {
     use super::{table, time_backend};
     use crate::backend::{Backend, BackendError, CpuBackend};
     use crate::dynamics::RolloutSummary;
-    use crate::scenario::Scenario;
+    use crate::scenario::{Scenario, ValidScenario};
     use std::ops::Range;
     use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -166,10 +166,10 @@ mod tests {
         fn adapter(&self) -> String {
             "test".into()
         }
-        fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
+        fn check(&self, sc: &ValidScenario) -> Result<(), BackendError> {
             CpuBackend.check(sc)
         }
-        fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
+        fn run(&self, sc: &ValidScenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
             self.0.fetch_add(range.clone().filter(|i| i % 3 == 0).count() as u64, Ordering::Relaxed);
             CpuBackend.run(sc, range)
         }
@@ -180,7 +180,7 @@ mod tests {
 
     #[test]
     fn bench_counts_the_rollouts_handed_back_to_the_cpu() {
-        let sc = Scenario { steps: 5, ..Scenario::default() };
+        let sc = Scenario { steps: 5, ..Scenario::default() }.valid().unwrap();
         // 300 rollouts a repetition, 100 of them handed back; the warm-up's are not counted.
         let row = time_backend(&HandsBack(AtomicU64::new(0)), &sc, "paper", 300, 3).unwrap();
         assert_eq!(row.cpu_fallback_share, 1.0 / 3.0);

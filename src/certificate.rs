@@ -2,7 +2,7 @@
 //! outcome histogram, the summary and satisfaction against p_ref. `Certificate` is the record
 //! every exporter writes.
 
-use crate::scenario::{Event, Scenario};
+use crate::scenario::{Event, Scenario, ValidScenario};
 use crate::score::{Counts, GroupScore};
 use crate::stats;
 use serde::{Deserialize, Serialize};
@@ -111,7 +111,7 @@ pub struct Averages {
 /// part checked against the others.
 #[derive(Clone, Debug)]
 pub struct Merged {
-    pub(crate) config: Scenario,
+    pub(crate) config: ValidScenario,
     pub(crate) backend: String,
     pub(crate) adapter: String,
     pub(crate) normalizer_values: Vec<f64>,
@@ -169,7 +169,7 @@ pub struct Certificate {
     /// The Philox key.
     pub seed: u64,
     /// Every key of the run.
-    pub config: Scenario,
+    pub config: ValidScenario,
     /// Per-pair normaliser H_ij for the calibrated or fixed normaliser (empty otherwise).
     pub normalizer_values: Vec<f64>,
     /// Table I's row: means and satisfaction.

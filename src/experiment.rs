@@ -62,6 +62,7 @@ pub fn table1(backend: &dyn Backend, base: &Scenario, progress: &mut dyn FnMut(u
     let mut rows = Vec::new();
     let mut certificates = Vec::new();
     for sc in table1_scenarios(base) {
+        let sc = sc.valid()?;
         let cert = run_fixed_with(backend, &sc, progress)?;
         rows.push(Table1Row { agents: sc.agents, w_bar: sc.w_bar, summary: cert.summary.clone(), counts: cert.counts });
         certificates.push(cert);
@@ -174,8 +175,7 @@ pub fn table2(
     for &agents in &TABLE2_AGENTS {
         let mut baseline: Option<(Vec<bool>, Vec<f64>)> = None;
         for &psi in &TABLE2_PSI {
-            let sc = Scenario { agents, psi, w_bar: TABLE2_W_BAR, ..base.clone() };
-            sc.validate()?;
+            let sc = Scenario { agents, psi, w_bar: TABLE2_W_BAR, ..base.clone() }.valid()?;
             backend.check(&sc)?;
             let mut counts = Counts::default();
             let scorer = Scorer::new(backend, &sc, &mut counts)?;

@@ -14,6 +14,8 @@
 //!
 //! // The paper's setting, smaller: 10 groups of 50 rollouts, 2 000 reference rollouts.
 //! let sc = Scenario { groups: 10, reference_rollouts: 2_000, calibration_rollouts: 500, ..Scenario::default() };
+//! // Validated once (a bad key is an error naming it); the runs and backends take only this.
+//! let sc = sc.valid()?;
 //! let cert = run_fixed(&CpuBackend, &sc)?;
 //! // Clopper–Pearson is exact, so every group's bound is at least its event rate.
 //! assert!(cert.groups.iter().all(|g| g.cp >= g.p_hat));

@@ -5,7 +5,7 @@ use crate::backend::Backend;
 use crate::certificate::{Certificate, ReplayCheck};
 use crate::dynamics::RolloutSummary;
 use crate::error::{Error, ParseError};
-use crate::scenario::Scenario;
+use crate::scenario::{Scenario, ValidScenario};
 use crate::score::{Scorer, REFERENCE_BASE};
 use crate::stats;
 
@@ -174,7 +174,7 @@ pub struct RolloutReplay {
 
 /// Replays rollout `index` of `sc` on an f64 `backend` (cpu or reference), with the normaliser a
 /// run would score it with (its group's, the calibration batch's, its own or the fixed one).
-pub fn replay_rollout(backend: &dyn Backend, sc: &Scenario, index: u64) -> Result<RolloutReplay, Error> {
+pub fn replay_rollout(backend: &dyn Backend, sc: &ValidScenario, index: u64) -> Result<RolloutReplay, Error> {
     use crate::dynamics::{pair_constraints, pair_list, step_terms};
     use crate::scenario::Normalizer;
     backend.check(sc)?;

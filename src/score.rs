@@ -4,7 +4,7 @@
 
 use crate::backend::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
-use crate::scenario::{Event, Init, NoiseForm, Normalizer, Num, Scenario, ScenarioError};
+use crate::scenario::{Event, Init, NoiseForm, Normalizer, Num, Scenario, ScenarioError, ValidScenario};
 use crate::stats;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -101,7 +101,7 @@ pub fn batch_hmax(pairs: usize, batch: &[RolloutSummary]) -> Vec<f64> {
 
 /// Scores rollouts: H_ij per the normaliser, then Z_p and X_p.
 pub struct Scorer<'a> {
-    sc: &'a Scenario,
+    sc: &'a ValidScenario,
     /// H_ij, fixed before the groups for calibrated and fixed normalisers.
     fixed: Option<Vec<f64>>,
     /// The relative tolerance bands of the backend whose rollouts are scored (0 for f64), of its
@@ -132,20 +132,20 @@ pub struct Scored {
 
 impl<'a> Scorer<'a> {
     /// For `calibrated`, runs the calibration batch (its summaries are counted into `counts`).
-    pub fn new(backend: &dyn Backend, sc: &'a Scenario, counts: &mut Counts) -> Result<Self, BackendError> {
+    pub fn new(backend: &dyn Backend, sc: &'a ValidScenario, counts: &mut Counts) -> Result<Self, BackendError> {
         Self::calibrated(backend, sc, counts, true)
     }
 
     /// A scorer for the events alone (the sequential procedure, which keeps no Z_p): the
     /// calibration batch is run only for the margin event, the one event that reads the
     /// normaliser.
-    pub fn for_events(backend: &dyn Backend, sc: &'a Scenario, counts: &mut Counts) -> Result<Self, BackendError> {
+    pub fn for_events(backend: &dyn Backend, sc: &'a ValidScenario, counts: &mut Counts) -> Result<Self, BackendError> {
         Self::calibrated(backend, sc, counts, sc.event == Event::Margin)
     }
 
     fn calibrated(
         backend: &dyn Backend,
-        sc: &'a Scenario,
+        sc: &'a ValidScenario,
         counts: &mut Counts,
         calibrate: bool,
     ) -> Result<Self, BackendError> {
@@ -179,7 +179,7 @@ impl<'a> Scorer<'a> {
 
     /// A scorer with the normaliser values of an earlier run (no calibration batch is re-run),
     /// for the rollouts of `backend`.
-    pub fn with_values(sc: &'a Scenario, values: &[f64], backend: &dyn Backend) -> Self {
+    pub fn with_values(sc: &'a ValidScenario, values: &[f64], backend: &dyn Backend) -> Self {
         let fixed = matches!(sc.normalizer, Normalizer::Calibrated | Normalizer::Fixed(_)).then(|| values.to_vec());
         Self { sc, fixed, tolerance: backend.tolerance(), h_tolerance: backend.h_tolerance(sc), margin_band: true }
     }
@@ -439,7 +439,7 @@ mod tests {
             (2e-2, Event::Violation, Normalizer::Calibrated),
         ];
         for (tol, event, normalizer) in cases {
-            let sc = Scenario { agents: 8, theta: 0.1, event, normalizer, ..Scenario::default() };
+            let sc = Scenario { agents: 8, theta: 0.1, event, normalizer, ..Scenario::default() }.valid().unwrap();
             let pairs = sc.pairs();
             let h: Vec<f64> = (0..pairs).map(|_| rng.random_range(1.0..100.0)).collect();
             let fixed = matches!(normalizer, Normalizer::Calibrated).then(|| h.clone());
@@ -514,7 +514,7 @@ mod tests {
             ("init failed", |s| s.init_failed = true),
         ];
         for event in [Event::Margin, Event::Violation, Event::Collision] {
-            let sc = Scenario { agents: 3, theta: 0.1, event, ..Scenario::default() };
+            let sc = Scenario { agents: 3, theta: 0.1, event, ..Scenario::default() }.valid().unwrap();
             let scorer =
                 Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-4, margin_band: true };
             let ok = safe();
@@ -538,7 +538,7 @@ mod tests {
     /// near θ·H (the swarm's case: hundreds of pairs, a wide band), while a score near θ is.
     #[test]
     fn the_margin_band_follows_the_score() {
-        let sc = Scenario { agents: 3, theta: 0.1, event: Event::Margin, ..Scenario::default() };
+        let sc = Scenario { agents: 3, theta: 0.1, event: Event::Margin, ..Scenario::default() }.valid().unwrap();
         let scorer =
             Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-2, margin_band: true };
         // θ·H = 1: pair 1 passes near it, but z = 0.05 is set by pair 0, far below θ.

@@ -12,7 +12,7 @@ use crate::backend::Backend;
 use crate::certificate::Certificate;
 use crate::error::{Error, StateError};
 use crate::run::{self, Hooks, RunState, Shard};
-use crate::scenario::{Scenario, ScenarioError};
+use crate::scenario::{ScenarioError, ValidScenario};
 use crate::stats;
 use serde::{Deserialize, Serialize};
 use std::cell::{Cell, RefCell};
@@ -79,7 +79,7 @@ const FIXED: [(&str, &str); 4] = [
 ];
 
 /// Builds the scenario of a point from its (key, value) pairs.
-pub(crate) type PointFn<'a> = dyn Fn(&[(String, String)]) -> Result<Scenario, ScenarioError> + 'a;
+pub(crate) type PointFn<'a> = dyn Fn(&[(String, String)]) -> Result<ValidScenario, ScenarioError> + 'a;
 
 /// Receives the sweep's state at each checkpoint.
 pub(crate) type SweepCheckpoint<'a> = dyn FnMut(&SweepState) -> std::io::Result<()> + 'a;
@@ -253,13 +253,13 @@ impl SweepState {
         }
         // Every config is the grid's point: its axis values are its own (applying them changes
         // nothing), and the fixed keys are the base's.
-        let mut base: Option<Scenario> = None;
+        let mut base: Option<ValidScenario> = None;
         for (k, (values, text)) in points(&self.axes).iter().zip(&self.configs).enumerate() {
             let field = format!("configs[{k}]");
             let sc = run::state::parse_config(file, &field, text)?;
             for (key, value) in values {
-                let mut again = sc.clone();
-                let same = again.apply_assignment(&format!("{key}={value}")).is_ok() && again == sc;
+                let mut again = sc.scenario().clone();
+                let same = again.apply_assignment(&format!("{key}={value}")).is_ok() && again == *sc.scenario();
                 if !same {
                     return Err(bad(&field, format!("point {} is not {key} = {value}, its place in the grid", k + 1)));
                 }
@@ -365,7 +365,7 @@ pub struct SweepHooks<'a> {
 }
 
 /// Rollouts that shard `shard` of a sweep over `scenarios` still runs after `resume`.
-pub fn rollouts_left(scenarios: &[Scenario], shard: Shard, resume: Option<&SweepState>) -> u64 {
+pub fn rollouts_left(scenarios: &[ValidScenario], shard: Shard, resume: Option<&SweepState>) -> u64 {
     scenarios
         .iter()
         .enumerate()
@@ -382,13 +382,13 @@ pub fn rollouts_left(scenarios: &[Scenario], shard: Shard, resume: Option<&Sweep
 pub fn run_sweep(
     backend: &dyn Backend,
     axes: &[Axis],
-    scenarios: &[Scenario],
+    scenarios: &[ValidScenario],
     shard: Shard,
     resume: Option<(String, SweepState)>,
     step: u64,
     hooks: SweepHooks,
 ) -> Result<SweepState, Error> {
-    let configs: Vec<String> = scenarios.iter().map(Scenario::to_toml).collect();
+    let configs: Vec<String> = scenarios.iter().map(|sc| sc.to_toml()).collect();
     let mut st = match resume {
         Some((file, st)) => {
             let field = |field: &str, message: String| StateError::Field {

@@ -5,7 +5,7 @@
 use super::{rayon_adapter, Backend, BackendError};
 use crate::dynamics::{lanes, simulate, RolloutSummary, StepView};
 use crate::qp::{ClosedForm, DualQp};
-use crate::scenario::Scenario;
+use crate::scenario::{Scenario, ValidScenario};
 use rayon::prelude::*;
 use std::ops::Range;
 
@@ -44,12 +44,12 @@ impl Backend for CpuBackend {
         Some(format!("{} lanes", lanes::Simd::chosen().name()))
     }
 
-    fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
-        Ok(sc.validate()?) // every N that `Scenario::validate` accepts
+    /// Every valid scenario.
+    fn check(&self, _: &ValidScenario) -> Result<(), BackendError> {
+        Ok(())
     }
 
-    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
-        self.check(sc)?;
+    fn run(&self, sc: &ValidScenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         if !sc.closed_form() {
             let n = (range.end - range.start) as usize;
             return Ok((0..n)
@@ -73,7 +73,7 @@ impl Backend for CpuBackend {
             .collect())
     }
 
-    fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
+    fn trace(&self, sc: &ValidScenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
         rollout_f64(sc, index, Some(observer))
     }
 }

@@ -12,7 +12,7 @@ pub use gpu::GpuBackend;
 pub use reference::ReferenceBackend;
 
 use crate::dynamics::{RolloutSummary, StepView};
-use crate::scenario::Scenario;
+use crate::scenario::{Scenario, ValidScenario};
 use std::ops::Range;
 
 /// Every backend's name, as `--backend` takes it and state files record it.
@@ -97,8 +97,9 @@ pub trait Backend: Sync {
     fn speed_detail(&self) -> Option<String> {
         None
     }
-    /// Rejects scenarios this backend cannot run (before any work is done).
-    fn check(&self, sc: &Scenario) -> Result<(), BackendError>;
+    /// Rejects scenarios this backend cannot run (before any work is done): beyond what every
+    /// valid scenario is, the backend's own limits (the gpu backend's f32 ranges).
+    fn check(&self, sc: &ValidScenario) -> Result<(), BackendError>;
     /// The relative tolerance of this backend's margins against the f64 ones: 0 for the f64
     /// backends; for an f32 one (the gpu backend) rollouts within it of a threshold are
     /// re-simulated in f64 before they are labelled, and `run` offers a replay check.
@@ -128,12 +129,12 @@ pub trait Backend: Sync {
         0
     }
     /// The summaries of rollouts `range`, in index order.
-    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError>;
+    fn run(&self, sc: &ValidScenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError>;
     /// Hands the summaries of `range` to `each` in index order, holding O(batch) of them: the
     /// way large runs consume a backend. By default `run` over chunks of `STREAM_CHUNK`.
     fn stream(
         &self,
-        sc: &Scenario,
+        sc: &ValidScenario,
         range: Range<u64>,
         each: &mut dyn FnMut(RolloutSummary),
     ) -> Result<(), BackendError> {
@@ -149,7 +150,7 @@ pub trait Backend: Sync {
     /// solver follows N (the closed form to N = 3, the dual method beyond), unless a backend has
     /// a solver of its own (the reference backend's Clarabel). An f32 backend's trace is the f64
     /// trajectory of the rollout, as its re-runs are.
-    fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
+    fn trace(&self, sc: &ValidScenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
         cpu::rollout_f64(sc, index, Some(observer))
     }
 }

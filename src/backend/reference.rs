@@ -5,7 +5,7 @@
 use super::{rayon_adapter, Backend, BackendError};
 use crate::dynamics::{simulate, RolloutSummary, StepView};
 use crate::qp::ClarabelQp;
-use crate::scenario::Scenario;
+use crate::scenario::ValidScenario;
 use rayon::prelude::*;
 use std::ops::Range;
 
@@ -24,16 +24,16 @@ impl Backend for ReferenceBackend {
         rayon_adapter()
     }
 
-    fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
-        Ok(sc.validate()?) // every N that `Scenario::validate` accepts
+    /// Every valid scenario.
+    fn check(&self, _: &ValidScenario) -> Result<(), BackendError> {
+        Ok(())
     }
 
-    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
-        self.check(sc)?;
+    fn run(&self, sc: &ValidScenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         Ok(range.into_par_iter().map_with(self.solver.clone(), |s, p| simulate(sc, p, s, None)).collect())
     }
 
-    fn trace(&self, sc: &Scenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
+    fn trace(&self, sc: &ValidScenario, index: u64, observer: &mut dyn FnMut(StepView)) -> RolloutSummary {
         simulate(sc, index, &mut self.solver.clone(), Some(observer))
     }
 }

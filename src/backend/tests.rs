@@ -36,7 +36,7 @@ fn assert_same_outcome(a: &RolloutSummary, b: &RolloutSummary, what: &str) {
 fn cpu_matches_reference() {
     for name in ["paper", "crossing"] {
         for agents in [2, 3] {
-            let sc = preset(name, agents);
+            let sc = preset(name, agents).valid().unwrap();
             let cpu = CpuBackend.run(&sc, 0..200).unwrap();
             let reference = ReferenceBackend::default().run(&sc, 0..200).unwrap();
             assert_eq!(cpu.len(), 200);
@@ -52,7 +52,7 @@ fn cpu_matches_reference() {
 fn forward_invariance_without_noise() {
     for name in ["paper", "crossing"] {
         for agents in [2, 3] {
-            let sc = Scenario { w_bar: 0.0, ..preset(name, agents) };
+            let sc = Scenario { w_bar: 0.0, ..preset(name, agents) }.valid().unwrap();
             let out = CpuBackend.run(&sc, 0..10_000).unwrap();
             let worst = out.iter().map(|s| s.hmin()).fold(f64::INFINITY, f64::min);
             let violated = out.iter().filter(|s| s.violated).count();
@@ -61,7 +61,7 @@ fn forward_invariance_without_noise() {
         }
     }
     // And on the reference backend beyond the closed form's reach.
-    let sc = Scenario { w_bar: 0.0, agents: 5, ..preset("crossing", 2) };
+    let sc = Scenario { w_bar: 0.0, agents: 5, ..preset("crossing", 2) }.valid().unwrap();
     let out = ReferenceBackend::default().run(&sc, 0..20).unwrap();
     assert!(out.iter().all(|s| !s.violated && s.solver_failures == 0));
 }
@@ -69,7 +69,7 @@ fn forward_invariance_without_noise() {
 /// The crossing preset really exercises the filter: without it agents would collide.
 #[test]
 fn crossing_activates_the_filter() {
-    let sc = preset("crossing", 2);
+    let sc = preset("crossing", 2).valid().unwrap();
     let out = CpuBackend.run(&sc, 0..200).unwrap();
     let close_calls = out.iter().filter(|s| s.min_distance < 1.5).count();
     assert!(close_calls > 100, "only {close_calls} of 200 rollouts came near d_s");
@@ -148,7 +148,7 @@ fn cpu_matches_reference_beyond_three_agents() {
     let near = close;
     let mut worst = 0.0f64;
     for (agents, dim, rollouts) in [(4, 2, 40), (8, 2, 24), (8, 3, 16)] {
-        let sc = Scenario { dim, ..swarm(agents) };
+        let sc = Scenario { dim, ..swarm(agents) }.valid().unwrap();
         let cpu = CpuBackend.run(&sc, 0..rollouts).unwrap();
         let reference = ReferenceBackend::default().run(&sc, 0..rollouts).unwrap();
         for (a, b) in cpu.iter().zip(&reference) {
@@ -177,7 +177,7 @@ fn cpu_matches_reference_beyond_three_agents() {
 #[test]
 fn forward_invariance_swarm() {
     for dim in [2, 3] {
-        let sc = Scenario { w_bar: 0.0, dim, ..swarm(8) };
+        let sc = Scenario { w_bar: 0.0, dim, ..swarm(8) }.valid().unwrap();
         let out = CpuBackend.run(&sc, 0..1000).unwrap();
         let worst = out.iter().map(|s| s.hmin()).fold(f64::INFINITY, f64::min);
         assert!(out.iter().all(|s| !s.violated), "dim {dim}: h̃ < 0 (worst {worst:e})");
@@ -195,7 +195,7 @@ fn forward_invariance_swarm() {
 /// is forgotten between rollouts).
 #[test]
 fn swarm_rollouts_ignore_batch_and_threads() {
-    let sc = swarm(8);
+    let sc = swarm(8).valid().unwrap();
     let whole = CpuBackend.run(&sc, 100..160).unwrap();
     let mut parts = CpuBackend.run(&sc, 100..113).unwrap();
     parts.extend(CpuBackend.run(&sc, 113..160).unwrap());
@@ -214,18 +214,18 @@ fn swarm_rollouts_ignore_batch_and_threads() {
 /// Beyond 32 agents every backend says which key and range.
 #[test]
 fn agents_beyond_32_are_rejected() {
-    let sc = swarm(33);
-    let err = CpuBackend.run(&sc, 0..1).unwrap_err();
+    // No backend can be handed one: a scenario reaches a backend only validated.
+    let err = swarm(33).valid().unwrap_err();
     assert!(err.to_string().contains("agents = 33") && err.to_string().contains("2..=32"), "{err}");
-    assert!(ReferenceBackend::default().check(&sc).is_err());
-    assert!(CpuBackend.check(&swarm(32)).is_ok());
+    let sc = swarm(32).valid().unwrap();
+    assert!(CpuBackend.check(&sc).is_ok() && ReferenceBackend::default().check(&sc).is_ok());
 }
 
 /// The `paper` preset's box is sized so that the 2-agent mean minimum distance is near the
 /// paper's Table II value of about 7 (README, "Presets").
 #[test]
 fn paper_preset_matches_table2_distance() {
-    let out = CpuBackend.run(&preset("paper", 2), 0..5000).unwrap();
+    let out = CpuBackend.run(&preset("paper", 2).valid().unwrap(), 0..5000).unwrap();
     let mean = out.iter().map(|s| s.min_distance).sum::<f64>() / out.len() as f64;
     assert!((6.5..7.5).contains(&mean), "mean min distance {mean}");
 }

@@ -100,8 +100,8 @@ pub(crate) fn bench(args: &BenchArgs) -> Result<ExitCode> {
             let sc = Scenario::preset_edited(name, &mut |sc| {
                 sc.agents = n;
                 args.set.iter().try_for_each(|a| sc.apply_assignment(a))
-            })?;
-            sc.validate()?;
+            })?
+            .valid()?;
             let mut backends: Vec<(&dyn Backend, u64, usize)> = Vec::new();
             let reference = ReferenceBackend::default();
             if wanted(Timed::Cpu) {

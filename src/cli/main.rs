@@ -16,6 +16,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use files::{FileError, OutputSet};
 use progress::Progress;
 use psicert::backend::{self, Backend, CpuBackend, GpuOptions, ReferenceBackend};
+use psicert::scenario::ValidScenario;
 use psicert::Scenario;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -137,7 +138,7 @@ pub(crate) struct EngineArgs {
 
 impl EngineArgs {
     /// Sets the thread count and opens the backend for `sc` (checked against it).
-    pub fn open(&self, sc: &Scenario) -> Result<Box<dyn Backend>> {
+    pub fn open(&self, sc: &ValidScenario) -> Result<Box<dyn Backend>> {
         set_threads(self.threads)?;
         let backend = backend_for(self.backend, sc, &self.gpu, self.quiet)?;
         backend.check(sc)?;
@@ -212,7 +213,7 @@ impl ScenarioArgs {
     }
 
     /// The scenario these arguments describe, validated.
-    pub fn resolve(&self) -> Result<Scenario> {
+    pub fn resolve(&self) -> Result<ValidScenario> {
         check_assignments(&self.set)?;
         let sc = Scenario::preset_edited(self.preset.unwrap_or(Preset::Paper).name(), &mut |sc| {
             if let Some(path) = &self.config {
@@ -220,8 +221,7 @@ impl ScenarioArgs {
             }
             self.set.iter().try_for_each(|a| sc.apply_assignment(a))
         })?;
-        sc.validate()?;
-        Ok(sc)
+        Ok(sc.valid()?)
     }
 }
 

@@ -182,13 +182,14 @@ pub(crate) fn reproduce(args: &ReproduceArgs) -> Result<ExitCode> {
         bail!("--rollouts {}: must be ≥ 2", args.rollouts);
     }
     // Table II holds each ψ's rollouts whole, as a group is held.
-    let most = Scenario { agents: *experiment::TABLE2_AGENTS.iter().max().unwrap_or(&3), ..base.clone() }.most_held();
+    let most = Scenario { agents: *experiment::TABLE2_AGENTS.iter().max().unwrap_or(&3), ..base.scenario().clone() }
+        .most_held();
     if args.rollouts as u64 > most {
         bail!("--rollouts {}: at most {most}: Table II scores each ψ's rollouts together, in memory", args.rollouts);
     }
     let quiet = args.engine.quiet;
     // Open (and check) the backend for the largest N of the grids.
-    let backend = args.engine.open(&Scenario { agents: 3, ..base.clone() })?;
+    let backend = args.engine.open(&Scenario { agents: 3, ..base.scenario().clone() }.valid()?)?;
     let prov = Provenance::new(backend.as_ref(), &base);
     let mut files = Files::new(&args.out_dir, &args.scenario, args.which)?;
     let mut stdout = String::new();

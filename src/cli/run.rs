@@ -8,6 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use psicert::backend::Backend;
 use psicert::run::{self, Shard};
+use psicert::scenario::ValidScenario;
 use psicert::{report, RolloutSummary, Scenario};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -196,7 +197,7 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
 /// streamed as groups finish, and a progress bar over `total` rollouts.
 fn execute(
     args: &RunArgs,
-    sc: &Scenario,
+    sc: &ValidScenario,
     backend: &dyn Backend,
     shard: Shard,
     resume: Option<(String, run::RunState)>,

@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use psicert::report;
 use psicert::run::{self, Shard};
-use psicert::scenario::{parse_cli_value, read_config, Scenario, ScenarioError};
+use psicert::scenario::{parse_cli_value, read_config, Scenario, ScenarioError, ValidScenario};
 use psicert::sweep::{self, Axis, SweepPoint, SweepState};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -118,7 +118,7 @@ impl Grid {
     }
 
     /// The scenario of the point with `values` (key, value) on the axes.
-    fn point(&self, values: &[(String, String)]) -> Result<Scenario, ScenarioError> {
+    fn point(&self, values: &[(String, String)]) -> Result<ValidScenario, ScenarioError> {
         let sc = Scenario::preset_edited(self.preset.name(), &mut |sc| {
             if let Some(t) = &self.table {
                 sc.apply_table(t)?;
@@ -126,12 +126,11 @@ impl Grid {
             self.set.iter().try_for_each(|a| sc.apply_assignment(a))?;
             values.iter().try_for_each(|(k, v)| sc.set(k, &parse_cli_value(v)))
         })?;
-        sc.validate()?;
-        Ok(sc)
+        sc.valid()
     }
 
     /// Every point's scenario, checked before any work.
-    fn scenarios(&self) -> Result<Vec<Scenario>> {
+    fn scenarios(&self) -> Result<Vec<ValidScenario>> {
         let fixed: Vec<String> =
             self.set.iter().filter_map(|a| a.split_once('=').map(|(k, _)| k.trim().to_string())).collect();
         sweep::check_grid(&self.axes, &fixed, &|v| self.point(v)).map_err(|e| self.locate(e))?;
@@ -148,7 +147,7 @@ impl Grid {
 }
 
 /// Every point's scenario of a sweep's arguments, checked (the grid, the [sweep] table).
-pub(crate) fn scenarios_of(args: &SweepArgs) -> Result<Vec<Scenario>> {
+pub(crate) fn scenarios_of(args: &SweepArgs) -> Result<Vec<ValidScenario>> {
     Grid::new(&args.scenario, &args.grid)?.scenarios()
 }
 
@@ -165,7 +164,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     }
     let shard = args.split.shard();
     if args.split.split() {
-        scenarios.iter().try_for_each(run::check_splittable)?;
+        scenarios.iter().try_for_each(|sc| run::check_splittable(sc))?;
     }
     if args.split.sharded() && args.out.is_none() {
         bail!("--shard {}/{}: give --out PART.json for the shard's state", shard.index + 1, shard.count);
@@ -234,7 +233,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> Result<ExitCode> {
 
 /// The point with the most agents: `--backend auto` picks for it, so that one backend runs
 /// every point.
-fn largest(scenarios: &[Scenario]) -> &Scenario {
+fn largest(scenarios: &[ValidScenario]) -> &ValidScenario {
     scenarios.iter().max_by_key(|s| s.agents).expect("a grid has at least one point")
 }
 
@@ -365,7 +364,7 @@ fn heatmap_figure(
 }
 
 /// `--target EPS --delta D`: the sequential procedure at every point.
-fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], delta: f64) -> Result<ExitCode> {
+fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[ValidScenario], delta: f64) -> Result<ExitCode> {
     let target = args.target.expect("clap: --delta requires --target");
     super::check_open_unit("delta", delta)?;
     if args.max_rollouts == 0 {
@@ -374,7 +373,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
     if args.split.split() || args.out.is_some() {
         bail!("--shard, --out, --checkpoint and --resume go with full certificates, not with the sequential mode (--delta)");
     }
-    scenarios.iter().try_for_each(run::check_splittable)?;
+    scenarios.iter().try_for_each(|sc| run::check_splittable(sc))?;
     let mut files = OutputSet::new();
     args.scenario.inputs(&mut files)?;
     let ids = register(&mut files, &args.out_dir, axes.len())?;
@@ -392,7 +391,7 @@ fn sequential_sweep(args: &SweepArgs, axes: &[Axis], scenarios: &[Scenario], del
         })?;
         // A point that decided early leaves the rest of its budget: the bar moves past it.
         bar.inc(args.max_rollouts.saturating_sub(ran));
-        points.push(report::sweep::SequentialPoint { values, config: sc.clone(), run });
+        points.push(report::sweep::SequentialPoint { values, config: sc.scenario().clone(), run });
     }
     drop(bar);
     if !quiet {

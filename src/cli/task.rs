@@ -12,7 +12,7 @@ use super::{Cli, Command};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, ValueEnum};
 use psicert::run::{self, Shard};
-use psicert::scenario::Scenario;
+use psicert::scenario::ValidScenario;
 use psicert::sweep::SweepState;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -158,7 +158,7 @@ fn check_part(mode: Mode, part: &Path, want: &[String], shard: Shard, backend: O
 }
 
 /// The scenario of every point these arguments describe (one for a run), and their engine.
-fn scenarios_of(cmd: &Command) -> Result<(Vec<Scenario>, super::EngineArgs)> {
+fn scenarios_of(cmd: &Command) -> Result<(Vec<ValidScenario>, super::EngineArgs)> {
     Ok(match cmd {
         Command::Run(a) => (vec![a.scenario.resolve()?], a.engine),
         Command::Sweep(a) => (super::sweep::scenarios_of(a)?, a.engine),
@@ -166,8 +166,8 @@ fn scenarios_of(cmd: &Command) -> Result<(Vec<Scenario>, super::EngineArgs)> {
     })
 }
 
-fn tomls(scenarios: &[Scenario]) -> Vec<String> {
-    scenarios.iter().map(Scenario::to_toml).collect()
+fn tomls(scenarios: &[ValidScenario]) -> Vec<String> {
+    scenarios.iter().map(|sc| sc.to_toml()).collect()
 }
 
 fn shard(args: &TaskArgs, mode: Mode, i: u64) -> Result<ExitCode> {

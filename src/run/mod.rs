@@ -14,14 +14,14 @@ use crate::backend::{Backend, BackendError};
 use crate::certificate::{Certificate, GroupBounds, GroupRow, Outcomes, GROUP_LIST_LIMIT};
 use crate::dynamics::RolloutSummary;
 use crate::error::{Error, StateError};
-use crate::scenario::{Normalizer, Scenario};
+use crate::scenario::{Normalizer, Scenario, ValidScenario};
 use crate::score::{score_group, Counts, Scorer};
 use std::collections::HashMap;
 
 /// Streams rollouts `start .. start + count` through the backend, handing each to `each`.
 pub(crate) fn for_each_rollout(
     backend: &dyn Backend,
-    sc: &Scenario,
+    sc: &ValidScenario,
     start: u64,
     count: u64,
     mut each: impl FnMut(RolloutSummary),
@@ -34,7 +34,7 @@ pub(crate) fn for_each_rollout(
 /// be re-simulated in place).
 pub(crate) fn for_each_group(
     backend: &dyn Backend,
-    sc: &Scenario,
+    sc: &ValidScenario,
     groups: std::ops::Range<u64>,
     mut each: impl FnMut(usize, &mut [RolloutSummary]),
 ) -> Result<(), BackendError> {
@@ -58,16 +58,16 @@ pub(crate) fn rollouts_needed(sc: &Scenario) -> u64 {
     (cal + sc.reference_rollouts + sc.groups * sc.per_group) as u64
 }
 
-/// Runs the whole certificate of `sc` on `backend`. An invalid scenario is an error (the same
-/// ranges the command line enforces), never a panic.
-pub fn run_fixed(backend: &dyn Backend, sc: &Scenario) -> Result<Certificate, Error> {
+/// Runs the whole certificate of `sc` on `backend` (`psicert run`): G groups of P rollouts, the
+/// calibration batch where the normaliser needs it, and the reference batch.
+pub fn run_fixed(backend: &dyn Backend, sc: &ValidScenario) -> Result<Certificate, Error> {
     run_fixed_with(backend, sc, &mut |_| {})
 }
 
-/// `certify`, calling `progress(n)` as each n further rollouts are done.
+/// `run_fixed`, calling `progress(n)` as each n further rollouts are done.
 pub fn run_fixed_with(
     backend: &dyn Backend,
-    sc: &Scenario,
+    sc: &ValidScenario,
     progress: &mut dyn FnMut(u64),
 ) -> Result<Certificate, Error> {
     let hooks = Hooks { progress: Some(progress), ..Default::default() };
@@ -110,13 +110,12 @@ pub(crate) type ReferenceHook<'a> = dyn FnMut(u64, &[bool]) + 'a;
 /// than stored.
 pub fn run_shard(
     backend: &dyn Backend,
-    sc: &Scenario,
+    sc: &ValidScenario,
     shard: Shard,
     resume: Option<(String, RunState)>,
     step: u64,
     mut hooks: Hooks,
 ) -> Result<RunState, Error> {
-    sc.validate()?;
     backend.check(sc)?;
     if shard.count == 0 || shard.index >= shard.count {
         return Err(Error::Shard(format!("{}/{}: expected I/N with 1 ≤ I ≤ N", shard.index + 1, shard.count)));
@@ -322,7 +321,7 @@ pub struct SequentialRun {
 /// `max_rollouts` is spent (the calibration batch first, for the margin event only).
 pub fn certify(
     backend: &dyn Backend,
-    sc: &Scenario,
+    sc: &ValidScenario,
     target: f64,
     delta: f64,
     max_rollouts: u64,
@@ -334,13 +333,12 @@ pub fn certify(
 /// points run it too).
 pub fn certify_with(
     backend: &dyn Backend,
-    sc: &Scenario,
+    sc: &ValidScenario,
     target: f64,
     delta: f64,
     max_rollouts: u64,
     progress: &mut dyn FnMut(u64),
 ) -> Result<SequentialRun, Error> {
-    sc.validate()?;
     backend.check(sc)?;
     let mut calibration_counts = Counts::default();
     let scorer = Scorer::for_events(backend, sc, &mut calibration_counts)?;

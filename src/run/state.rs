@@ -8,7 +8,7 @@
 use super::Shard;
 use crate::certificate::{GroupBounds, GroupRow, Merged, Outcomes, GROUP_LIST_LIMIT};
 use crate::error::{Error, StateError};
-use crate::scenario::{Normalizer, Scenario};
+use crate::scenario::{Normalizer, Scenario, ValidScenario};
 use crate::score::{Counts, GroupScore};
 use crate::stats;
 use serde::{Deserialize, Serialize};
@@ -52,7 +52,7 @@ pub struct RunState {
 
 impl RunState {
     /// The scenario this state was made for.
-    pub fn scenario(&self, file: &str) -> Result<Scenario, StateError> {
+    pub fn scenario(&self, file: &str) -> Result<ValidScenario, StateError> {
         parse_config(file, "config", &self.config)
     }
 
@@ -63,13 +63,12 @@ impl RunState {
 }
 
 /// The scenario a state's recorded config (`field`) gives, validated.
-pub(crate) fn parse_config(file: &str, field: &str, text: &str) -> Result<Scenario, StateError> {
+pub(crate) fn parse_config(file: &str, field: &str, text: &str) -> Result<ValidScenario, StateError> {
     let bad = |m: String| StateError::Field { file: file.into(), field: field.into(), value: "…".into(), message: m };
     let table: toml::Table = text.parse().map_err(|e: toml::de::Error| bad(e.to_string()))?;
     let mut sc = Scenario::default();
     sc.apply_table(&table).map_err(|e| bad(e.to_string()))?;
-    sc.validate().map_err(|e| bad(e.to_string()))?;
-    Ok(sc)
+    sc.valid().map_err(|e| bad(e.to_string()))
 }
 
 /// A state made by another psicert is refused: its numbers may differ in the last bit.
@@ -102,7 +101,7 @@ impl RunState {
     /// Checks that the state is one psicert could have written for its own config: every range
     /// and count consistent, every group exactly once, every row's bounds what its events give.
     /// Returns the scenario. `file` names the state in errors.
-    pub(crate) fn check(&self, file: &str) -> Result<Scenario, StateError> {
+    pub(crate) fn check(&self, file: &str) -> Result<ValidScenario, StateError> {
         let bad = |field: &str, value: &dyn std::fmt::Display, message: String| StateError::Field {
             file: file.into(),
             field: field.into(),

@@ -498,6 +498,11 @@ impl Scenario {
         self.agents <= crate::qp::closed::CLOSED_FORM_AGENTS
     }
 
+    /// The scenario, validated: what the backends and the runs take.
+    pub fn valid(self) -> Result<ValidScenario, ScenarioError> {
+        ValidScenario::try_from(self)
+    }
+
     /// Checks every key against its allowed range (`KEYS`), then the scenario as a whole: the
     /// f32 sampler's range, room for the starts, a held batch's memory.
     pub fn validate(&self) -> Result<(), ScenarioError> {
@@ -641,6 +646,42 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+}
+
+/// A scenario that passed `Scenario::validate`: what the backends and the runs take, so that a
+/// scenario is validated once, where it is made, and nothing downstream can be handed one that
+/// was not (it reads as a `Scenario` and cannot be changed).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct ValidScenario(Scenario);
+
+impl ValidScenario {
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.0
+    }
+
+    /// The scenario, to change and validate again.
+    pub fn into_inner(self) -> Scenario {
+        self.0
+    }
+}
+
+impl std::ops::Deref for ValidScenario {
+    type Target = Scenario;
+
+    fn deref(&self) -> &Scenario {
+        &self.0
+    }
+}
+
+impl TryFrom<Scenario> for ValidScenario {
+    type Error = ScenarioError;
+
+    fn try_from(sc: Scenario) -> Result<Self, ScenarioError> {
+        sc.validate()?;
+        Ok(ValidScenario(sc))
     }
 }
 

@@ -1,5 +1,6 @@
 use super::*;
 use crate::backend::CpuBackend;
+use crate::scenario::Scenario;
 use rand::prelude::*;
 use rand::rngs::StdRng;
 
@@ -14,18 +15,17 @@ fn small() -> Scenario {
     }
 }
 
-fn point_of(base: &Scenario) -> impl Fn(&[(String, String)]) -> Result<Scenario, ScenarioError> + '_ {
+fn point_of(base: &Scenario) -> impl Fn(&[(String, String)]) -> Result<ValidScenario, ScenarioError> + '_ {
     move |values| {
         let mut sc = base.clone();
         for (k, v) in values {
             sc.apply_assignment(&format!("{k}={v}"))?;
         }
-        sc.validate()?;
-        Ok(sc)
+        sc.valid()
     }
 }
 
-fn scenarios(base: &Scenario, axes: &[Axis]) -> Vec<Scenario> {
+fn scenarios(base: &Scenario, axes: &[Axis]) -> Vec<ValidScenario> {
     points(axes).iter().map(|p| point_of(base)(p).unwrap()).collect()
 }
 

@@ -600,19 +600,19 @@ fn trace_plots_and_threads_are_bounded() {
     assert_fails(&["run", "--threads", "18446744073709551615"], &["--threads"]);
 }
 
-/// The library refuses what the command line refuses, with an error instead of a panic.
+/// The library refuses what the command line refuses, with an error naming the key: the runs
+/// and the backends take only a validated scenario, which an invalid one cannot become.
 #[test]
 fn the_library_validates_its_scenario() {
-    use psicert::backend::{Backend, BackendError};
-    use psicert::{run_fixed, CpuBackend, Scenario};
-    for sc in [Scenario { agents: 1, ..Scenario::default() }, Scenario { per_group: 1, ..Scenario::default() }] {
-        let err = run_fixed(&CpuBackend, &sc).unwrap_err();
-        assert!(matches!(err, psicert::Error::Scenario(_)), "{err}");
+    use psicert::Scenario;
+    for (sc, key) in [
+        (Scenario { agents: 1, ..Scenario::default() }, "agents = 1"),
+        (Scenario { per_group: 1, ..Scenario::default() }, "per_group = 1"),
+        (Scenario { dt: f64::NAN, ..Scenario::default() }, "dt = NaN"),
+    ] {
+        let err = psicert::Error::from(sc.valid().unwrap_err());
+        assert!(matches!(err, psicert::Error::Scenario(_)) && err.to_string().starts_with(key), "{err}");
     }
-    // A backend called directly refuses too.
-    let one = Scenario { agents: 1, ..Scenario::default() };
-    assert!(matches!(CpuBackend.run(&one, 0..10), Err(BackendError::Scenario(_))));
-    assert!(matches!(psicert::ReferenceBackend::default().run(&one, 0..10), Err(BackendError::Scenario(_))));
 }
 
 /// Every command on every backend at N = 2, 3, 4 and 8, at small sizes: exit 0 with its output,

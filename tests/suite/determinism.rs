@@ -18,7 +18,7 @@ fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
 #[test]
 fn thread_count_does_not_matter() {
     for name in ["paper", "crossing"] {
-        let sc = Scenario { agents: 3, ..Scenario::preset(name).unwrap() };
+        let sc = Scenario { agents: 3, ..Scenario::preset(name).unwrap() }.valid().unwrap();
         let one = in_pool(1, || CpuBackend.run(&sc, 0..3000).unwrap());
         for threads in [2, 3, 8] {
             let many = in_pool(threads, || CpuBackend.run(&sc, 0..3000).unwrap());
@@ -32,7 +32,7 @@ fn thread_count_does_not_matter() {
 
 #[test]
 fn batch_split_does_not_matter() {
-    let sc = Scenario::preset("crossing").unwrap();
+    let sc = Scenario::preset("crossing").unwrap().valid().unwrap();
     let whole = CpuBackend.run(&sc, 0..1000).unwrap();
     let mut parts = Vec::new();
     for r in [0..7, 7..500, 500..501, 501..1000] {
@@ -53,7 +53,9 @@ fn certificates_are_reproducible() {
         calibration_rollouts: 500,
         reference_rollouts: 3000,
         ..Scenario::preset("crossing").unwrap()
-    };
+    }
+    .valid()
+    .unwrap();
     let a = certificate_json(&in_pool(1, || run_fixed(&CpuBackend, &sc).unwrap()));
     let b = certificate_json(&in_pool(2, || run_fixed(&CpuBackend, &sc).unwrap()));
     assert_eq!(a, b);
@@ -61,7 +63,7 @@ fn certificates_are_reproducible() {
 
 #[test]
 fn seeds_differ() {
-    let a = CpuBackend.run(&Scenario { seed: 1, ..Scenario::default() }, 0..50).unwrap();
-    let b = CpuBackend.run(&Scenario { seed: 2, ..Scenario::default() }, 0..50).unwrap();
+    let a = CpuBackend.run(&Scenario { seed: 1, ..Scenario::default() }.valid().unwrap(), 0..50).unwrap();
+    let b = CpuBackend.run(&Scenario { seed: 2, ..Scenario::default() }.valid().unwrap(), 0..50).unwrap();
     assert!(a.iter().zip(&b).all(|(x, y)| x.min_distance != y.min_distance));
 }

@@ -24,7 +24,9 @@ fn replay_check_samples_distinct_rollouts() {
     assert_ne!(a, replay_blocks(2, 5000, 100_000, 2048));
 
     // A request beyond the run's size replays each of its rollouts once.
-    let sc = psicert::Scenario { groups: 4, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() };
+    let sc = psicert::Scenario { groups: 4, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() }
+        .valid()
+        .unwrap();
     let cert = psicert::run_fixed(&psicert::CpuBackend, &sc).unwrap();
     let plan = psicert::replay::ReplayPlan { sample: 10_000, strict: false };
     let check = psicert::replay::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();
@@ -36,7 +38,9 @@ fn replay_check_samples_distinct_rollouts() {
 /// assumed says so in the report (and `exceeds_band`); within the band, nothing is said.
 #[test]
 fn a_sample_beyond_the_band_is_reported() {
-    let sc = psicert::Scenario { groups: 2, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() };
+    let sc = psicert::Scenario { groups: 2, per_group: 10, reference_rollouts: 30, ..psicert::Scenario::default() }
+        .valid()
+        .unwrap();
     let mut cert = psicert::run_fixed(&psicert::CpuBackend, &sc).unwrap();
     let plan = psicert::replay::ReplayPlan { sample: 8, strict: false };
     let mut check = psicert::replay::replay_check(&psicert::CpuBackend, &cert, plan).unwrap();

@@ -16,7 +16,7 @@ pub(crate) use engine::GpuEngine;
 
 use super::{Backend, BackendError};
 use crate::dynamics::RolloutSummary;
-use crate::scenario::Scenario;
+use crate::scenario::{Scenario, ValidScenario};
 use std::ops::Range;
 use std::sync::Mutex;
 
@@ -295,15 +295,14 @@ impl Backend for GpuBackend {
         self.cut.load(std::sync::atomic::Ordering::Relaxed)
     }
 
-    fn check(&self, sc: &Scenario) -> Result<(), BackendError> {
-        sc.validate()?;
+    fn check(&self, sc: &ValidScenario) -> Result<(), BackendError> {
         if sc.agents > GPU_AGENTS {
             return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint: "" });
         }
         check_f32_range(sc)
     }
 
-    fn run(&self, sc: &Scenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
+    fn run(&self, sc: &ValidScenario, range: Range<u64>) -> Result<Vec<RolloutSummary>, BackendError> {
         let mut out = Vec::with_capacity((range.end - range.start) as usize);
         self.stream(sc, range, &mut |s| out.push(s))?;
         Ok(out)
@@ -312,7 +311,7 @@ impl Backend for GpuBackend {
     /// Batch by batch through the engine, the readback of one overlapping the next's compute.
     fn stream(
         &self,
-        sc: &Scenario,
+        sc: &ValidScenario,
         range: Range<u64>,
         each: &mut dyn FnMut(RolloutSummary),
     ) -> Result<(), BackendError> {

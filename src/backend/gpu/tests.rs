@@ -157,7 +157,7 @@ fn rollouts_match_the_cpu_backend() {
     let Some(gpu) = backend() else { return };
     for name in ["paper", "crossing"] {
         for agents in [2, 3] {
-            let sc = Scenario { agents, ..Scenario::preset(name).unwrap() };
+            let sc = Scenario { agents, ..Scenario::preset(name).unwrap() }.valid().unwrap();
             let g = gpu.run(&sc, 0..10_000).unwrap();
             let c = CpuBackend.run(&sc, 0..10_000).unwrap();
             let band = compare(name, &sc, &g, &c);
@@ -185,7 +185,7 @@ fn loop_probe_reports_the_drivers_limit() {
 fn dispatches_cut_by_the_driver_are_rerun_in_f64() {
     let Some((device, queue, info)) = gpu() else { return };
     let crossing = Scenario::preset("crossing").unwrap();
-    let sc = Scenario { agents: 2, steps: 40_000, dt: 0.001, ..crossing };
+    let sc = Scenario { agents: 2, steps: 40_000, dt: 0.001, ..crossing }.valid().unwrap();
     let c = CpuBackend.run(&sc, 0..16).unwrap();
     for steps_per_dispatch in [40_001, 1_024] {
         let opts = GpuOptions { batch: 64, steps_per_dispatch, ..GpuOptions::default() };
@@ -220,7 +220,8 @@ fn every_kernel_specialisation_matches_the_cpu_backend() {
         (2, 3, Nominal::Zero, Init::Box, NoiseForm::Velocity),
         (3, 2, Nominal::Goal, Init::Box, NoiseForm::Displacement),
     ] {
-        let sc = Scenario { agents, dim, nominal, init, noise_form, w_bar: 0.01, ..Scenario::default() };
+        let sc =
+            Scenario { agents, dim, nominal, init, noise_form, w_bar: 0.01, ..Scenario::default() }.valid().unwrap();
         sc.validate().unwrap();
         let g = backend_gpu.run(&sc, 0..2_000).unwrap();
         let c = CpuBackend.run(&sc, 0..2_000).unwrap();
@@ -245,7 +246,9 @@ fn table1_statistics_match_the_cpu_backend() {
             calibration_rollouts: 2000,
             reference_rollouts: 10_000,
             ..Scenario::preset(name).unwrap()
-        };
+        }
+        .valid()
+        .unwrap();
         let g = crate::run_fixed(gpu, &sc).unwrap();
         let c = crate::run_fixed(&CpuBackend, &sc).unwrap();
         let (a, b) = (&g.summary, &c.summary);
@@ -281,7 +284,7 @@ fn batch_and_dispatch_size_do_not_change_results() {
     let (small, whole) = (make(777, 1), make(1 << 16, 1_000));
     let Some(large) = backend() else { return };
     for name in ["paper", "crossing"] {
-        let sc = Scenario { agents: 3, ..Scenario::preset(name).unwrap() };
+        let sc = Scenario { agents: 3, ..Scenario::preset(name).unwrap() }.valid().unwrap();
         let a = small.run(&sc, 0..5000).unwrap();
         let b = large.run(&sc, 0..5000).unwrap();
         assert_eq!(format!("{a:?}"), format!("{b:?}"), "{name}");
@@ -292,7 +295,7 @@ fn batch_and_dispatch_size_do_not_change_results() {
         let v = large.run(&sc, hi..hi + 900).unwrap();
         assert_eq!(format!("{w:?}"), format!("{:?}", &v[100..]));
     }
-    let sc = Scenario { steps: 12, ..swarm_of(4, 2) };
+    let sc = Scenario { steps: 12, ..swarm_of(4, 2) }.valid().unwrap();
     let (a, b) = (small.run(&sc, 0..100).unwrap(), whole.run(&sc, 0..100).unwrap());
     assert_eq!(format!("{a:?}"), format!("{b:?}"), "general kernel");
 }
@@ -391,12 +394,14 @@ fn degenerate_qps_fail_as_the_closed_form_does() {
     }
 }
 
+/// The kernels run every N a scenario may have: N = 33 is refused as a scenario, before any
+/// backend, and N = 32 passes the gpu backend's own check.
 #[test]
 fn more_than_thirty_two_agents_is_a_clear_error() {
     let Some(gpu) = backend() else { return };
-    let sc = Scenario { agents: 33, ..Scenario::default() };
-    let err = gpu.run(&sc, 0..10).unwrap_err().to_string();
+    let err = Scenario { agents: 33, ..Scenario::default() }.valid().unwrap_err().to_string();
     assert!(err.contains("agents") && err.contains("33") && err.contains("32"), "{err}");
+    assert!(gpu.check(&Scenario { agents: 32, ..Scenario::preset("swarm").unwrap() }.swarm().valid().unwrap()).is_ok());
 }
 
 #[test]
@@ -416,7 +421,7 @@ fn a_lost_device_is_an_error_not_a_panic() {
     let (device, queue, info) = open_device().unwrap();
     let gpu = GpuBackend::with_device(&device, &queue, &info, GpuOptions::default()).unwrap();
     device.destroy();
-    let err = gpu.run(&Scenario::default(), 0..100).unwrap_err().to_string();
+    let err = gpu.run(&Scenario::default().valid().unwrap(), 0..100).unwrap_err().to_string();
     assert!(err.starts_with("gpu: "), "{err}");
 }
 
@@ -431,7 +436,9 @@ fn band_refinement_and_replay_check() {
         calibration_rollouts: 1000,
         reference_rollouts: 5000,
         ..Scenario::preset("crossing").unwrap()
-    };
+    }
+    .valid()
+    .unwrap();
     let cert = crate::run_fixed(gpu, &sc).unwrap();
     let scorer = crate::score::Scorer::with_values(&sc, &cert.normalizer_values, gpu);
     let mut batch = gpu.run(&sc, 0..1000).unwrap();
@@ -492,7 +499,7 @@ fn general_raw(gpu: &GpuBackend, sc: &Scenario, count: u64) -> Vec<(RolloutSumma
 fn general_kernel_matches_the_cpu_backend() {
     let Some(gpu) = backend() else { return };
     for (agents, dim, count) in [(4usize, 2usize, 128u64), (5, 3, 64)] {
-        let sc = Scenario { steps: 30, ..swarm_of(agents, dim) };
+        let sc = Scenario { steps: 30, ..swarm_of(agents, dim) }.valid().unwrap();
         let raw = general_raw(gpu, &sc, count);
         let cpu = CpuBackend.run(&sc, 0..count).unwrap();
         let (mut worst, mut distance, mut clean) = (0.0f64, 0.0f64, 0);
