@@ -39,12 +39,24 @@ pub enum Pairs {
 impl Pairs {
     /// `n` copies of `value`.
     pub fn filled(n: usize, value: PairExtremes) -> Self {
-        if n <= 3 {
-            Pairs::Inline { len: n as u8, items: [value; 3] }
+        Self::from_fn(n, |_| value)
+    }
+
+    /// The pairs `f(0)`, …, `f(n − 1)`: in place up to `INLINE` (every closed-form scenario), on
+    /// the heap beyond.
+    pub fn from_fn(n: usize, f: impl Fn(usize) -> PairExtremes) -> Self {
+        if n <= Self::INLINE {
+            Pairs::Inline {
+                len: n as u8,
+                items: std::array::from_fn(|p| if p < n { f(p) } else { PairExtremes { hmin: 0.0, hmax: 0.0 } }),
+            }
         } else {
-            Pairs::Heap(vec![value; n])
+            Pairs::Heap((0..n).map(f).collect())
         }
     }
+
+    /// The most pairs held in place.
+    pub const INLINE: usize = 3;
 }
 
 impl std::ops::Deref for Pairs {

@@ -516,7 +516,11 @@ impl Scenario {
     /// pairs, its pairs on the heap.
     pub(crate) fn record_bytes(&self) -> u64 {
         let pairs = self.pairs() as u64;
-        let heap = if pairs > 3 { pairs * std::mem::size_of::<crate::dynamics::PairExtremes>() as u64 } else { 0 };
+        let heap = if pairs > crate::dynamics::Pairs::INLINE as u64 {
+            pairs * std::mem::size_of::<crate::dynamics::PairExtremes>() as u64
+        } else {
+            0
+        };
         std::mem::size_of::<crate::dynamics::RolloutSummary>() as u64 + heap
     }
 

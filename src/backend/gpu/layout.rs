@@ -239,12 +239,7 @@ pub fn decode(words: &[u32], slots: usize, pairs: usize, index: u64) -> RolloutS
     let tail: GpuTail = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&words[2 * slots..2 * slots + TAIL_WORDS]));
     RolloutSummary {
         index,
-        pairs: if pairs <= 3 {
-            // Inline, no allocation (the N ≤ 3 kernel).
-            crate::dynamics::Pairs::Inline { len: pairs as u8, items: std::array::from_fn(item) }
-        } else {
-            crate::dynamics::Pairs::Heap((0..pairs).map(item).collect())
-        },
+        pairs: crate::dynamics::Pairs::from_fn(pairs, item),
         violated: tail.flags & FLAG_VIOLATED != 0,
         collided: tail.flags & FLAG_COLLIDED != 0,
         min_distance: widen(tail.min_r2).sqrt(),
