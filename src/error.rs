@@ -27,7 +27,7 @@ pub enum Error {
     Shard(String),
     /// A sweep's grid that cannot be run.
     #[error(transparent)]
-    Grid(#[from] crate::sweep::GridError),
+    Grid(#[from] GridError),
 }
 
 /// Why a state file cannot be read, resumed or merged; each names the file (or part) and, for
@@ -149,5 +149,48 @@ pub enum StateError {
         reference: u64,
         /// Reference rollouts of the shard.
         total_reference: u64,
+    },
+}
+
+/// A grid that cannot be run, found before any work.
+#[derive(Debug, thiserror::Error)]
+pub enum GridError {
+    /// An axis without `KEY=` or with an empty value.
+    #[error("{0}: expected KEY=V1,V2,… with at least one value and no empty one")]
+    Spec(String),
+    /// A key on two axes.
+    #[error("{0} is given twice (on two axes); each key is either fixed or one axis of the grid")]
+    TwoAxes(String),
+    /// A key on an axis and fixed too.
+    #[error("{0} is given twice (as an axis and as a fixed key); each key is either fixed or one axis of the grid")]
+    AxisAndFixed(String),
+    /// A key whose variation would break the pairing.
+    #[error("{key} cannot be an axis of a sweep: {why}")]
+    Fixed {
+        /// The key.
+        key: String,
+        /// Why it stays fixed.
+        why: &'static str,
+    },
+    /// No axis at all.
+    #[error("a sweep needs at least one axis")]
+    NoAxes,
+    /// More points than a sweep runs.
+    #[error("the grid has {points} points: at most {most}")]
+    TooLarge {
+        /// The grid's points, in words.
+        points: String,
+        /// The most a sweep runs.
+        most: usize,
+    },
+    /// A value the key does not take (the scenario's own message names the key and the range;
+    /// it is the message's text, not a `source`, so that a chain of causes says it once). The
+    /// command line says where the axis came from (`--grid`, or a `[sweep]` table).
+    #[error("axis {key}: {reason}")]
+    Value {
+        /// The key.
+        key: String,
+        /// What the scenario said.
+        reason: ScenarioError,
     },
 }

@@ -10,6 +10,7 @@
 
 use crate::backend::Backend;
 use crate::certificate::Certificate;
+pub use crate::error::GridError;
 use crate::error::{Error, StateError};
 use crate::run::{self, Hooks, RunState, Shard};
 use crate::scenario::{ScenarioError, ValidScenario};
@@ -30,44 +31,6 @@ pub struct Axis {
     pub key: String,
     /// Its values, each as `--set` takes it.
     pub values: Vec<String>,
-}
-
-/// A grid that cannot be run, found before any work.
-#[derive(Debug, thiserror::Error)]
-pub enum GridError {
-    /// An axis without `KEY=` or with an empty value.
-    #[error("{0}: expected KEY=V1,V2,… with at least one value and no empty one")]
-    Spec(String),
-    /// A key on two axes.
-    #[error("{0} is given twice (on two axes); each key is either fixed or one axis of the grid")]
-    TwoAxes(String),
-    /// A key on an axis and fixed too.
-    #[error("{0} is given twice (as an axis and as a fixed key); each key is either fixed or one axis of the grid")]
-    AxisAndFixed(String),
-    /// A key whose variation would break the pairing.
-    #[error("{key} cannot be an axis of a sweep: {why}")]
-    Fixed {
-        /// The key.
-        key: String,
-        /// Why it stays fixed.
-        why: &'static str,
-    },
-    /// No axis at all.
-    #[error("a sweep needs at least one axis")]
-    NoAxes,
-    /// More points than `MAX_POINTS` (the count, in words).
-    #[error("the grid has {0} points: at most {MAX_POINTS}")]
-    TooLarge(String),
-    /// A value the key does not take (the scenario's own message names the key and the range;
-    /// it is the message's text, not a `source`, so that a chain of causes says it once). The
-    /// command line says where the axis came from (`--grid`, or a `[sweep]` table).
-    #[error("axis {key}: {reason}")]
-    Value {
-        /// The key.
-        key: String,
-        /// What the scenario said.
-        reason: ScenarioError,
-    },
 }
 
 /// Keys that no sweep varies, and why: pairing needs one seed and the same rollouts everywhere.
@@ -104,7 +67,10 @@ pub fn check_grid(axes: &[Axis], fixed_keys: &[String], point: &PointFn) -> Resu
     // The size first, in checked arithmetic (16 axes of 256 values are 2¹²⁸ points).
     let n = match point_count(axes) {
         Some(n) if n <= MAX_POINTS as u128 => n as usize,
-        n => return Err(GridError::TooLarge(n.map_or_else(|| "more than 2^128".into(), |n| n.to_string()))),
+        n => {
+            let points = n.map_or_else(|| "more than 2^128".into(), |n| n.to_string());
+            return Err(GridError::TooLarge { points, most: MAX_POINTS });
+        }
     };
     for (k, axis) in axes.iter().enumerate() {
         if axes[..k].iter().any(|a| a.key == axis.key) {

@@ -22,7 +22,7 @@ pub struct CpuBackend;
 impl CpuBackend {
     /// `PSICERT_SIMD` (avx512, avx2 or portable) read once: a value not understood is an error;
     /// a level this CPU lacks is a note (the best it has is used), else none.
-    pub fn simd_note() -> Result<Option<String>, crate::Error> {
+    pub fn simd_note() -> Result<Option<String>, crate::scenario::ParseError> {
         let Some(wanted) = lanes::Simd::from_env()? else { return Ok(None) };
         Ok((!lanes::Simd::available().contains(&wanted))
             .then(|| format!("PSICERT_SIMD: this CPU lacks {}; using {}", wanted.name(), lanes::Simd::chosen().name())))

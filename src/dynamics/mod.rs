@@ -56,7 +56,7 @@ impl Pairs {
     }
 
     /// The most pairs held in place.
-    pub const INLINE: usize = 3;
+    pub const INLINE: usize = crate::scenario::INLINE_PAIRS;
 }
 
 impl std::ops::Deref for Pairs {
@@ -118,6 +118,10 @@ impl Serialize for Pairs {
         s.collect_seq(self.iter())
     }
 }
+
+// The held batch's memory, as the scenario's checks count it.
+const _: () = assert!(std::mem::size_of::<RolloutSummary>() as u64 == crate::scenario::RECORD_BYTES);
+const _: () = assert!(std::mem::size_of::<PairExtremes>() as u64 == crate::scenario::PAIR_BYTES);
 
 /// What one rollout reports (docs/design.md §3), identical in meaning on every backend.
 #[derive(Clone, Debug, PartialEq, Serialize)]

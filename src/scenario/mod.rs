@@ -516,12 +516,8 @@ impl Scenario {
     /// pairs, its pairs on the heap.
     pub(crate) fn record_bytes(&self) -> u64 {
         let pairs = self.pairs() as u64;
-        let heap = if pairs > crate::dynamics::Pairs::INLINE as u64 {
-            pairs * std::mem::size_of::<crate::dynamics::PairExtremes>() as u64
-        } else {
-            0
-        };
-        std::mem::size_of::<crate::dynamics::RolloutSummary>() as u64 + heap
+        let heap = if pairs > INLINE_PAIRS as u64 { pairs * PAIR_BYTES } else { 0 };
+        RECORD_BYTES + heap
     }
 
     /// The most rollouts of one batch that is held whole to be scored (a group; the reference
@@ -688,6 +684,13 @@ impl TryFrom<Scenario> for ValidScenario {
         Ok(ValidScenario(sc))
     }
 }
+
+/// The memory model of a held batch (`record_bytes`), asserted at compile time against the
+/// record's own types (`dynamics`): a record's bytes, the bytes of one pair's extremes on the
+/// heap, and the pairs a record holds in place.
+pub(crate) const RECORD_BYTES: u64 = 112;
+pub(crate) const PAIR_BYTES: u64 = 16;
+pub(crate) const INLINE_PAIRS: usize = 3;
 
 /// The memory a batch held whole to be scored may take (`Scenario::most_held`): 2 GiB.
 pub(crate) const HELD_BYTES: u64 = 2 << 30;
