@@ -186,7 +186,7 @@ impl SweepState {
     }
 
     /// Reads a sweep state file (a shard's output or a checkpoint): its digest, then each point's
-    /// run state ([`RunState::check`]) and the counts against the grid.
+    /// run state (checked as `run::read` checks one) and the counts against the grid.
     pub fn read(path: &std::path::Path) -> Result<Self, StateError> {
         let file = path.display().to_string();
         let body = run::state::unseal(path, FORMAT)?;

@@ -316,7 +316,7 @@ pub struct SequentialRun {
     pub normalizer_values: Vec<f64>,
 }
 
-/// Certifies P[event] < `target` with confidence 1 − `delta` sequentially (`psicert certify`):
+/// Certifies P(event) < `target` with confidence 1 − `delta` sequentially (`psicert certify`):
 /// rollouts are drawn until the anytime-valid bounds of `crate::sequential` decide or
 /// `max_rollouts` is spent (the calibration batch first, for the margin event only).
 pub fn certify(
