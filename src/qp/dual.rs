@@ -224,19 +224,27 @@ impl<F: Real> SubAssign for V3<F> {
     }
 }
 
-/// One pair constraint c·(u_i − u_j) ≥ b in the solver's float type.
+/// One constraint c·(u_i − s u_j) ≥ b in the solver's float type: s = 1 for a pair, s = 0 (and
+/// j = i) for a one-agent constraint (an obstacle, a wall). Every term of j is multiplied by s,
+/// so a pair's numbers are those of the two-agent formulas bit for bit (× 1 is exact).
 #[derive(Clone, Copy, Debug, Default)]
 struct Con<F> {
     i: usize,
     j: usize,
     c: V3<F>,
     b: F,
+    s: F,
 }
 
 impl<F: Real> Con<F> {
+    fn of(c: &crate::qp::PairConstraint) -> Self {
+        let s = if c.j == c.i { F::ZERO } else { F::ONE };
+        Con { i: c.i, j: c.j, c: V3::of(c.c), b: F::from_f64(c.b), s }
+    }
+
     #[inline]
     fn slack(&self, u: &[V3<F>]) -> F {
-        self.c.dot(u[self.i] - u[self.j]) - self.b
+        self.c.dot(u[self.i] - u[self.j] * self.s) - self.b
     }
 }
 
@@ -307,11 +315,13 @@ fn givens<F: Real>(a: F, b: F) -> (F, F, F) {
     (a / rho, b / rho, rho)
 }
 
-/// g_aᵀg_b: ±c_aᵀc_b for each agent the two pairs share.
+/// g_aᵀg_b: ±c_aᵀc_b for each agent the two constraints share (a one-agent constraint has no
+/// j side).
 #[inline]
 fn gram_entry<F: Real>(a: &Con<F>, b: &Con<F>) -> F {
-    let s = |x: usize, y: usize| i32::from(x == y);
-    let k = s(a.i, b.i) - s(a.i, b.j) - s(a.j, b.i) + s(a.j, b.j);
+    let s = |x: usize, y: usize, on: bool| i32::from(on && x == y);
+    let (aj, bj) = (a.s == F::ONE, b.s == F::ONE);
+    let k = s(a.i, b.i, true) - s(a.i, b.j, bj) - s(a.j, b.i, aj) + s(a.j, b.j, aj && bj);
     if k == 0 {
         F::ZERO
     } else {
@@ -361,20 +371,20 @@ impl<F: Real> DualSolver<F> {
     /// Constraint c's scale 1 + |b| + ‖c‖(‖u_nom,i‖ + ‖u_nom,j‖), from ‖g‖² = `g2`.
     #[inline]
     fn scale(&self, c: &Con<F>, g2: F) -> F {
-        F::ONE + c.b.abs() + (F::from_f64(0.5) * g2).sqrt() * (self.lens[c.i] + self.lens[c.j])
+        F::ONE + c.b.abs() + (g2 / (F::ONE + c.s)).sqrt() * (self.lens[c.i] + self.lens[c.j] * c.s)
     }
 
     /// g_mᵀw = c_mᵀ(w_i − w_j).
     #[inline]
     fn along(c: &Con<F>, w: &[V3<F>]) -> F {
-        c.c.dot(w[c.i] - w[c.j])
+        c.c.dot(w[c.i] - w[c.j] * c.s)
     }
 
     fn reset(&mut self, qp: &Qp) {
         let (agents, m) = (qp.u_nom.len(), qp.constraints.len());
         self.nv = agents * qp.dim;
         self.cons.clear();
-        self.cons.extend(qp.constraints.iter().map(|c| Con { i: c.i, j: c.j, c: V3::of(c.c), b: F::from_f64(c.b) }));
+        self.cons.extend(qp.constraints.iter().map(Con::of));
         self.u_nom.clear();
         self.u_nom.extend(qp.u_nom.iter().map(|&x| V3::of(x)));
         self.v.clear();
@@ -384,8 +394,8 @@ impl<F: Real> DualSolver<F> {
         self.lens.clear();
         self.lens.extend(self.u_nom.iter().map(|x| x.length()));
         let (cons, u_nom) = (&self.cons, &self.u_nom);
-        self.r.extend(cons.iter().map(|c| c.b - c.c.dot(u_nom[c.i] - u_nom[c.j])));
-        self.g2.extend(cons.iter().map(|c| F::from_f64(2.0) * c.c.length_squared()));
+        self.r.extend(cons.iter().map(|c| c.b - c.c.dot(u_nom[c.i] - u_nom[c.j] * c.s)));
+        self.g2.extend(cons.iter().map(|c| (F::ONE + c.s) * c.c.length_squared()));
         self.active.clear();
         self.mu_a.clear();
         self.is_active.clear();
@@ -457,7 +467,7 @@ impl<F: Real> DualSolver<F> {
         for (&a, &xk) in self.active.iter().zip(x) {
             let c = &self.cons[a];
             self.z[c.i] -= c.c * xk;
-            self.z[c.j] += c.c * xk;
+            self.z[c.j] += c.c * (xk * c.s);
         }
     }
 
@@ -467,8 +477,8 @@ impl<F: Real> DualSolver<F> {
         let (nv, q) = (self.nv, self.active.len());
         let c = self.cons[p];
         self.z.iter_mut().for_each(|x| *x = V3::ZERO);
+        self.z[c.j] = -c.c * c.s;
         self.z[c.i] = c.c;
-        self.z[c.j] = -c.c;
         self.step.clear();
         self.step.extend(self.active.iter().map(|&a| gram_entry(&self.cons[a], &c)));
         Self::gram_solve(&self.rr, &self.inv, nv, &mut self.step);
@@ -662,7 +672,7 @@ impl<F: Real> DualSolver<F> {
         for (&a, &mu) in self.active.iter().zip(&self.w) {
             let c = &self.cons[a];
             self.v[c.i] += c.c * mu;
-            self.v[c.j] -= c.c * mu;
+            self.v[c.j] -= c.c * (mu * c.s);
         }
         warm.clear();
         self.warm = warm;
@@ -743,14 +753,14 @@ impl<F: Real> DualSolver<F> {
             // A constraint met with μ = 0 passes whatever its scale (no square root for it).
             if slack < F::ZERO || mu > F::ZERO {
                 let cn = c.c.length();
-                let terms = F::ONE + c.b.abs() + cn * (self.lens[c.i] + self.lens[c.j]);
+                let terms = F::ONE + c.b.abs() + cn * (self.lens[c.i] + self.lens[c.j] * c.s);
                 if slack < -(tau * (F::ONE + c.b.abs())) || (mu > F::ZERO && slack > tau * terms) {
                     self.sum = sum;
                     return false;
                 }
                 sum[c.i] += c.c * mu;
-                sum[c.j] -= c.c * mu;
-                size += mu * sqrt2 * cn;
+                sum[c.j] -= c.c * (mu * c.s);
+                size += mu * if c.s == F::ONE { sqrt2 * cn } else { cn };
             }
         }
         let (mut residual, mut v2) = (F::ZERO, F::ZERO);
@@ -770,7 +780,7 @@ impl<F: Real> DualSolver<F> {
     /// The KKT conditions at `u` for `qp` with the multipliers of the last solve.
     pub fn kkt_holds(&mut self, qp: &Qp, u: &[Vec3]) -> bool {
         self.cons.clear();
-        self.cons.extend(qp.constraints.iter().map(|c| Con { i: c.i, j: c.j, c: V3::of(c.c), b: F::from_f64(c.b) }));
+        self.cons.extend(qp.constraints.iter().map(Con::of));
         self.u_nom.clear();
         self.u_nom.extend(qp.u_nom.iter().map(|&x| V3::of(x)));
         self.u.clear();

@@ -22,12 +22,13 @@ pub use reference::ClarabelQp;
 /// first coordinate, the order the lane loop's `simd::dot` uses, so both round alike.
 pub type Vec3 = glam::DVec3;
 
-/// One pair constraint c_pᵀ(u_i − u_j) ≥ b_p.
+/// One constraint c_pᵀ(u_i − u_j) ≥ b_p of a pair (j > i), or c_pᵀu_i ≥ b_p of one agent
+/// (j = i: an obstacle or a wall, whose partner does not move).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PairConstraint {
     /// Agent i.
     pub i: usize,
-    /// Agent j (> i).
+    /// Agent j (> i), or i for a one-agent constraint.
     pub j: usize,
     /// c_ij = 2d + aψA_ij.
     pub c: Vec3,
@@ -40,7 +41,8 @@ impl PairConstraint {
     /// c_pᵀ(u_i − u_j) − b_p: non-negative when the constraint holds.
     #[inline]
     pub fn slack(&self, u: &[Vec3]) -> f64 {
-        self.c.dot(u[self.i] - u[self.j]) - self.b
+        let partner = if self.j == self.i { Vec3::ZERO } else { u[self.j] };
+        self.c.dot(u[self.i] - partner) - self.b
     }
 }
 

@@ -452,3 +452,54 @@ fn kkt_check_holds_feasibility_to_tau_one_plus_b() {
     assert!(slack < -5e-9 && slack > -2e-8, "{slack}");
     assert!(!solver.kkt_holds(&qp, &u), "a violation of 1e-8 against τ(1 + |b|) = 2e-9 passed");
 }
+
+/// One-agent constraints (an obstacle's cᵀu_i ≥ b, a wall's ±u_{i,k} ≥ b, encoded with j = i)
+/// beside the pairs: the dual solver matches Clarabel on the mixed QP, and where Clarabel finds
+/// it infeasible the dual solver reports a failure (never an answer).
+#[test]
+fn dual_matches_clarabel_with_one_agent_constraints() {
+    use crate::qp::QpSolver;
+    for (n_agents, dim, count, seed) in [(2, 2, 600, 71), (3, 3, 600, 72), (8, 2, 300, 73), (8, 3, 300, 74)] {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut dual = crate::qp::DualQp::default();
+        let (mut tally, mut solved, mut one_active) = ([0; 5], 0, 0);
+        for k in 0..count {
+            let (_, mut cons, u_nom) = random_qp(&mut rng, n_agents, dim);
+            for i in 0..n_agents {
+                // An obstacle: a random normal and offset.
+                let mut c = Vec3::ZERO;
+                for e in 0..dim {
+                    c[e] = rng.random_range(-2.0..2.0);
+                }
+                cons.push(PairConstraint { i, j: i, c, b: rng.random_range(-3.0..0.5) });
+                // The two walls of one axis: u ≥ −s₁ and −u ≥ −s₂ on it.
+                let axis = rng.random_range(0..dim);
+                let mut e = Vec3::ZERO;
+                e[axis] = 1.0;
+                cons.push(PairConstraint { i, j: i, c: e, b: -rng.random_range(0.0..1.5) });
+                cons.push(PairConstraint { i, j: i, c: -e, b: -rng.random_range(0.0..1.5) });
+            }
+            let qp = Qp { dim, u_nom: &u_nom, constraints: &cons };
+            let mut uc = vec![Vec3::ZERO; n_agents];
+            let status = ClarabelQp::with_tolerance(1e-10).solve_status(&qp, &mut uc);
+            if status != crate::qp::reference::SolverStatus::Solved {
+                let mut ud = vec![Vec3::ZERO; n_agents];
+                let ok = dual.solve(&qp, &mut ud);
+                assert!(
+                    !ok || qp.min_slack(&ud) >= -1e-6,
+                    "N={n_agents} instance {k}: Clarabel {status:?}, dual answered"
+                );
+                continue;
+            }
+            solved += 1;
+            one_active += usize::from(cons.iter().filter(|c| c.j == c.i).any(|c| c.slack(&uc) < 1e-6));
+            dual_check(&qp, &mut dual, &mut tally)
+                .unwrap_or_else(|e| panic!("N={n_agents} dim={dim} instance {k}: {e}"));
+        }
+        assert!(solved > count * 3 / 4, "N={n_agents}: only {solved} of {count} solvable");
+        assert!(
+            one_active > solved / 2,
+            "N={n_agents}: a one-agent constraint active in only {one_active} of {solved}"
+        );
+    }
+}
