@@ -138,8 +138,10 @@ pub struct ReplayStep {
     pub step: usize,
     /// The least distance between two agents at k.
     pub min_distance: f64,
-    /// The pair (an index into [`RolloutReplay::pairs`]) at that distance.
+    /// The pair (an index into [`RolloutReplay::barriers`]) at that distance.
     pub closest: usize,
+    /// The barrier deepest below h = 0 at k (a collision), if any.
+    pub collided: Option<usize>,
     /// h̃ of every pair at k (empty at k = K, where no control is applied).
     pub h_tilde: Vec<f64>,
 }
@@ -154,13 +156,15 @@ pub struct RolloutReplay {
     pub index: u64,
     /// Where the index lies: a group, the calibration batch or the reference batch.
     pub place: String,
-    /// The pairs (i, j), in the order of every per-pair column.
-    pub pairs: Vec<(usize, usize)>,
+    /// The barriers (pairs, then a scene's obstacles and walls), in the order of every
+    /// per-barrier column.
+    pub barriers: Vec<crate::scenario::Barrier>,
     /// Every step, k = 0 … K.
     pub steps: Vec<ReplayStep>,
     /// The first step and pair with h̃ < 0.
     pub violation: FirstAt,
-    /// The first step and pair closer than d_s.
+    /// The first step and barrier with h < 0 (a pair closer than its radii, an agent in an
+    /// obstacle or beyond a wall).
     pub collision: FirstAt,
     /// The first step and pair with h̃/H < θ, H the normaliser the run scores the rollout with.
     pub margin: FirstAt,
@@ -175,48 +179,66 @@ pub struct RolloutReplay {
 /// Replays rollout `index` of `sc` on an f64 `backend` (cpu or reference), with the normaliser a
 /// run would score it with (its group's, the calibration batch's, its own or the fixed one).
 pub fn replay_rollout(backend: &dyn Backend, sc: &ValidScenario, index: u64) -> Result<RolloutReplay, Error> {
-    use crate::dynamics::{pair_constraints, pair_list, step_terms};
-    use crate::scenario::Normalizer;
+    use crate::dynamics::{barrier_constraints, barrier_terms};
+    use crate::scenario::{Barrier, Normalizer};
     backend.check(sc)?;
     let mut counts = crate::score::Counts::default();
     let norm: Option<Vec<f64>> = match sc.normalizer {
         Normalizer::Group => {
             let p = sc.per_group as u64;
             let g = index / p;
-            Some(crate::score::batch_hmax(sc.pairs(), &backend.run(sc, g * p..(g + 1) * p)?))
+            Some(crate::score::batch_hmax(sc.barriers(), &backend.run(sc, g * p..(g + 1) * p)?))
         }
         Normalizer::Rollout => None,
         _ => Some(Scorer::new(backend, sc, &mut counts)?.normalizer_values()),
     };
-    let mut cons = pair_constraints(sc.agents);
+    let barriers = sc.barrier_list();
+    let mut cons = barrier_constraints(sc);
     let (mut a, mut h) = (vec![crate::qp::Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
     let mut csv = crate::report::Provenance::new(backend, sc).csv_comment() + &crate::report::trace_header(sc.dim);
     let mut steps = Vec::new();
     let summary = backend.trace(sc, index, &mut |v| {
         crate::report::trace_rows(&mut csv, index, sc.dim, &v);
-        step_terms(sc, v.x, &mut cons, &mut a, &mut h);
-        // h = r² − d_s², so the distance of each pair is sqrt(h + d_s²).
-        let (closest, min_distance) = h
+        barrier_terms(sc, &barriers, v.x, &mut cons, &mut a, &mut h);
+        // The pairs' distances from their positions; a collision is a barrier's h < 0.
+        let (closest, min_distance) = barriers
             .iter()
-            .map(|&hp| (hp + sc.d_safe * sc.d_safe).sqrt())
             .enumerate()
+            .filter_map(|(p, b)| match *b {
+                Barrier::Pair(i, j) => Some((p, (v.x[i] - v.x[j]).length())),
+                _ => None,
+            })
             .fold((0, f64::INFINITY), |m, (p, d)| if d < m.1 { (p, d) } else { m });
+        // The deepest barrier below 0 (for pairs of equal radii, the closest pair).
+        let collided = h
+            .iter()
+            .enumerate()
+            .filter(|(_, &hv)| hv < 0.0)
+            .fold(None, |m: Option<(usize, f64)>, (p, &hv)| if m.is_none_or(|m| hv < m.1) { Some((p, hv)) } else { m })
+            .map(|m| m.0);
         let h_tilde = match v.u {
-            Some(u) => cons.iter().enumerate().map(|(p, c)| h[p] + sc.psi * a[p].dot(u[c.i] - u[c.j])).collect(),
+            Some(u) => cons
+                .iter()
+                .enumerate()
+                .map(|(p, c)| {
+                    let partner = if c.j == c.i { crate::qp::Vec3::ZERO } else { u[c.j] };
+                    h[p] + sc.psi * a[p].dot(u[c.i] - partner)
+                })
+                .collect(),
             None => Vec::new(),
         };
-        steps.push(ReplayStep { step: v.step, min_distance, closest, h_tilde });
+        steps.push(ReplayStep { step: v.step, min_distance, closest, collided, h_tilde });
     });
     let norm = norm.unwrap_or_else(|| summary.pairs.iter().map(|p| p.hmax).collect());
     let first = |f: &dyn Fn(&ReplayStep) -> Option<usize>| steps.iter().find_map(|s| f(s).map(|p| (s.step, p)));
     let violation = first(&|s| s.h_tilde.iter().position(|&v| v < 0.0));
-    let collision = first(&|s| (s.min_distance < sc.d_safe).then_some(s.closest));
+    let collision = first(&|s| s.collided);
     let margin = first(&|s| s.h_tilde.iter().zip(&norm).position(|(&v, &n)| v / n.max(stats::EPS_N) < sc.theta));
     let z = crate::score::rollout_score(&summary, norm.iter().copied());
     Ok(RolloutReplay {
         index,
         place: rollout_place(sc, index),
-        pairs: pair_list(sc.agents),
+        barriers,
         steps,
         violation,
         collision,

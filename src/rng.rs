@@ -33,6 +33,7 @@ pub const KAT_VECTORS: [([u32; 4], [u32; 2], [u32; 4]); 3] = [
 pub(crate) const TAG_POSITION: u32 = 0 << 28;
 pub(crate) const TAG_GOAL: u32 = 1 << 28;
 pub(crate) const TAG_NOISE: u32 = 2 << 28;
+pub(crate) const TAG_JITTER: u32 = 3 << 28;
 /// The unit ball in the integer units of a noise candidate: Σ m_d² ≤ 2⁴⁶ (|m_d| < 2²³).
 pub(crate) const BALL_RADIUS2: i64 = 1 << 46;
 
@@ -92,9 +93,21 @@ impl Stream {
     /// rejection (docs/design.md §4), scaled by `w_bar`. After `MAX_NOISE_ATTEMPTS` rejections (probability
     /// below 1e-20) the last candidate is scaled onto the unit sphere, so the bound ‖w‖ ≤ w̄ holds.
     pub fn noise(&self, step: u32, agent: u32, dim: usize, w_bar: f32) -> [f32; 3] {
+        self.ball(step, TAG_NOISE, agent, dim, w_bar)
+    }
+
+    /// The jitter of listed agent `agent`'s start at configuration attempt `attempt`: a uniform
+    /// point in the ball of radius `s`, drawn as the noise is with word2 = the attempt and tag 3.
+    pub fn jitter(&self, attempt: u32, agent: u32, dim: usize, s: f32) -> [f32; 3] {
+        self.ball(attempt, TAG_JITTER, agent, dim, s)
+    }
+
+    /// A uniform point in the ball of radius `w_bar` by rejection, on counter words
+    /// (word2, tag | agent << 16 | rejection attempt).
+    fn ball(&self, word2: u32, tag: u32, agent: u32, dim: usize, w_bar: f32) -> [f32; 3] {
         let mut v = [0.0f32; 3];
         for a in 0..MAX_NOISE_ATTEMPTS {
-            let r = philox4x32_10([self.p[0], self.p[1], step, TAG_NOISE | (agent << 16) | a], self.key);
+            let r = philox4x32_10([self.p[0], self.p[1], word2, tag | (agent << 16) | a], self.key);
             let mut m = [0i32; 3];
             for d in 0..dim {
                 m[d] = ball_coordinate(r[d]);
@@ -360,6 +373,20 @@ pub fn sample_initial_into(
     positions: &mut [[f32; 3]],
     goals: &mut [[f32; 3]],
 ) -> bool {
+    sample_initial_fitting(stream, dim, shape, min_separation, &|_, _| true, positions, goals)
+}
+
+/// `sample_initial_into`, an attempt also abandoned where agent i's start does not `fit` (a
+/// scene's obstacles and walls).
+pub fn sample_initial_fitting(
+    stream: &Stream,
+    dim: usize,
+    shape: InitShape,
+    min_separation: f32,
+    fits: &dyn Fn(usize, &[f32; 3]) -> bool,
+    positions: &mut [[f32; 3]],
+    goals: &mut [[f32; 3]],
+) -> bool {
     let min_sep2 = min_separation * min_separation;
     let box_goals = matches!(shape, InitShape::Box { .. });
     // An attempt is abandoned at the first agent too close to an earlier one: the attempt
@@ -382,7 +409,7 @@ pub fn sample_initial_into(
                 }
             }
             let close = |pts: &[[f32; 3]]| (0..i).any(|j| dist2(&pts[i], &pts[j]) < min_sep2);
-            if close(positions) || (box_goals && close(goals)) {
+            if close(positions) || (box_goals && close(goals)) || !fits(i, &positions[i]) {
                 continue 'attempt;
             }
         }

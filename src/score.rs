@@ -29,6 +29,8 @@ pub fn check_starts(sc: &Scenario, k: &Counts) -> Result<(), BackendError> {
         room: match sc.init {
             Init::Box => "box (box_lo, box_hi)",
             Init::Circle => "radius",
+            Init::Listed => "jitter",
+            Init::Arena => "arena",
         },
     }
     .into())
@@ -152,7 +154,7 @@ impl<'a> Scorer<'a> {
         let fixed = match sc.normalizer {
             Normalizer::Calibrated if !calibrate => None,
             Normalizer::Calibrated => {
-                let mut h = vec![f64::NEG_INFINITY; sc.pairs()];
+                let mut h = vec![f64::NEG_INFINITY; sc.barriers()];
                 let range = CALIBRATION_BASE..CALIBRATION_BASE + sc.calibration_rollouts as u64;
                 let mut batch = Counts::default();
                 backend.stream(sc, range, &mut |s| {
@@ -165,7 +167,7 @@ impl<'a> Scorer<'a> {
                 // ε_n, not −∞): the same scores, and a value every file can hold.
                 Some(h.into_iter().map(|v| v.max(stats::EPS_N)).collect())
             }
-            Normalizer::Fixed(v) => Some(vec![v; sc.pairs()]),
+            Normalizer::Fixed(v) => Some(vec![v; sc.barriers()]),
             Normalizer::Group | Normalizer::Rollout => None,
         };
         Ok(Self {
@@ -281,7 +283,7 @@ impl<'a> Scorer<'a> {
             return 0;
         }
         let group_h = (self.fixed.is_none() && matches!(self.sc.normalizer, Normalizer::Group))
-            .then(|| batch_hmax(self.sc.pairs(), batch));
+            .then(|| batch_hmax(self.sc.barriers(), batch));
         let flagged: Vec<usize> =
             (0..batch.len()).filter(|&k| self.in_band_of(&batch[k], group_h.as_deref())).collect();
         let redone: Vec<RolloutSummary> =
@@ -313,7 +315,7 @@ impl<'a> Scorer<'a> {
     pub fn scores(&self, batch: &[RolloutSummary]) -> Vec<f64> {
         let norm = match (&self.fixed, self.sc.normalizer) {
             (Some(h), _) => Some(h.clone()),
-            (None, Normalizer::Group) => Some(batch_hmax(self.sc.pairs(), batch)),
+            (None, Normalizer::Group) => Some(batch_hmax(self.sc.barriers(), batch)),
             _ => None,
         };
         batch
@@ -393,7 +395,7 @@ pub fn score_group(sc: &Scenario, batch: &[RolloutSummary], scored: &Scored) -> 
         plugin_h_min: h_min,
         plugin_sigma2: sigma2,
         plugin_c: c,
-        plugin: stats::theorem2_bound(h_min, sigma2, c, sc.steps, sc.pairs()),
+        plugin: stats::theorem2_bound(h_min, sigma2, c, sc.steps, sc.barriers()),
         counts: scored.counts,
     }
 }

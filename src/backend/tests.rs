@@ -281,3 +281,100 @@ fn lane_batched_loop_is_the_scalar_loop() {
     let failed = out.iter().filter(|s| s.init_failed).count();
     assert!(failed > 0 && failed < 64, "the cramped case must fail some draws, not all: {failed}");
 }
+
+/// A crossing scene with an obstacle at the centre, walls around the circle and uneven radii:
+/// every kind of barrier active on the way to the antipodes.
+fn obstacle_scene(agents: usize, dim: usize) -> Scenario {
+    use crate::scenario::{Arena, Obstacle};
+    let mut sc = preset("crossing", agents);
+    sc.dim = dim;
+    sc.radius = 3.0;
+    sc.min_separation = 1.2;
+    sc.v_max = 1.5;
+    sc.steps = 40;
+    let mut center = vec![0.0; dim];
+    center[0] = 0.1;
+    sc.obstacle = vec![Obstacle { center, radius: 0.6 }];
+    sc.arena = Arena { x: Some([-3.6, 3.6]), y: Some([-3.6, 3.6]), z: None };
+    sc
+}
+
+/// Scenes (obstacles, walls, radii, cubic class-K) on the cpu backend — the exact dual method
+/// with one-agent constraints — and on the reference backend (Clarabel on the same
+/// constraints), rollout by rollout: every barrier's extremes and every event agree, and the
+/// barriers are reported in order (pairs, agent–obstacle, walls).
+#[test]
+fn scenes_match_the_reference_backend() {
+    use crate::scenario::ClassK;
+    for (agents, dim, rollouts) in [(2, 2, 60), (3, 2, 40), (3, 3, 30), (8, 2, 10), (8, 3, 8)] {
+        for cubic in [false, true] {
+            let mut sc = obstacle_scene(agents, dim);
+            if cubic {
+                sc.class_k = ClassK::Cubic;
+                sc.alpha = 2.0;
+                sc.wall_gain = Some(0.8);
+            }
+            let sc = sc.valid().unwrap();
+            let walls = 2 * 2; // x and y walled, two walls each
+            assert_eq!(sc.barriers(), sc.pairs() + agents + walls * agents);
+            let cpu = CpuBackend.run(&sc, 0..rollouts).unwrap();
+            let reference = ReferenceBackend::default().run(&sc, 0..rollouts).unwrap();
+            let (mut near_obstacle, mut near_wall) = (0, 0);
+            // Clarabel answers to its tolerance (1e-10): a contact of an obstacle, a wall and a
+            // pair at once carries its error along the steps, to a few 1e-6 of h.
+            let near = |x: f64, y: f64| (x - y).abs() <= 1e-5 * (1.0 + x.abs().max(y.abs()));
+            for (a, b) in cpu.iter().zip(&reference) {
+                let ctx = format!("scene N = {agents}, dim {dim}, cubic {cubic}, rollout {}", a.index);
+                assert_eq!(a.pairs.len(), sc.barriers());
+                assert_eq!((a.violated, a.collided, a.init_failed), (b.violated, b.collided, b.init_failed), "{ctx}");
+                assert_eq!((a.solver_failures, b.solver_failures), (0, 0), "{ctx}");
+                for (p, q) in a.pairs.iter().zip(&b.pairs) {
+                    assert!(near(p.hmin, q.hmin) && near(p.hmax, q.hmax), "{ctx}: {p:?} vs {q:?}");
+                }
+                assert!(near(a.min_distance, b.min_distance) && near(a.min_clearance, b.min_clearance), "{ctx}");
+                let p = sc.pairs();
+                near_obstacle += usize::from(a.pairs[p..p + agents].iter().any(|e| e.hmin < 1.0));
+                near_wall += usize::from(a.pairs[p + agents..].iter().any(|e| e.hmin < 0.5));
+            }
+            // The obstacle and the walls bind, or the test would compare nothing new.
+            assert!(
+                near_obstacle > 0 && near_wall > 0,
+                "N = {agents}: {near_obstacle} near the obstacle, {near_wall} near a wall"
+            );
+        }
+    }
+}
+
+/// The robotarium preset's filter with ψ = 0 and no disturbance margin is the testbed's
+/// barrier certificate: the cpu backend's QP answers equal Clarabel's on the same constraints
+/// (rollout by rollout), and at w̄ = 0 no rollout leaves the safe set (forward invariance).
+#[test]
+fn robotarium_is_the_certificate_and_forward_invariant() {
+    let base = Scenario::preset("robotarium").unwrap();
+    assert!(base.psi == 0.0 && !base.robust_margin && base.has_scene());
+    let sc = Scenario { steps: 120, ..base.clone() }.valid().unwrap();
+    let cpu = CpuBackend.run(&sc, 0..12).unwrap();
+    let reference = ReferenceBackend::default().run(&sc, 0..12).unwrap();
+    for (a, b) in cpu.iter().zip(&reference) {
+        assert_same_outcome(a, b, "robotarium");
+    }
+    for agents in [10, 16] {
+        let calm = Scenario { agents, w_bar: 0.0, steps: 200, min_separation: 0.17, ..base.clone() }.valid().unwrap();
+        let out = CpuBackend.run(&calm, 0..40).unwrap();
+        for s in &out {
+            assert!(!s.init_failed && s.solver_failures == 0, "N = {agents}, rollout {}", s.index);
+            assert!(!s.collided && !s.violated, "N = {agents}, rollout {} left the safe set: {:?}", s.index, s.hmin());
+            assert!(s.min_clearance >= 0.0);
+        }
+    }
+}
+
+/// A scenario without a scene runs the paper model's loop: the same records whether or not the
+/// scene's (empty) fields were touched.
+#[test]
+fn no_scene_is_the_paper_model() {
+    let sc = preset("crossing", 3);
+    assert!(!sc.has_scene() && sc.closed_form() && sc.barriers() == sc.pairs());
+    let scene = obstacle_scene(3, 2);
+    assert!(scene.has_scene() && !scene.closed_form());
+}

@@ -2,7 +2,7 @@
 //! table or as the Markdown table of docs/guide.md (which a test holds equal to it).
 
 use clap::Args;
-use psicert::scenario::KEYS;
+use psicert::scenario::{KEYS, SCENE_KEYS};
 use psicert::Scenario;
 
 #[derive(Args, Debug)]
@@ -20,7 +20,7 @@ pub(crate) fn keys(args: &KeysArgs) -> String {
     } else {
         format!("{:<22} {:<12} {:<50} {}\n", "key", "default", "allowed", "meaning")
     };
-    for k in KEYS {
+    for k in KEYS.iter().chain(SCENE_KEYS) {
         let d = k.value(&defaults);
         out.push_str(&if args.markdown {
             let cell = |s: &str| s.replace('|', "\\|");

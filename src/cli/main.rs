@@ -104,6 +104,9 @@ pub(crate) enum Preset {
     Crossing,
     /// The circle swap for N agents (default 8), the circle's radius grown with N.
     Swarm,
+    /// The Robotarium testbed: its arena, radii and barrier certificates (ψ = 0, cubic class-K),
+    /// ten robots (up to 20) between random starts and goals under a 0.01 m/s disturbance.
+    Robotarium,
 }
 
 #[derive(Copy, Clone, Debug, ValueEnum, PartialEq, Eq)]
@@ -199,6 +202,7 @@ impl Preset {
             Preset::Paper => "paper",
             Preset::Crossing => "crossing",
             Preset::Swarm => "swarm",
+            Preset::Robotarium => "robotarium",
         }
     }
 }

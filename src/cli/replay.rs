@@ -42,11 +42,11 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     if let Some(id) = csv_out {
         files.write(id, r.trace_csv.as_bytes())?;
     }
-    let name = |p: usize| format!("{}-{}", r.pairs[p].0, r.pairs[p].1);
+    let name = |p: usize| r.barriers[p].name();
     let mut out = String::new();
     let _ = writeln!(out, "rollout {} ({}), seed {}, backend {}", r.index, r.place, sc.seed, backend.name());
     let mut head = format!("{:>5} {:>10} {:>5}", "step", "min dist", "pair");
-    for p in 0..r.pairs.len() {
+    for p in 0..r.barriers.len() {
         head.push_str(&format!(" {:>12}", format!("h̃_{}", name(p))));
     }
     let _ = writeln!(out, "{head}");
@@ -58,10 +58,17 @@ pub(crate) fn replay(args: &ReplayArgs) -> Result<ExitCode> {
         let _ = writeln!(out, "{line}");
     }
     let show = |e: psicert::replay::FirstAt| {
-        e.map_or("never".to_string(), |(k, p)| format!("first at step {k}, pair {}", name(p)))
+        e.map_or("never".to_string(), |(k, p)| {
+            let kind = if matches!(r.barriers[p], psicert::scenario::Barrier::Pair(..)) { "pair" } else { "barrier" };
+            format!("first at step {k}, {kind} {}", name(p))
+        })
     };
     let _ = writeln!(out, "violation (h̃ < 0):           {}", show(r.violation));
-    let _ = writeln!(out, "collision (distance < {}):   {}", report::sig(sc.d_safe), show(r.collision));
+    if sc.has_scene() {
+        let _ = writeln!(out, "collision (a barrier's h < 0): {}", show(r.collision));
+    } else {
+        let _ = writeln!(out, "collision (distance < {}):   {}", report::sig(sc.d_safe), show(r.collision));
+    }
     let _ = writeln!(out, "margin event (h̃/H < θ = {}): {}", report::sig(sc.theta), show(r.margin));
     let summary = &r.summary;
     if summary.failed() {

@@ -206,7 +206,7 @@ fn execute(
 ) -> Result<run::RunState> {
     let prov = report::Provenance::new(backend, sc);
     if let Some(id) = outs.rollouts_csv {
-        outs.set.write(id, (prov.csv_comment() + &report::rollouts_csv_header(sc.agents)).as_bytes())?;
+        outs.set.write(id, (prov.csv_comment() + &report::rollouts_csv_header(sc)).as_bytes())?;
     }
     if let Some(id) = outs.groups_csv {
         outs.set.write(id, (prov.csv_comment() + report::GROUPS_CSV_HEADER).as_bytes())?;
@@ -220,7 +220,7 @@ fn execute(
         let failed = |e: FileError| psicert::Error::Output(e.describe());
         if let Some(id) = rollouts_csv {
             let mut rows = String::new();
-            report::rollouts_csv_rows(&mut rows, row.group, batch, z);
+            report::rollouts_csv_rows(&mut rows, sc, row.group, batch, z);
             set.write(id, rows.as_bytes()).map_err(failed)?;
         }
         if let Some(id) = groups_csv {

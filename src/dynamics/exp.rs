@@ -34,9 +34,8 @@ const INV_FACT: [f64; 14] = [
     1.6059043836821613e-10,
 ];
 
-/// e^x of one value (`exp_lanes` on one lane), for the tests of accuracy and range.
+/// e^x of one value (`exp_lanes` on one lane): a scene's barriers, the tests of accuracy.
 #[inline(always)]
-#[cfg(test)]
 pub fn exp(x: f64) -> f64 {
     exp_lanes(&[x])[0]
 }

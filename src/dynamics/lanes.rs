@@ -169,6 +169,7 @@ impl<const P: usize, const L: usize> Acc<P, L> {
             violated,
             collided: self.min_r2[l] < d_s2,
             min_distance: self.min_r2[l].sqrt(),
+            min_clearance: f64::INFINITY,
             solver_failures: self.failures[l],
             nonfinite,
             init_failed: false,

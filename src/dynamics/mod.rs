@@ -4,6 +4,7 @@
 
 pub(crate) mod exp;
 pub(crate) mod lanes;
+pub(crate) mod scene;
 
 use crate::qp::{PairConstraint, Qp, QpSolver, Vec3};
 use crate::rng::{sample_initial_into, InitShape, Stream};
@@ -137,6 +138,8 @@ pub struct RolloutSummary {
     pub collided: bool,
     /// min over k = 0 … K and pairs of ‖x_i − x_j‖.
     pub min_distance: f64,
+    /// min over k = 0 … K and a scene's obstacles and walls of their h (+∞ without any).
+    pub min_clearance: f64,
     /// Steps whose QP was not solved (the control applied was the solver's best attempt); one
     /// makes the rollout an event (`failed`).
     pub solver_failures: u32,
@@ -165,6 +168,7 @@ impl RolloutSummary {
             violated: true,
             collided: false,
             min_distance: f64::INFINITY,
+            min_clearance: f64::INFINITY,
             solver_failures: 0,
             nonfinite: false,
             init_failed: true,
@@ -235,6 +239,9 @@ pub fn init_shape(sc: &Scenario) -> InitShape {
     match sc.init {
         Init::Box => InitShape::Box { lo: sc.box_lo as f32, hi: sc.box_hi as f32 },
         Init::Circle => InitShape::Circle { radius: sc.radius as f32 },
+        // Listed starts are the scene's own (`scene::draw_starts`); a box stands in for the
+        // kernels' shape, never drawn from.
+        Init::Listed | Init::Arena => InitShape::Box { lo: sc.box_lo as f32, hi: sc.box_hi as f32 },
     }
 }
 
@@ -313,7 +320,9 @@ fn htilde_extremes(
     out: &mut RolloutSummary,
 ) {
     for (p, c) in cons.iter().enumerate() {
-        let ht = h[p] + psi * a_vec[p].dot(u[c.i] - u[c.j]);
+        // A one-agent barrier's partner (an obstacle, a wall) does not move.
+        let partner = if c.j == c.i { Vec3::ZERO } else { u[c.j] };
+        let ht = h[p] + psi * a_vec[p].dot(u[c.i] - partner);
         let e = &mut out.pairs[p];
         e.hmin = e.hmin.min(ht);
         e.hmax = e.hmax.max(ht);
@@ -350,6 +359,33 @@ pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
 
 const MAX_PAIRS: usize = crate::scenario::pair_count(MAX_AGENTS);
 
+/// The constraints of every barrier of `sc` in report order (i, j set): the pairs, then a
+/// scene's.
+pub(crate) fn barrier_constraints(sc: &Scenario) -> Vec<PairConstraint> {
+    if sc.has_scene() {
+        scene::barrier_constraints(sc)
+    } else {
+        pair_constraints(sc.agents)
+    }
+}
+
+/// Every barrier's terms at `x` (`barriers` = `sc.barrier_list()`): the paper model's
+/// `step_terms`, or a scene's.
+pub(crate) fn barrier_terms(
+    sc: &Scenario,
+    barriers: &[crate::scenario::Barrier],
+    x: &[Vec3],
+    cons: &mut [PairConstraint],
+    a_vec: &mut [Vec3],
+    h: &mut [f64],
+) {
+    if sc.has_scene() {
+        scene::scene_terms(sc, barriers, x, cons, a_vec, h);
+    } else {
+        step_terms(sc, x, cons, a_vec, h);
+    }
+}
+
 /// Runs rollout `index` of `sc` with `solver`; `observer` sees every step (used by `--trace`).
 pub fn simulate<S: QpSolver + ?Sized>(
     sc: &Scenario,
@@ -357,6 +393,9 @@ pub fn simulate<S: QpSolver + ?Sized>(
     solver: &mut S,
     observer: Option<&mut dyn FnMut(StepView)>,
 ) -> RolloutSummary {
+    if sc.has_scene() {
+        return simulate_scene(sc, index, solver, observer);
+    }
     // The state lives in fixed-size arrays (no allocation in the loop); small N gets small ones.
     if sc.agents <= 3 {
         simulate_in::<S, 3, 3>(sc, index, solver, observer)
@@ -367,11 +406,12 @@ pub fn simulate<S: QpSolver + ?Sized>(
     }
 }
 
+/// The paper model's rollout: pairs only, in arrays of `A` agents and `P` pairs.
 fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
     sc: &Scenario,
     index: u64,
     solver: &mut S,
-    mut observer: Option<&mut dyn FnMut(StepView)>,
+    observer: Option<&mut dyn FnMut(StepView)>,
 ) -> RolloutSummary {
     let n_agents = sc.agents;
     let n_pairs = sc.pairs();
@@ -391,18 +431,12 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
     if !ok {
         return RolloutSummary::init_failed(index, n_pairs);
     }
-    let mut out = RolloutSummary { init_failed: false, violated: false, ..RolloutSummary::init_failed(index, n_pairs) };
-
     let mut x = [Vec3::ZERO; A];
     let mut goals = [Vec3::ZERO; A];
     for i in 0..n_agents {
         x[i] = widen(&start[i]);
         goals[i] = widen(&goal32[i]);
     }
-    let (x, goals) = (&mut x[..n_agents], &goals[..n_agents]);
-    let mut u = [Vec3::ZERO; A];
-    let mut u_nom = [Vec3::ZERO; A];
-    let (u, u_nom) = (&mut u[..n_agents], &mut u_nom[..n_agents]);
     let mut cons = [PairConstraint { i: 0, j: 0, c: Vec3::ZERO, b: 0.0 }; P];
     let mut p = 0;
     for i in 0..n_agents {
@@ -412,27 +446,106 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
             p += 1;
         }
     }
-    let cons = &mut cons[..n_pairs];
-    let mut a_vec = [Vec3::ZERO; P];
-    let mut h = [0.0; P];
-    let mut prev_ht = [0.0; P];
-    let (a_vec, h, prev_ht) = (&mut a_vec[..n_pairs], &mut h[..n_pairs], &mut prev_ht[..n_pairs]);
-
+    let (mut u, mut u_nom) = ([Vec3::ZERO; A], [Vec3::ZERO; A]);
+    let (mut a_vec, mut h, mut prev_ht) = ([Vec3::ZERO; P], [0.0; P], [0.0; P]);
     let d_s2 = sc.d_safe * sc.d_safe;
-    let mut min_r2 = f64::INFINITY;
+    let mut terms = |x: &[Vec3], cons: &mut [PairConstraint], a_vec: &mut [Vec3], h: &mut [f64]| {
+        let (lo, hi) = step_terms(sc, x, cons, a_vec, h);
+        // A pair closer than d_s has h = r² − d_s² < 0 (the collision test r² < d_s²).
+        scene::StepExtremes { pair_r2: (lo, hi), min_h: lo - d_s2, clearance: f64::INFINITY }
+    };
+    let state = Rollout {
+        x: &mut x[..n_agents],
+        goals: &goals[..n_agents],
+        u: &mut u[..n_agents],
+        u_nom: &mut u_nom[..n_agents],
+        cons: &mut cons[..n_pairs],
+        a_vec: &mut a_vec[..n_pairs],
+        h: &mut h[..n_pairs],
+        prev_ht: &mut prev_ht[..n_pairs],
+    };
+    rollout_loop(sc, &stream, index, state, &mut terms, solver, observer)
+}
 
+/// A scene's rollout: its barriers after the pairs, its starts drawn by `scene::draw_starts`.
+fn simulate_scene<S: QpSolver + ?Sized>(
+    sc: &Scenario,
+    index: u64,
+    solver: &mut S,
+    observer: Option<&mut dyn FnMut(StepView)>,
+) -> RolloutSummary {
+    let (n, m) = (sc.agents, sc.barriers());
+    let stream = Stream::new(sc.seed, index);
+    solver.new_rollout();
+    let (mut x, mut goals) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
+    if !scene::draw_starts(sc, &stream, &mut x, &mut goals) {
+        return RolloutSummary::init_failed(index, m);
+    }
+    let barriers = sc.barrier_list();
+    let mut cons = scene::barrier_constraints(sc);
+    let (mut u, mut u_nom) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
+    let (mut a_vec, mut h, mut prev_ht) = (vec![Vec3::ZERO; m], vec![0.0; m], vec![0.0; m]);
+    let mut terms = |x: &[Vec3], cons: &mut [PairConstraint], a_vec: &mut [Vec3], h: &mut [f64]| {
+        scene::scene_terms(sc, &barriers, x, cons, a_vec, h)
+    };
+    let state = Rollout {
+        x: &mut x,
+        goals: &goals,
+        u: &mut u,
+        u_nom: &mut u_nom,
+        cons: &mut cons,
+        a_vec: &mut a_vec,
+        h: &mut h,
+        prev_ht: &mut prev_ht,
+    };
+    rollout_loop(sc, &stream, index, state, &mut terms, solver, observer)
+}
+
+/// A rollout's state and each step's barrier terms, one entry a barrier.
+struct Rollout<'a> {
+    x: &'a mut [Vec3],
+    goals: &'a [Vec3],
+    u: &'a mut [Vec3],
+    u_nom: &'a mut [Vec3],
+    cons: &'a mut [PairConstraint],
+    a_vec: &'a mut [Vec3],
+    h: &'a mut [f64],
+    prev_ht: &'a mut [f64],
+}
+
+/// Steps k = 0 … K of one rollout from its starts: `terms` gives each step's barriers, the QP
+/// filters the nominal control, h̃ and the extremes are recorded, the state moves.
+fn rollout_loop<S, T>(
+    sc: &Scenario,
+    stream: &Stream,
+    index: u64,
+    st: Rollout,
+    terms: &mut T,
+    solver: &mut S,
+    mut observer: Option<&mut dyn FnMut(StepView)>,
+) -> RolloutSummary
+where
+    S: QpSolver + ?Sized,
+    T: FnMut(&[Vec3], &mut [PairConstraint], &mut [Vec3], &mut [f64]) -> scene::StepExtremes,
+{
+    let Rollout { x, goals, u, u_nom, cons, a_vec, h, prev_ht } = st;
+    let mut out =
+        RolloutSummary { init_failed: false, violated: false, ..RolloutSummary::init_failed(index, cons.len()) };
+    let (mut min_r2, mut min_h) = (f64::INFINITY, f64::INFINITY);
     for k in 0..=sc.steps {
         // Distances at x_k (checked for k = 0 … K), then the constraints of step k.
-        let (lo, hi) = step_terms(sc, x, cons, a_vec, h);
-        min_r2 = min_r2.min(lo);
-        out.max_r2 = out.max_r2.max(hi);
+        let e = terms(x, cons, a_vec, h);
+        min_r2 = min_r2.min(e.pair_r2.0);
+        out.max_r2 = out.max_r2.max(e.pair_r2.1);
+        min_h = min_h.min(e.min_h);
+        out.min_clearance = out.min_clearance.min(e.clearance);
         if k == sc.steps {
             if let Some(obs) = observer.as_mut() {
                 obs(StepView { step: k, x, u: None, u_nom: None });
             }
             break;
         }
-        for i in 0..n_agents {
+        for i in 0..x.len() {
             u_nom[i] = nominal_control(sc, &x[i], &goals[i]);
         }
         let qp = Qp { dim: sc.dim, u_nom, constraints: cons };
@@ -443,14 +556,14 @@ fn simulate_in<S: QpSolver + ?Sized, const A: usize, const P: usize>(
         if let Some(obs) = observer.as_mut() {
             obs(StepView { step: k, x, u: Some(u), u_nom: Some(u_nom) });
         }
-        if !state_update(sc, &stream, k, x, u) {
+        if !state_update(sc, stream, k, x, u) {
             out.nonfinite = true;
             break;
         }
     }
 
     out.min_distance = min_r2.sqrt();
-    out.collided = min_r2 < d_s2;
+    out.collided = min_h < 0.0;
     out.violated |= out.nonfinite || out.pairs.iter().any(|p| p.hmin < 0.0 || p.hmin.is_nan());
     out
 }

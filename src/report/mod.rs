@@ -7,7 +7,7 @@ pub mod sweep;
 pub mod tables;
 
 use crate::certificate::Certificate;
-use crate::dynamics::{pair_list, RolloutSummary, StepView};
+use crate::dynamics::{RolloutSummary, StepView};
 use crate::scenario::Scenario;
 use std::fmt::Write as _;
 
@@ -205,23 +205,27 @@ pub fn sequential_failures(decided: &crate::score::Counts, calibration: &crate::
     out
 }
 
-/// The per-rollout CSV header (docs/design.md §8).
-pub fn rollouts_csv_header(agents: usize) -> String {
+/// The per-rollout CSV header (docs/design.md §8): per barrier hmin and hmax (a pair i-j as
+/// `hmin_i_j`, a scene's `hmin_0_o1`, `hmin_0_x_lo`), and a scene's `min_clearance`.
+pub fn rollouts_csv_header(sc: &Scenario) -> String {
     let mut h = String::from("rollout,group");
-    for (i, j) in pair_list(agents) {
-        let _ = write!(h, ",hmin_{i}_{j},hmax_{i}_{j}");
+    for b in sc.barrier_list() {
+        let n = b.name().replace('-', "_");
+        let _ = write!(h, ",hmin_{n},hmax_{n}");
     }
-    h.push_str(",min_distance,violated,collided,solver_failures,nonfinite,init_failed,z\n");
+    h.push_str(",min_distance,violated,collided,solver_failures,nonfinite,init_failed,z");
+    h.push_str(if sc.has_scene() { ",min_clearance\n" } else { "\n" });
     h
 }
 
 /// Appends one group's rows; floats use `{:?}`, which round-trips.
-pub fn rollouts_csv_rows(out: &mut String, group: usize, batch: &[RolloutSummary], z: &[f64]) {
+pub fn rollouts_csv_rows(out: &mut String, sc: &Scenario, group: usize, batch: &[RolloutSummary], z: &[f64]) {
     for (s, z) in batch.iter().zip(z) {
         let _ = write!(out, "{},{}", s.index, group);
         for p in &s.pairs {
             let _ = write!(out, ",{:?},{:?}", p.hmin, p.hmax);
         }
+        let clearance = if sc.has_scene() { format!(",{:?}", s.min_clearance) } else { String::new() };
         let _ = writeln!(
             out,
             ",{:?},{},{},{},{},{},{:?}",
@@ -233,6 +237,11 @@ pub fn rollouts_csv_rows(out: &mut String, group: usize, batch: &[RolloutSummary
             u8::from(s.init_failed),
             z
         );
+        if !clearance.is_empty() {
+            out.pop();
+            out.push_str(&clearance);
+            out.push('\n');
+        }
     }
 }
 

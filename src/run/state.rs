@@ -148,7 +148,7 @@ impl RunState {
         }
         let (done_groups, done_reference) = (self.next_group - groups.start, self.next_reference - reference.start);
         let pairs = match sc.normalizer {
-            Normalizer::Calibrated | Normalizer::Fixed(_) => sc.pairs(),
+            Normalizer::Calibrated | Normalizer::Fixed(_) => sc.barriers(),
             Normalizer::Group | Normalizer::Rollout => 0,
         };
         let h = &self.normalizer_values;
@@ -290,7 +290,8 @@ impl RunState {
                         "the plug-in constants (h_min, σ², c) must be finite, σ² and c ≥ 0".into(),
                     ));
                 }
-                let plugin = stats::theorem2_bound(r.plugin_h_min, r.plugin_sigma2, r.plugin_c, sc.steps, sc.pairs());
+                let plugin =
+                    stats::theorem2_bound(r.plugin_h_min, r.plugin_sigma2, r.plugin_c, sc.steps, sc.barriers());
                 if plugin.to_bits() != r.plugin.to_bits() {
                     return Err(bad(
                         &field("plugin"),

@@ -2,7 +2,7 @@
 //! which `Scenario::set` (TOML files and `--set`), `Scenario::validate`, `Scenario::to_toml`,
 //! `psicert keys` and the guide's key table all read.
 
-use super::{Event, Init, NoiseForm, Nominal, Normalizer, Num, Scenario, ScenarioError, MAX_AGENTS};
+use super::{ClassK, Event, Init, NoiseForm, Nominal, Normalizer, Num, Scenario, ScenarioError, MAX_AGENTS};
 use std::fmt;
 
 /// One config key.
@@ -88,13 +88,14 @@ pub const KEYS: &[Key] = &[
         "alpha",
         // With a·Δt ≤ 1 the discrete closed loop keeps h ≥ 0 (design.md, "Choices"), so Theorem 1
         // holds step by step and not only in continuous time.
+        // (A cubic α binds only where h is small, a·Δt·h² ≪ 1: no bound on a.)
         real!(alpha, Positive, |s| {
-            if s.alpha * s.dt > 1.0 + 1e-12 {
+            if s.class_k == ClassK::Linear && s.alpha * s.dt > 1.0 + 1e-12 {
                 return Err(out_of_range("alpha", Num(s.alpha), format!("0 < alpha ≤ 1/dt = {}", Num(1.0 / s.dt))));
             }
             Ok(())
         }),
-        "0 < alpha ≤ 1/dt",
+        "0 < alpha ≤ 1/dt (linear class_k)",
         "slope a of the linear class-K α(s) = a s",
     ),
     key("epsilon", real!(epsilon, Positive), "> 0", "ε in A_ij = d / sqrt(r² + ε²) · exp(−r²) (eq. 3)"),
@@ -114,9 +115,9 @@ pub const KEYS: &[Key] = &[
     key("v_max", real!(v_max, Positive), "> 0", "saturation norm of the goal controller"),
     key(
         "init",
-        choice!(init, ["box" => Init::Box, "circle" => Init::Circle]),
-        "\"box\" | \"circle\"",
-        "initial configuration: uniform box, or circle/sphere with antipodal goals",
+        choice!(init, ["box" => Init::Box, "circle" => Init::Circle, "listed" => Init::Listed, "arena" => Init::Arena]),
+        "\"box\" | \"circle\" | \"listed\" | \"arena\"",
+        "initial configuration: uniform box, circle/sphere with antipodal goals, the [[agent]] list, or uniform in the arena",
     ),
     key("box_lo", real!(box_lo, Finite), "|box_lo| ≤ 1e18, < box_hi", "lower corner of the box (every coordinate)"),
     key(
@@ -192,6 +193,36 @@ pub const KEYS: &[Key] = &[
     ),
 ];
 
+/// The scene's keys (docs/design.md §13): set, shown and written like the others, but only when
+/// they differ from their defaults does the config mention them, so a scenario without a scene
+/// records exactly the paper model's config. Their ranges are `Scenario::check_scene`'s; the
+/// scene's tables (`[arena]`, `[[agent]]`, `[[obstacle]]`) follow them in a config file.
+pub const SCENE_KEYS: &[Key] = &[
+    key(
+        "class_k",
+        choice!(class_k, ["linear" => ClassK::Linear, "cubic" => ClassK::Cubic]),
+        "\"linear\" | \"cubic\"",
+        "class-K function α(s) = a s, or a s³ (pairs, obstacles and walls)",
+    ),
+    key(
+        "wall_gain",
+        Kind::Real {
+            get: |s| s.wall_gain.unwrap_or(1.0),
+            set: |s, v| s.wall_gain = Some(v),
+            range: Range::Positive,
+            also: None,
+        },
+        "> 0 (default: alpha)",
+        "a_w, the walls' class-K gain",
+    ),
+    key(
+        "jitter",
+        real!(jitter, NonNegative),
+        "≥ 0, 0 unless init = \"listed\"",
+        "radius of the ball each listed start is moved within",
+    ),
+];
+
 /// A key checked early, right after the one named first: the swarm preset derives its radius
 /// and v_max from min_separation, so a bad min_separation must be the error shown, not theirs.
 const CHECKED_EARLY: (&str, &str) = ("d_safe", "min_separation");
@@ -199,13 +230,19 @@ const CHECKED_EARLY: (&str, &str) = ("d_safe", "min_separation");
 impl Key {
     /// The key of that name.
     pub fn named(name: &str) -> Option<&'static Key> {
-        KEYS.iter().find(|k| k.key == name)
+        KEYS.iter().chain(SCENE_KEYS).find(|k| k.key == name)
     }
 
-    /// The key's value in `sc`, as TOML writes it (strings quoted).
+    /// The key's value in `sc`, as TOML writes it (strings quoted); a scene key at its default
+    /// is not recorded, and shows as its default.
     pub fn value(&self, sc: &Scenario) -> String {
         match &serde_json::to_value(sc).expect("a scenario serialises")[self.key] {
             serde_json::Value::String(s) => format!("\"{s}\""),
+            serde_json::Value::Null => match self.key {
+                "class_k" => "\"linear\"".into(),
+                "jitter" => "0.0".into(),
+                _ => "alpha".into(),
+            },
             other => other.to_string(),
         }
     }
@@ -268,7 +305,7 @@ impl Scenario {
         match Key::named(key) {
             Some(k) => k.set(self, v),
             None => {
-                let known: Vec<&str> = KEYS.iter().map(|k| k.key).collect();
+                let known: Vec<&str> = KEYS.iter().chain(SCENE_KEYS).map(|k| k.key).collect();
                 Err(ScenarioError::UnknownKey { key: key.into(), known: known.join(", ") })
             }
         }
@@ -286,9 +323,14 @@ impl Scenario {
         Ok(())
     }
 
-    /// The config as a TOML table with every key, in `KEYS` order.
+    /// The config as TOML: every key in `KEYS` order, then the scene's keys that differ from
+    /// their defaults and its tables (nothing more without a scene).
     pub fn to_toml(&self) -> String {
-        KEYS.iter().map(|k| format!("{} = {}\n", k.key, k.value(self))).collect()
+        let json = serde_json::to_value(self).expect("a scenario serialises");
+        let scene = SCENE_KEYS.iter().filter(|k| !json[k.key].is_null());
+        let mut out: String = KEYS.iter().chain(scene).map(|k| format!("{} = {}\n", k.key, k.value(self))).collect();
+        out.push_str(&self.scene_toml());
+        out
     }
 }
 

@@ -4,8 +4,10 @@
 //! output, so a certificate can be re-run from the config it carries.
 
 mod keys;
+mod scene;
 
-pub use keys::{Key, KEYS};
+pub use keys::{Key, KEYS, SCENE_KEYS};
+pub use scene::{AgentSpec, Arena, Barrier, ClassK, Obstacle};
 
 use keys::allowed;
 use serde::{Serialize, Serializer};
@@ -47,7 +49,7 @@ pub enum ScenarioError {
         expected: String,
     },
     /// A preset name that does not exist.
-    #[error("unknown preset `{0}`; presets: paper, crossing, swarm")]
+    #[error("unknown preset `{0}`; presets: paper, crossing, swarm, robotarium")]
     UnknownPreset(String),
     /// A config file that cannot be read or parsed.
     #[error("config file {path}: {message}")]
@@ -115,6 +117,12 @@ pub enum Init {
     Box,
     /// On a circle (sphere for n = 3); goals antipodal.
     Circle,
+    /// Each agent's start and goal from the scene's `[[agent]]` list (a start moved by the
+    /// jitter, if any).
+    Listed,
+    /// Uniform in the arena less each agent's radius (box_lo..box_hi on an axis without walls);
+    /// goals likewise.
+    Arena,
 }
 
 /// Which per-rollout outcome is the Bernoulli event X_p (docs/design.md §5).
@@ -308,6 +316,28 @@ pub struct Scenario {
     pub calibration_rollouts: usize,
     /// P_ref, size of the reference batch.
     pub reference_rollouts: usize,
+    /// α(s) = a s or a s³ (the scene; linear unless set).
+    #[serde(skip_serializing_if = "is_default")]
+    pub class_k: ClassK,
+    /// a_w, the walls' class-K gain (a unless set).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wall_gain: Option<f64>,
+    /// s, the radius of the ball a listed start is moved within.
+    #[serde(skip_serializing_if = "is_default")]
+    pub jitter: f64,
+    /// The arena's walls per axis.
+    #[serde(skip_serializing_if = "Arena::is_empty")]
+    pub arena: Arena,
+    /// The listed agents (`init = "listed"`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub agent: Vec<AgentSpec>,
+    /// The static ball obstacles.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub obstacle: Vec<Obstacle>,
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 impl Default for Scenario {
@@ -342,6 +372,12 @@ impl Default for Scenario {
             normalizer: Normalizer::Calibrated,
             calibration_rollouts: 10_000,
             reference_rollouts: 100_000,
+            class_k: ClassK::Linear,
+            wall_gain: None,
+            jitter: 0.0,
+            arena: Arena::default(),
+            agent: Vec::new(),
+            obstacle: Vec::new(),
         }
     }
 }
@@ -416,7 +452,37 @@ impl Scenario {
                 Ok(Scenario { nominal: Nominal::Goal, init: Init::Circle, theta: 0.01, ..Scenario::default() })
             }
             "swarm" => Ok(Scenario { agents: SWARM_AGENTS, ..Scenario::default() }.swarm()),
+            "robotarium" => Ok(Scenario::robotarium()),
             other => Err(ScenarioError::UnknownPreset(other.into())),
+        }
+    }
+
+    /// The `robotarium` preset (docs/design.md §13): the testbed's arena and barrier
+    /// certificates — ψ = 0, no disturbance margin, cubic class-K with gain 100 for pairs and 40
+    /// for the walls, safety distance 0.17 m between centres (radius 0.085 m a robot, the walls
+    /// that far inside the edges), inputs saturated at 0.15 m/s before the filter — under a
+    /// velocity disturbance of at most 0.01 m/s, ten robots driven from random starts to random
+    /// goals over 300 steps of 0.033 s (the testbed's control period, 10 s).
+    fn robotarium() -> Scenario {
+        Scenario {
+            agents: 10,
+            steps: 300,
+            dt: 0.033,
+            d_safe: 0.17,
+            w_bar: 0.01,
+            psi: 0.0,
+            alpha: 100.0,
+            robust_margin: false,
+            nominal: Nominal::Goal,
+            kp: 1.0,
+            v_max: 0.15,
+            init: Init::Arena,
+            min_separation: 0.2,
+            event: Event::Collision,
+            class_k: ClassK::Cubic,
+            wall_gain: Some(40.0),
+            arena: Arena { x: Some([-1.6, 1.6]), y: Some([-1.0, 1.0]), z: None },
+            ..Scenario::default()
         }
     }
 
@@ -468,7 +534,11 @@ impl Scenario {
             return Err(ScenarioError::SweepTable);
         }
         for (k, v) in table {
-            self.set(k, v)?;
+            if scene::TABLES.contains(&k.as_str()) {
+                self.set_table(k, v)?;
+            } else {
+                self.set(k, v)?;
+            }
         }
         Ok(())
     }
@@ -495,7 +565,7 @@ impl Scenario {
     /// Whether every step's QP has the closed form (every constraint a pair, N ≤ 3): the one
     /// rule by which each backend picks the closed form, and the dual method otherwise.
     pub fn closed_form(&self) -> bool {
-        self.agents <= crate::qp::closed::CLOSED_FORM_AGENTS
+        self.agents <= crate::qp::closed::CLOSED_FORM_AGENTS && !self.has_scene()
     }
 
     /// The scenario, validated: what the backends and the runs take.
@@ -507,6 +577,7 @@ impl Scenario {
     /// f32 sampler's range, room for the starts, a held batch's memory.
     pub fn validate(&self) -> Result<(), ScenarioError> {
         self.check_keys()?;
+        self.check_scene()?;
         self.check_sampled_range()?;
         self.check_starts_fit()?;
         self.check_held()
@@ -560,6 +631,8 @@ impl Scenario {
         match self.init {
             Init::Box => keys.extend([("box_lo", self.box_lo), ("box_hi", self.box_hi)]),
             Init::Circle => keys.push(("radius", self.radius)),
+            Init::Listed => keys.push(("jitter", self.jitter)),
+            Init::Arena => keys.extend([("box_lo", self.box_lo), ("box_hi", self.box_hi)]),
         }
         for (key, v) in keys {
             // A coordinate may be 0 or tiny; a length (a separation, the noise, a radius) is a
@@ -596,6 +669,9 @@ impl Scenario {
             Err(ScenarioError::OutOfRange { key: key.into(), value: Num(value).to_string(), allowed })
         };
         match (self.init, self.dim) {
+            // Listed starts are checked as given (`check_scene`); the arena's room is the share
+            // of failed draws' to judge.
+            (Init::Listed | Init::Arena, _) => {}
             (Init::Circle, dim) => {
                 // The least radius with room for N points s apart.
                 let least = if dim == 2 {
@@ -688,7 +764,7 @@ impl TryFrom<Scenario> for ValidScenario {
 /// The memory model of a held batch (`record_bytes`), asserted at compile time against the
 /// record's own types (`dynamics`): a record's bytes, the bytes of one pair's extremes on the
 /// heap, and the pairs a record holds in place.
-pub(crate) const RECORD_BYTES: u64 = 112;
+pub(crate) const RECORD_BYTES: u64 = 120;
 pub(crate) const PAIR_BYTES: u64 = 16;
 pub(crate) const INLINE_PAIRS: usize = 3;
 

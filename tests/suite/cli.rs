@@ -123,12 +123,13 @@ fn config_round_trips_and_keys_are_listed() {
     assert_eq!(String::from_utf8(again.stdout).unwrap(), toml);
 
     let keys = String::from_utf8(psicert(&["keys"]).stdout).unwrap();
-    for k in psicert::scenario::KEYS {
+    let every = || psicert::scenario::KEYS.iter().chain(psicert::scenario::SCENE_KEYS);
+    for k in every() {
         assert!(keys.contains(k.key), "keys lacks {}", k.key);
     }
     // The guide's key table is the one `psicert keys --markdown` prints from the declarations.
     let table = String::from_utf8(psicert(&["keys", "--markdown"]).stdout).unwrap();
-    assert_eq!(table.lines().count(), psicert::scenario::KEYS.len() + 2);
+    assert_eq!(table.lines().count(), every().count() + 2);
     let guide = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/guide.md")).unwrap();
     assert!(guide.contains(&table), "docs/guide.md's key table differs from `psicert keys --markdown`:\n{table}");
 }

@@ -10,6 +10,7 @@ mod experiment;
 mod files;
 mod replay;
 mod run;
+mod scene;
 mod sequential;
 mod slurm;
 mod stats;

@@ -243,6 +243,7 @@ pub fn decode(words: &[u32], slots: usize, pairs: usize, index: u64) -> RolloutS
         violated: tail.flags & FLAG_VIOLATED != 0,
         collided: tail.flags & FLAG_COLLIDED != 0,
         min_distance: widen(tail.min_r2).sqrt(),
+        min_clearance: f64::INFINITY,
         solver_failures: tail.solver_failures,
         nonfinite: tail.flags & FLAG_NONFINITE != 0,
         init_failed: tail.flags & FLAG_INIT_FAILED != 0,

@@ -246,7 +246,7 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
                 ("box_hi", sc.box_hi)
             }
         }
-        Init::Circle => ("radius", sc.radius),
+        Init::Circle | Init::Listed | Init::Arena => ("radius", sc.radius),
     };
     let term = sc.alpha.max(1.0) * (1.0 + sc.psi) * (4.0 * sc.dim as f64 * e * e + sc.d_safe * sc.d_safe);
     if term > F32_STEP_LIMIT {
@@ -296,6 +296,9 @@ impl Backend for GpuBackend {
     }
 
     fn check(&self, sc: &ValidScenario) -> Result<(), BackendError> {
+        if sc.has_scene() {
+            return Err(BackendError::Scene { backend: "gpu" });
+        }
         if sc.agents > GPU_AGENTS {
             return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint: "" });
         }
