@@ -254,7 +254,18 @@ pub fn parse_trace(text: &str) -> Result<Vec<TraceRollout>, ParseError> {
 /// Trajectories of up to six rollouts, one panel each: paths, start (○) and goal-side end (■),
 /// and safety discs of diameter d_s around the agents at the step of closest approach (two
 /// discs overlap exactly when the pair is closer than d_s).
-pub fn trace_png(rollouts: &[TraceRollout], d_safe: f64, title: &str, provenance: &str) -> std::io::Result<Vec<u8>> {
+pub fn trace_png(
+    rollouts: &[TraceRollout],
+    d_safe: f64,
+    scene: Option<&psicert::Scenario>,
+    title: &str,
+    provenance: &str,
+) -> std::io::Result<Vec<u8>> {
+    // A scene's radii, its obstacles (x, y, ρ) and its arena's walls on the plotted axes.
+    let radius = |i: usize| scene.map_or(d_safe / 2.0, |sc| sc.radius_of(i));
+    let obstacles: Vec<(f64, f64, f64)> =
+        scene.map_or(Vec::new(), |sc| sc.obstacle.iter().map(|o| (o.center[0], o.center[1], o.radius)).collect());
+    let walls = scene.map(|sc| (sc.arena.x, sc.arena.y));
     fonts();
     let size = TRACE_SIZE;
     let shown = &rollouts[..rollouts.len().min(6)];
@@ -267,8 +278,18 @@ pub fn trace_png(rollouts: &[TraceRollout], d_safe: f64, title: &str, provenance
         let root = root.titled(title, ("sans-serif", 24)).map_err(err)?;
         for (area, r) in root.split_evenly((rows, cols)).iter().zip(shown) {
             let all = || r.paths.iter().flatten();
-            let (x0, x1) = range(all().map(|p| p.0), 0.0);
-            let (y0, y1) = range(all().map(|p| p.1), 0.0);
+            let mut xs: Vec<f64> = all().map(|p| p.0).collect();
+            let mut ys: Vec<f64> = all().map(|p| p.1).collect();
+            for &(ox, oy, rho) in &obstacles {
+                xs.extend([ox - rho, ox + rho]);
+                ys.extend([oy - rho, oy + rho]);
+            }
+            if let Some((wx, wy)) = walls {
+                xs.extend(wx.into_iter().flatten());
+                ys.extend(wy.into_iter().flatten());
+            }
+            let (x0, x1) = range(xs.into_iter(), 0.0);
+            let (y0, y1) = range(ys.into_iter(), 0.0);
             // Equal scales: a square window around the data, padded by a disc radius.
             let half = ((x1 - x0).max(y1 - y0) / 2.0 + d_safe) * 1.05;
             let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
@@ -287,6 +308,25 @@ pub fn trace_png(rollouts: &[TraceRollout], d_safe: f64, title: &str, provenance
                 .light_line_style(RGBColor(238, 238, 238))
                 .draw()
                 .map_err(err)?;
+            let disc = |c: (f64, f64), rad: f64| -> Vec<(f64, f64)> {
+                (0..48)
+                    .map(|k| {
+                        let t = k as f64 / 48.0 * std::f64::consts::TAU;
+                        (c.0 + rad * t.cos(), c.1 + rad * t.sin())
+                    })
+                    .collect()
+            };
+            for &(ox, oy, rho) in &obstacles {
+                let grey = RGBColor(150, 150, 150);
+                chart.draw_series(std::iter::once(Polygon::new(disc((ox, oy), rho), grey.mix(0.6).filled()))).map_err(err)?;
+            }
+            if let Some((wx, wy)) = walls {
+                // An axis without walls spans the window.
+                let [xl, xh] = wx.unwrap_or([cx - half, cx + half]);
+                let [yl, yh] = wy.unwrap_or([cy - half, cy + half]);
+                let frame = vec![(xl, yl), (xh, yl), (xh, yh), (xl, yh), (xl, yl)];
+                chart.draw_series(std::iter::once(PathElement::new(frame, BLACK.stroke_width(3)))).map_err(err)?;
+            }
             let steps = r.paths.iter().map(|p| p.len()).min().unwrap_or(0);
             let closest = (0..steps)
                 .min_by(|&a, &b| {
@@ -306,13 +346,7 @@ pub fn trace_png(rollouts: &[TraceRollout], d_safe: f64, title: &str, provenance
             for (i, path) in r.paths.iter().enumerate() {
                 let color = PALETTE[i % PALETTE.len()];
                 if let Some(&c) = path.get(closest) {
-                    let disc: Vec<(f64, f64)> = (0..48)
-                        .map(|k| {
-                            let t = k as f64 / 48.0 * std::f64::consts::TAU;
-                            (c.0 + d_safe / 2.0 * t.cos(), c.1 + d_safe / 2.0 * t.sin())
-                        })
-                        .collect();
-                    chart.draw_series(std::iter::once(Polygon::new(disc, color.mix(0.25).filled()))).map_err(err)?;
+                    chart.draw_series(std::iter::once(Polygon::new(disc(c, radius(i)), color.mix(0.25).filled()))).map_err(err)?;
                 }
                 chart
                     .draw_series(LineSeries::new(path.iter().copied(), color.stroke_width(2)))

@@ -266,7 +266,17 @@ pub(crate) fn plot_trace(args: &PlotTraceArgs) -> Result<ExitCode> {
     let provenance: Vec<&str> =
         text.lines().take_while(|l| l.starts_with('#')).map(|l| l.trim_start_matches("# ")).collect();
     let title = format!("{} rollout(s) from {}", rollouts.len().min(6), args.trace.display());
-    let png = plot::trace_png(&rollouts, args.d_safe, &title, &provenance.join("\n"))?;
+    // A scene's trace records its arena, obstacles and radii in its config line: drawn too.
+    let scene = provenance
+        .iter()
+        .find_map(|l| l.strip_prefix("config: "))
+        .and_then(|c| c.split("; ").collect::<Vec<_>>().join("\n").parse::<toml::Table>().ok())
+        .and_then(|t| {
+            let mut sc = Scenario::default();
+            sc.apply_table(&t).ok().map(|_| sc)
+        })
+        .filter(Scenario::has_scene);
+    let png = plot::trace_png(&rollouts, args.d_safe, scene.as_ref(), &title, &provenance.join("\n"))?;
     let out = args.out.clone().unwrap_or_else(|| args.trace.with_extension("png"));
     let mut files = OutputSet::new();
     files.input("plot-trace", &args.trace)?;
