@@ -318,7 +318,9 @@ pub fn trace_png(
             };
             for &(ox, oy, rho) in &obstacles {
                 let grey = RGBColor(150, 150, 150);
-                chart.draw_series(std::iter::once(Polygon::new(disc((ox, oy), rho), grey.mix(0.6).filled()))).map_err(err)?;
+                chart
+                    .draw_series(std::iter::once(Polygon::new(disc((ox, oy), rho), grey.mix(0.6).filled())))
+                    .map_err(err)?;
             }
             if let Some((wx, wy)) = walls {
                 // An axis without walls spans the window.
@@ -346,7 +348,9 @@ pub fn trace_png(
             for (i, path) in r.paths.iter().enumerate() {
                 let color = PALETTE[i % PALETTE.len()];
                 if let Some(&c) = path.get(closest) {
-                    chart.draw_series(std::iter::once(Polygon::new(disc(c, radius(i)), color.mix(0.25).filled()))).map_err(err)?;
+                    chart
+                        .draw_series(std::iter::once(Polygon::new(disc(c, radius(i)), color.mix(0.25).filled())))
+                        .map_err(err)?;
                 }
                 chart
                     .draw_series(LineSeries::new(path.iter().copied(), color.stroke_width(2)))

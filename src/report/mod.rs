@@ -35,7 +35,7 @@ impl Provenance {
             backend: backend.name().into(),
             adapter: backend.adapter(),
             seed: sc.seed,
-            config: sc.to_toml().lines().collect::<Vec<_>>().join("; "),
+            config: sc.to_toml().lines().filter(|l| !l.is_empty()).collect::<Vec<_>>().join("; "),
         }
     }
 

@@ -87,3 +87,117 @@ fn bad_scenes_are_refused_by_entry() {
         "{err}"
     );
 }
+
+/// A scene's run split into shards, or stopped and resumed, gives the whole run's certificate
+/// byte for byte (its state files carry the scene); a sweep takes a scene key as an axis.
+#[test]
+fn scene_shards_merge_and_resume_to_the_whole_run() {
+    let dir = tmpdir("scene-shards");
+    let cfg = write(&dir, "scene.toml", SCENE);
+    let p = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    let base = ["--config", &cfg, "--backend", "cpu", "-q", "--set", "groups=6", "--set", "reference_rollouts=600"];
+    let run = |extra: &[&str]| {
+        let mut a = vec!["run"];
+        a.extend(base);
+        a.extend(extra);
+        psicert(&a)
+    };
+    assert!(run(&["--out", &p("whole.json")]).status.success());
+    assert!(run(&["--shard", "1/2", "--out", &p("p1.json")]).status.success());
+    assert!(run(&["--shard", "2/2", "--out", &p("p2.json")]).status.success());
+    assert!(psicert(&["merge", &p("p2.json"), &p("p1.json"), "--out", &p("merged.json")]).status.success());
+    let read = |n: &str| std::fs::read(dir.join(n)).unwrap();
+    assert_eq!(read("whole.json"), read("merged.json"));
+    let mut crash = crate::common::bin();
+    crash.env("PSICERT_ABORT_AFTER_CHECKPOINT", "1").arg("run").args(base);
+    crash.args(["--checkpoint", &p("ck.json"), "--checkpoint-every", "100", "--out", &p("r.json")]);
+    assert!(!crash.output().unwrap().status.success());
+    assert!(run(&["--resume", &p("ck.json"), "--out", &p("r.json")]).status.success());
+    assert_eq!(read("whole.json"), read("r.json"));
+    let sweep = psicert(&[
+        "sweep",
+        "--config",
+        &cfg,
+        "--backend",
+        "cpu",
+        "-q",
+        "--set",
+        "groups=4",
+        "--set",
+        "reference_rollouts=400",
+        "--grid",
+        "jitter=0.1,0.3",
+        "--grid",
+        "class_k=linear,cubic",
+        "--out-dir",
+        &p("sweep"),
+    ]);
+    assert!(sweep.status.success(), "{}", String::from_utf8_lossy(&sweep.stderr));
+    let csv = std::fs::read_to_string(dir.join("sweep/sweep.csv")).unwrap();
+    assert_eq!(csv.lines().filter(|l| !l.starts_with('#')).count(), 1 + 4, "{csv}");
+}
+
+/// A scenario with no scene is the paper model, byte for byte: the run JSON, rollouts CSV,
+/// trace and table of the crossing preset at N = 3 and of the swarm at N = 8 equal the files in
+/// tests/fixtures/paper-model, written by psicert before scenes existed (regenerate them with
+/// the same commands when the version or a number deliberately changes).
+#[test]
+fn the_paper_model_is_unchanged_by_scenes() {
+    let dir = tmpdir("paper-model");
+    let fixture = |n: &str| {
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/paper-model/").to_string() + n).unwrap()
+    };
+    let p = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    let crossing = psicert(&[
+        "run",
+        "--preset",
+        "crossing",
+        "--set",
+        "agents=3",
+        "--set",
+        "groups=2",
+        "--set",
+        "per_group=8",
+        "--set",
+        "reference_rollouts=32",
+        "--set",
+        "calibration_rollouts=16",
+        "--backend",
+        "cpu",
+        "-q",
+        "--out",
+        &p("crossing3.json"),
+        "--rollouts-csv",
+        &p("crossing3.csv"),
+        "--trace",
+        "1",
+        &p("crossing3-trace.csv"),
+    ]);
+    assert_eq!(crossing.stdout, fixture("crossing3.txt"));
+    let swarm = psicert(&[
+        "run",
+        "--preset",
+        "swarm",
+        "--set",
+        "agents=8",
+        "--set",
+        "groups=2",
+        "--set",
+        "per_group=4",
+        "--set",
+        "reference_rollouts=8",
+        "--set",
+        "calibration_rollouts=8",
+        "--backend",
+        "cpu",
+        "-q",
+        "--out",
+        &p("swarm8.json"),
+        "--rollouts-csv",
+        &p("swarm8.csv"),
+    ]);
+    assert_eq!(swarm.stdout, fixture("swarm8.txt"));
+    for f in ["crossing3.json", "crossing3.csv", "crossing3-trace.csv", "swarm8.json", "swarm8.csv"] {
+        assert!(std::fs::read(dir.join(f)).unwrap() == fixture(f), "{f} differs from the paper model's");
+    }
+}
