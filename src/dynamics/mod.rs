@@ -219,20 +219,8 @@ pub const fn pair_table<const P: usize>(agents: usize) -> [(usize, usize); P] {
     out
 }
 
-/// The pair after (i, j) in docs/design.md §8 order.
-const fn next_pair((i, j): (usize, usize), agents: usize) -> (usize, usize) {
-    if j + 1 < agents {
-        (i, j + 1)
-    } else {
-        (i + 1, i + 2)
-    }
-}
-
-/// The pairs (i, j), i < j, in docs/design.md §8 order.
-pub fn pair_list(agents: usize) -> Vec<(usize, usize)> {
-    let pairs = agents * agents.saturating_sub(1) / 2;
-    std::iter::successors(Some((0, 1)), |&p| Some(next_pair(p, agents))).take(pairs).collect()
-}
+use crate::scenario::next_pair;
+pub(crate) use crate::scenario::pair_list;
 
 /// The init shape of a scenario, in the f32 the sampler uses.
 pub fn init_shape(sc: &Scenario) -> InitShape {

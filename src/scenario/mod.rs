@@ -207,6 +207,21 @@ pub(crate) const fn pair_count(agents: usize) -> usize {
     agents * agents.saturating_sub(1) / 2
 }
 
+/// The pair after (i, j) in docs/design.md §8 order: (0,1), (0,2), …, (0,N−1), (1,2), …
+pub(crate) const fn next_pair((i, j): (usize, usize), agents: usize) -> (usize, usize) {
+    if j + 1 < agents {
+        (i, j + 1)
+    } else {
+        (i + 1, i + 2)
+    }
+}
+
+/// The pairs (i, j), i < j, in docs/design.md §8 order: the one pair list (barriers, the lane
+/// loop's pairs through `dynamics::pair_table`, the shaders' tables, the CSV columns).
+pub(crate) fn pair_list(agents: usize) -> Vec<(usize, usize)> {
+    std::iter::successors(Some((0, 1)), |&p| Some(next_pair(p, agents))).take(pair_count(agents)).collect()
+}
+
 /// N of the `swarm` preset.
 pub(crate) const SWARM_AGENTS: usize = 8;
 

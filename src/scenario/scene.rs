@@ -117,8 +117,7 @@ impl Scenario {
     /// Every barrier in report order (docs/design.md §13).
     pub fn barrier_list(&self) -> Vec<Barrier> {
         let n = self.agents;
-        let mut out: Vec<Barrier> =
-            crate::dynamics::pair_list(n).into_iter().map(|(i, j)| Barrier::Pair(i, j)).collect();
+        let mut out: Vec<Barrier> = super::pair_list(n).into_iter().map(|(i, j)| Barrier::Pair(i, j)).collect();
         for i in 0..n {
             out.extend((0..self.obstacle.len()).map(|o| Barrier::Obstacle(i, o)));
         }

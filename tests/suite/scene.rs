@@ -6,6 +6,14 @@ use crate::common::{psicert, tmpdir};
 
 const SCENE: &str = include_str!("../fixtures/scene.toml");
 
+/// The cpu backend on a small run of the scene at CFG.
+const SMALL: &str = "--config CFG --backend cpu -q --set groups=4 --set reference_rollouts=400";
+
+/// The arguments of a command line (no spaces inside one), the config file for CFG.
+fn words<'a>(line: &'a str, cfg: &'a str) -> Vec<&'a str> {
+    line.split_whitespace().map(|w| if w == "CFG" { cfg } else { w }).collect()
+}
+
 fn write(dir: &std::path::Path, name: &str, text: &str) -> String {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
@@ -24,22 +32,8 @@ fn a_scene_runs_and_is_recorded() {
     let again = write(&dir, "again.toml", &toml);
     assert_eq!(String::from_utf8(psicert(&["config", "--config", &again]).stdout).unwrap(), toml);
     let (out, csv) = (dir.join("c.json"), dir.join("r.csv"));
-    let run = psicert(&[
-        "run",
-        "--config",
-        &cfg,
-        "--backend",
-        "cpu",
-        "-q",
-        "--set",
-        "groups=4",
-        "--set",
-        "reference_rollouts=400",
-        "--out",
-        out.to_str().unwrap(),
-        "--rollouts-csv",
-        csv.to_str().unwrap(),
-    ]);
+    let (o, c) = (out.to_str().unwrap(), csv.to_str().unwrap());
+    let run = psicert(&words(&format!("run {SMALL} --out {o} --rollouts-csv {c}"), &cfg));
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(cert["config"]["obstacle"][0]["radius"], 0.8);
@@ -114,24 +108,8 @@ fn scene_shards_merge_and_resume_to_the_whole_run() {
     assert!(!crash.output().unwrap().status.success());
     assert!(run(&["--resume", &p("ck.json"), "--out", &p("r.json")]).status.success());
     assert_eq!(read("whole.json"), read("r.json"));
-    let sweep = psicert(&[
-        "sweep",
-        "--config",
-        &cfg,
-        "--backend",
-        "cpu",
-        "-q",
-        "--set",
-        "groups=4",
-        "--set",
-        "reference_rollouts=400",
-        "--grid",
-        "jitter=0.1,0.3",
-        "--grid",
-        "class_k=linear,cubic",
-        "--out-dir",
-        &p("sweep"),
-    ]);
+    let grid = format!("sweep {SMALL} --grid jitter=0.1,0.3 --grid class_k=linear,cubic --out-dir {}", p("sweep"));
+    let sweep = psicert(&words(&grid, &cfg));
     assert!(sweep.status.success(), "{}", String::from_utf8_lossy(&sweep.stderr));
     let csv = std::fs::read_to_string(dir.join("sweep/sweep.csv")).unwrap();
     assert_eq!(csv.lines().filter(|l| !l.starts_with('#')).count(), 1 + 4, "{csv}");
