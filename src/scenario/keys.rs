@@ -304,6 +304,14 @@ impl Scenario {
     pub fn set(&mut self, key: &str, v: &toml::Value) -> Result<(), ScenarioError> {
         match Key::named(key) {
             Some(k) => k.set(self, v),
+            None if super::scene::TABLES.contains(&key) => Err(ScenarioError::Type {
+                key: key.into(),
+                value: v.to_string(),
+                expected: format!(
+                    "a table of a config file ({}), not a value of --set",
+                    if key == "arena" { "[arena]".to_string() } else { format!("[[{key}]]") }
+                ),
+            }),
             None => {
                 let known: Vec<&str> = KEYS.iter().chain(SCENE_KEYS).map(|k| k.key).collect();
                 Err(ScenarioError::UnknownKey { key: key.into(), known: known.join(", ") })

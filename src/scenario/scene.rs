@@ -259,8 +259,13 @@ impl Scenario {
     /// radii > 0, an arena's lower bound below its upper, listed starts apart, outside every
     /// obstacle and inside the walls.
     pub(super) fn check_scene(&self) -> Result<(), ScenarioError> {
-        let finite = |what: &str, v: &[f64]| match v.iter().find(|x| !x.is_finite()) {
-            Some(x) => Err(out_of_range(what, Num(*x), "finite coordinates")),
+        // Magnitudes as the other lengths take them (`F32_SAMPLED_RANGE`): a coordinate, a radius
+        // or a bound of 1e300 would overflow the squares of a step.
+        let most = super::F32_SAMPLED_RANGE.1;
+        let finite = |what: &str, v: &[f64]| match v.iter().find(|x| !(x.is_finite() && x.abs() <= most)) {
+            Some(x) => {
+                Err(out_of_range(what, Num(*x), format!("finite coordinates of magnitude at most {}", Num(most))))
+            }
             None => Ok(()),
         };
         let dim_of = |what: &str, v: &[f64]| {
@@ -304,8 +309,12 @@ impl Scenario {
         }
         for (n, o) in self.obstacle.iter().enumerate() {
             dim_of(&format!("obstacle {}'s center", n + 1), &o.center)?;
-            if !(o.radius.is_finite() && o.radius > 0.0) {
-                return Err(out_of_range(&format!("obstacle {}'s radius", n + 1), Num(o.radius), "> 0"));
+            if !(o.radius.is_finite() && o.radius > 0.0 && o.radius <= most) {
+                return Err(out_of_range(
+                    &format!("obstacle {}'s radius", n + 1),
+                    Num(o.radius),
+                    format!("> 0, at most {}", Num(most)),
+                ));
             }
         }
         if self.init == super::Init::Listed && self.agent.len() != self.agents {
@@ -326,8 +335,12 @@ impl Scenario {
             dim_of(&format!("agent {}'s start", n + 1), &a.start)?;
             dim_of(&format!("agent {}'s goal", n + 1), &a.goal)?;
             if let Some(r) = a.radius {
-                if !(r.is_finite() && r > 0.0) {
-                    return Err(out_of_range(&format!("agent {}'s radius", n + 1), Num(r), "> 0"));
+                if !(r.is_finite() && r > 0.0 && r <= most) {
+                    return Err(out_of_range(
+                        &format!("agent {}'s radius", n + 1),
+                        Num(r),
+                        format!("> 0, at most {}", Num(most)),
+                    ));
                 }
             }
         }

@@ -73,6 +73,11 @@ fn bad_scenes_are_refused_by_entry() {
         assert!(!o.status.success() && err.contains(needle), "{to}: {err}");
         assert!(!out.exists(), "{to}: an output was written");
     }
+    let set = psicert(&["run", "--set", "obstacle=3", "-q"]);
+    assert!(String::from_utf8_lossy(&set.stderr).contains("obstacle = 3: expected a table of a config file ([[obstacle]])"));
+    let huge = write(&dir, "huge.toml", &SCENE.replacen("radius = 0.8", "radius = 1e300", 1));
+    let o = psicert(&["run", "--config", &huge, "-q"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("obstacle 1's radius = 1e300: must be > 0, at most 1e18"));
     let cfg = write(&dir, "scene.toml", SCENE);
     let gpu = psicert(&["run", "--config", &cfg, "--backend", "gpu", "-q"]);
     let err = String::from_utf8_lossy(&gpu.stderr);
