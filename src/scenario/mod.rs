@@ -1,7 +1,9 @@
-//! Every parameter of a run (docs/design.md §8), its default, its allowed range, and `validate()`.
+//! Every parameter of a run (docs/design.md §8), its default, its allowed range, and `validate()`;
+//! `keys` declares the keys, `scene` the world beyond the paper's model (§13).
 //!
-//! One flat set of keys serves the TOML file, `--set key=value`, and the config recorded in every
-//! output, so a certificate can be re-run from the config it carries.
+//! One flat set of keys (and, for a scene, its tables) serves the TOML file, `--set key=value`,
+//! and the config recorded in every output, so a certificate can be re-run from the config it
+//! carries.
 
 mod keys;
 mod scene;
