@@ -51,7 +51,7 @@ pub use certificate::Certificate;
 pub use dynamics::RolloutSummary;
 pub use error::Error;
 pub use run::{certify, certify_with, run_fixed, run_fixed_with};
-pub use scenario::{Scenario, ScenarioError};
+pub use scenario::{Scenario, ScenarioError, ValidScenario};
 
 /// The QP solvers and the rollout loop, for the QP benchmark (`benches/swarm_qp.rs`): not part of
 /// the stable face, built only with the `internals` feature.
