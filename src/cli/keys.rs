@@ -29,5 +29,8 @@ pub(crate) fn keys(args: &KeysArgs) -> String {
             format!("{:<22} {:<12} {:<50} {}\n", k.key, d, k.allowed, k.meaning)
         });
     }
+    if !args.markdown {
+        out.push_str("a scene's tables follow the keys in a config file: [arena] (x, y, z = [lo, hi]), [[agent]] (start, goal, radius), [[obstacle]] (center, radius); docs/guide.md, \"Scenes\"\n");
+    }
     out
 }

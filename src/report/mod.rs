@@ -102,6 +102,29 @@ pub fn certificate_json(cert: &Certificate) -> String {
     serde_json::to_string_pretty(cert).expect("a certificate serialises") + "\n"
 }
 
+/// A scene in a line: its barriers and what shapes them.
+pub fn scene_line(c: &Scenario) -> String {
+    let axes: Vec<&str> = c.arena.axes().map(|(k, _, _)| ["x", "y", "z"][k]).collect();
+    let mut parts = vec![format!("{} barriers ({} pairs", c.barriers(), c.pairs())];
+    if !c.obstacle.is_empty() {
+        parts.push(format!("{} obstacle(s)", c.obstacle.len()));
+    }
+    if !axes.is_empty() {
+        parts.push(format!("walls on {}", axes.join(", ")));
+    }
+    let mut line = parts.join(", ") + ")";
+    line.push_str(&format!("; class-K {}", format!("{:?}", c.class_k).to_lowercase()));
+    if let Some(a) = c.wall_gain {
+        line.push_str(&format!(", wall gain {}", sig(a)));
+    }
+    match c.init {
+        crate::scenario::Init::Listed => line.push_str(&format!("; listed agents, jitter {}", sig(c.jitter))),
+        crate::scenario::Init::Arena => line.push_str("; starts uniform in the arena"),
+        _ => {}
+    }
+    line
+}
+
 /// The run's statistics in the paper's Table I layout, plus CP, CP_sat and p_ref.
 pub fn table(cert: &Certificate) -> String {
     let s = &cert.summary;
@@ -127,6 +150,9 @@ pub fn table(cert: &Certificate) -> String {
         c.event,
         c.normalizer
     );
+    if c.has_scene() {
+        let _ = writeln!(out, "scene: {}", scene_line(c));
+    }
     let _ = writeln!(out, "{}", tables::text_line(&tables::TABLE1_COLUMNS));
     let _ = writeln!(out, "{}", tables::text_line(&tables::table1_cells(s, cert.counts.solver_failures)));
     let _ = writeln!(

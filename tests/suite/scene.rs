@@ -46,6 +46,8 @@ fn a_scene_runs_and_is_recorded() {
         assert!(header.contains(col), "{col} missing: {header}");
     }
     assert_eq!(header.split(',').filter(|c| c.starts_with("hmin_")).count(), 3 + 3 + 12);
+    let table = String::from_utf8(run.stdout.clone()).unwrap();
+    assert!(table.contains("scene: 18 barriers (3 pairs, 1 obstacle(s), walls on x, y)"), "{table}");
     let replay = psicert(&["replay", "--config", &cfg, "--rollout", "7"]);
     let r = String::from_utf8(replay.stdout).unwrap();
     assert!(replay.status.success() && r.contains("h̃_0-o1") && r.contains("collision (a barrier's h < 0)"), "{r}");
@@ -74,7 +76,9 @@ fn bad_scenes_are_refused_by_entry() {
         assert!(!out.exists(), "{to}: an output was written");
     }
     let set = psicert(&["run", "--set", "obstacle=3", "-q"]);
-    assert!(String::from_utf8_lossy(&set.stderr).contains("obstacle = 3: expected a table of a config file ([[obstacle]])"));
+    assert!(
+        String::from_utf8_lossy(&set.stderr).contains("obstacle = 3: expected a table of a config file ([[obstacle]])")
+    );
     let huge = write(&dir, "huge.toml", &SCENE.replacen("radius = 0.8", "radius = 1e300", 1));
     let o = psicert(&["run", "--config", &huge, "-q"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("obstacle 1's radius = 1e300: must be > 0, at most 1e18"));
