@@ -179,7 +179,7 @@ pub struct RolloutReplay {
 /// Replays rollout `index` of `sc` on an f64 `backend` (cpu or reference), with the normaliser a
 /// run would score it with (its group's, the calibration batch's, its own or the fixed one).
 pub fn replay_rollout(backend: &dyn Backend, sc: &ValidScenario, index: u64) -> Result<RolloutReplay, Error> {
-    use crate::dynamics::{barrier_constraints, barrier_terms};
+    use crate::dynamics::{h_tilde, Barriers};
     use crate::scenario::{Barrier, Normalizer};
     backend.check(sc)?;
     let mut counts = crate::score::Counts::default();
@@ -193,13 +193,14 @@ pub fn replay_rollout(backend: &dyn Backend, sc: &ValidScenario, index: u64) -> 
         _ => Some(Scorer::new(backend, sc, &mut counts)?.normalizer_values()),
     };
     let barriers = sc.barrier_list();
-    let mut cons = barrier_constraints(sc);
+    let terms = Barriers::of(sc);
+    let mut cons = terms.constraints();
     let (mut a, mut h) = (vec![crate::qp::Vec3::ZERO; cons.len()], vec![0.0; cons.len()]);
     let mut csv = crate::report::Provenance::new(backend, sc).csv_comment() + &crate::report::trace_header(sc.dim);
     let mut steps = Vec::new();
     let summary = backend.trace(sc, index, &mut |v| {
         crate::report::trace_rows(&mut csv, index, sc.dim, &v);
-        barrier_terms(sc, &barriers, v.x, &mut cons, &mut a, &mut h);
+        terms.terms(v.x, &mut cons, &mut a, &mut h);
         // The pairs' distances from their positions; a collision is a barrier's h < 0.
         let (closest, min_distance) = barriers
             .iter()
@@ -217,14 +218,7 @@ pub fn replay_rollout(backend: &dyn Backend, sc: &ValidScenario, index: u64) -> 
             .fold(None, |m: Option<(usize, f64)>, (p, &hv)| if m.is_none_or(|m| hv < m.1) { Some((p, hv)) } else { m })
             .map(|m| m.0);
         let h_tilde = match v.u {
-            Some(u) => cons
-                .iter()
-                .enumerate()
-                .map(|(p, c)| {
-                    let partner = if c.j == c.i { crate::qp::Vec3::ZERO } else { u[c.j] };
-                    h[p] + sc.psi * a[p].dot(u[c.i] - partner)
-                })
-                .collect(),
+            Some(u) => cons.iter().enumerate().map(|(p, c)| h_tilde(sc.psi, c, h[p], a[p], u)).collect(),
             None => Vec::new(),
         };
         steps.push(ReplayStep { step: v.step, min_distance, closest, collided, h_tilde });

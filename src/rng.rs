@@ -383,7 +383,7 @@ pub fn sample_initial_fitting(
     dim: usize,
     shape: InitShape,
     min_separation: f32,
-    fits: &dyn Fn(usize, &[f32; 3]) -> bool,
+    fits: &impl Fn(usize, &[f32; 3]) -> bool,
     positions: &mut [[f32; 3]],
     goals: &mut [[f32; 3]],
 ) -> bool {

@@ -2,7 +2,6 @@
 //! table or as the Markdown table of docs/guide.md (which a test holds equal to it).
 
 use clap::Args;
-use psicert::scenario::{KEYS, SCENE_KEYS};
 use psicert::Scenario;
 
 #[derive(Args, Debug)]
@@ -20,8 +19,7 @@ pub(crate) fn keys(args: &KeysArgs) -> String {
     } else {
         format!("{:<22} {:<12} {:<50} {}\n", "key", "default", "allowed", "meaning")
     };
-    for k in KEYS.iter().chain(SCENE_KEYS) {
-        let d = k.value(&defaults);
+    for (k, d) in defaults.key_values() {
         out.push_str(&if args.markdown {
             let cell = |s: &str| s.replace('|', "\\|");
             format!("| {} | {} | {} | {} |\n", k.key, cell(&d), cell(k.allowed), cell(k.meaning))

@@ -308,9 +308,7 @@ fn htilde_extremes(
     out: &mut RolloutSummary,
 ) {
     for (p, c) in cons.iter().enumerate() {
-        // A one-agent barrier's partner (an obstacle, a wall) does not move.
-        let partner = if c.j == c.i { Vec3::ZERO } else { u[c.j] };
-        let ht = h[p] + psi * a_vec[p].dot(u[c.i] - partner);
+        let ht = h_tilde(psi, c, h[p], a_vec[p], u);
         let e = &mut out.pairs[p];
         e.hmin = e.hmin.min(ht);
         e.hmax = e.hmax.max(ht);
@@ -347,31 +345,52 @@ pub fn pair_constraints(agents: usize) -> Vec<PairConstraint> {
 
 const MAX_PAIRS: usize = crate::scenario::pair_count(MAX_AGENTS);
 
-/// The constraints of every barrier of `sc` in report order (i, j set): the pairs, then a
-/// scene's.
-pub(crate) fn barrier_constraints(sc: &Scenario) -> Vec<PairConstraint> {
-    if sc.has_scene() {
-        scene::barrier_constraints(sc)
-    } else {
-        pair_constraints(sc.agents)
+/// Every barrier of a scenario, for a step's terms from outside the rollout loop (`replay`):
+/// the paper model's pairs (`step_terms`), or a scene's resolved geometry.
+pub(crate) enum Barriers<'a> {
+    /// The paper model's pairs.
+    Pairs(&'a Scenario),
+    /// A scene's barriers.
+    Scene(scene::Geometry),
+}
+
+impl<'a> Barriers<'a> {
+    /// The barriers of `sc`.
+    pub(crate) fn of(sc: &'a Scenario) -> Self {
+        if sc.has_scene() {
+            Barriers::Scene(scene::Geometry::of(sc))
+        } else {
+            Barriers::Pairs(sc)
+        }
+    }
+
+    /// The constraints in report order (i, j set; j = i for a one-agent barrier).
+    pub(crate) fn constraints(&self) -> Vec<PairConstraint> {
+        match self {
+            Barriers::Pairs(sc) => pair_constraints(sc.agents),
+            Barriers::Scene(g) => g.constraints(),
+        }
+    }
+
+    /// Every barrier's terms at `x`.
+    pub(crate) fn terms(&self, x: &[Vec3], cons: &mut [PairConstraint], a_vec: &mut [Vec3], h: &mut [f64]) {
+        match self {
+            Barriers::Pairs(sc) => {
+                step_terms(sc, x, cons, a_vec, h);
+            }
+            Barriers::Scene(g) => {
+                g.terms(x, cons, a_vec, h);
+            }
+        }
     }
 }
 
-/// Every barrier's terms at `x` (`barriers` = `sc.barrier_list()`): the paper model's
-/// `step_terms`, or a scene's.
-pub(crate) fn barrier_terms(
-    sc: &Scenario,
-    barriers: &[crate::scenario::Barrier],
-    x: &[Vec3],
-    cons: &mut [PairConstraint],
-    a_vec: &mut [Vec3],
-    h: &mut [f64],
-) {
-    if sc.has_scene() {
-        scene::scene_terms(sc, barriers, x, cons, a_vec, h);
-    } else {
-        step_terms(sc, x, cons, a_vec, h);
-    }
+/// h̃ = h + ψ Aᵀ(u_i − u_j) (paper eq. 2) of constraint `c`'s barrier; a one-agent barrier's
+/// partner (an obstacle, a wall) does not move.
+#[inline(always)]
+pub(crate) fn h_tilde(psi: f64, c: &PairConstraint, h: f64, a: Vec3, u: &[Vec3]) -> f64 {
+    let partner = if c.j == c.i { Vec3::ZERO } else { u[c.j] };
+    h + psi * a.dot(u[c.i] - partner)
 }
 
 /// Runs rollout `index` of `sc` with `solver`; `observer` sees every step (used by `--trace`).
@@ -469,13 +488,12 @@ fn simulate_scene<S: QpSolver + ?Sized>(
     if !scene::draw_starts(sc, &stream, &mut x, &mut goals) {
         return RolloutSummary::init_failed(index, m);
     }
-    let barriers = sc.barrier_list();
-    let mut cons = scene::barrier_constraints(sc);
+    let geometry = scene::Geometry::of(sc);
+    let mut cons = geometry.constraints();
     let (mut u, mut u_nom) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
     let (mut a_vec, mut h, mut prev_ht) = (vec![Vec3::ZERO; m], vec![0.0; m], vec![0.0; m]);
-    let mut terms = |x: &[Vec3], cons: &mut [PairConstraint], a_vec: &mut [Vec3], h: &mut [f64]| {
-        scene::scene_terms(sc, &barriers, x, cons, a_vec, h)
-    };
+    let mut terms =
+        |x: &[Vec3], cons: &mut [PairConstraint], a_vec: &mut [Vec3], h: &mut [f64]| geometry.terms(x, cons, a_vec, h);
     let state = Rollout {
         x: &mut x,
         goals: &goals,

@@ -18,96 +18,150 @@ pub(crate) struct StepExtremes {
     pub(crate) clearance: f64,
 }
 
-/// The constraints of the scene's barriers in report order (i, j set; j = i for an obstacle or
-/// a wall).
-pub(crate) fn barrier_constraints(sc: &Scenario) -> Vec<PairConstraint> {
-    sc.barrier_list()
-        .into_iter()
-        .map(|b| {
-            let (i, j) = match b {
-                Barrier::Pair(i, j) => (i, j),
-                Barrier::Obstacle(i, _) | Barrier::Wall(i, _, _) => (i, i),
-            };
-            PairConstraint { i, j, c: Vec3::ZERO, b: 0.0 }
-        })
-        .collect()
+/// A scene's point (`dim` coordinates) as a state vector.
+fn point(v: &[f64]) -> Vec3 {
+    Vec3::new(v[0], v.get(1).copied().unwrap_or(0.0), v.get(2).copied().unwrap_or(0.0))
 }
 
-/// α(h) with gain `a` under the scenario's class-K function.
-#[inline]
-fn alpha(class_k: ClassK, a: f64, h: f64) -> f64 {
-    match class_k {
-        ClassK::Linear => a * h,
-        ClassK::Cubic => a * h * h * h,
+/// One barrier resolved once a rollout, so that a step reads no table: its agents, what it
+/// keeps them from (a partner, a centre, a bound) and the sum of radii or the radius.
+#[derive(Clone, Copy, Debug)]
+enum Term {
+    /// Agents i < j, their radii summed.
+    Pair { i: usize, j: usize, reach: f64 },
+    /// Agent i and a ball at `center`, the two radii summed.
+    Obstacle { i: usize, center: Vec3, reach: f64 },
+    /// Agent i and the wall `bound` of axis k, the agent's radius `r`; `high` for the upper wall.
+    Wall { i: usize, k: usize, bound: f64, r: f64, high: bool },
+}
+
+/// A scene's barriers in report order, resolved (`Term`), with the constants of their terms.
+pub(crate) struct Geometry {
+    terms: Vec<Term>,
+    eps2: f64,
+    a: f64,
+    a_psi: f64,
+    a_w: f64,
+    rho: f64,
+    class_k: ClassK,
+    w_bar: f64,
+}
+
+impl Geometry {
+    /// The barriers of `sc` (`Scenario::barrier_list`), resolved.
+    pub(crate) fn of(sc: &Scenario) -> Self {
+        let terms = sc
+            .barrier_list()
+            .into_iter()
+            .map(|b| match b {
+                Barrier::Pair(i, j) => Term::Pair { i, j, reach: sc.radius_of(i) + sc.radius_of(j) },
+                Barrier::Obstacle(i, o) => {
+                    let ob = &sc.obstacle[o];
+                    Term::Obstacle { i, center: point(&ob.center), reach: sc.radius_of(i) + ob.radius }
+                }
+                Barrier::Wall(i, k, high) => {
+                    let (_, lo, hi) = sc.arena.axes().find(|w| w.0 == k).expect("a walled axis");
+                    Term::Wall { i, k, bound: if high { hi } else { lo }, r: sc.radius_of(i), high }
+                }
+            })
+            .collect::<Vec<_>>();
+        debug_assert_eq!(terms.len(), sc.barriers(), "the barrier count's formula");
+        Geometry {
+            terms,
+            eps2: sc.epsilon * sc.epsilon,
+            a: sc.alpha,
+            a_psi: sc.alpha * sc.psi,
+            a_w: sc.wall_alpha(),
+            rho: if sc.robust_margin { 1.0 } else { 0.0 },
+            class_k: sc.class_k,
+            w_bar: sc.w_bar,
+        }
     }
-}
 
-/// The terms of every barrier at state `x` (h into `h`, A into `a_vec`, c and b into `cons`),
-/// in `barriers` order.
-pub(crate) fn scene_terms(
-    sc: &Scenario,
-    barriers: &[Barrier],
-    x: &[Vec3],
-    cons: &mut [PairConstraint],
-    a_vec: &mut [Vec3],
-    h: &mut [f64],
-) -> StepExtremes {
-    let rho = if sc.robust_margin { 1.0 } else { 0.0 };
-    let (eps2, a, a_psi, a_w) = (sc.epsilon * sc.epsilon, sc.alpha, sc.alpha * sc.psi, sc.wall_alpha());
-    let mut out = StepExtremes { pair_r2: (f64::INFINITY, 0.0), min_h: f64::INFINITY, clearance: f64::INFINITY };
-    // A still partner at `p` of clearance `reach` (radii summed), and the margin's factor: the
-    // pair's and the obstacle's terms, eq. 3 with the partner's velocity 0 for an obstacle.
-    let ball = |d: Vec3, reach: f64, margin: f64| {
-        let r2 = d.length_squared();
-        let hv = r2 - reach * reach;
-        let av = d * (exp(-r2) / (r2 + eps2).sqrt());
-        let c = d * 2.0 + av * a_psi;
-        (r2, hv, av, c, -alpha(sc.class_k, a, hv) + rho * margin * sc.w_bar * r2.sqrt())
-    };
-    for (p, b) in barriers.iter().enumerate() {
-        let (hv, av, c, bv) = match *b {
-            Barrier::Pair(i, j) => {
-                let (r2, hv, av, c, bv) = ball(x[i] - x[j], sc.radius_of(i) + sc.radius_of(j), 4.0);
-                out.pair_r2 = (out.pair_r2.0.min(r2), out.pair_r2.1.max(r2));
-                (hv, av, c, bv)
-            }
-            Barrier::Obstacle(i, o) => {
-                let ob = &sc.obstacle[o];
-                let center = Vec3::new(ob.center[0], ob.center[1], ob.center.get(2).copied().unwrap_or(0.0));
-                let (_, hv, av, c, bv) = ball(x[i] - center, sc.radius_of(i) + ob.radius, 2.0);
-                out.clearance = out.clearance.min(hv);
-                (hv, av, c, bv)
-            }
-            Barrier::Wall(i, k, high) => {
-                let (lo, hi) = sc.arena.axes().find(|w| w.0 == k).map(|w| (w.1, w.2)).expect("a walled axis");
-                let r = sc.radius_of(i);
-                let (hv, sign) = if high { (hi - r - x[i][k], -1.0) } else { (x[i][k] - lo - r, 1.0) };
-                let mut c = Vec3::ZERO;
-                c[k] = sign;
-                out.clearance = out.clearance.min(hv);
-                (hv, Vec3::ZERO, c, -alpha(sc.class_k, a_w, hv) + rho * sc.w_bar)
-            }
+    /// The constraints in report order (i, j set; j = i for an obstacle or a wall).
+    pub(crate) fn constraints(&self) -> Vec<PairConstraint> {
+        let ij = |t: &Term| match *t {
+            Term::Pair { i, j, .. } => (i, j),
+            Term::Obstacle { i, .. } | Term::Wall { i, .. } => (i, i),
         };
-        out.min_h = out.min_h.min(hv);
-        h[p] = hv;
-        a_vec[p] = av;
-        cons[p].c = c;
-        cons[p].b = bv;
+        self.terms.iter().map(ij).map(|(i, j)| PairConstraint { i, j, c: Vec3::ZERO, b: 0.0 }).collect()
     }
-    out
+
+    /// α(h) with gain `a` under the scenario's class-K function.
+    #[inline]
+    fn alpha(&self, a: f64, h: f64) -> f64 {
+        match self.class_k {
+            ClassK::Linear => a * h,
+            ClassK::Cubic => a * h * h * h,
+        }
+    }
+
+    /// The terms of every barrier at state `x` (h into `h`, A into `a_vec`, c and b into `cons`).
+    pub(crate) fn terms(
+        &self,
+        x: &[Vec3],
+        cons: &mut [PairConstraint],
+        a_vec: &mut [Vec3],
+        h: &mut [f64],
+    ) -> StepExtremes {
+        let mut out = StepExtremes { pair_r2: (f64::INFINITY, 0.0), min_h: f64::INFINITY, clearance: f64::INFINITY };
+        // A ball barrier (a pair, or an obstacle: eq. 3 with a still partner) at offset d, with
+        // the margin's factor (4 w̄ r for a pair, 2 w̄ r for an obstacle).
+        let ball = |d: Vec3, reach: f64, margin: f64| {
+            let r2 = d.length_squared();
+            let hv = r2 - reach * reach;
+            let av = d * (exp(-r2) / (r2 + self.eps2).sqrt());
+            let c = d * 2.0 + av * self.a_psi;
+            (r2, hv, av, c, -self.alpha(self.a, hv) + self.rho * margin * self.w_bar * r2.sqrt())
+        };
+        for (p, t) in self.terms.iter().enumerate() {
+            let (hv, av, c, bv) = match *t {
+                Term::Pair { i, j, reach } => {
+                    let (r2, hv, av, c, bv) = ball(x[i] - x[j], reach, 4.0);
+                    out.pair_r2 = (out.pair_r2.0.min(r2), out.pair_r2.1.max(r2));
+                    (hv, av, c, bv)
+                }
+                Term::Obstacle { i, center, reach } => {
+                    let (_, hv, av, c, bv) = ball(x[i] - center, reach, 2.0);
+                    out.clearance = out.clearance.min(hv);
+                    (hv, av, c, bv)
+                }
+                Term::Wall { i, k, bound, r, high } => {
+                    let (hv, sign) = if high { (bound - r - x[i][k], -1.0) } else { (x[i][k] - bound - r, 1.0) };
+                    let mut c = Vec3::ZERO;
+                    c[k] = sign;
+                    out.clearance = out.clearance.min(hv);
+                    (hv, Vec3::ZERO, c, -self.alpha(self.a_w, hv) + self.rho * self.w_bar)
+                }
+            };
+            out.min_h = out.min_h.min(hv);
+            h[p] = hv;
+            a_vec[p] = av;
+            cons[p].c = c;
+            cons[p].b = bv;
+        }
+        out
+    }
+}
+
+/// Whether start (or goal) i of `v` is far enough from the earlier ones: min_separation, and
+/// never less than the two radii.
+fn apart(sc: &Scenario, v: &[Vec3], i: usize) -> bool {
+    (0..i).all(|j| (v[i] - v[j]).length() >= sc.min_separation.max(sc.radius_of(i) + sc.radius_of(j)))
+}
+
+/// Whether agent i at `p` clears every obstacle and stays inside its walls.
+fn fits(sc: &Scenario, i: usize, p: Vec3) -> bool {
+    let ri = sc.radius_of(i);
+    sc.obstacle.iter().all(|o| (p - point(&o.center)).length() >= ri + o.radius)
+        && sc.arena.axes().all(|(k, lo, hi)| p[k] >= lo + ri && p[k] <= hi - ri)
 }
 
 /// `init = "arena"`: starts and goals uniform in the arena less each radius (box_lo..box_hi on
 /// an axis without walls), from the same Philox words as a box's, the whole configuration
 /// redrawn while two starts or two goals are closer than min_separation or their radii, or a
 /// start overlaps an obstacle.
-fn draw_in_arena(
-    sc: &Scenario,
-    stream: &Stream,
-    fits: &dyn Fn(usize, Vec3) -> bool,
-    x: &mut [Vec3],
-    goals: &mut [Vec3],
-) -> bool {
+fn draw_in_arena(sc: &Scenario, stream: &Stream, x: &mut [Vec3], goals: &mut [Vec3]) -> bool {
     let range = |i: usize, k: usize| match sc.arena.axes().find(|w| w.0 == k) {
         Some((_, lo, hi)) => (lo + sc.radius_of(i), hi - sc.radius_of(i)),
         None => (sc.box_lo, sc.box_hi),
@@ -120,10 +174,7 @@ fn draw_in_arena(
                 x[i][k] = lo + (hi - lo) * f64::from(p[k]);
                 goals[i][k] = lo + (hi - lo) * f64::from(g[k]);
             }
-            let apart = |v: &[Vec3]| {
-                (0..i).all(|j| (v[i] - v[j]).length() >= sc.min_separation.max(sc.radius_of(i) + sc.radius_of(j)))
-            };
-            if !apart(x) || !apart(goals) || !fits(i, x[i]) {
+            if !apart(sc, x, i) || !apart(sc, goals, i) || !fits(sc, i, x[i]) {
                 continue 'attempt;
             }
         }
@@ -137,15 +188,8 @@ fn draw_in_arena(
 /// pair is closer than min_separation or their radii, any agent overlaps an obstacle or leaves
 /// its walls. A random init (box, circle) is drawn as without a scene, with the same rejection.
 pub(crate) fn draw_starts(sc: &Scenario, stream: &Stream, x: &mut [Vec3], goals: &mut [Vec3]) -> bool {
-    let fits = |i: usize, p: Vec3| {
-        let ri = sc.radius_of(i);
-        sc.obstacle.iter().all(|o| {
-            let c = Vec3::new(o.center[0], o.center[1], o.center.get(2).copied().unwrap_or(0.0));
-            (p - c).length() >= ri + o.radius
-        }) && sc.arena.axes().all(|(k, lo, hi)| p[k] >= lo + ri && p[k] <= hi - ri)
-    };
     if sc.init == Init::Arena {
-        return draw_in_arena(sc, stream, &fits, x, goals);
+        return draw_in_arena(sc, stream, x, goals);
     }
     if sc.init != Init::Listed {
         let n = x.len();
@@ -156,7 +200,7 @@ pub(crate) fn draw_starts(sc: &Scenario, stream: &Stream, x: &mut [Vec3], goals:
             sc.dim,
             shape,
             sc.min_separation as f32,
-            &|i, p| fits(i, widen(p)),
+            &|i, p| fits(sc, i, widen(p)),
             &mut s32,
             &mut g32,
         );
@@ -166,7 +210,6 @@ pub(crate) fn draw_starts(sc: &Scenario, stream: &Stream, x: &mut [Vec3], goals:
         }
         return ok;
     }
-    let point = |v: &[f64]| Vec3::new(v[0], v[1], v.get(2).copied().unwrap_or(0.0));
     let attempts = if sc.jitter > 0.0 { MAX_INIT_ATTEMPTS } else { 1 };
     'attempt: for attempt in 0..attempts {
         for (i, a) in sc.agent.iter().enumerate() {
@@ -177,9 +220,7 @@ pub(crate) fn draw_starts(sc: &Scenario, stream: &Stream, x: &mut [Vec3], goals:
             };
             x[i] = point(&a.start) + shift;
             goals[i] = point(&a.goal);
-            let apart =
-                (0..i).all(|j| (x[i] - x[j]).length() >= sc.min_separation.max(sc.radius_of(i) + sc.radius_of(j)));
-            if !apart || !fits(i, x[i]) {
+            if !apart(sc, x, i) || !fits(sc, i, x[i]) {
                 continue 'attempt;
             }
         }

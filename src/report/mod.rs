@@ -246,13 +246,13 @@ pub fn rollouts_csv_header(sc: &Scenario) -> String {
 
 /// Appends one group's rows; floats use `{:?}`, which round-trips.
 pub fn rollouts_csv_rows(out: &mut String, sc: &Scenario, group: usize, batch: &[RolloutSummary], z: &[f64]) {
+    let scene = sc.has_scene();
     for (s, z) in batch.iter().zip(z) {
         let _ = write!(out, "{},{}", s.index, group);
         for p in &s.pairs {
             let _ = write!(out, ",{:?},{:?}", p.hmin, p.hmax);
         }
-        let clearance = if sc.has_scene() { format!(",{:?}", s.min_clearance) } else { String::new() };
-        let _ = writeln!(
+        let _ = write!(
             out,
             ",{:?},{},{},{},{},{},{:?}",
             s.min_distance,
@@ -263,11 +263,10 @@ pub fn rollouts_csv_rows(out: &mut String, sc: &Scenario, group: usize, batch: &
             u8::from(s.init_failed),
             z
         );
-        if !clearance.is_empty() {
-            out.pop();
-            out.push_str(&clearance);
-            out.push('\n');
+        if scene {
+            let _ = write!(out, ",{:?}", s.min_clearance);
         }
+        out.push('\n');
     }
 }
 

@@ -195,7 +195,7 @@ pub const KEYS: &[Key] = &[
 
 /// The scene's keys (docs/design.md §13): set, shown and written like the others, but only when
 /// they differ from their defaults does the config mention them, so a scenario without a scene
-/// records exactly the paper model's config. Their ranges are `Scenario::check_scene`'s; the
+/// records exactly the paper model's config. They are checked with the others (`check_keys`); the
 /// scene's tables (`[arena]`, `[[agent]]`, `[[obstacle]]`) follow them in a config file.
 pub const SCENE_KEYS: &[Key] = &[
     key(
@@ -217,7 +217,16 @@ pub const SCENE_KEYS: &[Key] = &[
     ),
     key(
         "jitter",
-        real!(jitter, NonNegative),
+        real!(jitter, NonNegative, |s| {
+            if s.jitter > 0.0 && s.init != Init::Listed {
+                return Err(out_of_range(
+                    "jitter",
+                    Num(s.jitter),
+                    "0 unless init = \"listed\" (it moves listed starts)",
+                ));
+            }
+            Ok(())
+        }),
         "≥ 0, 0 unless init = \"listed\"",
         "radius of the ball each listed start is moved within",
     ),
@@ -236,7 +245,12 @@ impl Key {
     /// The key's value in `sc`, as TOML writes it (strings quoted); a scene key at its default
     /// is not recorded, and shows as its default.
     pub fn value(&self, sc: &Scenario) -> String {
-        match &serde_json::to_value(sc).expect("a scenario serialises")[self.key] {
+        self.rendered(&serde_json::to_value(sc).expect("a scenario serialises"))
+    }
+
+    /// `value` from the scenario serialised once (`json`).
+    fn rendered(&self, json: &serde_json::Value) -> String {
+        match &json[self.key] {
             serde_json::Value::String(s) => format!("\"{s}\""),
             serde_json::Value::Null => match self.key {
                 "class_k" => "\"linear\"".into(),
@@ -319,10 +333,10 @@ impl Scenario {
         }
     }
 
-    /// Every key against its range, in `KEYS` order (but for `CHECKED_EARLY`).
+    /// Every key against its range, in `KEYS` order (but for `CHECKED_EARLY`), then the scene's.
     pub(super) fn check_keys(&self) -> Result<(), ScenarioError> {
         let (after, early) = CHECKED_EARLY;
-        for k in KEYS.iter().filter(|k| k.key != early) {
+        for k in KEYS.iter().chain(SCENE_KEYS).filter(|k| k.key != early) {
             k.check(self)?;
             if k.key == after {
                 Key::named(early).expect("a key").check(self)?;
@@ -336,9 +350,16 @@ impl Scenario {
     pub fn to_toml(&self) -> String {
         let json = serde_json::to_value(self).expect("a scenario serialises");
         let scene = SCENE_KEYS.iter().filter(|k| !json[k.key].is_null());
-        let mut out: String = KEYS.iter().chain(scene).map(|k| format!("{} = {}\n", k.key, k.value(self))).collect();
+        let mut out: String =
+            KEYS.iter().chain(scene).map(|k| format!("{} = {}\n", k.key, k.rendered(&json))).collect();
         out.push_str(&self.scene_toml());
         out
+    }
+
+    /// Every key (`KEYS`, then `SCENE_KEYS`) with its value here, as `Key::value` writes it.
+    pub fn key_values(&self) -> Vec<(&'static Key, String)> {
+        let json = serde_json::to_value(self).expect("a scenario serialises");
+        KEYS.iter().chain(SCENE_KEYS).map(|k| (k, k.rendered(&json))).collect()
     }
 }
 
@@ -377,7 +398,7 @@ fn show(v: &toml::Value) -> String {
     v.to_string()
 }
 
-fn type_err(key: &str, v: &toml::Value, expected: &str) -> ScenarioError {
+pub(super) fn type_err(key: &str, v: &toml::Value, expected: &str) -> ScenarioError {
     ScenarioError::Type { key: key.into(), value: show(v), expected: expected.into() }
 }
 
@@ -391,7 +412,7 @@ pub(super) fn allowed(key: &str) -> String {
     }
 }
 
-fn as_f64(key: &str, v: &toml::Value) -> Result<f64, ScenarioError> {
+pub(super) fn as_f64(key: &str, v: &toml::Value) -> Result<f64, ScenarioError> {
     match v {
         toml::Value::Float(x) => Ok(*x),
         toml::Value::Integer(i) => Ok(*i as f64),

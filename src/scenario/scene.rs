@@ -4,7 +4,8 @@
 //! rollout's report, a normaliser, a place in the events. A scenario with none of them is the
 //! paper's model, bit for bit (its config and outputs do not mention the scene).
 
-use super::{keys::out_of_range, Num, Scenario, ScenarioError};
+use super::keys::{as_f64, out_of_range, type_err};
+use super::{Num, Scenario, ScenarioError};
 use serde::Serialize;
 
 /// The class-K function α of the barrier constraints.
@@ -136,11 +137,7 @@ impl Scenario {
 
     /// Applies a scene table of a config file (`[arena]`, `[[agent]]`, `[[obstacle]]`).
     pub(super) fn set_table(&mut self, key: &str, v: &toml::Value) -> Result<(), ScenarioError> {
-        let bad = |what: &str, v: &toml::Value, expected: &str| ScenarioError::Type {
-            key: what.into(),
-            value: v.to_string(),
-            expected: expected.into(),
-        };
+        let bad = |what: &str, v: &toml::Value, expected: &str| type_err(what, v, expected);
         let point = |what: String, v: Option<&toml::Value>| -> Result<Vec<f64>, ScenarioError> {
             let v = v.ok_or_else(|| ScenarioError::Type {
                 key: what.clone(),
@@ -148,13 +145,7 @@ impl Scenario {
                 expected: "a list of coordinates".into(),
             })?;
             let arr = v.as_array().ok_or_else(|| bad(&what, v, "a list of coordinates, e.g. [0.5, -1.0]"))?;
-            arr.iter()
-                .map(|x| {
-                    x.as_float()
-                        .or_else(|| x.as_integer().map(|i| i as f64))
-                        .ok_or_else(|| bad(&what, v, "a list of numbers"))
-                })
-                .collect()
+            arr.iter().map(|x| as_f64(&what, x)).collect()
         };
         let entries = |v: &toml::Value| -> Result<Vec<toml::Table>, ScenarioError> {
             let arr = v.as_array().ok_or_else(|| bad(key, v, &format!("[[{key}]] tables")))?;
@@ -165,9 +156,6 @@ impl Scenario {
                 Some(k) => Err(ScenarioError::UnknownKey { key: format!("{what}.{k}"), known: known.join(", ") }),
                 None => Ok(()),
             }
-        };
-        let number = |what: String, v: &toml::Value| -> Result<f64, ScenarioError> {
-            v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).ok_or_else(|| bad(&what, v, "a number"))
         };
         match key {
             "arena" => {
@@ -196,7 +184,7 @@ impl Scenario {
                             Some(g) => point(format!("{what}'s goal"), Some(g))?,
                             None => start.clone(),
                         };
-                        let radius = t.get("radius").map(|r| number(format!("{what}'s radius"), r)).transpose()?;
+                        let radius = t.get("radius").map(|r| as_f64(&format!("{what}'s radius"), r)).transpose()?;
                         Ok(AgentSpec { start, goal, radius })
                     })
                     .collect::<Result<_, ScenarioError>>()?;
@@ -210,7 +198,7 @@ impl Scenario {
                         unknown(what.clone(), t, &["center", "radius"])?;
                         let center = point(format!("{what}'s center"), t.get("center"))?;
                         let radius = match t.get("radius") {
-                            Some(r) => number(format!("{what}'s radius"), r)?,
+                            Some(r) => as_f64(&format!("{what}'s radius"), r)?,
                             None => {
                                 return Err(ScenarioError::Type {
                                     key: format!("{what}'s radius"),
@@ -278,21 +266,6 @@ impl Scenario {
             }
             finite(what, v)
         };
-        if let Some(a) = self.wall_gain {
-            if !(a.is_finite() && a > 0.0) {
-                return Err(out_of_range("wall_gain", Num(a), "> 0"));
-            }
-        }
-        if !(self.jitter.is_finite() && self.jitter >= 0.0) {
-            return Err(out_of_range("jitter", Num(self.jitter), "≥ 0"));
-        }
-        if self.jitter > 0.0 && self.init != super::Init::Listed {
-            return Err(out_of_range(
-                "jitter",
-                Num(self.jitter),
-                "0 unless init = \"listed\" (it moves listed starts)",
-            ));
-        }
         for (k, lo, hi) in self.arena.axes() {
             let what = format!("arena.{}", ["x", "y", "z"][k]);
             if k >= self.dim {
