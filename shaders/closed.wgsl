@@ -2,7 +2,7 @@
 // (qp_closed.wgsl), a dispatch's steps in registers (docs/design.md §1–3, §9). CPU twins:
 // src/dynamics/mod.rs (`simulate`) and lanes.rs, which run the same loop in f64. Needs
 // step.wgsl (bindings, records, the pieces of a step, the protocol of a dispatch). The module
-// has MAX_AGENTS = 3 and MAX_PAIRS = 3 whatever N; AGENTS (2 or 3) bounds its loops.
+// has MAX_AGENTS = 3 and MAX_BARRIERS = 3 whatever N; AGENTS (2 or 3) bounds its loops.
 
 @compute @workgroup_size(WORKGROUP_SIZE)
 fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -18,7 +18,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
     let m = n * (n - 1u) / 2u;
     var out: Summary;
     var x: array<vec3<f32>, MAX_AGENTS>;
-    var prev_ht: array<f32, MAX_PAIRS>;
+    var prev_ht: array<f32, MAX_BARRIERS>;
     if (!rollout_begin(&out, &x, &prev_ht, i)) {
         return;
     }
@@ -28,8 +28,8 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
     var qp: Qp;
     qp.n = n;
     qp.m = m;
-    var a_vec: array<vec3<f32>, MAX_PAIRS>;
-    var h: array<f32, MAX_PAIRS>;
+    var a_vec: array<vec3<f32>, MAX_BARRIERS>;
+    var h: array<f32, MAX_BARRIERS>;
     var exit = Exit(false, false, false, false);
     var k = P.step_begin;
     loop {
@@ -38,7 +38,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
             break;
         }
         // Pair terms at x_k, then the constraints of step k.
-        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
             if (p >= m) { break; }
             let t = pair_terms(x[pair_i(p)], x[pair_j(p)], P.d_safe2);
             out.min_r2 = min(out.min_r2, t.r2);
@@ -66,7 +66,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
             exit.finished = loops_whole(n);
             break;
         }
-        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
             if (p >= m) { break; }
             let ht = h[p] + P.psi * dot(a_vec[p], u[pair_i(p)] - u[pair_j(p)]);
             htilde_extremes(&out, &prev_ht, k, p, ht);

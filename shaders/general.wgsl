@@ -1,12 +1,13 @@
 // The rollout kernel for any N: one invocation per rollout, the QP by the dual active-set method
 // (qp_general.wgsl), warm-started from the rollout's last step (docs/design.md §2, §9). CPU twin:
 // src/dynamics/mod.rs (`simulate`), in f64 with the same method. Needs step.wgsl,
-// noise_general.wgsl and qp_general.wgsl; the module is built for one N and n (MAX_AGENTS = N,
-// MAX_PAIRS = M, QP_NV = nN and the STATE_* offsets of the generated header), and its loops
-// `for (var v = 0u; v < B; v = v + 1u)` with B = MAX_PAIRS, MAX_AGENTS or a literal are written
-// out by the module builder (src/backend/gpu/layout.rs, `unroll_loops`), so that every index of
-// the per-agent and per-pair arrays is a constant. Such a loop must not `break` or `continue`
-// (the builder refuses it).
+// noise_general.wgsl and qp_general.wgsl; the module is built for one N, n and scene shape
+// (MAX_AGENTS = N, MAX_BARRIERS = M pairs and a scene's one-agent barriers, QP_NV = nN, the walk
+// `pair_next` over the barriers and the STATE_* offsets of the generated header), and its loops
+// `for (var v = 0u; v < B; v = v + 1u)` with B = MAX_BARRIERS, MAX_AGENTS or a literal are
+// written out by the module builder (src/backend/gpu/layout.rs, `unroll_loops`), so that every
+// index of the per-agent and per-barrier arrays is a constant. Such a loop must not `break` or
+// `continue` (the builder refuses it).
 
 @compute @workgroup_size(WORKGROUP_SIZE)
 fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -18,7 +19,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = AGENTS;
     var out: Summary;
     var x: array<vec3<f32>, MAX_AGENTS>;
-    var prev_ht: array<f32, MAX_PAIRS>;
+    var prev_ht: array<f32, MAX_BARRIERS>;
     if (!rollout_begin(&out, &x, &prev_ht, i)) {
         return;
     }
@@ -34,8 +35,8 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
     var qp: Qp;
     var u: array<vec3<f32>, MAX_AGENTS>;
     var noise: array<vec3<f32>, MAX_AGENTS>;
-    var a_vec: array<vec3<f32>, MAX_PAIRS>;
-    var h: array<f32, MAX_PAIRS>;
+    var a_vec: array<vec3<f32>, MAX_BARRIERS>;
+    var h: array<f32, MAX_BARRIERS>;
     var exit = Exit(false, false, false, false);
     var k = P.step_begin;
     loop {
@@ -43,14 +44,40 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
             exit.finished = true;
             break;
         }
+        // Every barrier's terms (src/dynamics/scene.rs, `Geometry::terms`): the pairs, then a
+        // scene's obstacles and walls, their numbers in the scene's table. The walk is constant
+        // in each written-out copy, so each keeps one branch.
         var ij = PAIR_FIRST;
-        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-            let t = pair_terms(x[ij.x], x[ij.y], P.d_safe2);
+        for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
+            var con: Constraint;
+            if (bar_two(ij)) {
+                var reach2 = P.d_safe2;
+                if (SCENE) {
+                    reach2 = scene_row(p).w;
+                }
+                let t = pair_terms(x[ij.x], x[ij.y], reach2);
+                out.min_r2 = min(out.min_r2, t.r2);
+                out.max_r2 = max(out.max_r2, t.r2);
+                h[p] = t.h;
+                con = build_constraint(t, P);
+            } else if (bar_obstacle(ij)) {
+                let row = scene_row(p);
+                let t = pair_terms(x[ij.x], row.xyz, row.w);
+                h[p] = t.h;
+                con = ball_constraint(t, P, 2.0);
+                out.min_clearance = min(out.min_clearance, t.h);
+            } else {
+                // A wall: h = n·x_i + w, A = 0, the constraint n·u_i ≥ −α_w(h) + ρ w̄.
+                let row = scene_row(p);
+                let hw = dot(row.xyz, x[ij.x]) + row.w;
+                h[p] = hw;
+                con = Constraint(vec3<f32>(0.0), row.xyz, -class_k(P.wall_alpha, hw) + P.rho * P.w_bar);
+                out.min_clearance = min(out.min_clearance, hw);
+            }
+            if (SCENE) {
+                out.min_h = min(out.min_h, h[p]);
+            }
             ij = pair_next(ij);
-            out.min_r2 = min(out.min_r2, t.r2);
-            out.max_r2 = max(out.max_r2, t.r2);
-            h[p] = t.h;
-            let con = build_constraint(t, P);
             a_vec[p] = con.a;
             qp.c[p] = con.c;
             qp.b[p] = con.b;
@@ -72,8 +99,9 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
             break;
         }
         ij = PAIR_FIRST;
-        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
-            let ht = h[p] + P.psi * dot(a_vec[p], u[ij.x] - u[ij.y]);
+        for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
+            // (A one-agent barrier's partner does not move.)
+            let ht = h[p] + P.psi * dot(a_vec[p], u[ij.x] - select(vec3<f32>(0.0), u[bar_j(ij)], bar_two(ij)));
             ij = pair_next(ij);
             htilde_extremes(&out, &prev_ht, k, p, ht);
         }

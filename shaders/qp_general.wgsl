@@ -10,17 +10,20 @@
 // solve, and its rollout is re-run in f64 on the cpu.
 //
 // With v = u − û stacked (nN components) the problem is min ½‖v‖² s.t. g_mᵀv ≥ r_m, g_m = +c_m
-// at agent i and −c_m at agent j, r_m = b_m − c_m·(û_i − û_j). At most nN constraints are
-// active (their normals stay independent), and R holds column k's rows 0 … k from k(k + 1)/2
-// on: QP_RR + 15·QP_NV + 11·MAX_PAIRS + 8·MAX_AGENTS words an invocation (35 KB at N = 32 in
-// dim 2).
+// at agent i and −c_m at agent j, r_m = b_m − c_m·(û_i − û_j); a scene's one-agent constraint
+// (an obstacle, a wall: j = i, `bar_two` false) has no j side, as s = 0 in src/qp/dual.rs. Its
+// j terms are selected out, never multiplied, so that a pair's numbers are the paper model's
+// and the paper model's module (SCENE false) keeps none of the selections. At most nN
+// constraints are active (their normals stay independent), and R holds column k's rows 0 … k
+// from k(k + 1)/2 on: QP_RR + 16·QP_NV + 12·MAX_BARRIERS + 8·MAX_AGENTS words an invocation
+// (35 KB at N = 32 in dim 2).
 
 // The instance, built in place by the kernel and read through a pointer (an array passed or
 // returned by value is copied into memory at each indexed access by the SPIR-V translation).
 struct Qp {
     unom: array<vec3<f32>, MAX_AGENTS>,
-    c: array<vec3<f32>, MAX_PAIRS>,
-    b: array<f32, MAX_PAIRS>,
+    c: array<vec3<f32>, MAX_BARRIERS>,
+    b: array<f32, MAX_BARRIERS>,
 }
 
 // The active set of this invocation's last solve, in its order (the next solve's warm start),
@@ -47,20 +50,22 @@ fn qp_store_warm(k: u32) {
     }
 }
 
-// Per pair, set at the start of a solve: c_p, r_p, ‖g_p‖² = 2‖c_p‖², the scale
+// Per constraint, set at the start of a solve: c_p, r_p, ‖g_p‖² (2‖c_p‖² for a pair), the scale
 // 1 + |b_p| + ‖c_p‖(‖û_i‖ + ‖û_j‖) of its violation test, and the answer's multiplier μ_p.
-var<private> gi_c: array<vec3<f32>, MAX_PAIRS>;
-var<private> gi_r: array<f32, MAX_PAIRS>;
-var<private> gi_g2: array<f32, MAX_PAIRS>;
-var<private> gi_scale: array<f32, MAX_PAIRS>;
-var<private> gi_lam: array<f32, MAX_PAIRS>;
+var<private> gi_c: array<vec3<f32>, MAX_BARRIERS>;
+var<private> gi_r: array<f32, MAX_BARRIERS>;
+var<private> gi_g2: array<f32, MAX_BARRIERS>;
+var<private> gi_scale: array<f32, MAX_BARRIERS>;
+var<private> gi_lam: array<f32, MAX_BARRIERS>;
 
 const QP_RR: u32 = QP_NV * (QP_NV + 1u) / 2u;
 
-// Per pair, set at the start of a solve: its agents and whether it is active.
-var<private> gi_pi: array<u32, MAX_PAIRS>;
-var<private> gi_pj: array<u32, MAX_PAIRS>;
-var<private> gi_is_act: array<bool, MAX_PAIRS>;
+// Per constraint, set at the start of a solve: its agents (j = i for a one-agent constraint),
+// whether it is a pair's, and whether it is active.
+var<private> gi_pi: array<u32, MAX_BARRIERS>;
+var<private> gi_pj: array<u32, MAX_BARRIERS>;
+var<private> gi_ps: array<bool, MAX_BARRIERS>;
+var<private> gi_is_act: array<bool, MAX_BARRIERS>;
 // v = u − û and z (the new normal's part outside the active span), per agent.
 var<private> gi_v: array<vec3<f32>, MAX_AGENTS>;
 var<private> gi_z: array<vec3<f32>, MAX_AGENTS>;
@@ -71,6 +76,7 @@ var<private> gi_act: array<u32, QP_NV>;
 // its r (one indexed load each, not two through gi_act).
 var<private> gi_ai: array<u32, QP_NV>;
 var<private> gi_aj: array<u32, QP_NV>;
+var<private> gi_as: array<bool, QP_NV>;
 var<private> gi_ac: array<vec3<f32>, QP_NV>;
 var<private> gi_ar: array<f32, QP_NV>;
 var<private> gi_mu: array<f32, QP_NV>;
@@ -87,20 +93,36 @@ fn gi_col(k: u32) -> u32 {
     return k * (k + 1u) / 2u;
 }
 
-// g_aᵀg_p for the active member at position k and a pair p = (pi, pj) not active, with c_p:
-// ±c_a·c_p where they share an agent, else 0.
-fn gi_gram(k: u32, pi: u32, pj: u32, cp: vec3<f32>) -> f32 {
+// Whether constraint p, or the active member at position k, is a pair's (always, without a
+// scene: the selections below then fold away).
+fn gi_two(p: u32) -> bool {
+    return !SCENE || gi_ps[p];
+}
+
+fn gi_atwo(k: u32) -> bool {
+    return !SCENE || gi_as[k];
+}
+
+// w_j where a constraint of agents (i, j) has a j side (`two`), else 0.
+fn gi_side(w: vec3<f32>, two: bool) -> vec3<f32> {
+    return select(vec3<f32>(0.0), w, two);
+}
+
+// g_aᵀg_p for the active member at position k and a constraint p = (pi, pj) not active, with
+// c_p and whether it is a pair's: ±c_a·c_p where they share an agent on a side each has, else 0.
+fn gi_gram(k: u32, pi: u32, pj: u32, cp: vec3<f32>, ptwo: bool) -> f32 {
     let ai = gi_ai[k];
     let aj = gi_aj[k];
+    let atwo = gi_atwo(k);
     let d = dot(gi_ac[k], cp);
-    let plus = ai == pi || aj == pj;
-    let minus = ai == pj || aj == pi;
+    let plus = ai == pi || (aj == pj && atwo && ptwo);
+    let minus = (ai == pj && ptwo) || (aj == pi && atwo);
     return select(select(0.0, -d, minus), d, plus);
 }
 
 // g_aᵀw for the active member at position k and w per agent.
 fn gi_along(k: u32, w: ptr<private, array<vec3<f32>, MAX_AGENTS>>) -> f32 {
-    return dot(gi_ac[k], (*w)[gi_ai[k]] - (*w)[gi_aj[k]]);
+    return dot(gi_ac[k], (*w)[gi_ai[k]] - gi_side((*w)[gi_aj[k]], gi_atwo(k)));
 }
 
 // Solves RᵀR x = x in place over the active set.
@@ -130,7 +152,7 @@ fn gi_subtract(x: ptr<private, array<f32, QP_NV>>) {
     for (var k = 0u; k < n; k = k + 1u) {
         let s = (*x)[k] * gi_ac[k];
         gi_z[gi_ai[k]] = gi_z[gi_ai[k]] - s;
-        gi_z[gi_aj[k]] = gi_z[gi_aj[k]] + s;
+        gi_z[gi_aj[k]] = gi_z[gi_aj[k]] + gi_side(s, gi_atwo(k));
     }
 }
 
@@ -141,13 +163,15 @@ fn gi_directions(p: u32) -> f32 {
     let pi = gi_pi[p];
     let pj = gi_pj[p];
     let cp = gi_c[p];
+    let two = gi_two(p);
     for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
         gi_z[a] = vec3<f32>(0.0);
     }
+    // (j first: a one-agent constraint's j is its i, which then takes c_p.)
+    gi_z[pj] = gi_side(-cp, two);
     gi_z[pi] = cp;
-    gi_z[pj] = -cp;
     for (var k = 0u; k < n; k = k + 1u) {
-        gi_stp[k] = gi_gram(k, pi, pj, cp);
+        gi_stp[k] = gi_gram(k, pi, pj, cp, two);
     }
     gi_solve(&gi_stp);
     gi_subtract(&gi_stp);
@@ -184,6 +208,9 @@ fn gi_add(p: u32, mu: f32, znorm: f32) {
     gi_act[n] = p;
     gi_ai[n] = gi_pi[p];
     gi_aj[n] = gi_pj[p];
+    if (SCENE) {
+        gi_as[n] = gi_ps[p];
+    }
     gi_ac[n] = gi_c[p];
     gi_ar[n] = gi_r[p];
     gi_mu[n] = mu;
@@ -230,6 +257,9 @@ fn gi_drop(l: u32) {
         gi_act[k] = gi_act[k + 1u];
         gi_ai[k] = gi_ai[k + 1u];
         gi_aj[k] = gi_aj[k + 1u];
+        if (SCENE) {
+            gi_as[k] = gi_as[k + 1u];
+        }
         gi_ac[k] = gi_ac[k + 1u];
         gi_ar[k] = gi_ar[k + 1u];
         gi_mu[k] = gi_mu[k + 1u];
@@ -244,9 +274,10 @@ fn qp_dual() -> bool {
     let nv = QP_NV;
     gi_q = 0u;
     var ij = PAIR_FIRST;
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         gi_pi[p] = ij.x;
-        gi_pj[p] = ij.y;
+        gi_pj[p] = bar_j(ij);
+        gi_ps[p] = bar_two(ij);
         ij = pair_next(ij);
         gi_is_act[p] = false;
     }
@@ -262,10 +293,11 @@ fn qp_dual() -> bool {
         let pi = gi_pi[p];
         let pj = gi_pj[p];
         let cp = gi_c[p];
+        let two = gi_two(p);
         var yy = 0.0;
         for (var k = 0u; k < n; k = k + 1u) {
             let base = gi_col(k);
-            var e = gi_gram(k, pi, pj, cp);
+            var e = gi_gram(k, pi, pj, cp, two);
             for (var l = 0u; l < k; l = l + 1u) {
                 e = e - gi_rr[base + l] * gi_y[l];
             }
@@ -305,27 +337,27 @@ fn qp_dual() -> bool {
         gi_mu[k] = gi_w[k];
         let s = gi_w[k] * gi_ac[k];
         gi_v[gi_ai[k]] = gi_v[gi_ai[k]] + s;
-        gi_v[gi_aj[k]] = gi_v[gi_aj[k]] - s;
+        gi_v[gi_aj[k]] = gi_v[gi_aj[k]] - gi_side(s, gi_atwo(k));
     }
-    let cap = 4u * (MAX_PAIRS + nv) + 16u;
+    let cap = 4u * (MAX_BARRIERS + nv) + 16u;
     var iterations = 0u;
     // One loop, one iteration of the method a pass (a new violated constraint looked for when the
     // last one was added), so that lanes in lockstep take its passes together.
-    var p = MAX_PAIRS;
+    var p = MAX_BARRIERS;
     var mu_p = 0.0;
     loop {
-        if (p == MAX_PAIRS) {
+        if (p == MAX_BARRIERS) {
             // The most violated constraint (by distance to its half-space) not yet active.
             var best = 0.0;
-            for (var m = 0u; m < MAX_PAIRS; m = m + 1u) {
-                let s = dot(gi_c[m], gi_v[gi_pi[m]] - gi_v[gi_pj[m]]) - gi_r[m];
+            for (var m = 0u; m < MAX_BARRIERS; m = m + 1u) {
+                let s = dot(gi_c[m], gi_v[gi_pi[m]] - gi_side(gi_v[gi_pj[m]], gi_two(m))) - gi_r[m];
                 let dist = s * inverseSqrt(max(gi_g2[m], 1e-30));
                 let violated = !gi_is_act[m] && gi_g2[m] > 0.0 && s < -QP_DUAL_VIOLATED * gi_scale[m];
-                let better = violated && (p == MAX_PAIRS || dist < best);
+                let better = violated && (p == MAX_BARRIERS || dist < best);
                 p = select(p, m, better);
                 best = select(best, dist, better);
             }
-            if (p == MAX_PAIRS) {
+            if (p == MAX_BARRIERS) {
                 break;
             }
             mu_p = 0.0;
@@ -347,7 +379,7 @@ fn qp_dual() -> bool {
                 limit = k;
             }
         }
-        let slack = dot(gi_c[p], gi_v[gi_pi[p]] - gi_v[gi_pj[p]]) - gi_r[p];
+        let slack = dot(gi_c[p], gi_v[gi_pi[p]] - gi_side(gi_v[gi_pj[p]], gi_two(p))) - gi_r[p];
         var t2 = BIG;
         if (!dependent) {
             t2 = max(-slack / zg, 0.0);
@@ -372,13 +404,13 @@ fn qp_dual() -> bool {
                 return false;
             }
             gi_add(p, mu_p, sqrt(zg));
-            p = MAX_PAIRS;
+            p = MAX_BARRIERS;
         } else {
             gi_drop(limit);
         }
     }
-    // The answer's multipliers, per pair.
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    // The answer's multipliers, per constraint.
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         gi_lam[p] = 0.0;
     }
     for (var k = 0u; k < gi_q; k = k + 1u) {
@@ -402,21 +434,23 @@ fn qp_kkt(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) 
     }
     var size = 0.0;
     var ij = PAIR_FIRST;
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         let i = ij.x;
-        let j = ij.y;
+        let j = bar_j(ij);
+        let two = bar_two(ij);
         ij = pair_next(ij);
         let c = (*q).c[p];
         let b = (*q).b[p];
-        let s = dot(c, (*u)[i] - (*u)[j]) - b;
+        let s = dot(c, (*u)[i] - gi_side((*u)[j], two)) - b;
         let mu = gi_lam[p];
         let cn = length(c);
-        let terms = 1.0 + abs(b) + cn * (len[i] + len[j]);
+        let terms = 1.0 + abs(b) + cn * (len[i] + select(0.0, len[j], two));
         // (A NaN slack fails the first test.)
         ok = ok && s >= -tau * (1.0 + abs(b)) && mu >= 0.0 && (mu == 0.0 || s <= tau * terms);
         sum[i] = sum[i] + mu * c;
-        sum[j] = sum[j] - mu * c;
-        size = size + mu * 1.41421356 * cn;
+        sum[j] = sum[j] - gi_side(mu * c, two);
+        // μ‖g‖: ‖g‖ = √2‖c‖ for a pair, ‖c‖ for a one-agent constraint.
+        size = size + mu * select(1.0, 1.41421356, two) * cn;
     }
     var residual = 0.0;
     var v2 = 0.0;
@@ -432,7 +466,7 @@ fn qp_kkt(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) 
 // Solves the QP `q` into `u`; false when the method stops without an answer or its answer fails
 // the check (u then holds that answer, or û).
 fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>) -> bool {
-    // Per pair, once a solve: the method's terms; the fast path where û meets every constraint
+    // Per constraint, once a solve: the method's terms; the fast path where û meets every constraint
     // (r ≤ 0), and is then the optimum with μ = 0.
     var len: array<f32, MAX_AGENTS>;
     for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
@@ -440,12 +474,15 @@ fn qp_solve(q: ptr<function, Qp>, u: ptr<function, array<vec3<f32>, MAX_AGENTS>>
     }
     var met = true;
     var ij = PAIR_FIRST;
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         let c = (*q).c[p];
+        let j = bar_j(ij);
+        let two = bar_two(ij);
         gi_c[p] = c;
-        gi_g2[p] = 2.0 * dot(c, c);
-        gi_r[p] = (*q).b[p] - dot(c, (*q).unom[ij.x] - (*q).unom[ij.y]);
-        gi_scale[p] = 1.0 + abs((*q).b[p]) + length(c) * (len[ij.x] + len[ij.y]);
+        // ‖g‖² = 2‖c‖² for a pair, ‖c‖² for a one-agent constraint.
+        gi_g2[p] = select(1.0, 2.0, two) * dot(c, c);
+        gi_r[p] = (*q).b[p] - dot(c, (*q).unom[ij.x] - gi_side((*q).unom[j], two));
+        gi_scale[p] = 1.0 + abs((*q).b[p]) + length(c) * (len[ij.x] + select(0.0, len[j], two));
         met = met && gi_r[p] <= 0.0;
         ij = pair_next(ij);
     }

@@ -35,17 +35,22 @@ struct Params {
     rho: f32,
     kp: f32,
     v_max: f32,
-    _pad0: f32,
+    // A scene's walls' class-K gain a_w.
+    wall_alpha: f32,
     _pad1: f32,
 }
 
 struct Summary {
-    hmin: array<f32, MAX_PAIRS>,
-    hmax: array<f32, MAX_PAIRS>,
+    hmin: array<f32, MAX_BARRIERS>,
+    hmax: array<f32, MAX_BARRIERS>,
     min_r2: f32,
     h0_min: f32,
     max_r2: f32,
     max_step_change: f32,
+    // A scene's least h over every barrier (its collision test) and over its obstacles and walls
+    // (the clearance); BIG in the paper model's kernels.
+    min_h: f32,
+    min_clearance: f32,
     solver_failures: u32,
     flags: u32,
 }
@@ -61,12 +66,13 @@ override NOISE_FORM: u32 = 0u;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read_write> summaries: array<Summary>;
-// The starts and goals the host drew (src/rng.rs, `sample_initial_into`: the cpu backend's own
-// draw, so that every backend has the same starts and the same init failures), INIT_WORDS a
-// rollout: status (RUNNING or INIT_FAILED), x₀ (3 MAX_AGENTS), goals (3 MAX_AGENTS).
+// The starts and goals the host drew (src/rng.rs, `sample_initial_into`, or a scene's draw: the
+// cpu backend's own, so that every backend has the same starts and the same init failures),
+// INIT_WORDS a rollout: status (RUNNING or INIT_FAILED), x₀ (3 MAX_AGENTS), goals
+// (3 MAX_AGENTS); before them, INIT_BASE words of a scene's table (`scene_row`).
 @group(0) @binding(2) var<storage, read> inits: array<u32>;
 // Between dispatches, STATE_WORDS a rollout: status, x_k (3 MAX_AGENTS), the previous h̃
-// (MAX_PAIRS), and what the kernel's QP keeps (general.wgsl: its warm start).
+// (MAX_BARRIERS), and what the kernel's QP keeps (general.wgsl: its warm start).
 @group(0) @binding(3) var<storage, read_write> states: array<u32>;
 
 const RUNNING: u32 = 0u;
@@ -101,15 +107,34 @@ struct Constraint {
     b: f32,
 }
 
-// A_ij = d / sqrt(r² + ε²) · exp(−r²), c_ij = 2d + aψA_ij, b_ij = −a h_ij + ρ·4 w̄ r. Where only b
-// is used (the fast kernel), the compiler drops the rest.
+// A_ij = d / sqrt(r² + ε²) · exp(−r²), c_ij = 2d + aψA_ij, b_ij = −α(h_ij) + ρ·m w̄ r, m = 4 for a
+// pair and 2 for an obstacle (a partner that does not move). Where only b is used (the fast
+// kernel), the compiler drops the rest.
 fn build_constraint(t: PairTerms, P: Params) -> Constraint {
+    return ball_constraint(t, P, 4.0);
+}
+
+fn ball_constraint(t: PairTerms, P: Params, m: f32) -> Constraint {
     let s_a = exp(-t.r2) / sqrt(t.r2 + P.eps2);
-    return Constraint(s_a * t.d, (2.0 + P.alpha * P.psi * s_a) * t.d, -P.alpha * t.h + P.rho * 4.0 * P.w_bar * sqrt(t.r2));
+    return Constraint(s_a * t.d, (2.0 + P.alpha * P.psi * s_a) * t.d, -class_k(P.alpha, t.h) + P.rho * m * P.w_bar * sqrt(t.r2));
+}
+
+// α(h) with gain a: a h, or a h³ for a scene's cubic class-K.
+fn class_k(a: f32, h: f32) -> f32 {
+    if (CUBIC) {
+        return a * h * h * h;
+    }
+    return a * h;
+}
+
+// Row p of a scene's table (src/backend/gpu/layout.rs, `scene_table`).
+fn scene_row(p: u32) -> vec4<f32> {
+    let k = 4u * p;
+    return vec4<f32>(bitcast<f32>(inits[k]), bitcast<f32>(inits[k + 1u]), bitcast<f32>(inits[k + 2u]), bitcast<f32>(inits[k + 3u]));
 }
 
 // h̃ of pair p at step k into the rollout's extremes.
-fn htilde_extremes(out: ptr<function, Summary>, prev_ht: ptr<function, array<f32, MAX_PAIRS>>, k: u32, p: u32, ht: f32) {
+fn htilde_extremes(out: ptr<function, Summary>, prev_ht: ptr<function, array<f32, MAX_BARRIERS>>, k: u32, p: u32, ht: f32) {
     (*out).hmin[p] = min((*out).hmin[p], ht);
     (*out).hmax[p] = max((*out).hmax[p], ht);
     if (k == 0u) {
@@ -159,7 +184,7 @@ fn nominal_control(x: vec3<f32>, goal: vec3<f32>, kp: f32, v_max: f32) -> vec3<f
 // A rollout's record before its first step: every extreme at its neutral value (written in
 // place rather than returned: see summary_load).
 fn fresh_summary(out: ptr<function, Summary>) {
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         (*out).hmin[p] = BIG;
         (*out).hmax[p] = -BIG;
     }
@@ -167,6 +192,8 @@ fn fresh_summary(out: ptr<function, Summary>) {
     (*out).h0_min = BIG;
     (*out).max_r2 = 0.0;
     (*out).max_step_change = 0.0;
+    (*out).min_h = BIG;
+    (*out).min_clearance = BIG;
     (*out).solver_failures = 0u;
     (*out).flags = 0u;
 }
@@ -189,7 +216,7 @@ fn store_vec(k: u32, v: vec3<f32>) {
 // is expanded by the driver into one copy per element, which made the build of a large-N module
 // grow steeply with N.
 fn summary_load(out: ptr<function, Summary>, i: u32) {
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         (*out).hmin[p] = summaries[i].hmin[p];
         (*out).hmax[p] = summaries[i].hmax[p];
     }
@@ -197,12 +224,14 @@ fn summary_load(out: ptr<function, Summary>, i: u32) {
     (*out).h0_min = summaries[i].h0_min;
     (*out).max_r2 = summaries[i].max_r2;
     (*out).max_step_change = summaries[i].max_step_change;
+    (*out).min_h = summaries[i].min_h;
+    (*out).min_clearance = summaries[i].min_clearance;
     (*out).solver_failures = summaries[i].solver_failures;
     (*out).flags = summaries[i].flags;
 }
 
 fn summary_store(out: ptr<function, Summary>, i: u32) {
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         summaries[i].hmin[p] = (*out).hmin[p];
         summaries[i].hmax[p] = (*out).hmax[p];
     }
@@ -210,6 +239,8 @@ fn summary_store(out: ptr<function, Summary>, i: u32) {
     summaries[i].h0_min = (*out).h0_min;
     summaries[i].max_r2 = (*out).max_r2;
     summaries[i].max_step_change = (*out).max_step_change;
+    summaries[i].min_h = (*out).min_h;
+    summaries[i].min_clearance = (*out).min_clearance;
     summaries[i].solver_failures = (*out).solver_failures;
     summaries[i].flags = (*out).flags;
 }
@@ -227,11 +258,11 @@ fn rollout_stream(i: u32) -> Stream {
 fn rollout_begin(
     out: ptr<function, Summary>,
     x: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
-    prev_ht: ptr<function, array<f32, MAX_PAIRS>>,
+    prev_ht: ptr<function, array<f32, MAX_BARRIERS>>,
     i: u32,
 ) -> bool {
     let s0 = i * STATE_WORDS;
-    let b0 = i * INIT_WORDS;
+    let b0 = INIT_BASE + i * INIT_WORDS;
     if (params.step_begin == 0u) {
         fresh_summary(out);
         if (inits[b0] != RUNNING) {
@@ -252,7 +283,7 @@ fn rollout_begin(
     for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
         (*x)[a] = state_vec(s0 + STATE_X + 3u * a);
     }
-    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+    for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
         (*prev_ht)[p] = bitcast<f32>(states[s0 + STATE_PREV + p]);
     }
     return true;
@@ -261,7 +292,7 @@ fn rollout_begin(
 // The goals of rollout i.
 fn rollout_goals(goals: ptr<function, array<vec3<f32>, MAX_AGENTS>>, i: u32) {
     for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
-        (*goals)[a] = init_vec(i * INIT_WORDS + 1u + 3u * MAX_AGENTS + 3u * a);
+        (*goals)[a] = init_vec(INIT_BASE + i * INIT_WORDS + 1u + 3u * MAX_AGENTS + 3u * a);
     }
 }
 
@@ -293,7 +324,7 @@ fn loops_whole(n: u32) -> bool {
 fn rollout_end(
     out: ptr<function, Summary>,
     x: ptr<function, array<vec3<f32>, MAX_AGENTS>>,
-    prev_ht: ptr<function, array<f32, MAX_PAIRS>>,
+    prev_ht: ptr<function, array<f32, MAX_BARRIERS>>,
     i: u32,
     exit: Exit,
 ) -> bool {
@@ -307,17 +338,17 @@ fn rollout_end(
         for (var a = 0u; a < MAX_AGENTS; a = a + 1u) {
             store_vec(s0 + STATE_X + 3u * a, (*x)[a]);
         }
-        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
             states[s0 + STATE_PREV + p] = bitcast<u32>((*prev_ht)[p]);
         }
     } else {
         var violated = exit.nonfinite;
-        for (var p = 0u; p < MAX_PAIRS; p = p + 1u) {
+        for (var p = 0u; p < MAX_BARRIERS; p = p + 1u) {
             violated = violated || (*out).hmin[p] < 0.0;
         }
         (*out).flags = (*out).flags
             | select(0u, FLAG_VIOLATED, violated)
-            | select(0u, FLAG_COLLIDED, (*out).min_r2 < params.d_safe2)
+            | select(0u, FLAG_COLLIDED, select((*out).min_r2 < params.d_safe2, (*out).min_h < 0.0, SCENE))
             | select(0u, FLAG_NONFINITE, exit.nonfinite);
         states[s0] = ENDED;
     }

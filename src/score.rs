@@ -201,12 +201,19 @@ impl<'a> Scorer<'a> {
             return false;
         }
         let near = |x: f64, t: f64, tol: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
-        let d2 = self.sc.d_safe * self.sc.d_safe;
+        // The collision threshold of the pairs: d_s², or a scene's (r_i + r_j)², any of them
+        // (the record keeps the least distance, not its pair), and a scene's clearance at 0.
+        let (lo2, hi2) = self.sc.pair_reach2();
+        let r2 = s.min_distance * s.min_distance;
+        let collision_near = near(r2, lo2, self.tolerance)
+            || near(r2, hi2, self.tolerance)
+            || (lo2 < r2 && r2 < hi2)
+            || (s.min_clearance.is_finite() && near(s.min_clearance, 0.0, self.tolerance));
         // A failed f32 rollout (an unsolved step, an overflow) is an event, which the f64 system
         // might not have: re-simulated, so that its label is the f64 one.
         if s.solver_failures > 0
             || s.nonfinite
-            || near(s.min_distance * s.min_distance, d2, self.tolerance)
+            || collision_near
             || s.pairs.iter().any(|p| near(p.hmin, 0.0, self.h_tolerance))
         {
             return true;

@@ -68,12 +68,6 @@ pub enum BackendError {
         /// What to use instead.
         hint: &'static str,
     },
-    /// A scene (docs/design.md §13) on a backend that runs the paper model's pairs only.
-    #[error("the {backend} backend runs the paper model's pairs only; a scene (radii, obstacles, walls, listed agents, class_k, wall_gain, jitter) runs on the cpu and reference backends")]
-    Scene {
-        /// The backend's name.
-        backend: &'static str,
-    },
     /// The gpu backend with no wgpu adapter.
     #[error(
         "no wgpu adapter found (install a Vulkan driver; `mesa-vulkan-drivers` gives the software adapter lavapipe)"
@@ -187,14 +181,11 @@ pub struct AutoChoice {
 /// (BENCHMARKS.md), so those stay on the cpu until a card's figures say otherwise.
 pub fn auto(sc: &Scenario, options: GpuOptions) -> AutoChoice {
     let cpu = |reason: String| AutoChoice { backend: Box::new(CpuBackend), reason };
-    if sc.has_scene() {
-        return cpu("cpu backend (a scene's barriers run on the cpu and reference backends)".into());
-    }
     if !sc.closed_form() {
+        let why = if sc.has_scene() { "a scene".to_string() } else { format!("agents = {}", sc.agents) };
         return cpu(format!(
-            "cpu backend (agents = {}: beyond the closed form, the gpu general kernel is untimed on hardware and slow \
-             on a software adapter; --backend gpu runs it)",
-            sc.agents
+            "cpu backend ({why}: beyond the closed form, the gpu general kernel is untimed on hardware and slow \
+             on a software adapter; --backend gpu runs it)"
         ));
     }
     #[cfg(feature = "gpu")]

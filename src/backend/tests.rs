@@ -284,7 +284,7 @@ fn lane_batched_loop_is_the_scalar_loop() {
 
 /// A crossing scene with an obstacle at the centre, walls around the circle and uneven radii:
 /// every kind of barrier active on the way to the antipodes.
-fn obstacle_scene(agents: usize, dim: usize) -> Scenario {
+pub(super) fn obstacle_scene(agents: usize, dim: usize) -> Scenario {
     use crate::scenario::{Arena, Obstacle};
     let mut sc = preset("crossing", agents);
     sc.dim = dim;

@@ -110,6 +110,19 @@ impl Scenario {
         self.agent.get(i).and_then(|a| a.radius).unwrap_or(0.5 * self.d_safe)
     }
 
+    /// The least and largest (r_i + r_j)² over the pairs: a pair collides below its own; d_s²
+    /// for both without listed radii.
+    pub fn pair_reach2(&self) -> (f64, f64) {
+        if self.agent.iter().all(|a| a.radius.is_none()) {
+            let d2 = self.d_safe * self.d_safe;
+            return (d2, d2);
+        }
+        let mut r: Vec<f64> = (0..self.agents).map(|i| self.radius_of(i)).collect();
+        r.sort_by(f64::total_cmp);
+        let (lo, hi) = (r[0] + r[1], r[r.len() - 1] + r[r.len() - 2]);
+        (lo * lo, hi * hi)
+    }
+
     /// The walls' class-K gain a_w (a unless set).
     pub fn wall_alpha(&self) -> f64 {
         self.wall_gain.unwrap_or(self.alpha)

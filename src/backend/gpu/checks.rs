@@ -160,19 +160,18 @@ pub fn qp_batch(
     run_entry(device, queue, "qp_batch", 2, cases)
 }
 
-/// The general kernel's QP (shaders/qp_general.wgsl, in the module of `agents` agents in `dim`)
+/// The general kernel's QP (shaders/qp_general.wgsl, in the general module of `form`)
 /// on each case, as words (shaders/qp_general_check.wgsl lays them out): the answers' words.
 #[cfg(test)]
 pub fn qp_general_batch(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
-    agents: usize,
-    dim: usize,
+    form: super::layout::Form,
     cases: &[u32],
     answer_words: usize,
     count: usize,
 ) -> Result<Vec<u32>, BackendError> {
     let int64 = device.features().contains(wgpu::Features::SHADER_INT64);
-    let source = super::layout::general_check_module(agents, dim, int64);
+    let source = super::layout::general_check_module(form, int64);
     run_entry_in(device, queue, &source, "qp_general_batch", 4, cases, answer_words * count)
 }

@@ -89,8 +89,10 @@ impl GpuEngine {
         let limits = self.device.limits();
         let words = (2 * form.record_words() + form.init_words() + form.state_words()) as u64;
         let largest = 4 * form.state_words().max(form.record_words()).max(form.init_words()) as u64;
-        let most = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size) / largest;
-        let budget = BATCH_BYTES / (4 * words);
+        // (The scene's table sits before the starts: once a batch.)
+        let table = 4 * form.table_words() as u64;
+        let most = (limits.max_storage_buffer_binding_size.min(limits.max_buffer_size) - table) / largest;
+        let budget = (BATCH_BYTES - table) / (4 * words);
         u64::from(self.opts.batch).min(most).min(budget).clamp(1, u64::from(u32::MAX)) as u32
     }
 
@@ -231,7 +233,12 @@ fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, form: Form, cap
     });
     let out = buffer("records", form.record_words(), U::STORAGE | U::COPY_SRC);
     let staging = buffer("read-back", form.record_words(), U::MAP_READ | U::COPY_DST);
-    let inits = buffer("starts", form.init_words(), U::STORAGE | U::COPY_DST);
+    let inits = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(&format!("starts {k}")),
+        size: 4 * (form.table_words() as u64 + form.init_words() as u64 * u64::from(capacity)),
+        usage: U::STORAGE | U::COPY_DST,
+        mapped_at_creation: false,
+    });
     let states = buffer("states", form.state_words(), U::STORAGE);
     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some(&format!("rollouts {k}")),
@@ -246,20 +253,28 @@ fn make_slot(device: &wgpu::Device, bgl: &wgpu::BindGroupLayout, form: Form, cap
     Slot { params, out, staging, inits, bind }
 }
 
-/// The start records of rollouts `first .. first + count` (shaders/step.wgsl, `inits`): status
-/// 0 (drawn) or 1 (no valid start), x₀, goals, in f32 as drawn — the cpu backend's own draw, so
-/// that both have the same starts and the same init failures.
+/// The scene's table (`layout::scene_table`), then the start records of rollouts
+/// `first .. first + count` (shaders/step.wgsl, `inits`): status 0 (drawn) or 1 (no valid
+/// start), x₀, goals, in f32 as drawn — the cpu backend's own draw (a scene's in f64, rounded),
+/// so that both have the same starts and the same init failures.
 fn starts(sc: &Scenario, form: Form, first: u64, count: u32) -> Vec<u32> {
     use rayon::prelude::*;
     let (n, slots, words) = (sc.agents, form.agent_slots(), form.init_words());
-    let mut out = vec![0u32; words * count as usize];
-    out.par_chunks_exact_mut(words).enumerate().for_each(|(k, rec)| {
+    let mut out = super::layout::scene_table(sc);
+    debug_assert_eq!(out.len(), form.table_words());
+    let table = out.len();
+    out.resize(table + words * count as usize, 0);
+    out[table..].par_chunks_exact_mut(words).enumerate().for_each(|(k, rec)| {
         let stream = Stream::new(sc.seed, first + k as u64);
         // On the stack, as the cpu backend draws them (no allocation a rollout).
         let mut x = [[0.0f32; 3]; crate::scenario::MAX_AGENTS];
         let mut g = [[0.0f32; 3]; crate::scenario::MAX_AGENTS];
         let (x, g) = (&mut x[..n], &mut g[..n]);
-        let ok = sample_initial_into(&stream, sc.dim, init_shape(sc), sc.min_separation as f32, x, g);
+        let ok = if sc.has_scene() {
+            draw_scene(sc, &stream, x, g)
+        } else {
+            sample_initial_into(&stream, sc.dim, init_shape(sc), sc.min_separation as f32, x, g)
+        };
         rec[0] = u32::from(!ok);
         for (a, (xa, ga)) in x.iter().zip(g.iter()).enumerate() {
             for d in 0..3 {
@@ -269,4 +284,19 @@ fn starts(sc: &Scenario, form: Form, first: u64, count: u32) -> Vec<u32> {
         }
     });
     out
+}
+
+/// A scene's starts and goals (`dynamics::scene::draw_starts`, in f64) rounded to f32.
+fn draw_scene(sc: &Scenario, stream: &Stream, x: &mut [[f32; 3]], g: &mut [[f32; 3]]) -> bool {
+    use crate::qp::Vec3;
+    let mut xs = [Vec3::ZERO; crate::scenario::MAX_AGENTS];
+    let mut gs = [Vec3::ZERO; crate::scenario::MAX_AGENTS];
+    let n = x.len();
+    let ok = crate::dynamics::scene::draw_starts(sc, stream, &mut xs[..n], &mut gs[..n]);
+    let narrow = |v: Vec3| [v.x as f32, v.y as f32, v.z as f32];
+    for i in 0..n {
+        x[i] = narrow(xs[i]);
+        g[i] = narrow(gs[i]);
+    }
+    ok
 }

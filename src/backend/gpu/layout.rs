@@ -5,7 +5,7 @@
 use crate::dynamics::RolloutSummary;
 use crate::qp::closed::{CLOSED_FORM_AGENTS, CLOSED_FORM_PAIRS};
 use crate::rng::MAX_NOISE_ATTEMPTS;
-use crate::scenario::{NoiseForm, Nominal, Scenario};
+use crate::scenario::{ClassK, NoiseForm, Nominal, Scenario};
 use bytemuck::{Pod, Zeroable};
 
 /// `Summary.flags` bits.
@@ -56,14 +56,16 @@ pub struct GpuParams {
     pub rho: f32,
     pub kp: f32,
     pub v_max: f32,
-    pub _pad0: f32,
+    /// A scene's walls' class-K gain a_w (0 without a scene).
+    pub wall_alpha: f32,
     pub _pad1: f32,
 }
 const _: () = assert!(std::mem::size_of::<GpuParams>() == 96);
 
 /// Mirrors `struct Summary` of shaders/step.wgsl in the closed-form kernel: one per rollout. The
-/// general kernel's Summary is the same struct with MAX_PAIRS = M: hmin[M], hmax[M], then the
-/// fields of [`GpuTail`] (see [`Form::record_words`]).
+/// general kernel's Summary is the same struct with MAX_BARRIERS = B (its barriers: M pairs, then
+/// a scene's one-agent barriers): hmin[B], hmax[B], then the fields of [`GpuTail`] (see
+/// [`Form::record_words`]).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
 pub struct GpuSummary {
@@ -73,12 +75,16 @@ pub struct GpuSummary {
     pub h0_min: f32,
     pub max_r2: f32,
     pub max_step_change: f32,
+    pub min_h: f32,
+    pub min_clearance: f32,
     pub solver_failures: u32,
     pub flags: u32,
 }
-const _: () = assert!(std::mem::size_of::<GpuSummary>() == 48);
+const _: () = assert!(std::mem::size_of::<GpuSummary>() == 56);
 
-/// Mirrors the fields of `struct Summary` after its two pair arrays, in either kernel.
+/// Mirrors the fields of `struct Summary` after its two barrier arrays, in either kernel. A
+/// scene's kernel keeps the least h over every barrier (its collision test: radii differ by
+/// pair) and over the obstacles and walls (the clearance); the paper model's leave them at BIG.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
 pub struct GpuTail {
@@ -86,31 +92,80 @@ pub struct GpuTail {
     pub h0_min: f32,
     pub max_r2: f32,
     pub max_step_change: f32,
+    pub min_h: f32,
+    pub min_clearance: f32,
     pub solver_failures: u32,
     pub flags: u32,
 }
-const _: () = assert!(std::mem::size_of::<GpuTail>() == 24);
+const _: () = assert!(std::mem::size_of::<GpuTail>() == 32);
 const _: () = assert!(std::mem::offset_of!(GpuSummary, min_r2) == 2 * 4 * CLOSED_FORM_PAIRS);
 const TAIL_WORDS: usize = std::mem::size_of::<GpuTail>() / 4;
+
+/// What of a scene a general module is built for: the kinds and counts of its barriers and
+/// its class-K function. The scene's numbers (radii, centres, walls) are not in the module but
+/// in the table before the starts (`scene_table`), so that a sweep over them reuses it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct SceneShape {
+    /// Whether the scenario has a scene at all (the paper model's module has none of its code).
+    pub on: bool,
+    pub obstacles: usize,
+    /// Walled axes (two barriers an agent each).
+    pub walled_axes: usize,
+    pub cubic: bool,
+}
+
+impl SceneShape {
+    /// The shape of `sc`'s scene (the default, off, for the paper model).
+    pub fn of(sc: &Scenario) -> Self {
+        if !sc.has_scene() {
+            return SceneShape::default();
+        }
+        SceneShape {
+            on: true,
+            obstacles: sc.obstacle.len(),
+            walled_axes: sc.arena.axes().count(),
+            cubic: sc.class_k == ClassK::Cubic,
+        }
+    }
+
+    /// One-agent barriers an agent has: one per obstacle, two per walled axis.
+    pub fn per_agent(self) -> usize {
+        self.obstacles + 2 * self.walled_axes
+    }
+}
 
 /// Which rollout kernel runs a scenario, and the sizes of its records.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Form {
     /// shaders/closed.wgsl: N ≤ 3, pairs only, the QP in closed form; one module for every such
-    /// scenario (MAX_AGENTS = MAX_PAIRS = 3, AGENTS an override).
+    /// scenario (MAX_AGENTS = MAX_BARRIERS = 3, AGENTS an override).
     Closed,
-    /// shaders/general.wgsl: the dual active-set QP, one module per N and n.
-    General { agents: usize, dim: usize },
+    /// shaders/general.wgsl: the dual active-set QP, one module per N, n and scene shape.
+    General { agents: usize, dim: usize, scene: SceneShape },
 }
 
 impl Form {
-    /// The kernel for `sc`: the closed form where it applies (every pair constraint, N ≤ 3),
-    /// the general method otherwise.
+    /// The kernel for `sc`: the closed form where it applies (every pair constraint, N ≤ 3,
+    /// no scene), the general method otherwise.
     pub fn of(sc: &Scenario) -> Self {
         if sc.closed_form() {
             Form::Closed
         } else {
-            Form::General { agents: sc.agents, dim: sc.dim }
+            Form::General { agents: sc.agents, dim: sc.dim, scene: SceneShape::of(sc) }
+        }
+    }
+
+    /// The general module of the paper model (no scene) for N agents in `dim`.
+    #[cfg(test)]
+    pub fn general(agents: usize, dim: usize) -> Self {
+        Form::General { agents, dim, scene: SceneShape::default() }
+    }
+
+    /// The scene the module is built for (off for the closed form).
+    pub fn scene(self) -> SceneShape {
+        match self {
+            Form::Closed => SceneShape::default(),
+            Form::General { scene, .. } => scene,
         }
     }
 
@@ -130,10 +185,16 @@ impl Form {
         }
     }
 
-    /// 32-bit words of one rollout's `Summary`: 12 in the closed form, 2M + 6 in the general
-    /// kernel (1 998 words at N = 32).
+    /// Barrier slots of the module's arrays (MAX_BARRIERS): the pairs, then a scene's one-agent
+    /// barriers in report order (`Scenario::barrier_list`).
+    pub fn barrier_slots(self) -> usize {
+        self.pair_slots() + self.agent_slots() * self.scene().per_agent()
+    }
+
+    /// 32-bit words of one rollout's `Summary`: 14 in the closed form, 2B + 8 in the general
+    /// kernel (2 000 words at N = 32 without a scene).
     pub fn record_words(self) -> usize {
-        2 * self.pair_slots() + TAIL_WORDS
+        2 * self.barrier_slots() + TAIL_WORDS
     }
 
     /// 32-bit words of a rollout's start (status, x₀, goals: shaders/step.wgsl, `inits`).
@@ -141,13 +202,23 @@ impl Form {
         1 + 6 * self.agent_slots()
     }
 
+    /// 32-bit words of the scene table before the starts (`scene_table`): four a barrier in a
+    /// scene's module, none in the paper model's.
+    pub fn table_words(self) -> usize {
+        if self.scene().on {
+            4 * self.barrier_slots()
+        } else {
+            0
+        }
+    }
+
     /// 32-bit words of a rollout's state between dispatches (status, x_k, the previous h̃, and
     /// in the general kernel its QP's warm start: a length and nN constraints).
     pub fn state_words(self) -> usize {
-        let base = 1 + 3 * self.agent_slots() + self.pair_slots();
+        let base = 1 + 3 * self.agent_slots() + self.barrier_slots();
         match self {
             Form::Closed => base,
-            Form::General { agents, dim } => base + 1 + agents * dim,
+            Form::General { agents, dim, .. } => base + 1 + agents * dim,
         }
     }
 
@@ -158,11 +229,11 @@ impl Form {
             Form::Closed => {
                 // The loops that load and store a rollout's state written out here too: a driver
                 // that cut one after the step loop's marked exit would leave a state torn.
-                let step = unroll_loops(STEP_WGSL, CLOSED_FORM_AGENTS);
+                let step = unroll_loops(STEP_WGSL, self);
                 [&header_for(self), integer_kernels(int64), RNG_WGSL, NOISE_WGSL, QP_CLOSED_WGSL, &step, CLOSED_WGSL]
                     .join("\n")
             }
-            Form::General { agents, .. } => {
+            Form::General { .. } => {
                 let source = [
                     header_for(self).as_str(),
                     integer_kernels(int64),
@@ -173,7 +244,7 @@ impl Form {
                     GENERAL_WGSL,
                 ]
                 .join("\n");
-                unroll_loops(&source, agents)
+                unroll_loops(&source, self)
             }
         }
     }
@@ -214,10 +285,48 @@ impl GpuParams {
             rho: if sc.robust_margin { 1.0 } else { 0.0 },
             kp: sc.kp as f32,
             v_max: sc.v_max as f32,
-            _pad0: 0.0,
+            wall_alpha: if sc.has_scene() { sc.wall_alpha() as f32 } else { 0.0 },
             _pad1: 0.0,
         }
     }
+}
+
+/// The scene table the kernel of a scene reads before the starts (`INIT_BASE` words), a row
+/// of four f32 a barrier in report order: a pair (0, 0, 0, (r_i + r_j)²); agent i and obstacle
+/// o (c_o, (r_i + ρ_o)²); agent i and a wall (n, w) with h = n·x_i + w, n the axis' unit vector
+/// (inward), so that its constraint is n·u_i ≥ b. Empty without a scene.
+pub fn scene_table(sc: &Scenario) -> Vec<u32> {
+    use crate::scenario::Barrier;
+    if !sc.has_scene() {
+        return Vec::new();
+    }
+    let coord = |v: &[f64], k: usize| v.get(k).copied().unwrap_or(0.0);
+    let mut out = Vec::with_capacity(4 * sc.barriers());
+    for b in sc.barrier_list() {
+        let row: [f64; 4] = match b {
+            Barrier::Pair(i, j) => [0.0, 0.0, 0.0, (sc.radius_of(i) + sc.radius_of(j)).powi(2)],
+            Barrier::Obstacle(i, o) => {
+                let ob = &sc.obstacle[o];
+                let c = &ob.center;
+                [coord(c, 0), coord(c, 1), coord(c, 2), (sc.radius_of(i) + ob.radius).powi(2)]
+            }
+            Barrier::Wall(i, k, high) => {
+                let (_, lo, hi) = sc.arena.axes().find(|w| w.0 == k).expect("a walled axis");
+                let r = sc.radius_of(i);
+                let mut row = [0.0; 4];
+                if high {
+                    row[k] = -1.0;
+                    row[3] = hi - r;
+                } else {
+                    row[k] = 1.0;
+                    row[3] = -(lo + r);
+                }
+                row
+            }
+        };
+        out.extend(row.map(|v| (v as f32).to_bits()));
+    }
+    out
 }
 
 fn widen(v: f32) -> f64 {
@@ -231,8 +340,8 @@ fn widen(v: f32) -> f64 {
 }
 
 /// The backend-independent record of rollout `index` from its `Summary` words
-/// (`Form::record_words` of them) in a kernel with `slots` pair slots, of which the scenario's
-/// `pairs` are used.
+/// (`Form::record_words` of them) in a kernel with `slots` barrier slots, of which the
+/// scenario's `pairs` (`Scenario::barriers`) are used.
 pub fn decode(words: &[u32], slots: usize, pairs: usize, index: u64) -> RolloutSummary {
     let f = |k: usize| widen(f32::from_bits(words[k]));
     let item = |p: usize| crate::dynamics::PairExtremes { hmin: f(p), hmax: f(slots + p) };
@@ -243,7 +352,7 @@ pub fn decode(words: &[u32], slots: usize, pairs: usize, index: u64) -> RolloutS
         violated: tail.flags & FLAG_VIOLATED != 0,
         collided: tail.flags & FLAG_COLLIDED != 0,
         min_distance: widen(tail.min_r2).sqrt(),
-        min_clearance: f64::INFINITY,
+        min_clearance: widen(tail.min_clearance),
         solver_failures: tail.solver_failures,
         nonfinite: tail.flags & FLAG_NONFINITE != 0,
         init_failed: tail.flags & FLAG_INIT_FAILED != 0,
@@ -294,11 +403,46 @@ fn pair_functions(form: Form) -> String {
         );
     };
     let first = crate::dynamics::pair_list(agents)[0];
-    format!(
-        "const PAIR_FIRST = vec2<u32>({}u, {}u);\n\
-         fn pair_next(ij: vec2<u32>) -> vec2<u32> {{ \
-         return select(vec2<u32>(ij.x, ij.y + 1u), vec2<u32>(ij.x + 1u, ij.x + 2u), ij.y + 1u == {agents}u); }}\n",
-        first.0, first.1
+    let head = format!("const PAIR_FIRST = vec2<u32>({}u, {}u);\n", first.0, first.1);
+    let scene = form.scene();
+    if !scene.on {
+        return head
+            + &format!(
+                "fn pair_next(ij: vec2<u32>) -> vec2<u32> {{ \
+                 return select(vec2<u32>(ij.x, ij.y + 1u), vec2<u32>(ij.x + 1u, ij.x + 2u), ij.y + 1u == {agents}u); }}\n\
+                 fn bar_j(ij: vec2<u32>) -> u32 {{ return ij.y; }}\n\
+                 fn bar_two(ij: vec2<u32>) -> bool {{ return true; }}\n\
+                 fn bar_obstacle(ij: vec2<u32>) -> bool {{ return false; }}\n"
+            );
+    }
+    // A scene's walk goes on past the pairs: barrier (i, j) is pair (i, j) for j < N, agent i
+    // and obstacle j − N for N ≤ j < N + O, agent i and wall j − N − O after; the order of
+    // `Scenario::barrier_list` (obstacles agent-major, then walls agent-major).
+    let (n, o, w) = (agents, scene.obstacles, 2 * scene.walled_axes);
+    let first_single = if o > 0 { format!("vec2<u32>(0u, {n}u)") } else { format!("vec2<u32>(0u, {}u)", n + o) };
+    head + &format!(
+        "fn pair_next(ij: vec2<u32>) -> vec2<u32> {{\n\
+         \x20   if (ij.y < {n}u) {{\n\
+         \x20       if (ij.y + 1u < {n}u) {{ return vec2<u32>(ij.x, ij.y + 1u); }}\n\
+         \x20       if (ij.x + 2u < {n}u) {{ return vec2<u32>(ij.x + 1u, ij.x + 2u); }}\n\
+         \x20       return {first_single};\n\
+         \x20   }}\n\
+         \x20   if (ij.y < {no}u) {{\n\
+         \x20       if (ij.y + 1u < {no}u) {{ return vec2<u32>(ij.x, ij.y + 1u); }}\n\
+         \x20       if (ij.x + 1u < {n}u) {{ return vec2<u32>(ij.x + 1u, {n}u); }}\n\
+         \x20       return vec2<u32>(0u, {no}u);\n\
+         \x20   }}\n\
+         \x20   if (ij.y + 1u < {now}u) {{ return vec2<u32>(ij.x, ij.y + 1u); }}\n\
+         \x20   return vec2<u32>(ij.x + 1u, {no}u);\n\
+         }}\n\
+         // The agent on the other side of barrier ij: j for a pair, i for an obstacle or a wall.\n\
+         fn bar_j(ij: vec2<u32>) -> u32 {{ return select(ij.x, ij.y, ij.y < {n}u); }}\n\
+         // Whether barrier ij is a pair (two agents' controls in its constraint).\n\
+         fn bar_two(ij: vec2<u32>) -> bool {{ return ij.y < {n}u; }}\n\
+         // Whether barrier ij is an obstacle's (else a pair's or a wall's).\n\
+         fn bar_obstacle(ij: vec2<u32>) -> bool {{ return ij.y >= {n}u && ij.y < {no}u; }}\n",
+        no = n + o,
+        now = n + o + w,
     )
 }
 
@@ -308,12 +452,14 @@ pub fn header() -> String {
     header_for(Form::Closed)
 }
 
-/// The header of the module of `form`, with its MAX_AGENTS, MAX_PAIRS and record offsets.
+/// The header of the module of `form`, with its MAX_AGENTS, MAX_PAIRS, MAX_BARRIERS, what of a
+/// scene it has, and its record offsets.
 pub fn header_for(form: Form) -> String {
     use crate::qp::dual::Real;
     use crate::rng::{BALL_RADIUS2, M0, M1, TAG_NOISE, W0, W1};
     let code = |c: u32| format!("{c}u");
-    let (max_agents, max_pairs) = (form.agent_slots(), form.pair_slots());
+    let (max_agents, max_pairs, max_barriers) = (form.agent_slots(), form.pair_slots(), form.barrier_slots());
+    let (scene, cubic) = (form.scene().on, form.scene().cubic);
     format!(
         "// Generated by psicert (src/backend/gpu/layout.rs): do not edit.\n\
          const PHILOX_M0: u32 = {M0:#x}u;\n\
@@ -330,6 +476,9 @@ pub fn header_for(form: Form) -> String {
          {}\
          const MAX_AGENTS: u32 = {max_agents}u;\n\
          const MAX_PAIRS: u32 = {max_pairs}u;\n\
+         const MAX_BARRIERS: u32 = {max_barriers}u;\n\
+         const SCENE: bool = {scene};\n\
+         const CUBIC: bool = {cubic};\n\
          const MAX_NOISE_ATTEMPTS: u32 = {MAX_NOISE_ATTEMPTS}u;\n\
          const FLAG_VIOLATED: u32 = {FLAG_VIOLATED}u;\n\
          const FLAG_COLLIDED: u32 = {FLAG_COLLIDED}u;\n\
@@ -360,17 +509,19 @@ pub fn header_for(form: Form) -> String {
 
 /// The sizes and offsets of a module's start and state records.
 fn record_offsets(form: Form) -> String {
-    let (n, m) = (form.agent_slots(), form.pair_slots());
+    let (n, m) = (form.agent_slots(), form.barrier_slots());
     let mut out = format!(
-        "const INIT_WORDS: u32 = {}u;\n\
+        "const INIT_BASE: u32 = {}u;\n\
+         const INIT_WORDS: u32 = {}u;\n\
          const STATE_WORDS: u32 = {}u;\n\
          const STATE_X: u32 = 1u;\n\
          const STATE_PREV: u32 = {}u;\n",
+        form.table_words(),
         form.init_words(),
         form.state_words(),
         1 + 3 * n,
     );
-    if let Form::General { agents, dim } = form {
+    if let Form::General { agents, dim, .. } = form {
         out.push_str(&format!("const STATE_WARM: u32 = {}u;\nconst QP_NV: u32 = {}u;\n", 1 + 3 * n + m, agents * dim));
     }
     out
@@ -393,29 +544,28 @@ pub const CHECKS_WGSL: &str = include_str!("../../../shaders/checks.wgsl");
 #[cfg(test)]
 /// The general module of `agents` agents in `dim` with the test entry point over its QP
 /// (shaders/qp_general_check.wgsl).
-pub fn general_check_module(agents: usize, dim: usize, int64: bool) -> String {
-    let form = Form::General { agents, dim };
-    form.module(int64) + "\n" + &unroll_loops(QP_GENERAL_CHECK_WGSL, agents)
+pub fn general_check_module(form: Form, int64: bool) -> String {
+    form.module(int64) + "\n" + &unroll_loops(QP_GENERAL_CHECK_WGSL, form)
 }
 
-/// Every loop `for (var v = 0u; v < B; v = v + 1u) { … }` of `source` whose bound B is MAX_PAIRS,
-/// MAX_AGENTS or a literal, written out as one block `{ let v = ku; … }` for each k (inner loops
+/// Every loop `for (var v = 0u; v < B; v = v + 1u) { … }` of `source` whose bound B is
+/// MAX_BARRIERS, MAX_PAIRS, MAX_AGENTS (of `form`) or a literal, written out as one block `{ let v = ku; … }` for each k (inner loops
 /// first). lavapipe keeps every array indexed at run time in per-lane scratch memory, each access
 /// a loop over the lanes, and counts every loop iteration against its limit a dispatch; with the
 /// indices constant the arrays become registers (docs/design.md §9).
-pub(super) fn unroll_loops(source: &str, agents: usize) -> String {
+pub(super) fn unroll_loops(source: &str, form: Form) -> String {
     // Without the comments (line comments only in shaders/), whose braces would count.
     let code: Vec<&str> = source.lines().map(|l| l.find("//").map_or(l, |c| &l[..c])).collect();
-    unroll_in(&code.join("\n"), agents)
+    unroll_in(&code.join("\n"), form)
 }
 
-fn unroll_in(source: &str, agents: usize) -> String {
+fn unroll_in(source: &str, form: Form) -> String {
     let mut out = String::with_capacity(source.len());
     let mut rest = source;
     while let Some(at) = rest.find("for (var ") {
         let head = &rest[at..];
         let var: String = head["for (var ".len()..].chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
-        let Some((len, n)) = loop_bound(head, &var, agents) else {
+        let Some((len, n)) = loop_bound(head, &var, form) else {
             out.push_str(&rest[..at + 1]);
             rest = &rest[at + 1..];
             continue;
@@ -431,7 +581,7 @@ fn unroll_in(source: &str, agents: usize) -> String {
             })
             .map(|(k, _)| body_start + k)
             .expect("a loop of the shaders closes its brace");
-        let body = unroll_in(&rest[body_start..end], agents);
+        let body = unroll_in(&rest[body_start..end], form);
         // Written out, a `break` or `continue` would leave the loop around the copies instead.
         assert!(
             !body.contains("break") && !body.contains("continue"),
@@ -449,13 +599,14 @@ fn unroll_in(source: &str, agents: usize) -> String {
 
 /// The length of the loop header at the start of `head` over `var` and its trip count, where the
 /// loop is one that `unroll_loops` writes out.
-fn loop_bound(head: &str, var: &str, agents: usize) -> Option<(usize, usize)> {
+fn loop_bound(head: &str, var: &str, form: Form) -> Option<(usize, usize)> {
     let start = format!("for (var {var} = 0u; {var} < ");
     let tail = head.strip_prefix(&start)?;
     let bound: String = tail.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
     let n = match bound.as_str() {
-        "MAX_PAIRS" => crate::scenario::pair_count(agents),
-        "MAX_AGENTS" => agents,
+        "MAX_BARRIERS" => form.barrier_slots(),
+        "MAX_PAIRS" => form.pair_slots(),
+        "MAX_AGENTS" => form.agent_slots(),
         literal => literal.strip_suffix('u')?.parse().ok()?,
     };
     let header = format!("{start}{bound}; {var} = {var} + 1u) {{");

@@ -211,7 +211,8 @@ const F32_STEP_LIMIT: f64 = 1e36;
 
 /// Refuses a scenario the f32 kernel cannot represent: a dynamics key outside the magnitudes the
 /// sampler allows (`scenario::F32_SAMPLED_RANGE`), or starts whose largest barrier term
-/// a·(1 + ψ)·(4n·E² + d_s²) — E the largest coordinate of a start — is beyond
+/// a·(1 + ψ)·α(4n·E² + D²) — E the largest coordinate of a start (of a scene's entries), D the
+/// largest sum of radii, α the identity or the cube, a the larger gain — is beyond
 /// `F32_STEP_LIMIT` (every rollout would turn non-finite, or lose its digits, in f32).
 fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
     use crate::scenario::{Init, Num, ScenarioError};
@@ -238,17 +239,21 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
             );
         }
     }
+    let box_key = if sc.box_lo.abs() > sc.box_hi.abs() { ("box_lo", sc.box_lo) } else { ("box_hi", sc.box_hi) };
     let (key, e) = match sc.init {
-        Init::Box => {
-            if sc.box_lo.abs() > sc.box_hi.abs() {
-                ("box_lo", sc.box_lo)
-            } else {
-                ("box_hi", sc.box_hi)
-            }
-        }
-        Init::Circle | Init::Listed | Init::Arena => ("radius", sc.radius),
+        Init::Box => box_key,
+        Init::Circle => ("radius", sc.radius),
+        Init::Listed | Init::Arena => ("", 0.0),
     };
-    let term = sc.alpha.max(1.0) * (1.0 + sc.psi) * (4.0 * sc.dim as f64 * e * e + sc.d_safe * sc.d_safe);
+    let (key, e) = if sc.has_scene() { scene_extent(sc, (key.to_string(), e)) } else { (key.to_string(), e) };
+    let key = key.as_str();
+    let reach = sc.d_safe.max(2.0 * (0..sc.agents).map(|i| sc.radius_of(i)).fold(0.0, f64::max));
+    let h = 4.0 * sc.dim as f64 * e * e + reach * reach;
+    let (a, h) = match sc.class_k {
+        crate::scenario::ClassK::Linear => (sc.alpha.max(1.0), h),
+        crate::scenario::ClassK::Cubic => (sc.alpha.max(sc.wall_alpha()).max(1.0), h * h * h),
+    };
+    let term = a * (1.0 + sc.psi) * h;
     if term > F32_STEP_LIMIT {
         return out(
             key,
@@ -262,6 +267,35 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
         );
     }
     Ok(())
+}
+
+/// The largest coordinate a scene's rollout starts from or is kept to, and the entry it is
+/// (`start`'s own for a random init): its arena, listed starts and goals (with the jitter),
+/// obstacles' centres and radii.
+fn scene_extent(sc: &Scenario, start: (String, f64)) -> (String, f64) {
+    let mut best = start;
+    let mut take = |name: String, v: f64| {
+        if v.abs() > best.1.abs() {
+            best = (name, v);
+        }
+    };
+    if sc.init == crate::scenario::Init::Arena {
+        take("box_hi".into(), sc.box_hi.abs().max(sc.box_lo.abs()));
+    }
+    for (k, lo, hi) in sc.arena.axes() {
+        let axis = ["x", "y", "z"][k];
+        take(format!("arena.{axis}"), lo.abs().max(hi.abs()));
+    }
+    for (i, a) in sc.agent.iter().enumerate() {
+        let most = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        take(format!("agent {}'s start", i + 1), most(&a.start) + sc.jitter);
+        take(format!("agent {}'s goal", i + 1), most(&a.goal));
+    }
+    for (o, ob) in sc.obstacle.iter().enumerate() {
+        let most = ob.center.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        take(format!("obstacle {}'s center", o + 1), most + ob.radius);
+    }
+    best
 }
 
 impl Backend for GpuBackend {
@@ -296,9 +330,6 @@ impl Backend for GpuBackend {
     }
 
     fn check(&self, sc: &ValidScenario) -> Result<(), BackendError> {
-        if sc.has_scene() {
-            return Err(BackendError::Scene { backend: "gpu" });
-        }
         if sc.agents > GPU_AGENTS {
             return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint: "" });
         }
@@ -319,9 +350,9 @@ impl Backend for GpuBackend {
         each: &mut dyn FnMut(RolloutSummary),
     ) -> Result<(), BackendError> {
         self.check(sc)?;
-        let pairs = sc.pairs();
+        let barriers = sc.barriers();
         let form = layout::Form::of(sc);
-        let (slots, words) = (form.pair_slots(), form.record_words());
+        let (slots, words) = (form.barrier_slots(), form.record_words());
         let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
         // A fast device returns more records than one host thread converts: convert each batch
         // on every core, then hand the summaries over in order.
@@ -335,7 +366,7 @@ impl Backend for GpuBackend {
                 .par_chunks_exact(words)
                 .enumerate()
                 .map(|(k, r)| {
-                    let s = layout::decode(r, slots, pairs, first + k as u64);
+                    let s = layout::decode(r, slots, barriers, first + k as u64);
                     let redo = if layout::record_flags(r) & layout::FLAG_TRUNCATED != 0 {
                         Redo::Cut
                     } else if s.solver_failures > 0 {

@@ -77,12 +77,12 @@ fn closed_module_validates_and_layouts_match() {
         offsets_match(
             &m,
             "Params",
-            &offsets!(GpuParams: agents, dim, steps, count, base_lo, base_hi, seed_lo, seed_hi, nominal, noise_form, row_stride, step_begin, step_end, dt, d_safe2, w_bar, psi, alpha, eps2, rho, kp, v_max),
+            &offsets!(GpuParams: agents, dim, steps, count, base_lo, base_hi, seed_lo, seed_hi, nominal, noise_form, row_stride, step_begin, step_end, dt, d_safe2, w_bar, psi, alpha, eps2, rho, kp, v_max, wall_alpha),
         );
         offsets_match(
             &m,
             "Summary",
-            &offsets!(GpuSummary: hmin, hmax, min_r2, h0_min, max_r2, max_step_change, solver_failures, flags),
+            &offsets!(GpuSummary: hmin, hmax, min_r2, h0_min, max_r2, max_step_change, min_h, min_clearance, solver_failures, flags),
         );
         assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
         // The loads and stores of a rollout's state and record are written out: no loop of
@@ -98,23 +98,37 @@ fn closed_module_validates_and_layouts_match() {
     }
 }
 
-/// The general module at the smallest and largest N in both dimensions, and with its test entry
-/// point: valid, `Summary` of `record_words` words (the engine's stride), the same `Params`,
-/// every loop over pairs or agents written out.
+/// The general module at the smallest and largest N in both dimensions, with and without a
+/// scene (obstacles, walls, cubic class-K), and with its test entry point: valid, `Summary` of
+/// `record_words` words (the engine's stride), the same `Params`, every loop over barriers or
+/// agents written out.
 #[test]
 fn general_modules_validate_and_layouts_match() {
-    for (n, dim) in [(4, 2), (5, 3), (32, 2)] {
+    use super::layout::SceneShape;
+    let scene = SceneShape { on: true, obstacles: 2, walled_axes: 2, cubic: true };
+    let forms = [(4, 2, None), (5, 3, None), (32, 2, None), (2, 2, Some(scene)), (32, 3, Some(scene))].map(
+        |(agents, dim, scene): (usize, usize, Option<SceneShape>)| match scene {
+            Some(scene) => Form::General { agents, dim, scene },
+            None => Form::general(agents, dim),
+        },
+    );
+    for form in forms {
+        let n = form.agent_slots();
         for int64 in [false, true] {
-            let form = Form::General { agents: n, dim };
             let source = form.module(int64);
-            assert!(!source.contains("< MAX_PAIRS;") && !source.contains("< MAX_AGENTS;"), "N = {n}");
+            assert!(
+                !source.contains("< MAX_BARRIERS;")
+                    && !source.contains("< MAX_PAIRS;")
+                    && !source.contains("< MAX_AGENTS;"),
+                "N = {n}"
+            );
             let m = validate_with(&format!("general module N = {n}"), &source, caps(int64));
             assert_eq!(struct_size(&m, "Summary") as usize, 4 * form.record_words(), "N = {n}");
             assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<GpuParams>());
             assert!(m.entry_points.iter().any(|e| e.name == "rollout"));
         }
     }
-    let m = validate("general check module", &general_check_module(5, 3, false));
+    let m = validate("general check module", &general_check_module(Form::general(5, 3), false));
     assert!(m.entry_points.iter().any(|e| e.name == "qp_general_batch"));
 }
 
@@ -194,7 +208,7 @@ fn loops_are_written_out() {
     let src = "fn f() {\n    for (var p = 0u; p < MAX_PAIRS; p = p + 1u) { // a brace { in a comment\n        \
                for (var r = 0u; r < 2u; r = r + 1u) { g(p, r); }\n    }\n    \
                for (var s = 0u; s < n; s = s + 1u) { h(s); }\n}\n";
-    let out = unroll_loops(src, 3);
+    let out = unroll_loops(src, Form::general(3, 2));
     let calls: Vec<&str> = out.matches("g(p, r)").collect();
     assert_eq!(calls.len(), 6, "{out}");
     for p in 0..3 {
@@ -209,7 +223,7 @@ fn loops_are_written_out() {
 #[test]
 #[should_panic(expected = "break or continue")]
 fn a_break_in_a_written_out_loop_is_refused() {
-    unroll_loops("for (var a = 0u; a < MAX_AGENTS; a = a + 1u) { if (x) { break; } }", 4);
+    unroll_loops("for (var a = 0u; a < MAX_AGENTS; a = a + 1u) { if (x) { break; } }", Form::general(4, 2));
 }
 
 /// In the general module no loop over the pairs, the agents or the Philox rounds is left (a
@@ -219,7 +233,7 @@ fn a_break_in_a_written_out_loop_is_refused() {
 #[test]
 fn general_module_keeps_only_its_runtime_loops() {
     for int64 in [false, true] {
-        let m = Form::General { agents: 8, dim: 2 }.module(int64);
+        let m = Form::general(8, 2).module(int64);
         assert!(!m.contains("< MAX_PAIRS;") && !m.contains("< MAX_AGENTS;"), "int64 {int64}");
         let conditions: Vec<&str> = m
             .lines()

@@ -476,13 +476,13 @@ fn swarm_of(agents: usize, dim: usize) -> Scenario {
 fn general_raw(gpu: &GpuBackend, sc: &Scenario, count: u64) -> Vec<(RolloutSummary, bool)> {
     let mut engine = gpu.engine.lock().unwrap();
     let form = Form::of(sc);
-    let (slots, words) = (form.pair_slots(), form.record_words());
+    let (slots, words) = (form.barrier_slots(), form.record_words());
     let mut out = Vec::new();
     engine
         .rollouts(sc, 0..count, &mut |first, batch| {
             for (k, r) in batch.chunks_exact(words).enumerate() {
                 let cut = super::layout::record_flags(r) & super::layout::FLAG_TRUNCATED != 0;
-                out.push((super::layout::decode(r, slots, sc.pairs(), first + k as u64), cut));
+                out.push((super::layout::decode(r, slots, sc.barriers(), first + k as u64), cut));
             }
         })
         .unwrap();
@@ -537,6 +537,104 @@ fn general_kernel_matches_the_cpu_backend() {
     }
 }
 
+/// Scenes on the general kernel (obstacles, walls and pairs in one QP, listed radii, linear and
+/// cubic class-K) against the cpu backend (f64, the same method) rollout by rollout, at N = 2, 3
+/// and 8 in dims 2 and 3: equal init failures; wherever the kernel finished cleanly, hmin and
+/// hmax of every barrier within the stated h̃ tolerance, the least squared distance and the
+/// clearance within the f32 tolerance, and the collision and violation labels equal outside
+/// their bands; the obstacle and the walls bind; through the backend, each rollout it did not
+/// finish cleanly is the cpu backend's own.
+#[test]
+fn scenes_match_the_cpu_backend() {
+    use crate::scenario::{AgentSpec, ClassK};
+    let Some((device, queue, info)) = gpu() else { return };
+    // Eight steps a dispatch: a scene's extremes and clearance carried across dispatches, and at
+    // N = 8 in dim 3 lavapipe's loop limit (design.md §9) kept away.
+    let gpu = &GpuBackend::with_device(device, queue, info, GpuOptions { steps_per_dispatch: 8, ..Default::default() })
+        .unwrap();
+    for (agents, dim, count, cubic) in [(2usize, 2usize, 64u64, false), (3, 3, 48, true), (8, 2, 24, true)] {
+        let mut sc = crate::backend::tests::obstacle_scene(agents, dim);
+        sc.steps = 30;
+        if agents == 8 {
+            // One walled axis: lavapipe's build of the module grows steeply with its barriers.
+            sc.arena.y = None;
+        }
+        if cubic {
+            sc.class_k = ClassK::Cubic;
+            sc.alpha = 2.0;
+            sc.wall_gain = Some(0.8);
+        }
+        if agents == 3 {
+            // Listed agents on the circle with uneven radii: pairs collide at different distances.
+            sc.init = crate::scenario::Init::Listed;
+            sc.jitter = 0.3;
+            sc.agent = (0..agents)
+                .map(|i| {
+                    let t = std::f64::consts::TAU * i as f64 / agents as f64;
+                    let mut start = vec![0.0; dim];
+                    (start[0], start[1]) = (2.6 * t.cos(), 2.6 * t.sin());
+                    let goal = start.iter().map(|v| -v).collect();
+                    AgentSpec { start, goal, radius: Some(0.25 + 0.15 * i as f64) }
+                })
+                .collect();
+        }
+        let sc = sc.valid().unwrap();
+        let ctx = format!("scene N = {agents}, dim {dim}, cubic {cubic}");
+        let t0 = std::time::Instant::now();
+        let raw = general_raw(gpu, &sc, count);
+        eprintln!("{ctx}: kernel {:?}", t0.elapsed());
+        let cpu = CpuBackend.run(&sc, 0..count).unwrap();
+        let near = |x: f64, y: f64, tol: f64| (x - y).abs() <= tol * (1.0 + y.abs());
+        let (lo2, hi2) = sc.pair_reach2();
+        let (mut worst, mut clean, mut binding) = (0.0f64, 0, 0);
+        for ((g, cut), c) in raw.iter().zip(&cpu) {
+            let at = format!("{ctx}, rollout {}", c.index);
+            assert_eq!((g.index, g.init_failed, g.pairs.len()), (c.index, c.init_failed, sc.barriers()), "{at}");
+            if g.solver_failures > 0 || *cut || g.init_failed {
+                continue;
+            }
+            clean += 1;
+            for (x, y) in g.pairs.iter().zip(c.pairs.iter()) {
+                for (a, b) in [(x.hmin, y.hmin), (x.hmax, y.hmax)] {
+                    worst = worst.max((a - b).abs() / (1.0 + b.abs()));
+                    assert!(near(a, b, super::SWARM_H_TOLERANCE), "{at}: h̃ {a} vs {b}");
+                }
+            }
+            let (g2, c2) = (g.min_distance.powi(2), c.min_distance.powi(2));
+            assert!(near(g2, c2, super::F32_TOLERANCE), "{at}: r² {g2} vs {c2}");
+            assert!(
+                near(g.min_clearance, c.min_clearance, super::F32_TOLERANCE),
+                "{at}: clearance {} vs {}",
+                g.min_clearance,
+                c.min_clearance
+            );
+            let collision_band = near(c2, lo2, super::F32_TOLERANCE)
+                || near(c2, hi2, super::F32_TOLERANCE)
+                || (lo2 < c2 && c2 < hi2)
+                || near(c.min_clearance, 0.0, super::F32_TOLERANCE);
+            if !collision_band {
+                assert_eq!(g.collided, c.collided, "{at}: collided");
+            }
+            if !near(c.hmin(), 0.0, super::SWARM_H_TOLERANCE) {
+                assert_eq!(g.violated, c.violated, "{at}: violated");
+            }
+            let p = sc.pairs();
+            binding += usize::from(c.pairs[p..].iter().any(|e| e.hmin < 0.5));
+        }
+        eprintln!(
+            "{ctx}: {clean} of {count} finished cleanly; worst h̃ {worst:.2e}; {binding} near an obstacle or a wall; {:?}",
+            t0.elapsed()
+        );
+        assert!(clean as u64 >= count - count / 8, "{ctx}: only {clean} of {count} finished cleanly");
+        assert!(binding > 0, "{ctx}: no obstacle or wall binds");
+        let through = gpu.run(&sc, 0..count).unwrap();
+        for ((t, (g, _)), c) in through.iter().zip(&raw).zip(&cpu) {
+            let expect = if t.rerun_f64 { RolloutSummary { rerun_f64: true, ..c.clone() } } else { g.clone() };
+            assert_eq!(format!("{t:?}"), format!("{expect:?}"), "{ctx}");
+        }
+    }
+}
+
 /// The QPs of real swarm rollouts (N = 4 in dim 2, N = 5 in dim 3, each with the warm start the
 /// f64 solver had), solved by the shader (shaders/qp_general.wgsl, through its test entry point)
 /// and by its twin `DualSolver<f32>` from the same warm start: the same verdict, the same active
@@ -587,7 +685,7 @@ fn general_qp_matches_its_f32_twin() {
             words.push(warm.len() as u32);
             words.extend((0..nv).map(|t| warm.get(t).map_or(0, |&w| w as u32)));
         }
-        let answers = checks::qp_general_batch(device, queue, agents, dim, &words, out_words, log.len()).unwrap();
+        let answers = checks::qp_general_batch(device, queue, Form::of(&sc), &words, out_words, log.len()).unwrap();
         let (mut verdicts, mut sets, mut far) = (0, 0, 0);
         for ((un, cons, warm), ans) in log.iter().zip(answers.chunks_exact(out_words)) {
             // The twin takes the instance rounded to f32, as the shader does.
