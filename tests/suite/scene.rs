@@ -1,8 +1,9 @@
 //! A scene of one's own (docs/design.md §13) through the command line: its TOML form round-trips,
 //! every output records it, a bad entry is refused by name before any work, the gpu backend
-//! refuses a scene, and a run, a replay and a certificate take the barriers.
+//! runs it to the cpu backend's certificate, and a run, a replay and a certificate take the
+//! barriers.
 
-use crate::common::{psicert, tmpdir};
+use crate::common::{adapter_listing, psicert, tmpdir};
 
 const SCENE: &str = include_str!("../fixtures/scene.toml");
 
@@ -82,13 +83,40 @@ fn bad_scenes_are_refused_by_entry() {
     let huge = write(&dir, "huge.toml", &SCENE.replacen("radius = 0.8", "radius = 1e300", 1));
     let o = psicert(&["run", "--config", &huge, "-q"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("obstacle 1's radius = 1e300: must be > 0, at most 1e18"));
+}
+
+/// The scene on the gpu backend (the general kernel with its barriers, f32, the band re-run in
+/// f64) gives the cpu backend's events and bounds; a scene beyond f32 is refused by its entry.
+#[test]
+fn a_scene_runs_on_the_gpu_backend() {
+    if adapter_listing(&[]).is_none() {
+        return;
+    }
+    let dir = tmpdir("scene-gpu");
     let cfg = write(&dir, "scene.toml", SCENE);
-    let gpu = psicert(&["run", "--config", &cfg, "--backend", "gpu", "-q"]);
-    let err = String::from_utf8_lossy(&gpu.stderr);
-    assert!(
-        !gpu.status.success() && (err.contains("paper model's pairs only") || err.contains("no wgpu adapter")),
-        "{err}"
-    );
+    let json = |backend: &str| {
+        let out = dir.join(format!("{backend}.json"));
+        let line = format!("run {SMALL} --out {}", out.to_str().unwrap())
+            .replace("--backend cpu", &format!("--backend {backend}"));
+        let o = psicert(&words(&line, &cfg));
+        assert!(o.status.success(), "{backend}: {}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&out).unwrap()).unwrap()
+    };
+    let (cpu, gpu) = (json("cpu"), json("gpu"));
+    assert_eq!(gpu["backend"], "gpu");
+    // The labels are f64's (the band re-run); the scores Z_p of the rest are f32's.
+    for key in ["p_hat", "cp", "p_ref", "p_ref_interval"] {
+        assert_eq!(cpu["summary"][key], gpu["summary"][key], "{key}");
+    }
+    assert_eq!(cpu["reference"]["events"], gpu["reference"]["events"]);
+    assert_eq!(cpu["outcomes"], gpu["outcomes"]);
+    let events =
+        |v: &serde_json::Value| v["groups"].as_array().unwrap().iter().map(|g| g["events"].clone()).collect::<Vec<_>>();
+    assert_eq!(events(&cpu), events(&gpu));
+    let far = write(&dir, "far.toml", &SCENE.replacen("x = [-4.0, 4.0]", "x = [-4e15, 4e15]", 1));
+    let o = psicert(&["run", "--config", &far, "--backend", "gpu", "--set", "class_k=cubic", "-q"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("arena.x") && err.contains("f32"), "{err}");
 }
 
 /// A scene's run split into shards, or stopped and resumed, gives the whole run's certificate
