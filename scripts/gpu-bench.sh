@@ -64,6 +64,8 @@ run)
             --set calibration_rollouts=512 --set reference_rollouts=1024 --backend gpu 2>&1 |
             grep -E "^psicert [0-9]|replay check|rollouts [0-9]|rollouts had" | tee -a "$out/table.txt"
     done
+    # A scene: the robotarium preset (walls, cubic class-K, ψ = 0) at N = 10, in the table only.
+    .devbin/psicert bench --preset robotarium --agents 10 --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
     # N = 32, smaller and last (35 KB of private arrays an invocation), and the steps a dispatch
     # at N = 16 (the default 64, the whole horizon, against 4 and 16), in the table only.
     .devbin/psicert bench --preset swarm --agents 32 --rollouts 8192 --reps 1 | tee -a "$out/table.txt"

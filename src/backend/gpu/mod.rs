@@ -259,10 +259,11 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
             key,
             e,
             format!(
-                "smaller on the gpu backend, which computes in f32: with this {key}, alpha and psi a step's \
-                 barrier terms reach {} (allowed {}); a smaller {key}, alpha or psi, or the cpu backend (f64)",
+                "smaller on the gpu backend, which computes in f32: with this {key}, alpha{cubic} and psi a \
+                 step's barrier terms reach {} (allowed {}); a smaller {key}, alpha or psi, or the cpu backend (f64)",
                 Num(term),
-                Num(F32_STEP_LIMIT)
+                Num(F32_STEP_LIMIT),
+                cubic = if sc.class_k == crate::scenario::ClassK::Cubic { ", the cubic class_k" } else { "" },
             ),
         );
     }

@@ -748,4 +748,21 @@ fn scenarios_beyond_f32_are_refused() {
         let e = super::check_f32_range(&sc).unwrap_err().to_string();
         assert!(e.contains(needle) && e.contains("f32") && e.contains("cpu backend"), "{e}");
     }
+    // A scene: its extent is its entries' (the arena here), and a cubic class-K cubes h.
+    let robotarium = Scenario::preset("robotarium").unwrap();
+    assert!(super::check_f32_range(&robotarium).is_ok());
+    let far = |cubic: bool, x: f64| {
+        let mut sc = robotarium.clone();
+        sc.arena.x = Some([-x, x]);
+        if !cubic {
+            sc.class_k = crate::scenario::ClassK::Linear;
+            sc.alpha = 1.0;
+        }
+        super::check_f32_range(&sc)
+    };
+    assert!(far(false, 1e7).is_ok(), "linear: h ~ 1e15 fits");
+    let e = far(true, 1e7).unwrap_err().to_string();
+    assert!(e.contains("arena.x = 1e7") && e.contains("cubic class_k") && e.contains("f32"), "{e}");
+    let e = far(false, 1e18).unwrap_err().to_string();
+    assert!(e.contains("arena.x"), "{e}");
 }
