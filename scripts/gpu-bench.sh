@@ -66,7 +66,7 @@ run)
     done
     # A scene: the robotarium preset (walls, cubic class-K, ψ = 0) at N = 10, in the table only.
     .devbin/psicert bench --preset robotarium --agents 10 --rollouts 65536 --reps 3 | tee -a "$out/table.txt"
-    # N = 32, smaller and last (35 KB of private arrays an invocation), and the steps a dispatch
+    # N = 32, smaller and last (37 KB of private arrays an invocation), and the steps a dispatch
     # at N = 16 (the default 64, the whole horizon, against 4 and 16), in the table only.
     .devbin/psicert bench --preset swarm --agents 32 --rollouts 8192 --reps 1 | tee -a "$out/table.txt"
     for k in 4 16; do

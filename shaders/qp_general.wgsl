@@ -16,7 +16,7 @@
 // and the paper model's module (SCENE false) keeps none of the selections. At most nN
 // constraints are active (their normals stay independent), and R holds column k's rows 0 … k
 // from k(k + 1)/2 on: QP_RR + 16·QP_NV + 12·MAX_BARRIERS + 8·MAX_AGENTS words an invocation
-// (35 KB at N = 32 in dim 2).
+// (37 KB at N = 32 in dim 2 without a scene, 61 KB at the most barriers, `GPU_BARRIERS`).
 
 // The instance, built in place by the kernel and read through a pointer (an array passed or
 // returned by value is copied into memory at each indexed access by the SPIR-V translation).

@@ -23,6 +23,11 @@ use std::sync::Mutex;
 /// The most agents the kernels run: every N a scenario may have.
 pub(crate) const GPU_AGENTS: usize = crate::scenario::MAX_AGENTS;
 
+/// The most barriers a general module holds: every loop over them is written out (layout.rs,
+/// `unroll_loops`) and the QP keeps a dozen words of each an invocation. N = 32 with walls on
+/// three axes has 688; the rest is room for obstacles.
+pub(crate) const GPU_BARRIERS: usize = 1024;
+
 /// The stated f32-vs-f64 tolerance: |h_gpu − h_cpu| ≤ F32_TOLERANCE · (1 + |h_cpu|) for hmin and
 /// hmax of every pair at N ≤ 3 and for the smallest squared distance r² (what the collision
 /// band tests) at every N (docs/guide.md, "GPU vs CPU tolerance"); also the width of the band
@@ -334,6 +339,17 @@ impl Backend for GpuBackend {
         if sc.agents > GPU_AGENTS {
             return Err(BackendError::Agents { backend: "gpu", agents: sc.agents, min: 2, max: GPU_AGENTS, hint: "" });
         }
+        if sc.barriers() > GPU_BARRIERS {
+            use crate::scenario::ScenarioError;
+            return Err(BackendError::Scenario(ScenarioError::OutOfRange {
+                key: "obstacle".into(),
+                value: format!("{} entries ({} barriers with the pairs and walls)", sc.obstacle.len(), sc.barriers()),
+                allowed: format!(
+                    "at most {GPU_BARRIERS} barriers on the gpu backend, whose kernel writes out its loops over them; \
+                     the cpu backend runs any number"
+                ),
+            }));
+        }
         check_f32_range(sc)
     }
 
@@ -354,6 +370,7 @@ impl Backend for GpuBackend {
         let barriers = sc.barriers();
         let form = layout::Form::of(sc);
         let (slots, words) = (form.barrier_slots(), form.record_words());
+        debug_assert!(form == layout::Form::Closed || slots == barriers, "a general module holds the scene's barriers");
         let mut engine = self.engine.lock().map_err(|_| BackendError::Gpu("engine lock poisoned".into()))?;
         // A fast device returns more records than one host thread converts: convert each batch
         // on every core, then hand the summaries over in order.

@@ -765,4 +765,13 @@ fn scenarios_beyond_f32_are_refused() {
     assert!(e.contains("arena.x = 1e7") && e.contains("cubic class_k") && e.contains("f32"), "{e}");
     let e = far(false, 1e18).unwrap_err().to_string();
     assert!(e.contains("arena.x"), "{e}");
+    // More barriers than a module writes out: refused by the obstacles' count.
+    let mut crowded = robotarium.clone();
+    crowded.obstacle = (0..100)
+        .map(|k| crate::scenario::Obstacle { center: vec![-1.5 + 0.03 * k as f64, 0.9], radius: 0.01 })
+        .collect();
+    let crowded = crowded.valid().unwrap();
+    let Some(gpu) = backend() else { return };
+    let e = gpu.check(&crowded).unwrap_err().to_string();
+    assert!(e.contains("obstacle = 100 entries (1085 barriers") && e.contains("at most 1024"), "{e}");
 }
