@@ -236,6 +236,10 @@ pub const SCENE_KEYS: &[Key] = &[
 /// and v_max from min_separation, so a bad min_separation must be the error shown, not theirs.
 const CHECKED_EARLY: (&str, &str) = ("d_safe", "min_separation");
 
+/// The tables of a config file a scene reads (`[arena]`, `[[agent]]`, `[[obstacle]]`:
+/// `Scenario::set_table`), beside the keys.
+pub(super) const TABLES: [&str; 3] = ["arena", "agent", "obstacle"];
+
 impl Key {
     /// The key of that name.
     pub fn named(name: &str) -> Option<&'static Key> {
@@ -318,7 +322,7 @@ impl Scenario {
     pub fn set(&mut self, key: &str, v: &toml::Value) -> Result<(), ScenarioError> {
         match Key::named(key) {
             Some(k) => k.set(self, v),
-            None if super::scene::TABLES.contains(&key) => Err(ScenarioError::Type {
+            None if TABLES.contains(&key) => Err(ScenarioError::Type {
                 key: key.into(),
                 value: v.to_string(),
                 expected: format!(

@@ -9,7 +9,7 @@ mod keys;
 mod scene;
 
 pub use keys::{Key, KEYS, SCENE_KEYS};
-pub use scene::{AgentSpec, Arena, Barrier, ClassK, Obstacle};
+pub use scene::{AgentSpec, Arena, Barrier, Obstacle};
 
 use keys::allowed;
 use serde::{Serialize, Serializer};
@@ -125,6 +125,17 @@ pub enum Init {
     /// Uniform in the arena less each agent's radius (box_lo..box_hi on an axis without walls);
     /// goals likewise.
     Arena,
+}
+
+/// The class-K function α of the barrier constraints.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClassK {
+    /// α(s) = a s (the paper's).
+    #[default]
+    Linear,
+    /// α(s) = a s³ (the Robotarium's barrier certificates).
+    Cubic,
 }
 
 /// Which per-rollout outcome is the Bernoulli event X_p (docs/design.md §5).
@@ -551,7 +562,7 @@ impl Scenario {
             return Err(ScenarioError::SweepTable);
         }
         for (k, v) in table {
-            if scene::TABLES.contains(&k.as_str()) {
+            if keys::TABLES.contains(&k.as_str()) {
                 self.set_table(k, v)?;
             } else {
                 self.set(k, v)?;

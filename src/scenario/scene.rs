@@ -5,19 +5,8 @@
 //! paper's model, bit for bit (its config and outputs do not mention the scene).
 
 use super::keys::{as_f64, out_of_range, type_err};
-use super::{Num, Scenario, ScenarioError};
+use super::{ClassK, Num, Scenario, ScenarioError};
 use serde::Serialize;
-
-/// The class-K function α of the barrier constraints.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ClassK {
-    /// α(s) = a s (the paper's).
-    #[default]
-    Linear,
-    /// α(s) = a s³ (the Robotarium's barrier certificates).
-    Cubic,
-}
 
 /// A listed agent: its start, goal and radius.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -88,9 +77,6 @@ impl Barrier {
         }
     }
 }
-
-/// The tables of a config file the scene reads (`[arena]`, `[[agent]]`, `[[obstacle]]`).
-pub(super) const TABLES: [&str; 3] = ["arena", "agent", "obstacle"];
 
 impl Scenario {
     /// Whether the scenario has a scene beyond the paper's model: radii, obstacles, walls,
