@@ -817,6 +817,25 @@ mod tests {
         }
     }
 
+    /// The pairs' collision thresholds: d_s² without listed radii; with them, the least and the
+    /// largest sum of two radii, squared, against a brute-force search over every pair.
+    #[test]
+    fn pair_reach_spans_every_pair() {
+        let sc = Scenario { agents: 5, d_safe: 0.4, ..Scenario::default() };
+        assert_eq!(sc.pair_reach2(), (0.4 * 0.4, 0.4 * 0.4));
+        for radii in [[0.2, 0.5, 0.3, 0.5, 0.1], [0.3; 5], [0.9, 0.1, 0.1, 0.2, 0.9]] {
+            let mut sc = sc.clone();
+            sc.agent = radii
+                .iter()
+                .map(|&r| AgentSpec { start: vec![0.0, 0.0], goal: vec![0.0, 0.0], radius: Some(r) })
+                .collect();
+            let sums: Vec<f64> = pair_list(5).into_iter().map(|(i, j)| (radii[i] + radii[j]).powi(2)).collect();
+            let lo = sums.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = sums.iter().copied().fold(0.0, f64::max);
+            assert_eq!(sc.pair_reach2(), (lo, hi), "{radii:?}");
+        }
+    }
+
     /// Every key, whatever its kind, refuses a value of the wrong type and (numbers) a non-finite
     /// or negative one, with a message that names it; every key set to its own value changes
     /// nothing.

@@ -103,9 +103,17 @@ impl Scenario {
             let d2 = self.d_safe * self.d_safe;
             return (d2, d2);
         }
-        let mut r: Vec<f64> = (0..self.agents).map(|i| self.radius_of(i)).collect();
-        r.sort_by(f64::total_cmp);
-        let (lo, hi) = (r[0] + r[1], r[r.len() - 1] + r[r.len() - 2]);
+        // The two least and the two largest radii, in one pass (a scorer asks per rollout).
+        let (mut small, mut large) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for r in (0..self.agents).map(|i| self.radius_of(i)) {
+            if r < small[1] {
+                small = if r < small[0] { [r, small[0]] } else { [small[0], r] };
+            }
+            if r > large[1] {
+                large = if r > large[0] { [r, large[0]] } else { [large[0], r] };
+            }
+        }
+        let (lo, hi) = (small[0] + small[1], large[0] + large[1]);
         (lo * lo, hi * hi)
     }
 

@@ -244,9 +244,9 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
             );
         }
     }
-    let box_key = if sc.box_lo.abs() > sc.box_hi.abs() { ("box_lo", sc.box_lo) } else { ("box_hi", sc.box_hi) };
     let (key, e) = match sc.init {
-        Init::Box => box_key,
+        Init::Box if sc.box_lo.abs() > sc.box_hi.abs() => ("box_lo", sc.box_lo),
+        Init::Box => ("box_hi", sc.box_hi),
         Init::Circle => ("radius", sc.radius),
         Init::Listed | Init::Arena => ("", 0.0),
     };
@@ -286,7 +286,9 @@ fn scene_extent(sc: &Scenario, start: (String, f64)) -> (String, f64) {
         }
     };
     if sc.init == crate::scenario::Init::Arena {
-        take("box_hi".into(), sc.box_hi.abs().max(sc.box_lo.abs()));
+        // (An axis without walls draws from the box.)
+        let (key, v) = if sc.box_lo.abs() > sc.box_hi.abs() { ("box_lo", sc.box_lo) } else { ("box_hi", sc.box_hi) };
+        take(key.into(), v);
     }
     for (k, lo, hi) in sc.arena.axes() {
         let axis = ["x", "y", "z"][k];
