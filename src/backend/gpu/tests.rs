@@ -635,10 +635,12 @@ fn scenes_match_the_cpu_backend() {
     }
 }
 
-/// The QPs of real swarm rollouts (N = 4 in dim 2, N = 5 in dim 3, each with the warm start the
-/// f64 solver had), solved by the shader (shaders/qp_general.wgsl, through its test entry point)
-/// and by its twin `DualSolver<f32>` from the same warm start: the same verdict, the same active
-/// set, and u within 1e-3·(1 + ‖u‖), on all but a few near-degenerate instances.
+/// The QPs of real swarm rollouts (N = 4 in dim 2, N = 5 in dim 3) and of a scene's (N = 3 in
+/// dim 2: pairs, an obstacle and walls, so one-agent constraints in the active sets), each with
+/// the warm start the f64 solver had, solved by the shader (shaders/qp_general.wgsl, through its
+/// test entry point) and by its twin `DualSolver<f32>` from the same warm start: the same
+/// verdict, the same active set, and u within 1e-3·(1 + ‖u‖), on all but a few near-degenerate
+/// instances.
 #[test]
 fn general_qp_matches_its_f32_twin() {
     use crate::qp::{dual::DualSolver, DualQp, QpSolver};
@@ -657,8 +659,9 @@ fn general_qp_matches_its_f32_twin() {
             self.solver.new_rollout();
         }
     }
-    for (agents, dim) in [(4usize, 2usize), (5, 3)] {
-        let sc = swarm_of(agents, dim);
+    let scene = crate::backend::tests::obstacle_scene(3, 2);
+    for sc in [swarm_of(4, 2), swarm_of(5, 3), scene] {
+        let (agents, dim) = (sc.agents, sc.dim);
         let mut rec = Recorder { solver: DualQp::default(), log: Vec::new() };
         for index in 0..24 {
             crate::dynamics::simulate(&sc, index, &mut rec, None);
@@ -667,10 +670,13 @@ fn general_qp_matches_its_f32_twin() {
         let log: Vec<_> = rec
             .log
             .into_iter()
-            .filter(|(un, cons, _)| cons.iter().any(|c| c.b - c.c.dot(un[c.i] - un[c.j]) > 0.0))
+            .filter(|(un, cons, _)| {
+                let partner = |c: &crate::qp::PairConstraint| if c.j == c.i { Vec3::ZERO } else { un[c.j] };
+                cons.iter().any(|c| c.b - c.c.dot(un[c.i] - partner(c)) > 0.0)
+            })
             .take(2000)
             .collect();
-        let (m, nv) = (agents * (agents - 1) / 2, agents * dim);
+        let (m, nv) = (sc.barriers(), agents * dim);
         let (in_words, out_words) = (4 * agents + 5 * m + 1 + nv, 4 * agents + 2 + nv);
         let mut words = Vec::with_capacity(log.len() * in_words);
         for (un, cons, warm) in &log {
@@ -686,7 +692,7 @@ fn general_qp_matches_its_f32_twin() {
             words.extend((0..nv).map(|t| warm.get(t).map_or(0, |&w| w as u32)));
         }
         let answers = checks::qp_general_batch(device, queue, Form::of(&sc), &words, out_words, log.len()).unwrap();
-        let (mut verdicts, mut sets, mut far) = (0, 0, 0);
+        let (mut verdicts, mut sets, mut far, mut one_agent) = (0, 0, 0, 0);
         for ((un, cons, warm), ans) in log.iter().zip(answers.chunks_exact(out_words)) {
             // The twin takes the instance rounded to f32, as the shader does.
             let r = |v: Vec3| Vec3::new(f64::from(v.x as f32), f64::from(v.y as f32), f64::from(v.z as f32));
@@ -702,6 +708,7 @@ fn general_qp_matches_its_f32_twin() {
             verdicts += usize::from(ok != shader_ok);
             let q = ans[4 * agents + 1] as usize;
             let active: Vec<usize> = ans[4 * agents + 2..4 * agents + 2 + q].iter().map(|&a| a as usize).collect();
+            one_agent += usize::from(active.iter().any(|&a| cons[a].j == cons[a].i));
             if ok && shader_ok {
                 sets += usize::from(active != twin.active());
                 for (a, ua) in u.iter().enumerate() {
@@ -715,10 +722,13 @@ fn general_qp_matches_its_f32_twin() {
             }
         }
         eprintln!(
-            "general QP N = {agents}, dim {dim}: {} instances; verdicts differ {verdicts}, active sets {sets}, u beyond 1e-3 {far}",
-            log.len()
+            "general QP N = {agents}, dim {dim}, scene {}: {} instances ({} with a one-agent constraint active); verdicts differ {verdicts}, active sets {sets}, u beyond 1e-3 {far}",
+            sc.has_scene(),
+            log.len(),
+            one_agent
         );
         assert!(log.len() >= 200, "N = {agents}: only {} active solves recorded", log.len());
+        assert!(!sc.has_scene() || one_agent >= log.len() / 4, "the scene's QPs hold one-agent constraints");
         let few = log.len() / 100;
         assert!(
             verdicts <= few && sets <= few && far <= few,
