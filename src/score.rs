@@ -114,6 +114,8 @@ pub struct Scorer<'a> {
     /// Whether Z_p must be exact, so that the margin's band is re-simulated: always, but for a
     /// scorer of events alone under another event.
     margin_band: bool,
+    /// The pairs' collision thresholds (`Scenario::pair_reach2`), for the collision band.
+    reach2: (f64, f64),
 }
 
 /// A scored batch: each rollout's Z_p and X_p, the events among them, the batch's counts, and
@@ -176,6 +178,7 @@ impl<'a> Scorer<'a> {
             tolerance: backend.tolerance(),
             h_tolerance: backend.h_tolerance(sc),
             margin_band: calibrate,
+            reach2: sc.pair_reach2(),
         })
     }
 
@@ -183,7 +186,14 @@ impl<'a> Scorer<'a> {
     /// for the rollouts of `backend`.
     pub fn with_values(sc: &'a ValidScenario, values: &[f64], backend: &dyn Backend) -> Self {
         let fixed = matches!(sc.normalizer, Normalizer::Calibrated | Normalizer::Fixed(_)).then(|| values.to_vec());
-        Self { sc, fixed, tolerance: backend.tolerance(), h_tolerance: backend.h_tolerance(sc), margin_band: true }
+        Self {
+            sc,
+            fixed,
+            tolerance: backend.tolerance(),
+            h_tolerance: backend.h_tolerance(sc),
+            margin_band: true,
+            reach2: sc.pair_reach2(),
+        }
     }
 
     /// Whether an f32 summary lies inside the tolerance band of a threshold its label depends on:
@@ -203,7 +213,7 @@ impl<'a> Scorer<'a> {
         let near = |x: f64, t: f64, tol: f64| (x - t).abs() <= tol * (1.0 + x.abs().max(t.abs()));
         // The collision threshold of the pairs: d_s², or a scene's (r_i + r_j)², any of them
         // (the record keeps the least distance, not its pair), and a scene's clearance at 0.
-        let (lo2, hi2) = self.sc.pair_reach2();
+        let (lo2, hi2) = self.reach2;
         let r2 = s.min_distance * s.min_distance;
         let collision_near = near(r2, lo2, self.tolerance)
             || near(r2, hi2, self.tolerance)
@@ -452,7 +462,14 @@ mod tests {
             let pairs = sc.pairs();
             let h: Vec<f64> = (0..pairs).map(|_| rng.random_range(1.0..100.0)).collect();
             let fixed = matches!(normalizer, Normalizer::Calibrated).then(|| h.clone());
-            let scorer = Scorer { sc: &sc, fixed, tolerance: 1e-4, h_tolerance: tol, margin_band: true };
+            let scorer = Scorer {
+                sc: &sc,
+                fixed,
+                tolerance: 1e-4,
+                h_tolerance: tol,
+                margin_band: true,
+                reach2: sc.pair_reach2(),
+            };
             let (mut flips, mut banded, mut rollouts) = (0, 0, 0);
             for _ in 0..500 {
                 let (mut exact, mut approx) = (Vec::new(), Vec::new());
@@ -524,8 +541,14 @@ mod tests {
         ];
         for event in [Event::Margin, Event::Violation, Event::Collision] {
             let sc = Scenario { agents: 3, theta: 0.1, event, ..Scenario::default() }.valid().unwrap();
-            let scorer =
-                Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-4, margin_band: true };
+            let scorer = Scorer {
+                sc: &sc,
+                fixed: Some(vec![10.0; 3]),
+                tolerance: 1e-4,
+                h_tolerance: 1e-4,
+                margin_band: true,
+                reach2: sc.pair_reach2(),
+            };
             let ok = safe();
             assert!(!scorer.event(&ok, scorer.scores(std::slice::from_ref(&ok))[0]), "{event:?}: a safe rollout");
             assert!(!scorer.in_band(&ok));
@@ -548,8 +571,14 @@ mod tests {
     #[test]
     fn the_margin_band_follows_the_score() {
         let sc = Scenario { agents: 3, theta: 0.1, event: Event::Margin, ..Scenario::default() }.valid().unwrap();
-        let scorer =
-            Scorer { sc: &sc, fixed: Some(vec![10.0; 3]), tolerance: 1e-4, h_tolerance: 1e-2, margin_band: true };
+        let scorer = Scorer {
+            sc: &sc,
+            fixed: Some(vec![10.0; 3]),
+            tolerance: 1e-4,
+            h_tolerance: 1e-2,
+            margin_band: true,
+            reach2: sc.pair_reach2(),
+        };
         // θ·H = 1: pair 1 passes near it, but z = 0.05 is set by pair 0, far below θ.
         assert!(!scorer.in_band(&summary(&[0.5, 1.005, 3.0])));
         // z = 0.0999, within the band of θ.

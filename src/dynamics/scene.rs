@@ -26,7 +26,7 @@ fn point(v: &[f64]) -> Vec3 {
 /// One barrier resolved once a rollout, so that a step reads no table: its agents, what it
 /// keeps them from (a partner, a centre, a bound) and the sum of radii or the radius.
 #[derive(Clone, Copy, Debug)]
-enum Term {
+pub(crate) enum Term {
     /// Agents i < j, their radii summed.
     Pair { i: usize, j: usize, reach: f64 },
     /// Agent i and a ball at `center`, the two radii summed.
@@ -76,6 +76,11 @@ impl Geometry {
             class_k: sc.class_k,
             w_bar: sc.w_bar,
         }
+    }
+
+    /// The barriers in report order, resolved (the gpu backend's scene table is made of them).
+    pub(crate) fn resolved(&self) -> &[Term] {
+        &self.terms
     }
 
     /// The constraints in report order (i, j set; j = i for an obstacle or a wall).

@@ -104,7 +104,7 @@ pub fn certificate_json(cert: &Certificate) -> String {
 
 /// A scene in a line: its barriers and what shapes them.
 pub fn scene_line(c: &Scenario) -> String {
-    let axes: Vec<&str> = c.arena.axes().map(|(k, _, _)| ["x", "y", "z"][k]).collect();
+    let axes: Vec<&str> = c.arena.axes().map(|(k, _, _)| crate::scenario::AXIS_NAMES[k]).collect();
     let mut parts = vec![format!("{} barriers ({} pairs", c.barriers(), c.pairs())];
     if !c.obstacle.is_empty() {
         parts.push(format!("{} obstacle(s)", c.obstacle.len()));

@@ -9,7 +9,7 @@ mod keys;
 mod scene;
 
 pub use keys::{Key, KEYS, SCENE_KEYS};
-pub use scene::{AgentSpec, Arena, Barrier, Obstacle};
+pub use scene::{AgentSpec, Arena, Barrier, Obstacle, AXIS_NAMES};
 
 use keys::allowed;
 use serde::{Serialize, Serializer};

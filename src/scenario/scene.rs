@@ -43,6 +43,9 @@ pub struct Arena {
     pub z: Option<[f64; 2]>,
 }
 
+/// The names of the axes, as configs, columns and messages write them.
+pub const AXIS_NAMES: [&str; 3] = ["x", "y", "z"];
+
 impl Arena {
     /// The walled axes, in order: (axis, lo, hi).
     pub fn axes(&self) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
@@ -73,7 +76,7 @@ impl Barrier {
         match *self {
             Barrier::Pair(i, j) => format!("{i}-{j}"),
             Barrier::Obstacle(i, o) => format!("{i}-o{}", o + 1),
-            Barrier::Wall(i, k, high) => format!("{i}-{}-{}", ["x", "y", "z"][k], if high { "hi" } else { "lo" }),
+            Barrier::Wall(i, k, high) => format!("{i}-{}-{}", AXIS_NAMES[k], if high { "hi" } else { "lo" }),
         }
     }
 }
@@ -103,7 +106,7 @@ impl Scenario {
             let d2 = self.d_safe * self.d_safe;
             return (d2, d2);
         }
-        // The two least and the two largest radii, in one pass (a scorer asks per rollout).
+        // The two least and the two largest radii, in one pass.
         let (mut small, mut large) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
         for r in (0..self.agents).map(|i| self.radius_of(i)) {
             if r < small[1] {
@@ -167,7 +170,7 @@ impl Scenario {
         match key {
             "arena" => {
                 let t = v.as_table().ok_or_else(|| bad(key, v, "an [arena] table of x, y, z = [lo, hi]"))?;
-                unknown("arena".into(), t, &["x", "y", "z"])?;
+                unknown("arena".into(), t, &AXIS_NAMES)?;
                 let mut arena = Arena::default();
                 for (k, slot) in [("x", &mut arena.x), ("y", &mut arena.y), ("z", &mut arena.z)] {
                     if let Some(w) = t.get(k) {
@@ -231,7 +234,7 @@ impl Scenario {
         if !self.arena.is_empty() {
             out.push_str("\n[arena]\n");
             for (k, lo, hi) in self.arena.axes() {
-                out.push_str(&format!("{} = {}\n", ["x", "y", "z"][k], list(&[lo, hi])));
+                out.push_str(&format!("{} = {}\n", AXIS_NAMES[k], list(&[lo, hi])));
             }
         }
         for a in &self.agent {
@@ -274,7 +277,7 @@ impl Scenario {
             finite(what, v)
         };
         for (k, lo, hi) in self.arena.axes() {
-            let what = format!("arena.{}", ["x", "y", "z"][k]);
+            let what = format!("arena.{}", AXIS_NAMES[k]);
             if k >= self.dim {
                 return Err(out_of_range(
                     &what,
@@ -287,15 +290,16 @@ impl Scenario {
                 return Err(out_of_range(&what, format!("[{}, {}]", Num(lo), Num(hi)), "[lo, hi] with lo < hi"));
             }
         }
+        let radius = |what: String, r: f64| {
+            if r.is_finite() && r > 0.0 && r <= most {
+                Ok(())
+            } else {
+                Err(out_of_range(&what, Num(r), format!("> 0, at most {}", Num(most))))
+            }
+        };
         for (n, o) in self.obstacle.iter().enumerate() {
             dim_of(&format!("obstacle {}'s center", n + 1), &o.center)?;
-            if !(o.radius.is_finite() && o.radius > 0.0 && o.radius <= most) {
-                return Err(out_of_range(
-                    &format!("obstacle {}'s radius", n + 1),
-                    Num(o.radius),
-                    format!("> 0, at most {}", Num(most)),
-                ));
-            }
+            radius(format!("obstacle {}'s radius", n + 1), o.radius)?;
         }
         if self.init == super::Init::Listed && self.agent.len() != self.agents {
             return Err(out_of_range(
@@ -315,13 +319,7 @@ impl Scenario {
             dim_of(&format!("agent {}'s start", n + 1), &a.start)?;
             dim_of(&format!("agent {}'s goal", n + 1), &a.goal)?;
             if let Some(r) = a.radius {
-                if !(r.is_finite() && r > 0.0 && r <= most) {
-                    return Err(out_of_range(
-                        &format!("agent {}'s radius", n + 1),
-                        Num(r),
-                        format!("> 0, at most {}", Num(most)),
-                    ));
-                }
+                radius(format!("agent {}'s radius", n + 1), r)?;
             }
         }
         // Listed starts as given (before any jitter): apart, outside the obstacles, inside the walls.
@@ -353,7 +351,7 @@ impl Scenario {
             }
             for (k, lo, hi) in self.arena.axes() {
                 if a.start[k] < lo + ri || a.start[k] > hi - ri {
-                    let axis = ["x", "y", "z"][k];
+                    let axis = AXIS_NAMES[k];
                     let allowed = format!(
                         "inside the arena: {axis} in [{}, {}] (the walls less its radius)",
                         Num(lo + ri),

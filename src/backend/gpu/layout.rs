@@ -296,31 +296,20 @@ impl GpuParams {
 /// o (c_o, (r_i + ρ_o)²); agent i and a wall (n, w) with h = n·x_i + w, n the axis' unit vector
 /// (inward), so that its constraint is n·u_i ≥ b. Empty without a scene.
 pub fn scene_table(sc: &Scenario) -> Vec<u32> {
-    use crate::scenario::Barrier;
+    use crate::dynamics::scene::{Geometry, Term};
     if !sc.has_scene() {
         return Vec::new();
     }
-    let coord = |v: &[f64], k: usize| v.get(k).copied().unwrap_or(0.0);
+    let geometry = Geometry::of(sc);
     let mut out = Vec::with_capacity(4 * sc.barriers());
-    for b in sc.barrier_list() {
-        let row: [f64; 4] = match b {
-            Barrier::Pair(i, j) => [0.0, 0.0, 0.0, (sc.radius_of(i) + sc.radius_of(j)).powi(2)],
-            Barrier::Obstacle(i, o) => {
-                let ob = &sc.obstacle[o];
-                let c = &ob.center;
-                [coord(c, 0), coord(c, 1), coord(c, 2), (sc.radius_of(i) + ob.radius).powi(2)]
-            }
-            Barrier::Wall(i, k, high) => {
-                let (_, lo, hi) = sc.arena.axes().find(|w| w.0 == k).expect("a walled axis");
-                let r = sc.radius_of(i);
+    for term in geometry.resolved() {
+        let row: [f64; 4] = match *term {
+            Term::Pair { reach, .. } => [0.0, 0.0, 0.0, reach * reach],
+            Term::Obstacle { center, reach, .. } => [center.x, center.y, center.z, reach * reach],
+            Term::Wall { k, bound, r, high, .. } => {
+                // h = bound − r − x_k (high) or x_k − bound − r: h = n·x + w.
                 let mut row = [0.0; 4];
-                if high {
-                    row[k] = -1.0;
-                    row[3] = hi - r;
-                } else {
-                    row[k] = 1.0;
-                    row[3] = -(lo + r);
-                }
+                (row[k], row[3]) = if high { (-1.0, bound - r) } else { (1.0, -(bound + r)) };
                 row
             }
         };

@@ -252,8 +252,7 @@ fn check_f32_range(sc: &Scenario) -> Result<(), BackendError> {
     };
     let (key, e) = if sc.has_scene() { scene_extent(sc, (key.to_string(), e)) } else { (key.to_string(), e) };
     let key = key.as_str();
-    let reach = sc.d_safe.max(2.0 * (0..sc.agents).map(|i| sc.radius_of(i)).fold(0.0, f64::max));
-    let h = 4.0 * sc.dim as f64 * e * e + reach * reach;
+    let h = 4.0 * sc.dim as f64 * e * e + sc.pair_reach2().1.max(sc.d_safe * sc.d_safe);
     let (a, h) = match sc.class_k {
         crate::scenario::ClassK::Linear => (sc.alpha.max(1.0), h),
         crate::scenario::ClassK::Cubic => (sc.alpha.max(sc.wall_alpha()).max(1.0), h * h * h),
@@ -291,8 +290,7 @@ fn scene_extent(sc: &Scenario, start: (String, f64)) -> (String, f64) {
         take(key.into(), v);
     }
     for (k, lo, hi) in sc.arena.axes() {
-        let axis = ["x", "y", "z"][k];
-        take(format!("arena.{axis}"), lo.abs().max(hi.abs()));
+        take(format!("arena.{}", crate::scenario::AXIS_NAMES[k]), lo.abs().max(hi.abs()));
     }
     for (i, a) in sc.agent.iter().enumerate() {
         let most = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
