@@ -420,6 +420,11 @@ pub fn score_group(sc: &Scenario, batch: &[RolloutSummary], scored: &Scored) -> 
 #[cfg(test)]
 mod tests {
     use super::Scorer;
+
+    /// A scorer of f32 rollouts (distance tolerance 1e-4, the h̃ tolerance given), every band on.
+    fn test_scorer<'a>(sc: &'a crate::ValidScenario, fixed: Option<Vec<f64>>, h_tolerance: f64) -> Scorer<'a> {
+        Scorer { sc, fixed, tolerance: 1e-4, h_tolerance, margin_band: true, reach2: sc.pair_reach2() }
+    }
     use crate::dynamics::{PairExtremes, Pairs, RolloutSummary};
     use crate::scenario::{Event, Normalizer, Scenario};
     use rand::prelude::*;
@@ -462,14 +467,7 @@ mod tests {
             let pairs = sc.pairs();
             let h: Vec<f64> = (0..pairs).map(|_| rng.random_range(1.0..100.0)).collect();
             let fixed = matches!(normalizer, Normalizer::Calibrated).then(|| h.clone());
-            let scorer = Scorer {
-                sc: &sc,
-                fixed,
-                tolerance: 1e-4,
-                h_tolerance: tol,
-                margin_band: true,
-                reach2: sc.pair_reach2(),
-            };
+            let scorer = test_scorer(&sc, fixed, tol);
             let (mut flips, mut banded, mut rollouts) = (0, 0, 0);
             for _ in 0..500 {
                 let (mut exact, mut approx) = (Vec::new(), Vec::new());
@@ -541,14 +539,7 @@ mod tests {
         ];
         for event in [Event::Margin, Event::Violation, Event::Collision] {
             let sc = Scenario { agents: 3, theta: 0.1, event, ..Scenario::default() }.valid().unwrap();
-            let scorer = Scorer {
-                sc: &sc,
-                fixed: Some(vec![10.0; 3]),
-                tolerance: 1e-4,
-                h_tolerance: 1e-4,
-                margin_band: true,
-                reach2: sc.pair_reach2(),
-            };
+            let scorer = test_scorer(&sc, Some(vec![10.0; 3]), 1e-4);
             let ok = safe();
             assert!(!scorer.event(&ok, scorer.scores(std::slice::from_ref(&ok))[0]), "{event:?}: a safe rollout");
             assert!(!scorer.in_band(&ok));
@@ -571,14 +562,7 @@ mod tests {
     #[test]
     fn the_margin_band_follows_the_score() {
         let sc = Scenario { agents: 3, theta: 0.1, event: Event::Margin, ..Scenario::default() }.valid().unwrap();
-        let scorer = Scorer {
-            sc: &sc,
-            fixed: Some(vec![10.0; 3]),
-            tolerance: 1e-4,
-            h_tolerance: 1e-2,
-            margin_band: true,
-            reach2: sc.pair_reach2(),
-        };
+        let scorer = test_scorer(&sc, Some(vec![10.0; 3]), 1e-2);
         // θ·H = 1: pair 1 passes near it, but z = 0.05 is set by pair 0, far below θ.
         assert!(!scorer.in_band(&summary(&[0.5, 1.005, 3.0])));
         // z = 0.0999, within the band of θ.
